@@ -1,0 +1,242 @@
+//! The `fdls` command line: a thin layer over the `fdls` library.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use fdls::capture::frames::FrameRange;
+use fdls::layers;
+use fdls::report;
+use fdls::solve::shot::{self, ShotInputs, SolveOptions};
+
+#[derive(Parser)]
+#[command(name = "fdls", version, about = "Facial performance solver: marker tracks + blendshape puppet -> USD weight layers")]
+struct Cli {
+    /// More log output.
+    #[arg(long, short, global = true)]
+    verbose: bool,
+    /// Errors only.
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Method {
+    /// Per-frame bounded least squares on the puppet (paper Eq. 2).
+    Qp,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Solve a shot's marker track into animated weights, written as a USD over layer.
+    Solve {
+        #[arg(long, value_enum, default_value = "qp")]
+        method: Method,
+        /// UsdSkel puppet (.usda/.usdc/.usdz).
+        #[arg(long)]
+        puppet: PathBuf,
+        /// Neutral markers: a Points prim with `markerNames`.
+        #[arg(long)]
+        markers: PathBuf,
+        /// The shot's marker track (USD Points or per-marker Xforms).
+        #[arg(long)]
+        shot: PathBuf,
+        /// Frames to solve: `1001-1100`, `1001-1100:2`, `1001,1005,1010-1020`. Default: all.
+        #[arg(long)]
+        frames: Option<FrameRange>,
+        /// Align the shot on this (neutral) frame before solving.
+        #[arg(long)]
+        neutral_frame: Option<f64>,
+        /// Skip track markers that the neutral set does not name instead of failing.
+        #[arg(long)]
+        ignore_unknown_markers: bool,
+        /// Output weight layer (.usda or .usdc).
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write a shot stage: sublayers [solve, puppet].
+        #[arg(long)]
+        stage: Option<PathBuf>,
+    },
+    /// Accuracy of a solve layer against a truth layer.
+    Compare {
+        #[arg(long)]
+        solve: PathBuf,
+        #[arg(long)]
+        truth: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write the built-in sample: procedural puppet, neutral markers, a shot and its truth.
+    Sample {
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write the sample, solve it, and report accuracy against its truth.
+    Demo {
+        #[arg(long, default_value = "fdls-demo")]
+        out: PathBuf,
+    },
+    /// Inspect or evaluate a puppet.
+    Rig {
+        #[command(subcommand)]
+        command: RigCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum RigCommand {
+    /// Channels, meshes, in-betweens and correctives of a puppet.
+    Info {
+        #[arg(long)]
+        puppet: PathBuf,
+    },
+    /// Evaluate g(w): write the deformed mesh points as JSON.
+    Eval {
+        #[arg(long)]
+        puppet: PathBuf,
+        /// JSON object {channel: weight}; channels not named are 0.
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    fdls::progress::init_logging(cli.verbose, cli.quiet);
+    match run(cli.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("fdls: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cmd: Command) -> Result<()> {
+    match cmd {
+        Command::Solve { method: Method::Qp, puppet, markers, shot, frames, neutral_frame, ignore_unknown_markers, out, stage } => {
+            let inputs = ShotInputs { puppet: puppet.clone(), markers, shot };
+            let opts = SolveOptions { frames, neutral_frame, ignore_unknown_markers, progress: true };
+            // Refuse early, before solving, if the outputs would replace an artist's file.
+            fdls::atomic::check_overwritable(&out)?;
+            if let Some(s) = &stage {
+                fdls::atomic::check_overwritable(s)?;
+            }
+            let solved = shot::solve_matching(&inputs, &opts)?;
+            layers::write_weight_layer(&out, &solved.animation, solved.meta, &solved.provenance)?;
+            let mm = solved.meters_per_unit * 1000.0;
+            let n = solved.frames.len();
+            eprintln!(
+                "fdls: solved {n} frames in {:.3} s ({:.0} frames/s), marker RMSE {:.3} mm -> {}",
+                solved.solve_time.as_secs_f64(),
+                n as f64 / solved.solve_time.as_secs_f64().max(1e-9),
+                report::marker_rmse(&solved.frames) * mm,
+                out.display()
+            );
+            if let Some(s) = stage {
+                let root = fdls::rig::read::read_puppet(&puppet)?.paths.skel_root;
+                layers::write_shot_stage(&s, &[&out], &puppet, &root, &solved.animation.frames, solved.meta, &solved.provenance)?;
+                eprintln!("fdls: shot stage -> {}", s.display());
+            }
+            Ok(())
+        }
+        Command::Compare { solve, truth, json } => {
+            let s = layers::read_weight_layer(&solve)?;
+            let t = layers::read_weight_layer(&truth)?;
+            let e = report::weight_error(&s, &t).with_context(|| format!("comparing {} with {}", solve.display(), truth.display()))?;
+            let (js, jt) = (report::jitter(&s), report::jitter(&t));
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"mae": e.mae, "max_abs": e.max_abs, "frames": e.frames, "channels": e.channels, "jitter": js, "truth_jitter": jt})
+                );
+            } else {
+                println!(
+                    "weight MAE {:.4} (max {:.3}) over {} frames x {} channels; jitter {:.4} (truth {:.4})",
+                    e.mae, e.max_abs, e.frames, e.channels, js, jt
+                );
+            }
+            Ok(())
+        }
+        Command::Sample { out } => {
+            let files = fdls::sample::write_sample(&out)?;
+            println!("puppet   {}", files.puppet.display());
+            println!("markers  {}", files.markers.display());
+            println!("shot     {}", files.shot.display());
+            println!("truth    {}", files.truth.display());
+            Ok(())
+        }
+        Command::Demo { out } => demo(&out),
+        Command::Rig { command: RigCommand::Info { puppet } } => {
+            let p = fdls::rig::read::read_puppet(&puppet)?;
+            println!("puppet      {}", puppet.display());
+            println!("skel root   {}", p.paths.skel_root);
+            println!("skeleton    {}", p.paths.skeleton.as_deref().unwrap_or("-"));
+            println!("animation   {}", p.paths.animation.as_deref().unwrap_or("- (no skel:animationSource)"));
+            println!("meshes      {}", p.paths.meshes.join(", "));
+            println!("points      {}", p.rest.len());
+            println!("units       metersPerUnit {} upAxis {}", p.units.meters_per_unit, p.units.up_axis.token());
+            println!("channels    {}", p.channels.len());
+            for c in &p.channels {
+                let ib: Vec<String> = c.parts.iter().flat_map(|s| s.inbetweens.iter().map(|i| format!("{}@{}", i.name, i.weight))).collect();
+                let pts: usize = c.parts.iter().map(|s| s.offsets.len()).sum();
+                println!("  {:<20} {:>6} points{}", c.name, pts, if ib.is_empty() { String::new() } else { format!("  inbetweens {}", ib.join(" ")) });
+            }
+            println!("correctives {}", p.correctives.len());
+            for c in &p.correctives {
+                let d: Vec<&str> = c.drivers.iter().map(|&i| p.channels[i].name.as_str()).collect();
+                println!("  {:<20} drivers {}", c.name, d.join(" x "));
+            }
+            Ok(())
+        }
+        Command::Rig { command: RigCommand::Eval { puppet, weights, out } } => {
+            let p = fdls::rig::read::read_puppet(&puppet)?;
+            let text = std::fs::read_to_string(&weights).with_context(|| format!("{}: cannot read", weights.display()))?;
+            let map: std::collections::BTreeMap<String, f64> =
+                serde_json::from_str(&text).with_context(|| format!("{}: not a JSON object of channel weights", weights.display()))?;
+            let mut w = vec![0.0; p.channels.len()];
+            for (k, v) in map {
+                let i = p.channel_index(&k).with_context(|| format!("{}: {k:?} is not a channel of {}", weights.display(), puppet.display()))?;
+                w[i] = v;
+            }
+            let pts = p.evaluate(&w);
+            let json = serde_json::to_string(&pts)?;
+            fdls::atomic::write_file(&out, json.as_bytes())
+        }
+    }
+}
+
+fn demo(dir: &Path) -> Result<()> {
+    if dir.exists() && std::fs::read_dir(dir)?.next().is_some() && !dir.join("puppet.usda").exists() {
+        bail!("{}: exists and is not an fdls demo folder; choose another --out", dir.display());
+    }
+    let t = std::time::Instant::now();
+    let files = fdls::sample::write_sample(dir)?;
+    println!("sample written to {}", dir.display());
+    let out = dir.join("shot").join("solve_qp.usda");
+    let stage = dir.join("shot").join("shot.usda");
+    let inputs = ShotInputs { puppet: files.puppet.clone(), markers: files.markers.clone(), shot: files.shot.clone() };
+    let opts = SolveOptions { neutral_frame: Some(fdls::sample::FIRST_FRAME), progress: false, ..Default::default() };
+    let solved = shot::solve_matching(&inputs, &opts)?;
+    layers::write_weight_layer(&out, &solved.animation, solved.meta, &solved.provenance)?;
+    let root = "/Face";
+    layers::write_shot_stage(&stage, &[&out], &files.puppet, root, &solved.animation.frames, solved.meta, &solved.provenance)?;
+    let truth = layers::read_weight_layer(&files.truth)?;
+    let e = report::weight_error(&solved.animation, &truth)?;
+    let mm = solved.meters_per_unit * 1000.0;
+    println!("matching solve (qp, aligned on frame {}):", fdls::sample::FIRST_FRAME);
+    println!("  weight MAE        {:.4} against the truth ({} frames x {} channels)", e.mae, e.frames, e.channels);
+    println!("  marker RMSE       {:.3} mm", report::marker_rmse(&solved.frames) * mm);
+    println!("  jitter            {:.4} (truth {:.4})", report::jitter(&solved.animation), report::jitter(&truth));
+    println!("  solve layer       {}", out.display());
+    println!("  shot stage        {}  (open it in usdview or any USD DCC)", stage.display());
+    println!("done in {:.1} s", t.elapsed().as_secs_f64());
+    Ok(())
+}

@@ -1,0 +1,93 @@
+//! Provenance every output layer records in `customLayerData["fdls"]`: the
+//! fdls version, the command line, and a content hash of every input. Farm
+//! re-solves compare these to decide what changed; `atomic::check_overwritable`
+//! uses their presence to recognise layers fdls may replace.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use openusd::sdf::Value;
+use sha2::{Digest, Sha256};
+
+use crate::usdio::dict;
+
+/// sha256 of a file's bytes, hex.
+pub fn file_hash(path: &Path) -> Result<String> {
+    let mut f = std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = f.read(&mut buf).with_context(|| format!("{}: read failed", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(format!("{:x}", h.finalize()))
+}
+
+#[derive(Debug, Clone)]
+pub struct Input {
+    pub role: String,
+    pub path: PathBuf,
+    pub sha256: String,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct Provenance {
+    pub stage: String,
+    pub command: String,
+    pub inputs: Vec<Input>,
+    pub settings: Vec<(String, String)>,
+}
+
+impl Provenance {
+    pub fn new(stage: &str) -> Self {
+        let command = std::env::args().map(|a| shell_quote(&a)).collect::<Vec<_>>().join(" ");
+        Provenance { stage: stage.to_string(), command, ..Default::default() }
+    }
+
+    pub fn input(mut self, role: &str, path: &Path, sha256: &str) -> Self {
+        self.inputs.push(Input { role: role.to_string(), path: path.to_path_buf(), sha256: sha256.to_string() });
+        self
+    }
+
+    pub fn setting(mut self, key: &str, value: impl ToString) -> Self {
+        self.settings.push((key.to_string(), value.to_string()));
+        self
+    }
+
+    /// The `customLayerData` dictionary: `{ fdls = { ... } }`.
+    pub fn to_custom_layer_data(&self) -> Value {
+        let inputs = self
+            .inputs
+            .iter()
+            .map(|i| {
+                (
+                    i.role.as_str(),
+                    dict(vec![("path", Value::String(i.path.display().to_string())), ("sha256", Value::String(i.sha256.clone()))]),
+                )
+            })
+            .collect();
+        let settings = self.settings.iter().map(|(k, v)| (k.as_str(), Value::String(v.clone()))).collect();
+        dict(vec![(
+            crate::atomic::PROVENANCE_KEY,
+            dict(vec![
+                ("version", Value::String(env!("CARGO_PKG_VERSION").to_string())),
+                ("stage", Value::String(self.stage.clone())),
+                ("command", Value::String(self.command.clone())),
+                ("inputs", dict(inputs)),
+                ("settings", dict(settings)),
+            ]),
+        )])
+    }
+}
+
+fn shell_quote(s: &str) -> String {
+    if !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,@+".contains(c)) {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}

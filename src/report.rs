@@ -1,0 +1,72 @@
+//! Accuracy figures for a solve: weight error against a truth layer, marker
+//! residuals, temporal jitter. Used by `fdls compare`, the demo and the
+//! benchmarks, so every number in a note is computed the same way.
+
+use anyhow::{bail, Result};
+
+use crate::layers::WeightAnimation;
+use crate::solve::FrameSolve;
+
+#[derive(Debug, Clone, Copy)]
+pub struct WeightError {
+    /// Mean absolute weight error over the common frames and channels.
+    pub mae: f64,
+    pub max_abs: f64,
+    pub frames: usize,
+    pub channels: usize,
+}
+
+/// Compares channels by name over the frames both layers have.
+pub fn weight_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Result<WeightError> {
+    let pairs: Vec<(usize, usize)> =
+        solve.channels.iter().enumerate().filter_map(|(i, c)| truth.channel_index(c).map(|j| (i, j))).collect();
+    if pairs.is_empty() {
+        bail!("the solve and the truth share no channel names");
+    }
+    let (mut sum, mut max, mut n, mut frames) = (0.0, 0.0f64, 0usize, 0usize);
+    for (fi, &f) in solve.frames.iter().enumerate() {
+        let Some(ti) = truth.frame_index(f) else { continue };
+        frames += 1;
+        for &(i, j) in &pairs {
+            let e = (solve.weights[fi][i] - truth.weights[ti][j]).abs();
+            sum += e;
+            max = max.max(e);
+            n += 1;
+        }
+    }
+    if frames == 0 {
+        bail!("the solve and the truth share no frames");
+    }
+    Ok(WeightError { mae: sum / n as f64, max_abs: max, frames, channels: pairs.len() })
+}
+
+/// Mean |second difference over frames| of the weights: how much a solve
+/// shakes frame to frame (truth animation is smooth).
+pub fn jitter(anim: &WeightAnimation) -> f64 {
+    let w = &anim.weights;
+    if w.len() < 3 {
+        return 0.0;
+    }
+    let (mut s, mut n) = (0.0, 0usize);
+    for f in 1..w.len() - 1 {
+        for c in 0..w[f].len() {
+            s += (w[f + 1][c] - 2.0 * w[f][c] + w[f - 1][c]).abs();
+            n += 1;
+        }
+    }
+    s / n as f64
+}
+
+/// RMS marker residual over every marker of every frame, in puppet units.
+pub fn marker_rmse(solves: &[FrameSolve]) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for f in solves {
+        s += f.rmse * f.rmse * f.markers_used as f64;
+        n += f.markers_used;
+    }
+    if n == 0 {
+        0.0
+    } else {
+        (s / n as f64).sqrt()
+    }
+}

@@ -1,0 +1,288 @@
+//! Neutral markers and their attachment to the puppet surface.
+//!
+//! Neutral markers are a UsdGeom.Points prim with `uniform token[]
+//! markerNames`. Each marker is attached to its closest point on the puppet's
+//! neutral surface (a triangle and barycentric weights). Because blend shapes
+//! are linear in vertex offsets, restricting every target to the markers
+//! through those weights is exact: [`MarkerSet::restrict`] returns a puppet
+//! whose points are the puppet-snapped markers, so g(w) at the markers costs
+//! a few hundred multiply-adds instead of a whole mesh.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use openusd::sdf::Value;
+use openusd::usd::PrimPredicate;
+
+use super::{Channel, Corrective, Puppet, Shape};
+use crate::usdio::{self, UnitConversion};
+
+/// Neutral marker positions, in the puppet's units after [`MarkerSet::attach`].
+#[derive(Debug, Clone)]
+pub struct NeutralMarkers {
+    pub file: PathBuf,
+    pub prim: String,
+    pub names: Vec<String>,
+    pub positions: Vec<[f64; 3]>,
+    pub units: usdio::StageUnits,
+    pub content_hash: String,
+}
+
+/// Where a marker sits on the puppet.
+#[derive(Debug, Clone, Copy)]
+pub struct Attachment {
+    pub triangle: [u32; 3],
+    pub barycentric: [f64; 3],
+    /// Distance from the neutral marker to the surface, puppet units.
+    pub distance: f64,
+}
+
+/// The markers attached to a puppet.
+#[derive(Debug, Clone)]
+pub struct MarkerSet {
+    pub names: Vec<String>,
+    pub attachments: Vec<Attachment>,
+    pub index: HashMap<String, usize>,
+}
+
+pub fn read_neutral_markers(file: &Path) -> Result<NeutralMarkers> {
+    let stage = usdio::open_stage(file)?;
+    let units = usdio::stage_units(&stage, file)?;
+    let f = file.display();
+    let mut candidates = Vec::new();
+    stage.traverse(PrimPredicate::DEFAULT, |p| candidates.push(p.as_str().to_string()))?;
+    let prim = candidates
+        .into_iter()
+        .find(|p| {
+            stage.prim(p.as_str()).map(|pr| pr.attribute("markerNames").has_authored_value().unwrap_or(false)).unwrap_or(false)
+        })
+        .with_context(|| format!("{f}: no Points prim with `markerNames`: not a neutral marker file"))?;
+    let p = stage.prim(prim.as_str())?;
+    let names = p
+        .attribute("markerNames")
+        .get::<Value>()?
+        .and_then(|v| usdio::token_array(&v))
+        .with_context(|| format!("{f}: {prim}.markerNames is not a token[]"))?;
+    let positions = p
+        .attribute("points")
+        .get::<Value>()?
+        .and_then(|v| usdio::vec3_array(&v))
+        .with_context(|| format!("{f}: {prim} has no points"))?;
+    if names.len() != positions.len() {
+        bail!("{f}: {prim} has {} markerNames but {} points", names.len(), positions.len());
+    }
+    if names.is_empty() {
+        bail!("{f}: {prim} has no markers");
+    }
+    let mut seen = HashMap::new();
+    for (i, n) in names.iter().enumerate() {
+        if let Some(j) = seen.insert(n.as_str(), i) {
+            bail!("{f}: marker name {n:?} appears twice (entries {j} and {i})");
+        }
+    }
+    if let Some(i) = positions.iter().position(|q| !q.iter().all(|c| c.is_finite())) {
+        bail!("{f}: marker {} has a non-finite position", names[i]);
+    }
+    Ok(NeutralMarkers { file: file.to_path_buf(), prim, names, positions, units, content_hash: crate::provenance::file_hash(file)? })
+}
+
+impl MarkerSet {
+    /// Attaches each neutral marker to its closest point on the puppet's rest surface.
+    pub fn attach(puppet: &Puppet, neutral: &NeutralMarkers) -> Result<MarkerSet> {
+        if puppet.triangles.is_empty() {
+            bail!("{}: the puppet has no faces to attach markers to", puppet.paths.file.display());
+        }
+        let conv = UnitConversion::new(neutral.units, puppet.units);
+        use rayon::prelude::*;
+        let attachments: Vec<Attachment> = neutral
+            .positions
+            .par_iter()
+            .map(|&p| closest_on_mesh(&puppet.rest, &puppet.triangles, conv.apply(p)))
+            .collect();
+        // A neutral marker far from the surface means the marker file does not
+        // belong to this puppet (or its units are wrong): say so.
+        let cm = 0.01 / puppet.units.meters_per_unit; // one centimetre in puppet units
+        let far: Vec<String> = neutral
+            .names
+            .iter()
+            .zip(&attachments)
+            .filter(|(_, a)| a.distance > 0.5 * cm)
+            .map(|(n, a)| format!("{n} ({:.1} mm)", a.distance / cm * 10.0))
+            .collect();
+        if far.len() * 2 > neutral.names.len() {
+            bail!(
+                "{}: most neutral markers lie far from the puppet surface of {} ({}); \
+                 is this the right puppet, and are metersPerUnit/upAxis authored correctly?",
+                neutral.file.display(),
+                puppet.paths.file.display(),
+                far[..far.len().min(5)].join(", ")
+            );
+        }
+        if !far.is_empty() {
+            log::warn!("{} neutral markers lie over 5 mm from the surface: {}", far.len(), far.join(", "));
+        }
+        let index = neutral.names.iter().enumerate().map(|(i, n)| (n.clone(), i)).collect();
+        Ok(MarkerSet { names: neutral.names.clone(), attachments, index })
+    }
+
+    pub fn len(&self) -> usize {
+        self.names.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.names.is_empty()
+    }
+
+    /// The puppet restricted to the marker positions (exact for blend shapes).
+    pub fn restrict(&self, puppet: &Puppet) -> Puppet {
+        let n = puppet.rest.len();
+        // vertex -> [(marker, weight)]
+        let mut touches: HashMap<u32, Vec<(u32, f64)>> = HashMap::new();
+        for (m, a) in self.attachments.iter().enumerate() {
+            for k in 0..3 {
+                touches.entry(a.triangle[k]).or_default().push((m as u32, a.barycentric[k]));
+            }
+        }
+        let rest = self.attachments.iter().map(|a| interp(&puppet.rest, a)).collect();
+        let restrict_shape = |s: &Shape| -> Shape {
+            let map_offsets = |offs: &[[f64; 3]]| -> Vec<[f64; 3]> {
+                let mut out = vec![[0.0; 3]; self.len()];
+                let mut add = |v: u32, o: &[f64; 3]| {
+                    if let Some(t) = touches.get(&v) {
+                        for &(m, b) in t {
+                            let q = &mut out[m as usize];
+                            q[0] += b * o[0];
+                            q[1] += b * o[1];
+                            q[2] += b * o[2];
+                        }
+                    }
+                };
+                match &s.point_indices {
+                    Some(ix) => ix.iter().zip(offs).for_each(|(&v, o)| add(v, o)),
+                    None => (0..n as u32).zip(offs).for_each(|(v, o)| add(v, o)),
+                }
+                out
+            };
+            Shape {
+                point_indices: None,
+                offsets: map_offsets(&s.offsets),
+                inbetweens: s
+                    .inbetweens
+                    .iter()
+                    .map(|ib| super::Inbetween { name: ib.name.clone(), weight: ib.weight, offsets: map_offsets(&ib.offsets) })
+                    .collect(),
+            }
+        };
+        Puppet {
+            paths: puppet.paths.clone(),
+            units: puppet.units,
+            rest,
+            triangles: Vec::new(),
+            channels: puppet
+                .channels
+                .iter()
+                .map(|c| Channel { name: c.name.clone(), parts: c.parts.iter().map(&restrict_shape).collect() })
+                .collect(),
+            correctives: puppet
+                .correctives
+                .iter()
+                .map(|c| Corrective { name: c.name.clone(), drivers: c.drivers.clone(), parts: c.parts.iter().map(&restrict_shape).collect() })
+                .collect(),
+            content_hash: puppet.content_hash.clone(),
+        }
+    }
+}
+
+fn interp(points: &[[f64; 3]], a: &Attachment) -> [f64; 3] {
+    let mut p = [0.0; 3];
+    for k in 0..3 {
+        let v = points[a.triangle[k] as usize];
+        for d in 0..3 {
+            p[d] += a.barycentric[k] * v[d];
+        }
+    }
+    p
+}
+
+fn closest_on_mesh(points: &[[f64; 3]], tris: &[[u32; 3]], p: [f64; 3]) -> Attachment {
+    let mut best = Attachment { triangle: tris[0], barycentric: [1.0, 0.0, 0.0], distance: f64::INFINITY };
+    for t in tris {
+        let (a, b, c) = (points[t[0] as usize], points[t[1] as usize], points[t[2] as usize]);
+        let bary = closest_on_triangle(p, a, b, c);
+        let q = [0, 1, 2].map(|d| bary[0] * a[d] + bary[1] * b[d] + bary[2] * c[d]);
+        let dist = ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt();
+        if dist < best.distance {
+            best = Attachment { triangle: *t, barycentric: bary, distance: dist };
+        }
+    }
+    best
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Barycentric coordinates of the point of triangle abc closest to p
+/// (the Voronoi-region walk of Ericson, Real-Time Collision Detection §5.1.5).
+pub fn closest_on_triangle(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> [f64; 3] {
+    let ab = sub(b, a);
+    let ac = sub(c, a);
+    let ap = sub(p, a);
+    let d1 = dot(ab, ap);
+    let d2 = dot(ac, ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return [1.0, 0.0, 0.0];
+    }
+    let bp = sub(p, b);
+    let d3 = dot(ab, bp);
+    let d4 = dot(ac, bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return [0.0, 1.0, 0.0];
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return [1.0 - v, v, 0.0];
+    }
+    let cp = sub(p, c);
+    let d5 = dot(ab, cp);
+    let d6 = dot(ac, cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return [0.0, 0.0, 1.0];
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return [1.0 - w, 0.0, w];
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return [0.0, 1.0 - w, w];
+    }
+    let denom = 1.0 / (va + vb + vc);
+    if !denom.is_finite() {
+        return [1.0, 0.0, 0.0]; // degenerate triangle
+    }
+    let v = vb * denom;
+    let w = vc * denom;
+    [1.0 - v - w, v, w]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn closest_point_inside_and_outside() {
+        let (a, b, c) = ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let w = closest_on_triangle([0.25, 0.25, 3.0], a, b, c);
+        assert!((w[0] - 0.5).abs() < 1e-12 && (w[1] - 0.25).abs() < 1e-12 && (w[2] - 0.25).abs() < 1e-12);
+        assert_eq!(closest_on_triangle([-1.0, -1.0, 0.0], a, b, c), [1.0, 0.0, 0.0]);
+        let e = closest_on_triangle([0.5, -2.0, 0.0], a, b, c);
+        assert!((e[1] - 0.5).abs() < 1e-12 && e[2] == 0.0);
+    }
+}

@@ -1,0 +1,98 @@
+//! The puppet: a blendshape rig g(w) (paper Eq. 1, with in-betweens and
+//! corrective combination shapes).
+//!
+//! - [`read`] reads the schema data from a UsdSkel puppet (SkelRoot, Skeleton,
+//!   SkelAnimation, bound Mesh, BlendShape prims, fdls correctives).
+//! - [`eval`] evaluates g(w) and its Jacobian exactly as UsdSkel does for
+//!   blend shapes (piecewise-linear in-betweens, extrapolation outside [0, 1]),
+//!   plus correctives.
+//! - [`markers`] attaches neutral markers to the surface, giving a puppet whose
+//!   points *are* the puppet-snapped markers.
+//!
+//! Reading the rig is kept apart from evaluating it, as UsdSkel separates
+//! schema prims from its queries.
+
+pub mod eval;
+pub mod markers;
+pub mod read;
+
+use std::path::PathBuf;
+
+use crate::usdio::StageUnits;
+
+/// Offsets of one blend-shape target on one mesh, in UsdSkel's layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shape {
+    /// Points the offsets apply to; `None` means dense (one offset per point).
+    pub point_indices: Option<Vec<u32>>,
+    /// The primary shape's offsets (weight 1).
+    pub offsets: Vec<[f64; 3]>,
+    /// In-between shapes, sorted by weight, parallel to `offsets`.
+    pub inbetweens: Vec<Inbetween>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inbetween {
+    pub name: String,
+    pub weight: f64,
+    pub offsets: Vec<[f64; 3]>,
+}
+
+/// One animation channel (a name in the SkelAnimation's `blendShapes`) and the
+/// targets it drives, one per mesh binding that lists it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Channel {
+    pub name: String,
+    pub parts: Vec<Shape>,
+}
+
+/// A combination shape (fdls schema, `schemas/fdls-corrective.md`): activated
+/// by the product of its driver channels' weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Corrective {
+    pub name: String,
+    pub drivers: Vec<usize>,
+    pub parts: Vec<Shape>,
+}
+
+/// Where the puppet came from and where its animation goes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PuppetPaths {
+    pub file: PathBuf,
+    pub skel_root: String,
+    pub skeleton: Option<String>,
+    /// `skel:animationSource` of the skeleton: where solved weights are written.
+    pub animation: Option<String>,
+    pub meshes: Vec<String>,
+}
+
+/// A blendshape puppet: rest points (all bound meshes concatenated), channels
+/// and correctives. The same type also represents the puppet restricted to
+/// marker positions (see [`markers::MarkerSet::restrict`]).
+#[derive(Debug, Clone)]
+pub struct Puppet {
+    pub paths: PuppetPaths,
+    pub units: StageUnits,
+    pub rest: Vec<[f64; 3]>,
+    /// Triangles of the concatenated meshes (fan-triangulated polygons).
+    pub triangles: Vec<[u32; 3]>,
+    pub channels: Vec<Channel>,
+    pub correctives: Vec<Corrective>,
+    /// sha256 of the puppet file's bytes.
+    pub content_hash: String,
+}
+
+impl Puppet {
+    pub fn channel_names(&self) -> Vec<String> {
+        self.channels.iter().map(|c| c.name.clone()).collect()
+    }
+
+    pub fn channel_index(&self, name: &str) -> Option<usize> {
+        self.channels.iter().position(|c| c.name == name)
+    }
+
+    /// Whether g(w) is exactly linear in w on [0,1] (no in-betweens, no correctives).
+    pub fn is_linear(&self) -> bool {
+        self.correctives.is_empty() && self.channels.iter().all(|c| c.parts.iter().all(|p| p.inbetweens.is_empty()))
+    }
+}

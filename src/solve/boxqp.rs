@@ -1,0 +1,202 @@
+//! Box-constrained convex quadratic programs, the core of the matching solve:
+//!
+//!   min ½ wᵀHw − gᵀw   s.t.  lo ≤ w ≤ hi
+//!
+//! (for Eq. 2, H = BᵀB and g = Bᵀ(x − b0)). A primal active-set method: each
+//! iteration solves the equality-constrained problem on the free variables by
+//! Cholesky, steps to the first bound it meets, or frees the variable whose
+//! multiplier has the wrong sign. It terminates at a point satisfying the KKT
+//! conditions to rounding, which `kkt_violation` measures.
+//!
+//! H may be singular (e.g. four eye-look channels moving a single pupil
+//! marker); a ridge of 1e-9 of H's mean diagonal keeps the factorisation
+//! defined and picks the small-norm solution among equals.
+
+use nalgebra::{DMatrix, DVector};
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum State {
+    Free,
+    Lower,
+    Upper,
+}
+
+pub struct BoxQpResult {
+    pub w: DVector<f64>,
+    pub iterations: usize,
+}
+
+/// Solves the box QP from the warm start `w0` (clamped into the box).
+pub fn solve(h: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64], w0: &[f64]) -> BoxQpResult {
+    let n = g.len();
+    let mean_diag = (0..n).map(|i| h[(i, i)]).sum::<f64>() / n.max(1) as f64;
+    let ridge = 1e-9 * mean_diag.max(1e-300);
+    let mut w = DVector::from_iterator(n, (0..n).map(|i| w0[i].clamp(lo[i], hi[i])));
+    let mut state: Vec<State> = (0..n)
+        .map(|i| {
+            if w[i] <= lo[i] {
+                State::Lower
+            } else if w[i] >= hi[i] {
+                State::Upper
+            } else {
+                State::Free
+            }
+        })
+        .collect();
+    let gscale = g.amax().max(mean_diag) + 1e-300;
+    let tol = 1e-12 * gscale;
+    let max_iter = 20 * n + 20;
+    let mut iterations = 0;
+    while iterations < max_iter {
+        iterations += 1;
+        let free: Vec<usize> = (0..n).filter(|&i| state[i] == State::Free).collect();
+        let mut z = w.clone();
+        if !free.is_empty() {
+            let k = free.len();
+            let mut hff = DMatrix::zeros(k, k);
+            let mut rhs = DVector::zeros(k);
+            for (a, &i) in free.iter().enumerate() {
+                let mut r = g[i];
+                for j in 0..n {
+                    if state[j] != State::Free {
+                        r -= h[(i, j)] * w[j];
+                    }
+                }
+                rhs[a] = r;
+                for (b, &j) in free.iter().enumerate() {
+                    hff[(a, b)] = h[(i, j)];
+                }
+                hff[(a, a)] += ridge;
+            }
+            let sol = match hff.clone().cholesky() {
+                Some(c) => c.solve(&rhs),
+                // Numerically indefinite after all: fall back to an LU solve.
+                None => hff.lu().solve(&rhs).unwrap_or_else(|| DVector::zeros(k)),
+            };
+            for (a, &i) in free.iter().enumerate() {
+                z[i] = sol[a];
+            }
+        }
+        // Step towards z, stopping at the first bound crossed.
+        let mut alpha = 1.0;
+        let mut blocking = None;
+        for &i in &free {
+            let d = z[i] - w[i];
+            if z[i] < lo[i] && d < 0.0 {
+                let a = (lo[i] - w[i]) / d;
+                if a < alpha {
+                    alpha = a;
+                    blocking = Some((i, State::Lower));
+                }
+            } else if z[i] > hi[i] && d > 0.0 {
+                let a = (hi[i] - w[i]) / d;
+                if a < alpha {
+                    alpha = a;
+                    blocking = Some((i, State::Upper));
+                }
+            }
+        }
+        for &i in &free {
+            w[i] += alpha * (z[i] - w[i]);
+        }
+        if let Some((i, s)) = blocking {
+            state[i] = s;
+            w[i] = if s == State::Lower { lo[i] } else { hi[i] };
+            // Any other variable that landed on a bound joins it too.
+            for &j in &free {
+                if state[j] == State::Free {
+                    if w[j] <= lo[j] {
+                        state[j] = State::Lower;
+                        w[j] = lo[j];
+                    } else if w[j] >= hi[j] {
+                        state[j] = State::Upper;
+                        w[j] = hi[j];
+                    }
+                }
+            }
+            continue;
+        }
+        // Subspace optimum reached: check the multipliers of bound variables.
+        let grad = h * &w - g;
+        let mut worst = None;
+        let mut worst_v = tol;
+        for i in 0..n {
+            let v = match state[i] {
+                State::Lower => -grad[i], // increasing w_i would lower the cost
+                State::Upper => grad[i],
+                State::Free => 0.0,
+            };
+            if v > worst_v {
+                worst_v = v;
+                worst = Some(i);
+            }
+        }
+        match worst {
+            Some(i) => state[i] = State::Free,
+            None => break,
+        }
+    }
+    BoxQpResult { w, iterations }
+}
+
+/// The largest violation of the KKT conditions at `w`, relative to the scale
+/// of g: 0 at an exact optimum.
+pub fn kkt_violation(h: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64], w: &DVector<f64>) -> f64 {
+    let grad = h * w - g;
+    let scale = g.amax().max(1e-300);
+    let mut worst = 0.0f64;
+    for i in 0..g.len() {
+        let at_lo = (w[i] - lo[i]).abs() <= 1e-12 * (1.0 + lo[i].abs());
+        let at_hi = (w[i] - hi[i]).abs() <= 1e-12 * (1.0 + hi[i].abs());
+        let v = if at_lo {
+            (-grad[i]).max(0.0)
+        } else if at_hi {
+            grad[i].max(0.0)
+        } else {
+            grad[i].abs()
+        };
+        let infeasible = (lo[i] - w[i]).max(w[i] - hi[i]).max(0.0);
+        worst = worst.max(v / scale).max(infeasible);
+    }
+    worst
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+    }
+
+    #[test]
+    fn random_problems_reach_kkt() {
+        let mut s = 7u64;
+        for trial in 0..50 {
+            let (m, n) = (30 + trial % 7, 12 + trial % 5);
+            let a = DMatrix::from_fn(m, n, |_, _| lcg(&mut s));
+            let x = DVector::from_fn(m, |_, _| 2.0 * lcg(&mut s));
+            let h = a.transpose() * &a;
+            let g = a.transpose() * &x;
+            let lo = vec![0.0; n];
+            let hi = vec![1.0; n];
+            let r = solve(&h, &g, &lo, &hi, &vec![0.0; n]);
+            assert!(kkt_violation(&h, &g, &lo, &hi, &r.w) < 1e-8, "trial {trial}");
+            // Warm start from elsewhere reaches the same optimum (strictly convex here).
+            let r2 = solve(&h, &g, &lo, &hi, &vec![1.0; n]);
+            assert!((&r.w - &r2.w).amax() < 1e-7);
+        }
+    }
+
+    #[test]
+    fn interior_optimum_is_unconstrained_solution() {
+        let h = DMatrix::from_row_slice(2, 2, &[2.0, 0.0, 0.0, 2.0]);
+        let g = DVector::from_vec(vec![0.6, 1.0]);
+        let r = solve(&h, &g, &[0.0, 0.0], &[1.0, 1.0], &[0.0, 0.0]);
+        assert!((r.w[0] - 0.3).abs() < 1e-9 && (r.w[1] - 0.5).abs() < 1e-9);
+        let g = DVector::from_vec(vec![-1.0, 5.0]);
+        let r = solve(&h, &g, &[0.0, 0.0], &[1.0, 1.0], &[0.5, 0.5]);
+        assert_eq!((r.w[0], r.w[1]), (0.0, 1.0));
+    }
+}

@@ -1,0 +1,171 @@
+//! The matching solve (paper Eq. 2): per frame,
+//! min ‖b0 + Bw − x‖² s.t. 0 ≤ w ≤ 1 over the markers present that frame.
+//!
+//! H = BᵀB is built once for all markers; a frame with occluded markers
+//! subtracts their 3×D blocks, which is far cheaper than rebuilding it. Frames
+//! are solved in parallel in consecutive runs, each frame warm-starting the
+//! active set from the previous one. For nonlinear puppets (in-betweens,
+//! correctives) the linear solution is refined by projected Gauss-Newton on the
+//! true g(w), each step a box QP, accepted only when the true cost drops.
+
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+use super::boxqp;
+use super::FrameSolve;
+use crate::capture::AlignedTrack;
+use crate::rig::Puppet;
+
+pub struct MatchingSolver<'a> {
+    markers: &'a Puppet,
+    basis: DMatrix<f64>,
+    h_full: DMatrix<f64>,
+    /// Per-marker BᵀB blocks, subtracted when a marker is occluded.
+    h_marker: Vec<DMatrix<f64>>,
+    rest: Vec<[f64; 3]>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    refine: bool,
+}
+
+impl<'a> MatchingSolver<'a> {
+    /// `markers` is the puppet restricted to the markers.
+    pub fn new(markers: &'a Puppet) -> Self {
+        let basis = markers.linear_basis();
+        let d = basis.ncols();
+        let h_marker: Vec<DMatrix<f64>> = (0..markers.rest.len())
+            .map(|m| {
+                let rows = basis.rows(3 * m, 3);
+                rows.transpose() * rows
+            })
+            .collect();
+        let h_full = h_marker.iter().fold(DMatrix::zeros(d, d), |acc, b| acc + b);
+        MatchingSolver {
+            markers,
+            basis,
+            h_full,
+            h_marker,
+            rest: markers.rest.clone(),
+            lo: vec![0.0; d],
+            hi: vec![1.0; d],
+            refine: !markers.is_linear(),
+        }
+    }
+
+    /// Restricts the bounds (e.g. for a channel frozen at a value: lo = hi).
+    pub fn with_bounds(mut self, lo: Vec<f64>, hi: Vec<f64>) -> Self {
+        self.lo = lo;
+        self.hi = hi;
+        self
+    }
+
+    pub fn solve_track(&self, track: &AlignedTrack, progress: Option<&indicatif::ProgressBar>) -> Vec<FrameSolve> {
+        const RUN: usize = 16;
+        let idx: Vec<usize> = (0..track.frames.len()).collect();
+        idx.par_chunks(RUN)
+            .flat_map_iter(|chunk| {
+                let mut warm = vec![0.0; self.lo.len()];
+                let out: Vec<FrameSolve> = chunk
+                    .iter()
+                    .map(|&f| {
+                        let s = self.solve_frame(track.frames[f], &track.x[f], &warm);
+                        warm.clone_from(&s.weights);
+                        s
+                    })
+                    .collect();
+                if let Some(p) = progress {
+                    p.inc(chunk.len() as u64);
+                }
+                out
+            })
+            .collect()
+    }
+
+    pub fn solve_frame(&self, frame: f64, x: &[Option<[f64; 3]>], warm: &[f64]) -> FrameSolve {
+        let d = self.lo.len();
+        let mut h = self.h_full.clone();
+        let mut g = DVector::zeros(d);
+        let mut used = 0;
+        for (m, p) in x.iter().enumerate() {
+            match p {
+                Some(p) => {
+                    used += 1;
+                    let r = [p[0] - self.rest[m][0], p[1] - self.rest[m][1], p[2] - self.rest[m][2]];
+                    for k in 0..3 {
+                        let row = self.basis.row(3 * m + k);
+                        g.axpy(r[k], &row.transpose(), 1.0);
+                    }
+                }
+                None => h -= &self.h_marker[m],
+            }
+        }
+        let mut w = boxqp::solve(&h, &g, &self.lo, &self.hi, warm).w;
+        if self.refine {
+            w = self.gauss_newton(x, w);
+        }
+        let weights: Vec<f64> = w.iter().copied().collect();
+        let rmse = residual_rmse(self.markers, &weights, x);
+        FrameSolve { frame, weights, rmse, markers_used: used }
+    }
+
+    fn gauss_newton(&self, x: &[Option<[f64; 3]>], mut w: DVector<f64>) -> DVector<f64> {
+        let present: Vec<usize> = (0..x.len()).filter(|&m| x[m].is_some()).collect();
+        let cost = |w: &[f64]| -> f64 {
+            let g = self.markers.evaluate(w);
+            present.iter().map(|&m| (0..3).map(|c| (g[m][c] - x[m].unwrap()[c]).powi(2)).sum::<f64>()).sum()
+        };
+        let mut c0 = cost(w.as_slice());
+        for _ in 0..30 {
+            let jac = self.markers.jacobian(w.as_slice());
+            let g = self.markers.evaluate(w.as_slice());
+            let d = w.len();
+            let mut h = DMatrix::zeros(d, d);
+            let mut rhs = DVector::zeros(d);
+            for &m in &present {
+                let rows = jac.rows(3 * m, 3);
+                h += rows.transpose() * rows;
+                for k in 0..3 {
+                    rhs.axpy(x[m].unwrap()[k] - g[m][k], &rows.row(k).transpose(), 1.0);
+                }
+            }
+            let lo: Vec<f64> = (0..d).map(|i| self.lo[i] - w[i]).collect();
+            let hi: Vec<f64> = (0..d).map(|i| self.hi[i] - w[i]).collect();
+            let step = boxqp::solve(&h, &rhs, &lo, &hi, &vec![0.0; d]).w;
+            let mut t = 1.0;
+            let mut accepted = false;
+            while t > 1e-4 {
+                let cand = &w + t * &step;
+                let c = cost(cand.as_slice());
+                if c < c0 {
+                    let gain = c0 - c;
+                    w = cand;
+                    c0 = c;
+                    accepted = gain > 1e-12 * (1.0 + c0);
+                    break;
+                }
+                t *= 0.5;
+            }
+            if !accepted {
+                break;
+            }
+        }
+        w
+    }
+}
+
+/// RMS distance between g(w) at the markers and the markers present.
+pub fn residual_rmse(markers: &Puppet, w: &[f64], x: &[Option<[f64; 3]>]) -> f64 {
+    let g = markers.evaluate(w);
+    let (mut s, mut n) = (0.0, 0usize);
+    for (m, p) in x.iter().enumerate() {
+        if let Some(p) = p {
+            s += (0..3).map(|c| (g[m][c] - p[c]).powi(2)).sum::<f64>();
+            n += 1;
+        }
+    }
+    if n == 0 {
+        0.0
+    } else {
+        (s / n as f64).sqrt()
+    }
+}

@@ -1,0 +1,133 @@
+//! A whole shot through the matching pipeline: read the puppet, neutral
+//! markers and track, attach, align, solve, and hand back everything a layer
+//! writer or a report needs. The CLI and the demo both call this.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+
+use super::align::{self, Anchor};
+use super::matching::MatchingSolver;
+use super::FrameSolve;
+use crate::capture::frames::FrameRange;
+use crate::capture::{self, AlignedTrack};
+use crate::layers::{LayerMeta, WeightAnimation};
+use crate::provenance::Provenance;
+use crate::rig::markers::{read_neutral_markers, MarkerSet};
+use crate::rig::{read::read_puppet, Puppet};
+
+#[derive(Debug, Clone)]
+pub struct ShotInputs {
+    pub puppet: PathBuf,
+    pub markers: PathBuf,
+    pub shot: PathBuf,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct SolveOptions {
+    pub frames: Option<FrameRange>,
+    pub neutral_frame: Option<f64>,
+    pub ignore_unknown_markers: bool,
+    pub progress: bool,
+}
+
+/// Everything read and prepared for solving one shot.
+pub struct PreparedShot {
+    pub puppet: Puppet,
+    pub marker_puppet: Puppet,
+    pub markers: MarkerSet,
+    pub track: AlignedTrack,
+    pub meta: LayerMeta,
+    pub provenance: Provenance,
+}
+
+pub struct ShotSolve {
+    pub animation: WeightAnimation,
+    pub frames: Vec<FrameSolve>,
+    pub meta: LayerMeta,
+    pub provenance: Provenance,
+    pub solve_time: Duration,
+    /// Metres per puppet unit, to report residuals in millimetres.
+    pub meters_per_unit: f64,
+}
+
+pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<PreparedShot> {
+    let puppet = read_puppet(&inputs.puppet)?;
+    let neutral = read_neutral_markers(&inputs.markers)?;
+    let markers = MarkerSet::attach(&puppet, &neutral)?;
+    let marker_puppet = markers.restrict(&puppet);
+    let raw = capture::read_track(&inputs.shot)?;
+    let mut track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
+    let shot_span = format!("{}-{}", track.frames[0], track.frames[track.frames.len() - 1]);
+    if let Some(range) = &opts.frames {
+        let missing: Vec<i64> = range.frames.iter().copied().filter(|&f| track.frame_index(f as f64).is_none()).collect();
+        if !missing.is_empty() {
+            bail!(
+                "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {shot_span}",
+                inputs.shot.display(),
+                range.text,
+                missing.len(),
+                missing[0]
+            );
+        }
+    }
+    let anchors: Vec<Anchor> = opts.neutral_frame.iter().map(|&f| Anchor::neutral(f, puppet.channels.len())).collect();
+    if !anchors.is_empty() {
+        track = align::align(&track, &marker_puppet, &anchors, &markers.names, 1.0)
+            .with_context(|| format!("{}: shape alignment", inputs.shot.display()))?;
+    }
+    if let Some(range) = &opts.frames {
+        let want: Vec<f64> = range.frames.iter().map(|&f| f as f64).collect();
+        track = track.select(&want);
+    }
+    let empty: Vec<f64> = track.frames.iter().zip(&track.x).filter(|(_, x)| x.iter().all(|p| p.is_none())).map(|(f, _)| *f).collect();
+    if !empty.is_empty() {
+        log::warn!("{} frame(s) have no markers at all and solve to neutral (first: {})", empty.len(), empty[0]);
+    }
+    let mut provenance = Provenance::new(stage)
+        .input("puppet", &inputs.puppet, &puppet.content_hash)
+        .input("markers", &inputs.markers, &neutral.content_hash)
+        .input("shot", &inputs.shot, &raw.content_hash);
+    if let Some(f) = opts.neutral_frame {
+        provenance = provenance.setting("neutralFrame", f);
+    }
+    if let Some(r) = &opts.frames {
+        provenance = provenance.setting("frames", &r.text);
+    }
+    let meta = LayerMeta { time_codes_per_second: raw.time_codes_per_second, units: puppet.units };
+    Ok(PreparedShot { puppet, marker_puppet, markers, track, meta, provenance })
+}
+
+/// The matching solve (Eq. 2) of a shot.
+pub fn solve_matching(inputs: &ShotInputs, opts: &SolveOptions) -> Result<ShotSolve> {
+    let prep = prepare(inputs, opts, "solve")?;
+    let anim_path = prep.puppet.paths.animation.clone().with_context(|| {
+        format!(
+            "{}: the Skeleton has no skel:animationSource, so there is no SkelAnimation to write weights to",
+            inputs.puppet.display()
+        )
+    })?;
+    let solver = MatchingSolver::new(&prep.marker_puppet);
+    let bar = opts.progress.then(|| crate::progress::bar(prep.track.frames.len() as u64, "matching solve"));
+    let t = Instant::now();
+    let frames = solver.solve_track(&prep.track, bar.as_ref());
+    let solve_time = t.elapsed();
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let animation = WeightAnimation {
+        anim_path,
+        channels: prep.puppet.channel_names(),
+        frames: frames.iter().map(|f| f.frame).collect(),
+        weights: frames.iter().map(|f| f.weights.clone()).collect(),
+    };
+    Ok(ShotSolve {
+        animation,
+        frames,
+        meta: prep.meta,
+        provenance: prep.provenance.setting("method", "qp"),
+        solve_time,
+        meters_per_unit: prep.puppet.units.meters_per_unit,
+    })
+}
