@@ -60,6 +60,20 @@ enum Command {
         /// Also write a shot stage: sublayers [solve, puppet].
         #[arg(long)]
         stage: Option<PathBuf>,
+        /// Write the per-frame least-squares problems and solutions as JSON
+        /// (for checking against a reference solver).
+        #[arg(long, hide = true)]
+        export_problem: Option<PathBuf>,
+    },
+    /// Assemble a shot stage: the given layers (strongest first) over the puppet.
+    Stage {
+        #[arg(long)]
+        puppet: PathBuf,
+        /// Layers, strongest first (e.g. an artist edit layer, then the solve).
+        #[arg(required = true)]
+        layers: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Accuracy of a solve layer against a truth layer.
     Compare {
@@ -121,9 +135,9 @@ fn main() -> ExitCode {
 
 fn run(cmd: Command) -> Result<()> {
     match cmd {
-        Command::Solve { method: Method::Qp, puppet, markers, shot, frames, neutral_frame, ignore_unknown_markers, out, stage } => {
+        Command::Solve { method: Method::Qp, puppet, markers, shot, frames, neutral_frame, ignore_unknown_markers, out, stage, export_problem } => {
             let inputs = ShotInputs { puppet: puppet.clone(), markers, shot };
-            let opts = SolveOptions { frames, neutral_frame, ignore_unknown_markers, progress: true };
+            let opts = SolveOptions { frames, neutral_frame, ignore_unknown_markers, progress: true, export_problem };
             // Refuse early, before solving, if the outputs would replace an artist's file.
             fdls::atomic::check_overwritable(&out)?;
             if let Some(s) = &stage {
@@ -145,6 +159,27 @@ fn run(cmd: Command) -> Result<()> {
                 layers::write_shot_stage(&s, &[&out], &puppet, &root, &solved.animation.frames, solved.meta, &solved.provenance)?;
                 eprintln!("fdls: shot stage -> {}", s.display());
             }
+            Ok(())
+        }
+        Command::Stage { puppet, layers: stack, out } => {
+            let p = fdls::rig::read::read_puppet(&puppet)?;
+            let mut frames = Vec::new();
+            let mut tcps = None;
+            let mut prov = fdls::provenance::Provenance::new("stage").input("puppet", &puppet, &p.content_hash);
+            for (i, l) in stack.iter().enumerate() {
+                // Any layer a DCC wrote will do; its time range, where authored, extends the stage's.
+                let stage = fdls::usdio::open_stage(l)?;
+                if stage.has_authored_time_code_range() {
+                    frames.extend([stage.start_time_code(), stage.end_time_code()]);
+                }
+                let rate = stage.stage_metadata("timeCodesPerSecond").ok().flatten().and_then(|v| fdls::usdio::scalar_f64(&v));
+                tcps = tcps.or(rate);
+                prov = prov.input(&format!("layer{i}"), l, &fdls::provenance::file_hash(l)?);
+            }
+            let meta = layers::LayerMeta { time_codes_per_second: tcps.unwrap_or(24.0), units: p.units };
+            let refs: Vec<&Path> = stack.iter().map(|p| p.as_path()).collect();
+            layers::write_shot_stage(&out, &refs, &puppet, &p.paths.skel_root, &frames, meta, &prov)?;
+            eprintln!("fdls: shot stage -> {}", out.display());
             Ok(())
         }
         Command::Compare { solve, truth, json } => {

@@ -68,7 +68,7 @@ pub fn read_neutral_markers(file: &Path) -> Result<NeutralMarkers> {
         .attribute("points")
         .get::<Value>()?
         .and_then(|v| usdio::vec3_array(&v))
-        .with_context(|| format!("{f}: {prim} has no points"))?;
+        .with_context(|| format!("{f}: {prim} has no (static) points: a neutral marker file holds one pose, is this a shot track?"))?;
     if names.len() != positions.len() {
         bail!("{f}: {prim} has {} markerNames but {} points", names.len(), positions.len());
     }

@@ -52,6 +52,11 @@ impl<'a> MatchingSolver<'a> {
         }
     }
 
+    /// The linear basis B of Eq. 2 at the markers, rows x0 y0 z0 x1 ...
+    pub fn basis(&self) -> &DMatrix<f64> {
+        &self.basis
+    }
+
     /// Restricts the bounds (e.g. for a channel frozen at a value: lo = hi).
     pub fn with_bounds(mut self, lo: Vec<f64>, hi: Vec<f64>) -> Self {
         self.lo = lo;

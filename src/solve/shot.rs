@@ -30,6 +30,9 @@ pub struct SolveOptions {
     pub neutral_frame: Option<f64>,
     pub ignore_unknown_markers: bool,
     pub progress: bool,
+    /// Write the per-frame problems (basis, rest, aligned markers) and the
+    /// solution as JSON, for checking against a reference solver.
+    pub export_problem: Option<PathBuf>,
 }
 
 /// Everything read and prepared for solving one shot.
@@ -116,6 +119,9 @@ pub fn solve_matching(inputs: &ShotInputs, opts: &SolveOptions) -> Result<ShotSo
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    if let Some(path) = &opts.export_problem {
+        export_problem(path, &prep, &solver, &frames)?;
+    }
     let animation = WeightAnimation {
         anim_path,
         channels: prep.puppet.channel_names(),
@@ -130,4 +136,26 @@ pub fn solve_matching(inputs: &ShotInputs, opts: &SolveOptions) -> Result<ShotSo
         solve_time,
         meters_per_unit: prep.puppet.units.meters_per_unit,
     })
+}
+
+fn export_problem(path: &std::path::Path, prep: &PreparedShot, solver: &MatchingSolver, frames: &[FrameSolve]) -> Result<()> {
+    let basis = solver.basis();
+    let rows: Vec<Vec<f64>> = (0..basis.nrows()).map(|r| basis.row(r).iter().copied().collect()).collect();
+    let rest: Vec<f64> = prep.marker_puppet.rest.iter().flat_map(|p| p.iter().copied()).collect();
+    let per_frame: Vec<serde_json::Value> = prep
+        .track
+        .x
+        .iter()
+        .zip(frames)
+        .map(|(x, s)| serde_json::json!({"frame": s.frame, "x": x, "w": s.weights}))
+        .collect();
+    let doc = serde_json::json!({
+        "channels": prep.puppet.channel_names(),
+        "markers": prep.markers.names,
+        "basis": rows,
+        "rest": rest,
+        "linear": prep.marker_puppet.is_linear(),
+        "frames": per_frame,
+    });
+    crate::atomic::write_file(path, serde_json::to_string(&doc)?.as_bytes())
 }

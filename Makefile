@@ -1,0 +1,31 @@
+# Every documented command. openusd 0.8 declares rustc 1.96 but builds on
+# 1.95, so cargo is always called with --ignore-rust-version here.
+CARGO_FLAGS := --release --ignore-rust-version
+PYTHON ?= python3
+VENV := .venv
+
+.PHONY: demo test bench build venv clean
+
+build:
+	cargo build $(CARGO_FLAGS)
+
+# Writes the built-in sample into ./fdls-demo, solves it, reports accuracy.
+demo:
+	cargo run $(CARGO_FLAGS) --bin fdls -- demo --out fdls-demo
+
+# The reference side of the tests: Pixar's usd-core and scipy, in .venv.
+venv: $(VENV)/.installed
+$(VENV)/.installed: tests/requirements.txt
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install -q --disable-pip-version-check -r tests/requirements.txt
+	touch $@
+
+test: venv
+	FDLS_PYTHON=$(abspath $(VENV))/bin/python cargo test $(CARGO_FLAGS)
+
+bench: venv
+	FDLS_PYTHON=$(abspath $(VENV))/bin/python cargo bench --ignore-rust-version
+
+clean:
+	cargo clean
+	rm -rf $(VENV) fdls-demo

@@ -1,0 +1,83 @@
+//! Shared by the integration tests: run the real `fdls` binary, run the
+//! usd-core/scipy reference script, find the ICT data.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn fdls(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fdls")).args(args).output().expect("run fdls")
+}
+
+/// Runs fdls and asserts success, returning stdout.
+pub fn fdls_ok(args: &[&str]) -> String {
+    let out = fdls(args);
+    assert!(out.status.success(), "fdls {:?} failed:\n{}", args, String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Runs fdls and asserts a clean failure: non-zero exit, an `fdls: error:`
+/// line mentioning every `needles` entry, and no panic.
+pub fn fdls_fails(args: &[&str], needles: &[&str]) -> String {
+    let out = fdls(args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "fdls {:?} should have failed; stderr:\n{err}", args);
+    assert!(!err.contains("panicked"), "fdls panicked:\n{err}");
+    assert!(err.contains("error:"), "no error line:\n{err}");
+    for n in needles {
+        assert!(err.contains(n), "error should mention {n:?}:\n{err}");
+    }
+    err
+}
+
+/// The Python with usd-core and scipy (set up by `make test`).
+pub fn python() -> PathBuf {
+    if let Ok(p) = std::env::var("FDLS_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    assert!(venv.exists(), "no reference Python: run the tests with `make test`, which sets up .venv with usd-core");
+    venv
+}
+
+/// Runs tests/support/usdref.py; asserts success and returns stdout.
+pub fn usdref(args: &[&str]) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/usdref.py");
+    let out = Command::new(python()).arg(script).args(args).output().expect("run python");
+    assert!(
+        out.status.success(),
+        "usdref {:?} failed:\n{}{}",
+        args,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// ../shared/ict-face, which CI lays beside the checkout.
+pub fn ict() -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/ict-face");
+    if p.join("puppet.usdc").exists() {
+        Some(p)
+    } else {
+        eprintln!("NOTE: ../shared/ict-face not found; ICT checks skipped");
+        None
+    }
+}
+
+pub fn tmp() -> tempfile::TempDir {
+    tempfile::tempdir().expect("tempdir")
+}
+
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Writes the built-in sample into `dir`.
+pub fn sample(dir: &Path) {
+    fdls_ok(&["sample", "--out", s(dir)]);
+}
+
+pub fn json(text: &str) -> serde_json::Value {
+    serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("bad JSON ({e}): {text}"))
+}
