@@ -10,6 +10,7 @@
 //! `usdio`, `atomic` and `provenance` are the plumbing under all of them, and
 //! `sample` builds a self-contained procedural puppet and shot.
 
+pub mod alembic;
 pub mod atomic;
 pub mod capture;
 pub mod layers;

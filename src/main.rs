@@ -95,10 +95,47 @@ enum Command {
         #[arg(long, default_value = "fdls-demo")]
         out: PathBuf,
     },
+    /// Inspect a marker track (USD or Alembic) as fdls reads it.
+    Track {
+        #[command(subcommand)]
+        command: TrackCommand,
+    },
+    /// Inspect an Alembic archive.
+    Abc {
+        #[command(subcommand)]
+        command: AbcCommand,
+    },
     /// Inspect or evaluate a puppet.
     Rig {
         #[command(subcommand)]
         command: RigCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum TrackCommand {
+    /// Frames, marker names and positions (null where occluded) as JSON.
+    Dump {
+        #[arg(long)]
+        shot: PathBuf,
+    },
+    /// Frame range, rate, units and occlusions, in words.
+    Info {
+        #[arg(long)]
+        shot: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum AbcCommand {
+    /// List objects, schemas, properties and time samplings.
+    Ls { file: PathBuf },
+    /// Print what fdls decodes for one object (Points, PolyMesh, Xform) as JSON.
+    Dump {
+        file: PathBuf,
+        /// Full object path, e.g. /markers_grp/noseBridge.
+        #[arg(long)]
+        object: String,
     },
 }
 
@@ -209,6 +246,39 @@ fn run(cmd: Command) -> Result<()> {
             Ok(())
         }
         Command::Demo { out } => demo(&out),
+        Command::Track { command: TrackCommand::Dump { shot } } => {
+            let t = fdls::capture::read_track(&shot)?;
+            let doc = serde_json::json!({
+                "frames": t.frames, "names": t.names, "timeCodesPerSecond": t.time_codes_per_second,
+                "metersPerUnit": t.units.meters_per_unit, "upAxis": t.units.up_axis.token(), "positions": t.positions,
+            });
+            println!("{doc}");
+            Ok(())
+        }
+        Command::Track { command: TrackCommand::Info { shot } } => {
+            let t = fdls::capture::read_track(&shot)?;
+            println!("track       {}", shot.display());
+            println!("frames      {} ({}-{}) at {} fps", t.frames.len(), t.frames[0], t.frames[t.frames.len() - 1], t.time_codes_per_second);
+            println!("markers     {}", t.names.len());
+            println!("units       metersPerUnit {} upAxis {}", t.units.meters_per_unit, t.units.up_axis.token());
+            for (m, name) in t.names.iter().enumerate() {
+                let gone: Vec<f64> = t.frames.iter().zip(&t.positions).filter(|(_, r)| r[m].is_none()).map(|(f, _)| *f).collect();
+                if !gone.is_empty() {
+                    println!("occluded    {name}: {} frame(s), {}-{}", gone.len(), gone[0], gone[gone.len() - 1]);
+                }
+            }
+            Ok(())
+        }
+        Command::Abc { command: AbcCommand::Ls { file } } => {
+            let a = fdls::alembic::Archive::open(&file)?;
+            print!("{}", fdls::alembic::describe(&a)?);
+            Ok(())
+        }
+        Command::Abc { command: AbcCommand::Dump { file, object } } => {
+            let a = fdls::alembic::Archive::open(&file)?;
+            println!("{}", fdls::alembic::dump_object(&a, &object)?);
+            Ok(())
+        }
         Command::Rig { command: RigCommand::Info { puppet } } => {
             let p = fdls::rig::read::read_puppet(&puppet)?;
             println!("puppet      {}", puppet.display());

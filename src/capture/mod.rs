@@ -4,9 +4,9 @@
 //! Reads both USD layouts (a Points prim with time-sampled `points` and
 //! `ids`, or one Xform per marker), matches markers to the neutral set by name,
 //! and brings positions into the puppet's units and up axis. Alembic tracks
-//! are read by the Ogawa reader when that lands (`.abc` is refused clearly
-//! until then).
+//! (`.abc`) go through fdls's own Ogawa reader (`crate::alembic`).
 
+mod abc;
 pub mod frames;
 mod usd;
 
@@ -37,8 +37,8 @@ pub fn read_track(file: &Path) -> Result<MarkerTrack> {
     let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     let track = match ext.as_str() {
         "usd" | "usda" | "usdc" | "usdz" => usd::read(file)?,
-        "abc" => bail!("{}: Alembic marker tracks are not supported by this build yet; export the track as USD", file.display()),
-        _ => bail!("{}: unknown marker track format (expected .usd, .usda, .usdc or .usdz)", file.display()),
+        "abc" => abc::read(file)?,
+        _ => bail!("{}: unknown marker track format (expected .abc, .usd, .usda, .usdc or .usdz)", file.display()),
     };
     if track.frames.is_empty() {
         bail!("{}: the marker track has no frames", file.display());
