@@ -13,6 +13,9 @@
 pub mod alembic;
 pub mod atomic;
 pub mod capture;
+pub mod dataset;
+pub mod features;
+pub mod net;
 pub mod layers;
 pub mod progress;
 pub mod provenance;

@@ -24,25 +24,34 @@ struct Cli {
     command: Command,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, PartialEq, ValueEnum)]
 enum Method {
     /// Per-frame bounded least squares on the puppet (paper Eq. 2).
     Qp,
+    /// The trained region networks (needs --model).
+    Learned,
 }
 
 #[derive(Subcommand)]
 enum Command {
     /// Solve a shot's marker track into animated weights, written as a USD over layer.
     Solve {
-        #[arg(long, value_enum, default_value = "qp")]
-        method: Method,
-        /// UsdSkel puppet (.usda/.usdc/.usdz).
+        /// qp, or learned (the default when --model is given).
+        #[arg(long, value_enum)]
+        method: Option<Method>,
+        /// A model directory from `fdls train`: solve with the learned networks.
         #[arg(long)]
-        puppet: PathBuf,
-        /// Neutral markers: a Points prim with `markerNames`.
+        model: Option<PathBuf>,
+        /// With --model: a layer whose jaw channels replace the predicted jaw (the jaw pass).
         #[arg(long)]
-        markers: PathBuf,
-        /// The shot's marker track (USD Points or per-marker Xforms).
+        jaw: Option<PathBuf>,
+        /// UsdSkel puppet (.usda/.usdc/.usdz). With --model, defaults to the one it was trained on.
+        #[arg(long)]
+        puppet: Option<PathBuf>,
+        /// Neutral markers: a Points prim with `markerNames`. With --model, defaults to the training ones.
+        #[arg(long)]
+        markers: Option<PathBuf>,
+        /// The shot's marker track (USD Points or per-marker Xforms, or Alembic).
         #[arg(long)]
         shot: PathBuf,
         /// Frames to solve: `1001-1100`, `1001-1100:2`, `1001,1005,1010-1020`. Default: all.
@@ -64,6 +73,45 @@ enum Command {
         /// (for checking against a reference solver).
         #[arg(long, hide = true)]
         export_problem: Option<PathBuf>,
+    },
+    /// Train the seven region networks on the puppet's own markers (FACS one-hot + ROMs).
+    Train {
+        #[arg(long)]
+        puppet: PathBuf,
+        #[arg(long)]
+        markers: PathBuf,
+        /// ROM animation layers (SkelAnimation blendShapeWeights time samples); repeatable.
+        #[arg(long)]
+        rom: Vec<PathBuf>,
+        /// Baked training pairs from the DCC, TRACK=WEIGHTS (a marker track and the
+        /// weights layer that drove it); repeatable. fdls then never evaluates the puppet for them.
+        #[arg(long)]
+        baked: Vec<String>,
+        /// Leave out the FACS one-hot animation.
+        #[arg(long)]
+        no_facs: bool,
+        /// Training config (TOML); see README.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Model directory to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Estimate per-marker tracking jitter from a shot, for training augmentation.
+    Noise {
+        #[arg(long)]
+        puppet: PathBuf,
+        #[arg(long)]
+        markers: PathBuf,
+        #[arg(long)]
+        shot: PathBuf,
+        #[arg(long)]
+        neutral_frame: Option<f64>,
+        /// Noise model JSON to write (the training config's noise_file).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Assemble a shot stage: the given layers (strongest first) over the puppet.
     Stage {
@@ -172,7 +220,21 @@ fn main() -> ExitCode {
 
 fn run(cmd: Command) -> Result<()> {
     match cmd {
-        Command::Solve { method: Method::Qp, puppet, markers, shot, frames, neutral_frame, ignore_unknown_markers, out, stage, export_problem } => {
+        Command::Solve { method, model, jaw, puppet, markers, shot, frames, neutral_frame, ignore_unknown_markers, out, stage, export_problem } => {
+            let method = method.unwrap_or(if model.is_some() { Method::Learned } else { Method::Qp });
+            let trained = match (&model, method) {
+                (Some(m), _) => Some(fdls::net::Model::load(m)?),
+                (None, Method::Learned) => bail!("--method learned needs --model MODEL_DIR (from `fdls train`)"),
+                (None, Method::Qp) => None,
+            };
+            if jaw.is_some() && method != Method::Learned {
+                bail!("--jaw needs the learned solve (--model)");
+            }
+            let from_model = |role: &str| -> Option<PathBuf> {
+                trained.as_ref()?.manifest.inputs.iter().find(|(r, _, _)| r == role).map(|(_, p, _)| PathBuf::from(p))
+            };
+            let puppet = puppet.or_else(|| from_model("puppet")).context("--puppet is required")?;
+            let markers = markers.or_else(|| from_model("markers")).context("--markers is required")?;
             let inputs = ShotInputs { puppet: puppet.clone(), markers, shot };
             let opts = SolveOptions { frames, neutral_frame, ignore_unknown_markers, progress: true, export_problem };
             // Refuse early, before solving, if the outputs would replace an artist's file.
@@ -180,7 +242,13 @@ fn run(cmd: Command) -> Result<()> {
             if let Some(s) = &stage {
                 fdls::atomic::check_overwritable(s)?;
             }
-            let solved = shot::solve_matching(&inputs, &opts)?;
+            let solved = match method {
+                Method::Qp => shot::solve_matching(&inputs, &opts)?,
+                Method::Learned => {
+                    let lo = fdls::solve::learned::LearnedOptions { model: model.clone().unwrap(), jaw };
+                    fdls::solve::learned::solve_learned(&inputs, &opts, &lo)?
+                }
+            };
             layers::write_weight_layer(&out, &solved.animation, solved.meta, &solved.provenance)?;
             let mm = solved.meters_per_unit * 1000.0;
             let n = solved.frames.len();
@@ -197,6 +265,45 @@ fn run(cmd: Command) -> Result<()> {
                 eprintln!("fdls: shot stage -> {}", s.display());
             }
             Ok(())
+        }
+        Command::Train { puppet, markers, rom, baked, no_facs, config, seed, out } => {
+            let baked = baked
+                .iter()
+                .map(|b| b.split_once('=').map(|(t, w)| (PathBuf::from(t), PathBuf::from(w))).with_context(|| format!("--baked {b:?}: expected TRACK=WEIGHTS")))
+                .collect::<Result<Vec<_>>>()?;
+            let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+            let req = fdls::net::develop::TrainRequest {
+                puppet: abs(&puppet),
+                markers: abs(&markers),
+                roms: rom.iter().map(|r| abs(r)).collect(),
+                baked,
+                no_facs,
+                config,
+                seed,
+                out: out.clone(),
+                progress: true,
+            };
+            let r = fdls::net::develop::train_model(&req)?;
+            eprintln!(
+                "fdls: trained {} region networks on {} samples ({} salient) in {:.1} s -> {}",
+                r.model.regions.len(),
+                r.samples_total,
+                r.samples_salient,
+                r.seconds,
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Noise { puppet, markers, shot, neutral_frame, out } => {
+            let inputs = ShotInputs { puppet, markers, shot: shot.clone() };
+            let opts = SolveOptions { neutral_frame, ..Default::default() };
+            let prep = shot::prepare(&inputs, &opts, "noise")?;
+            let mm = prep.puppet.units.meters_per_unit * 1000.0;
+            let model = fdls::dataset::noise::estimate(&prep.track, &prep.markers.names, mm, &shot.display().to_string())?;
+            let mut v: Vec<f64> = model.sigma_mm.iter().map(|(_, s)| *s).collect();
+            v.sort_by(f64::total_cmp);
+            eprintln!("fdls: jitter over {} markers: median {:.3} mm, range {:.3}-{:.3} mm -> {}", v.len(), v[v.len() / 2], v[0], v[v.len() - 1], out.display());
+            fdls::atomic::write_file(&out, serde_json::to_string_pretty(&model)?.as_bytes())
         }
         Command::Stage { puppet, layers: stack, out } => {
             let p = fdls::rig::read::read_puppet(&puppet)?;
@@ -240,6 +347,7 @@ fn run(cmd: Command) -> Result<()> {
         Command::Sample { out } => {
             let files = fdls::sample::write_sample(&out)?;
             println!("puppet   {}", files.puppet.display());
+            println!("rom      {}", files.rom.display());
             println!("markers  {}", files.markers.display());
             println!("shot     {}", files.shot.display());
             println!("truth    {}", files.truth.display());
@@ -325,23 +433,45 @@ fn demo(dir: &Path) -> Result<()> {
     let t = std::time::Instant::now();
     let files = fdls::sample::write_sample(dir)?;
     println!("sample written to {}", dir.display());
-    let out = dir.join("shot").join("solve_qp.usda");
-    let stage = dir.join("shot").join("shot.usda");
     let inputs = ShotInputs { puppet: files.puppet.clone(), markers: files.markers.clone(), shot: files.shot.clone() };
     let opts = SolveOptions { neutral_frame: Some(fdls::sample::FIRST_FRAME), progress: false, ..Default::default() };
-    let solved = shot::solve_matching(&inputs, &opts)?;
-    layers::write_weight_layer(&out, &solved.animation, solved.meta, &solved.provenance)?;
-    let root = "/Face";
-    layers::write_shot_stage(&stage, &[&out], &files.puppet, root, &solved.animation.frames, solved.meta, &solved.provenance)?;
     let truth = layers::read_weight_layer(&files.truth)?;
-    let e = report::weight_error(&solved.animation, &truth)?;
-    let mm = solved.meters_per_unit * 1000.0;
-    println!("matching solve (qp, aligned on frame {}):", fdls::sample::FIRST_FRAME);
-    println!("  weight MAE        {:.4} against the truth ({} frames x {} channels)", e.mae, e.frames, e.channels);
-    println!("  marker RMSE       {:.3} mm", report::marker_rmse(&solved.frames) * mm);
-    println!("  jitter            {:.4} (truth {:.4})", report::jitter(&solved.animation), report::jitter(&truth));
-    println!("  solve layer       {}", out.display());
-    println!("  shot stage        {}  (open it in usdview or any USD DCC)", stage.display());
+    let report = |name: &str, solved: &fdls::solve::shot::ShotSolve, out: &Path| -> Result<()> {
+        let e = report::weight_error(&solved.animation, &truth)?;
+        let mm = solved.meters_per_unit * 1000.0;
+        println!("{name}:");
+        println!("  weight MAE        {:.4} against the truth ({} frames x {} channels)", e.mae, e.frames, e.channels);
+        println!("  marker RMSE       {:.3} mm", report::marker_rmse(&solved.frames) * mm);
+        println!("  jitter            {:.4} (truth {:.4})", report::jitter(&solved.animation), report::jitter(&truth));
+        println!("  layer             {}", out.display());
+        Ok(())
+    };
+    // The classic matching solve.
+    let qp_out = dir.join("shot").join("solve_qp.usda");
+    let qp = shot::solve_matching(&inputs, &opts)?;
+    layers::write_weight_layer(&qp_out, &qp.animation, qp.meta, &qp.provenance)?;
+    report("matching solve (qp, aligned on the first frame)", &qp, &qp_out)?;
+    // The learned solve: train on the puppet's own FACS one-hot + ROM, solve.
+    let model_dir = dir.join("model");
+    let req = fdls::net::develop::TrainRequest {
+        puppet: files.puppet.clone(),
+        markers: files.markers.clone(),
+        roms: vec![files.rom.clone()],
+        seed: 1,
+        out: model_dir.clone(),
+        progress: false,
+        ..Default::default()
+    };
+    let trained = fdls::net::develop::train_model(&req)?;
+    println!("trained {} region networks in {:.1} s -> {}", trained.model.regions.len(), trained.seconds, model_dir.display());
+    let learned_out = dir.join("shot").join("solve_learned.usda");
+    let lo = fdls::solve::learned::LearnedOptions { model: model_dir, jaw: None };
+    let learned = fdls::solve::learned::solve_learned(&inputs, &opts, &lo)?;
+    layers::write_weight_layer(&learned_out, &learned.animation, learned.meta, &learned.provenance)?;
+    report("learned solve (region networks, aligned on the first frame)", &learned, &learned_out)?;
+    let stage = dir.join("shot").join("shot.usda");
+    layers::write_shot_stage(&stage, &[&learned_out], &files.puppet, "/Face", &learned.animation.frames, learned.meta, &learned.provenance)?;
+    println!("shot stage          {}  (open it in usdview or any USD DCC)", stage.display());
     println!("done in {:.1} s", t.elapsed().as_secs_f64());
     Ok(())
 }

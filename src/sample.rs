@@ -27,6 +27,7 @@ pub const ANIM_PATH: &str = "/Face/Skel/Anim";
 #[derive(Debug, Clone)]
 pub struct SampleFiles {
     pub puppet: PathBuf,
+    pub rom: PathBuf,
     pub markers: PathBuf,
     pub shot: PathBuf,
     pub truth: PathBuf,
@@ -209,10 +210,51 @@ fn truth_weights(names: &[String]) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// Writes puppet.usda, markers_neutral.usda, shot/markers.usda and shot/truth_weights.usda into `dir`.
+/// A range-of-motion animation: every channel ramped alone, jaw openings
+/// combined with the mouth shapes, then sparse random mixtures, all smooth.
+fn rom_weights(names: &[String]) -> Vec<Vec<f64>> {
+    let d = names.len();
+    let mut out = Vec::new();
+    let ramp = |out: &mut Vec<Vec<f64>>, base: &[f64], k: usize, top: f64| {
+        for f in 0..=16 {
+            let mut w = base.to_vec();
+            w[k] = top * (PI * f as f64 / 16.0).sin();
+            out.push(w);
+        }
+    };
+    for k in 0..d {
+        ramp(&mut out, &vec![0.0; d], k, 1.0);
+    }
+    let jaw = names.iter().position(|n| n == "jawOpen").unwrap_or(0);
+    for level in [0.3, 0.6, 0.9] {
+        let mut base = vec![0.0; d];
+        base[jaw] = level;
+        for k in (0..d).filter(|&k| names[k].starts_with("mouth") || names[k].starts_with("cheek")) {
+            ramp(&mut out, &base, k, 1.0);
+        }
+    }
+    let mut rng = Lcg(4242);
+    let mut prev = vec![0.0; d];
+    for _ in 0..60 {
+        let mut next = vec![0.0; d];
+        for _ in 0..3 {
+            let k = (rng.next() * d as f64) as usize % d;
+            next[k] = rng.next();
+        }
+        for f in 1..=8 {
+            let t = smoothstep(0.0, 1.0, f as f64 / 8.0);
+            out.push(prev.iter().zip(&next).map(|(a, b)| a + t * (b - a)).collect());
+        }
+        prev = next;
+    }
+    out
+}
+
+/// Writes puppet.usda, rom.usda, markers_neutral.usda, shot/markers.usda and shot/truth_weights.usda into `dir`.
 pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     let files = SampleFiles {
         puppet: dir.join("puppet.usda"),
+        rom: dir.join("rom.usda"),
         markers: dir.join("markers_neutral.usda"),
         shot: dir.join("shot").join("markers.usda"),
         truth: dir.join("shot").join("truth_weights.usda"),
@@ -362,8 +404,16 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     s.attr_samples("/Shot/Markers", "ids", "int64[]", id_samples)?;
     s.write(&files.shot)?;
 
-    let anim = WeightAnimation { anim_path: ANIM_PATH.to_string(), channels: names, frames, weights: truth };
+    let rom = rom_weights(&names);
+    let rom_anim = WeightAnimation {
+        anim_path: ANIM_PATH.to_string(),
+        channels: names.clone(),
+        frames: (0..rom.len()).map(|f| FIRST_FRAME + f as f64).collect(),
+        weights: rom,
+    };
     let meta = LayerMeta { time_codes_per_second: FPS, units };
+    layers::write_weight_layer(&files.rom, &rom_anim, meta, &Provenance::new("sample-rom"))?;
+    let anim = WeightAnimation { anim_path: ANIM_PATH.to_string(), channels: names, frames, weights: truth };
     layers::write_weight_layer(&files.truth, &anim, meta, &Provenance::new("sample-truth"))?;
     Ok(files)
 }

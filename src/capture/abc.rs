@@ -22,6 +22,14 @@ use crate::usdio::{StageUnits, UpAxis};
 
 pub fn read(file: &Path) -> Result<MarkerTrack> {
     let a = Archive::open(file)?;
+    let mut track = from_archive(&a)?;
+    track.content_hash = crate::provenance::file_hash(file)?;
+    Ok(track)
+}
+
+/// The marker track of an opened archive (its `content_hash` left empty).
+pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
+    let file = a.ogawa.file.as_path();
     let f = file.display();
     let mut objects: Vec<(ObjectHeader, Vec<ObjectHeader>)> = Vec::new();
     a.walk(|o, parents| {
@@ -30,16 +38,16 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
     })?;
     // Alembic has no unit metadata; trackers and Maya write centimetres, Y up.
     let units = StageUnits { meters_per_unit: archive_meters_per_unit(&a), up_axis: UpAxis::Y };
-    let content_hash = crate::provenance::file_hash(file)?;
+    let content_hash = String::new();
 
     if let Some((obj, _)) = objects.iter().find(|(o, _)| o.schema().starts_with("AbcGeom_Points")) {
-        let names = geom::marker_names(&a, obj)?
+        let names = geom::marker_names(a, obj)?
             .with_context(|| format!("{f}: Points {} has no markerNames (user property or arbGeomParam) to name its points", obj.full_name))?;
-        let s = geom::read_points(&a, obj).with_context(|| format!("{f}: {}", obj.full_name))?;
+        let s = geom::read_points(a, obj).with_context(|| format!("{f}: {}", obj.full_name))?;
         if s.times.is_empty() {
             bail!("{f}: Points {} has no samples: the shot is empty", obj.full_name);
         }
-        let fps = frame_rate(&a, &s.time_sampling).with_context(|| format!("{f}: {}", obj.full_name))?;
+        let fps = frame_rate(a, &s.time_sampling).with_context(|| format!("{f}: {}", obj.full_name))?;
         let mut positions = Vec::with_capacity(s.times.len());
         for (i, (pts, ids)) in s.positions.iter().zip(&s.ids).enumerate() {
             let mut row = vec![None; names.len()];
@@ -88,11 +96,11 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
         .map(|m| {
             let mut c = chain.clone();
             c.push(m.clone());
-            Ok((XformChain::new(&a, &c)?, XformReader::new(&a, m).with_context(|| format!("{f}: {}", m.full_name))?))
+            Ok((XformChain::new(a, &c)?, XformReader::new(a, m).with_context(|| format!("{f}: {}", m.full_name))?))
         })
         .collect::<Result<_>>()?;
     let driver = chains.iter().map(|(_, r)| r).max_by_key(|r| r.num_samples).unwrap();
-    let fps = frame_rate(&a, &driver.time_sampling)?;
+    let fps = frame_rate(a, &driver.time_sampling)?;
     let mut times: Vec<f64> = Vec::new();
     for (_, r) in &chains {
         for i in 0..r.num_samples {
@@ -108,11 +116,11 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
     for &t in &times {
         let mut row = Vec::with_capacity(chains.len());
         for (c, r) in &chains {
-            if r.hidden_at(&a, t)? {
+            if r.hidden_at(a, t)? {
                 row.push(None);
                 continue;
             }
-            let w = c.world_at(&a, t)?;
+            let w = c.world_at(a, t)?;
             row.push(Some([w[0][3], w[1][3], w[2][3]]));
         }
         positions.push(row);

@@ -33,6 +33,11 @@ pub struct MarkerTrack {
     pub content_hash: String,
 }
 
+/// The marker track of an opened Alembic archive.
+pub fn track_from_archive(a: &crate::alembic::Archive) -> Result<MarkerTrack> {
+    abc::from_archive(a)
+}
+
 pub fn read_track(file: &Path) -> Result<MarkerTrack> {
     let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     let track = match ext.as_str() {

@@ -9,6 +9,7 @@
 pub mod align;
 pub mod boxqp;
 pub mod matching;
+pub mod learned;
 pub mod shot;
 
 /// The result of solving one frame.

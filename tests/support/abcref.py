@@ -166,6 +166,32 @@ def write_mesh(path):
     mesh.getSchema().set(OPolyMeshSchemaSample(v3f(pts), idx, counts))
 
 
+def bench_points(path, frames, markers):
+    """A long Points track for the read benchmark: FRAMES samples of MARKERS
+    points, with a marker dropping out now and then."""
+    import numpy as np
+
+    frames, markers = int(frames), int(markers)
+    arch = CreateArchiveWithInfo(path, FPS, "fdls bench", "long points track")
+    tsi = arch.addTimeSampling(TimeSampling(1.0 / FPS, START / FPS))
+    schema = OPoints(arch.getTop(), "markers", tsi).getSchema()
+    names_prop(schema, [f"m{k:03d}" for k in range(markers)])
+    rng = np.random.default_rng(1)
+    base = rng.normal(size=(markers, 3)).astype(np.float32)
+    all_ids = list(range(markers))
+    for f in range(frames):
+        # Fresh values every frame: Alembic stores a repeated sample once.
+        pos = base + rng.normal(scale=0.01, size=base.shape).astype(np.float32)
+        ids = all_ids
+        if f % 97 == 0:
+            keep = [k for k in all_ids if k != f % markers]
+            pos, ids = pos[keep], keep
+        a = imath.V3fArray(len(ids))
+        for i, p in enumerate(pos.tolist()):
+            a[i] = imath.V3f(p[0], p[1], p[2])
+        schema.set(OPointsSchemaSample(a, u64(ids)))
+
+
 def write(dir):
     write_points_dropout(f"{dir}/points_dropout.abc")
     write_acyclic(f"{dir}/acyclic.abc")
@@ -235,4 +261,4 @@ def dump(file, path):
 
 
 if __name__ == "__main__":
-    {"write": write, "dump": dump}[sys.argv[1]](*sys.argv[2:])
+    {"write": write, "dump": dump, "bench-points": bench_points}[sys.argv[1]](*sys.argv[2:])

@@ -1,0 +1,243 @@
+//! A region network (paper Fig. 4): a residual MLP over a region's graph
+//! features, optionally with the jaw weights as extra nodes in the hidden
+//! layer after the residual blocks.
+//!
+//!   h0 = relu(x W_in + b_in)
+//!   h_{k+1} = h_k + relu(h_k W1_k + b1_k) W2_k + b2_k        (K blocks)
+//!   c = [h_K, z_jaw]                                          (jaw-conditioned only)
+//!   y = relu(c W_head + b_head) W_out + b_out
+//!
+//! Weights are stored (in × out) so the forward products need no transpose.
+//! The backward pass is written out by hand rather than taped: every product
+//! then has contiguous operands (candle's CPU matmul is several times slower
+//! with a transposed left operand), and there is no graph bookkeeping per
+//! step. `tests` check it against finite differences.
+
+use candle_core::{DType, Device, Tensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+pub type Result<T> = candle_core::Result<T>;
+
+/// One named parameter.
+pub struct Param {
+    pub name: String,
+    pub value: Tensor,
+}
+
+pub struct Linear {
+    pub w: Tensor,
+    pub b: Tensor,
+}
+
+impl Linear {
+    fn new(rng: &mut ChaCha8Rng, fan_in: usize, fan_out: usize, gain: f32) -> Result<Linear> {
+        // He-uniform: keeps activations' scale through ReLU layers.
+        let bound = gain * (6.0 / fan_in as f32).sqrt();
+        let w: Vec<f32> = (0..fan_in * fan_out).map(|_| rng.random_range(-bound..bound)).collect();
+        Ok(Linear { w: Tensor::from_vec(w, (fan_in, fan_out), &Device::Cpu)?, b: Tensor::zeros((1, fan_out), DType::F32, &Device::Cpu)? })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.matmul(&self.w)?.broadcast_add(&self.b)
+    }
+}
+
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct MlpShape {
+    pub inputs: usize,
+    pub hidden: usize,
+    pub blocks: usize,
+    pub jaw_inputs: usize,
+    pub outputs: usize,
+}
+
+pub struct ResidualMlp {
+    pub shape: MlpShape,
+    pub input: Linear,
+    pub blocks: Vec<(Linear, Linear)>,
+    pub head: Linear,
+    pub out: Linear,
+}
+
+/// What the backward pass needs from the forward pass.
+pub struct Cache {
+    x: Tensor,
+    a0: Tensor,
+    h: Vec<Tensor>,
+    u: Vec<Tensor>,
+    r: Vec<Tensor>,
+    c: Tensor,
+    ah: Tensor,
+    q: Tensor,
+}
+
+fn relu_grad(d: &Tensor, pre: &Tensor) -> Result<Tensor> {
+    d.mul(&pre.gt(0f32)?.to_dtype(DType::F32)?)
+}
+
+/// `aᵀ b` with contiguous operands.
+fn tmatmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    a.t()?.contiguous()?.matmul(b)
+}
+
+impl ResidualMlp {
+    pub fn new(shape: MlpShape, seed: u64) -> Result<ResidualMlp> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let h = shape.hidden;
+        let input = Linear::new(&mut rng, shape.inputs, h, 1.0)?;
+        // Residual branches start small so the stack starts near identity.
+        let blocks = (0..shape.blocks)
+            .map(|_| Ok((Linear::new(&mut rng, h, h, 1.0)?, Linear::new(&mut rng, h, h, 0.1)?)))
+            .collect::<Result<Vec<_>>>()?;
+        let head = Linear::new(&mut rng, h + shape.jaw_inputs, h, 1.0)?;
+        let out = Linear::new(&mut rng, h, shape.outputs, 0.5)?;
+        Ok(ResidualMlp { shape, input, blocks, head, out })
+    }
+
+    /// Parameters in a fixed order, with their names (safetensors keys).
+    pub fn params(&self) -> Vec<(String, &Tensor)> {
+        let mut v: Vec<(String, &Tensor)> = vec![("input.weight".into(), &self.input.w), ("input.bias".into(), &self.input.b)];
+        for (k, (a, b)) in self.blocks.iter().enumerate() {
+            v.push((format!("block{k}.fc1.weight"), &a.w));
+            v.push((format!("block{k}.fc1.bias"), &a.b));
+            v.push((format!("block{k}.fc2.weight"), &b.w));
+            v.push((format!("block{k}.fc2.bias"), &b.b));
+        }
+        v.push(("head.weight".into(), &self.head.w));
+        v.push(("head.bias".into(), &self.head.b));
+        v.push(("out.weight".into(), &self.out.w));
+        v.push(("out.bias".into(), &self.out.b));
+        v
+    }
+
+    pub fn params_mut(&mut self) -> Vec<&mut Tensor> {
+        let mut v: Vec<&mut Tensor> = vec![&mut self.input.w, &mut self.input.b];
+        for (a, b) in self.blocks.iter_mut() {
+            v.extend([&mut a.w, &mut a.b, &mut b.w, &mut b.b]);
+        }
+        v.extend([&mut self.head.w, &mut self.head.b, &mut self.out.w, &mut self.out.b]);
+        v
+    }
+
+    /// Rebuilds a network from named tensors (a loaded model).
+    pub fn from_params(shape: MlpShape, get: &mut dyn FnMut(&str) -> Result<Tensor>) -> Result<ResidualMlp> {
+        let lin = |g: &mut dyn FnMut(&str) -> Result<Tensor>, n: &str| -> Result<Linear> {
+            Ok(Linear { w: g(&format!("{n}.weight"))?, b: g(&format!("{n}.bias"))? })
+        };
+        let input = lin(get, "input")?;
+        let blocks = (0..shape.blocks)
+            .map(|k| Ok((lin(get, &format!("block{k}.fc1"))?, lin(get, &format!("block{k}.fc2"))?)))
+            .collect::<Result<Vec<_>>>()?;
+        let head = lin(get, "head")?;
+        let out = lin(get, "out")?;
+        let net = ResidualMlp { shape, input, blocks, head, out };
+        if net.input.w.dims() != [shape.inputs, shape.hidden] || net.out.w.dims() != [shape.hidden, shape.outputs] {
+            candle_core::bail!("network tensors do not match the manifest's shape");
+        }
+        Ok(net)
+    }
+
+    pub fn forward(&self, x: &Tensor, jaw: Option<&Tensor>) -> Result<Tensor> {
+        Ok(self.forward_cached(x, jaw)?.0)
+    }
+
+    pub fn forward_cached(&self, x: &Tensor, jaw: Option<&Tensor>) -> Result<(Tensor, Cache)> {
+        let a0 = self.input.forward(x)?;
+        let mut h = a0.relu()?;
+        let (mut hs, mut us, mut rs) = (Vec::new(), Vec::new(), Vec::new());
+        for (fc1, fc2) in &self.blocks {
+            let u = fc1.forward(&h)?;
+            let r = u.relu()?;
+            let v = fc2.forward(&r)?;
+            hs.push(h.clone());
+            h = (&h + &v)?;
+            us.push(u);
+            rs.push(r);
+        }
+        let c = match (self.shape.jaw_inputs, jaw) {
+            (0, _) => h,
+            (_, Some(z)) => Tensor::cat(&[&h, z], 1)?,
+            (_, None) => candle_core::bail!("a jaw-conditioned network needs the jaw weights"),
+        };
+        let ah = self.head.forward(&c)?;
+        let q = ah.relu()?;
+        let y = self.out.forward(&q)?;
+        Ok((y, Cache { x: x.clone(), a0, h: hs, u: us, r: rs, c, ah, q }))
+    }
+
+    /// Gradients of a loss with dL/dy = `dy`, in `params()` order.
+    pub fn backward(&self, cache: &Cache, dy: &Tensor) -> Result<Vec<Tensor>> {
+        let mut g_blocks = Vec::with_capacity(self.blocks.len());
+        let d_out_w = tmatmul(&cache.q, dy)?;
+        let d_out_b = dy.sum_keepdim(0)?;
+        let dq = dy.matmul(&self.out.w.t()?)?;
+        let dah = relu_grad(&dq, &cache.ah)?;
+        let d_head_w = tmatmul(&cache.c, &dah)?;
+        let d_head_b = dah.sum_keepdim(0)?;
+        let dc = dah.matmul(&self.head.w.t()?)?;
+        let mut dh = if self.shape.jaw_inputs > 0 { dc.narrow(1, 0, self.shape.hidden)? } else { dc };
+        for k in (0..self.blocks.len()).rev() {
+            let (fc1, fc2) = &self.blocks[k];
+            // h_{k+1} = h_k + r W2 + b2, r = relu(u), u = h_k W1 + b1.
+            let d2w = tmatmul(&cache.r[k], &dh)?;
+            let d2b = dh.sum_keepdim(0)?;
+            let dr = dh.matmul(&fc2.w.t()?)?;
+            let du = relu_grad(&dr, &cache.u[k])?;
+            let d1w = tmatmul(&cache.h[k], &du)?;
+            let d1b = du.sum_keepdim(0)?;
+            dh = (&dh + du.matmul(&fc1.w.t()?)?)?;
+            g_blocks.push([d1w, d1b, d2w, d2b]);
+        }
+        g_blocks.reverse();
+        let da0 = relu_grad(&dh, &cache.a0)?;
+        let d_in_w = tmatmul(&cache.x, &da0)?;
+        let d_in_b = da0.sum_keepdim(0)?;
+        let mut out = vec![d_in_w, d_in_b];
+        for g in g_blocks {
+            out.extend(g);
+        }
+        out.extend([d_head_w, d_head_b, d_out_w, d_out_b]);
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn loss(net: &ResidualMlp, x: &Tensor, z: &Tensor, t: &Tensor) -> f64 {
+        let y = net.forward(x, Some(z)).unwrap();
+        (y - t).unwrap().sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64
+    }
+
+    #[test]
+    fn backward_matches_finite_differences() {
+        let shape = MlpShape { inputs: 5, hidden: 6, blocks: 2, jaw_inputs: 2, outputs: 3 };
+        let mut net = ResidualMlp::new(shape, 3).unwrap();
+        let dev = Device::Cpu;
+        let x = Tensor::from_vec((0..20).map(|i| (i as f32 * 0.37).sin()).collect::<Vec<_>>(), (4, 5), &dev).unwrap();
+        let z = Tensor::from_vec(vec![0.1f32, 0.5, 0.9, 0.2, 0.0, 1.0, 0.3, 0.3], (4, 2), &dev).unwrap();
+        let t = Tensor::from_vec((0..12).map(|i| (i as f32 * 0.11).cos()).collect::<Vec<_>>(), (4, 3), &dev).unwrap();
+        let (y, cache) = net.forward_cached(&x, Some(&z)).unwrap();
+        let dy = ((&y - &t).unwrap() * 2.0).unwrap();
+        let grads = net.backward(&cache, &dy).unwrap();
+        let base = loss(&net, &x, &z, &t);
+        let n_params = net.params().len();
+        for p in 0..n_params {
+            let g = grads[p].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let orig = net.params()[p].1.clone();
+            let vals = orig.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            for i in [0, vals.len() / 2, vals.len() - 1] {
+                let mut v = vals.clone();
+                let eps = 1e-2f32;
+                v[i] += eps;
+                *net.params_mut()[p] = Tensor::from_vec(v, orig.dims(), &dev).unwrap();
+                let up = loss(&net, &x, &z, &t);
+                *net.params_mut()[p] = orig.clone();
+                let fd = (up - base) / eps as f64;
+                assert!((fd - g[i] as f64).abs() < 2e-2 * (1.0 + fd.abs()), "param {} [{i}]: fd {fd} vs {}", net.params()[p].0, g[i]);
+            }
+        }
+    }
+}

@@ -1,0 +1,257 @@
+//! The learned solver's networks (paper §4.4): seven region networks, the
+//! jaw first and the lower-face, lips and cheek networks conditioned on it.
+//!
+//! - [`regions`]: which channels and markers each region owns.
+//! - [`mlp`]: the residual MLP with its hand-written backward pass.
+//! - [`adamw`]: the fused optimiser step.
+//! - [`train`]: the training loop.
+//! - [`config`]: the training config.
+//!
+//! A model on disk is a directory: `model.safetensors` (every network's
+//! weights and feature normalisation, named `REGION.LAYER.weight`...) and
+//! `manifest.json` (config, membership, training curves, content hashes of
+//! the inputs, and the rig fingerprint that ties it to its puppet and markers).
+
+pub mod adamw;
+pub mod config;
+pub mod develop;
+pub mod mlp;
+pub mod regions;
+pub mod train;
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::features::{FeatureSpec, Normalizer};
+use crate::rig::Puppet;
+use mlp::{MlpShape, ResidualMlp};
+use regions::Region;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct EpochStats {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub val_loss: f64,
+}
+
+pub struct RegionModel {
+    pub region: Region,
+    pub spec: FeatureSpec,
+    pub channels: Vec<usize>,
+    pub norm: Normalizer,
+    pub net: ResidualMlp,
+    pub curve: Vec<EpochStats>,
+    pub best_epoch: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RegionManifest {
+    pub region: Region,
+    pub markers: Vec<String>,
+    pub channels: Vec<String>,
+    pub shape: MlpShape,
+    pub best_epoch: usize,
+    pub curve: Vec<EpochStats>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Manifest {
+    pub fdls_version: String,
+    pub format: u32,
+    /// Ties the model to the puppet and markers it was trained for.
+    pub rig_fingerprint: String,
+    pub channels: Vec<String>,
+    pub markers: Vec<String>,
+    pub jaw_channels: Vec<String>,
+    pub meters_per_unit: f64,
+    pub inputs: Vec<(String, String, String)>,
+    pub seed: u64,
+    pub config: config::TrainConfig,
+    pub samples: serde_json::Value,
+    pub regions: Vec<RegionManifest>,
+}
+
+pub const MODEL_FORMAT: u32 = 1;
+
+pub struct Model {
+    pub manifest: Manifest,
+    pub regions: Vec<RegionModel>,
+}
+
+/// A hash of what the networks depend on: channel and marker names, and the
+/// puppet's geometry at the markers (rest and every target), at f32
+/// precision. Re-saving a puppet does not change it; editing a shape does.
+pub fn rig_fingerprint(marker_puppet: &Puppet, marker_names: &[String]) -> String {
+    let mut h = Sha256::new();
+    for n in marker_names {
+        h.update(n.as_bytes());
+        h.update([0]);
+    }
+    let mut put = |p: &[f64; 3]| {
+        for c in p {
+            h.update((*c as f32).to_le_bytes());
+        }
+    };
+    for p in &marker_puppet.rest {
+        put(p);
+    }
+    for c in &marker_puppet.channels {
+        for part in &c.parts {
+            part.offsets.iter().for_each(&mut put);
+            for ib in &part.inbetweens {
+                ib.offsets.iter().for_each(&mut put);
+            }
+        }
+    }
+    for c in &marker_puppet.correctives {
+        for part in &c.parts {
+            part.offsets.iter().for_each(&mut put);
+        }
+    }
+    drop(put);
+    for c in &marker_puppet.channels {
+        h.update(c.name.as_bytes());
+        h.update([0]);
+    }
+    format!("{:x}", h.finalize())
+}
+
+impl Model {
+    pub fn region(&self, r: Region) -> Option<&RegionModel> {
+        self.regions.iter().find(|m| m.region == r)
+    }
+
+    /// Writes `model.safetensors` and `manifest.json` atomically into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+        let mut tensors: Vec<(String, Tensor)> = Vec::new();
+        for r in &self.regions {
+            let p = r.region.name();
+            for (n, t) in r.net.params() {
+                tensors.push((format!("{p}.{n}"), t.clone()));
+            }
+            let f = r.norm.mean.len();
+            tensors.push((format!("{p}.feature_mean"), Tensor::from_slice(&r.norm.mean, f, &Device::Cpu)?));
+            tensors.push((format!("{p}.feature_inv_std"), Tensor::from_slice(&r.norm.inv_std, f, &Device::Cpu)?));
+        }
+        tensors.sort_by(|a, b| a.0.cmp(&b.0));
+        let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), None)
+            .map_err(|e| anyhow::anyhow!("{}: cannot serialise the model: {e}", dir.display()))?;
+        crate::atomic::write_file(&dir.join("model.safetensors"), &bytes)?;
+        let json = serde_json::to_string_pretty(&self.manifest)?;
+        crate::atomic::write_file(&dir.join("manifest.json"), json.as_bytes())
+    }
+
+    pub fn load(dir: &Path) -> Result<Model> {
+        let mpath = dir.join("manifest.json");
+        let text = std::fs::read_to_string(&mpath).with_context(|| format!("{}: not an fdls model directory (no manifest.json)", dir.display()))?;
+        let manifest: Manifest = serde_json::from_str(&text).with_context(|| format!("{}: unreadable manifest", mpath.display()))?;
+        if manifest.format > MODEL_FORMAT {
+            bail!("{}: model format {} is newer than this fdls understands ({MODEL_FORMAT})", mpath.display(), manifest.format);
+        }
+        let wpath = dir.join("model.safetensors");
+        let bytes = std::fs::read(&wpath).with_context(|| format!("{}: cannot read", wpath.display()))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", wpath.display()))?;
+        let mut all: HashMap<String, Tensor> = HashMap::new();
+        for (name, view) in st.tensors() {
+            if view.dtype() != safetensors::Dtype::F32 {
+                bail!("{}: tensor {name} is not f32", wpath.display());
+            }
+            let data: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+            all.insert(name.to_string(), Tensor::from_vec(data, view.shape(), &Device::Cpu)?);
+        }
+        let ch_index = |n: &String| manifest.channels.iter().position(|c| c == n);
+        let mk_index = |n: &String| manifest.markers.iter().position(|c| c == n);
+        let mut regions = Vec::new();
+        for rm in &manifest.regions {
+            let p = rm.region.name();
+            let mut get = |n: &str| -> candle_core::Result<Tensor> {
+                all.get(&format!("{p}.{n}")).cloned().ok_or_else(|| candle_core::Error::Msg(format!("missing tensor {p}.{n}")))
+            };
+            let net = ResidualMlp::from_params(rm.shape, &mut get).with_context(|| format!("{}: region {p}", wpath.display()))?;
+            let mean = get("feature_mean")?.to_vec1::<f32>()?;
+            let inv_std = get("feature_inv_std")?.to_vec1::<f32>()?;
+            let markers = rm.markers.iter().map(|n| mk_index(n).with_context(|| format!("{}: region {p}: unknown marker {n}", mpath.display()))).collect::<Result<Vec<_>>>()?;
+            let channels = rm.channels.iter().map(|n| ch_index(n).with_context(|| format!("{}: region {p}: unknown channel {n}", mpath.display()))).collect::<Result<Vec<_>>>()?;
+            let spec = FeatureSpec { markers };
+            if spec.len() != rm.shape.inputs || mean.len() != spec.len() {
+                bail!("{}: region {p}: feature sizes do not match its network", wpath.display());
+            }
+            regions.push(RegionModel { region: rm.region, spec, channels, norm: Normalizer { mean, inv_std }, net, curve: rm.curve.clone(), best_epoch: rm.best_epoch });
+        }
+        Ok(Model { manifest, regions })
+    }
+
+    /// Refuses a puppet or marker set other than the one the model was trained for.
+    pub fn check_rig(&self, marker_puppet: &Puppet, marker_names: &[String], dir: &Path) -> Result<()> {
+        let f = dir.display();
+        let channels: Vec<String> = marker_puppet.channel_names();
+        if channels != self.manifest.channels {
+            bail!("{f}: the model was trained for a puppet with other channels ({} vs {} here); retrain it for this puppet", self.manifest.channels.len(), channels.len());
+        }
+        if marker_names != self.manifest.markers.as_slice() {
+            bail!("{f}: the model was trained for another neutral marker set ({} markers vs {} here); retrain it", self.manifest.markers.len(), marker_names.len());
+        }
+        if rig_fingerprint(marker_puppet, marker_names) != self.manifest.rig_fingerprint {
+            bail!("{f}: the puppet's shapes or the neutral markers differ from those the model was trained on (rig fingerprint mismatch); retrain it");
+        }
+        Ok(())
+    }
+
+    /// The raw solve (paper §4.4): jaw first, then every other region with the
+    /// jaw weights (`jaw_override` rows replace the predicted jaw where given).
+    /// `poses` are frames of markers in the neutral set's order, puppet units,
+    /// with no gaps. Returns weights per frame, clamped to [0, 1].
+    pub fn predict(&self, poses: &[Vec<[f32; 3]>], neutral: &[[f32; 3]], jaw_override: Option<&[Option<Vec<f32>>]>) -> Result<Vec<Vec<f64>>> {
+        let n = poses.len();
+        let d = self.manifest.channels.len();
+        let mut out = vec![vec![0.0f64; d]; n];
+        let jaw_idx: Vec<usize> = self.manifest.jaw_channels.iter().filter_map(|c| self.manifest.channels.iter().position(|x| x == c)).collect();
+        let run = |r: &RegionModel, z: Option<&Tensor>| -> Result<Vec<f32>> {
+            let mut x = r.spec.compute_batch(poses, neutral);
+            r.norm.apply(&mut x);
+            let t = Tensor::from_vec(x, (n, r.spec.len()), &Device::Cpu)?;
+            let y = r.net.forward(&t, z)?.clamp(0f32, 1f32)?;
+            Ok(y.flatten_all()?.to_vec1::<f32>()?)
+        };
+        // Jaw first.
+        let mut jaw = vec![0.0f32; n * jaw_idx.len()];
+        if let Some(jr) = self.region(Region::Jaw) {
+            let y = run(jr, None)?;
+            for f in 0..n {
+                for (k, &c) in jr.channels.iter().enumerate() {
+                    out[f][c] = y[f * jr.channels.len() + k] as f64;
+                }
+            }
+        }
+        if let Some(ov) = jaw_override {
+            for (f, row) in ov.iter().enumerate() {
+                if let Some(row) = row {
+                    for (k, &c) in jaw_idx.iter().enumerate() {
+                        out[f][c] = row[k] as f64;
+                    }
+                }
+            }
+        }
+        for f in 0..n {
+            for (k, &c) in jaw_idx.iter().enumerate() {
+                jaw[f * jaw_idx.len() + k] = out[f][c] as f32;
+            }
+        }
+        let z = Tensor::from_vec(jaw, (n, jaw_idx.len()), &Device::Cpu)?;
+        for r in self.regions.iter().filter(|r| r.region != Region::Jaw) {
+            let y = run(r, r.region.jaw_conditioned().then_some(&z))?;
+            for f in 0..n {
+                for (k, &c) in r.channels.iter().enumerate() {
+                    out[f][c] = y[f * r.channels.len() + k] as f64;
+                }
+            }
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,194 @@
+//! The seven face regions (paper §4.4) and which channels and markers each
+//! one owns.
+//!
+//! Channels are assigned by name, following ARKit and FACS conventions (jaw,
+//! eyeLook, eyeBlink/Squint/Wide, brow, cheek/nose, mouth shapes split into
+//! lips and lower face); a channel no rule names goes to the region whose
+//! markers it moves most. A region's markers are those its channels move by
+//! at least a tenth of their largest motion, plus the nose-bridge marker,
+//! which every region sees. Both can be overridden in the training config.
+
+use std::collections::BTreeMap;
+
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::rig::Puppet;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Region {
+    Jaw,
+    UpperFace,
+    LowerFace,
+    Lips,
+    Cheek,
+    EyeLids,
+    Eyeballs,
+}
+
+pub const ALL: [Region; 7] = [Region::Jaw, Region::UpperFace, Region::LowerFace, Region::Lips, Region::Cheek, Region::EyeLids, Region::Eyeballs];
+
+impl Region {
+    pub fn name(self) -> &'static str {
+        match self {
+            Region::Jaw => "jaw",
+            Region::UpperFace => "upper-face",
+            Region::LowerFace => "lower-face",
+            Region::Lips => "lips",
+            Region::Cheek => "cheek",
+            Region::EyeLids => "eye-lids",
+            Region::Eyeballs => "eyeballs",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<Region> {
+        ALL.iter().copied().find(|r| r.name() == s)
+    }
+
+    /// Lower face, lips and cheek take the jaw weights (paper §4.4.1).
+    pub fn jaw_conditioned(self) -> bool {
+        matches!(self, Region::LowerFace | Region::Lips | Region::Cheek)
+    }
+}
+
+/// Region of a channel by its name, where a convention says.
+pub fn region_by_name(name: &str) -> Option<Region> {
+    let n = name.to_ascii_lowercase();
+    let has = |p: &str| n.contains(p);
+    Some(if n.starts_with("jaw") {
+        Region::Jaw
+    } else if has("eyelook") || has("eyeball") || has("gaze") {
+        Region::Eyeballs
+    } else if has("blink") || has("eyesquint") || has("eyewide") || has("lid") {
+        Region::EyeLids
+    } else if has("brow") || has("forehead") {
+        Region::UpperFace
+    } else if has("cheek") || has("nosesneer") || has("nose") {
+        Region::Cheek
+    } else if has("funnel") || has("pucker") || has("roll") || has("shrug") || has("mouthclose") || has("press") || has("upperup")
+        || has("lowerdown") || has("lip")
+    {
+        Region::Lips
+    } else if n.starts_with("mouth") || has("smile") || has("frown") || has("dimple") || has("stretch") {
+        Region::LowerFace
+    } else {
+        return None;
+    })
+}
+
+/// What each region owns, as indices into the puppet's channels and the neutral markers.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Membership {
+    pub channels: BTreeMap<Region, Vec<usize>>,
+    pub markers: BTreeMap<Region, Vec<usize>>,
+}
+
+/// Overrides from the training config, by name.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct RegionOverrides {
+    #[serde(default)]
+    pub channels: BTreeMap<String, Vec<String>>,
+    #[serde(default)]
+    pub markers: BTreeMap<String, Vec<String>>,
+}
+
+/// Infers membership from the marker-restricted puppet.
+pub fn infer(marker_puppet: &Puppet, marker_names: &[String], overrides: &RegionOverrides, max_markers: usize) -> Result<Membership> {
+    let d = marker_puppet.channels.len();
+    let m = marker_puppet.rest.len();
+    // Displacement of every marker under every channel at full weight.
+    let mut disp = vec![vec![0.0f64; m]; d];
+    for (c, row) in disp.iter_mut().enumerate() {
+        let mut w = vec![0.0; d];
+        w[c] = 1.0;
+        let g = marker_puppet.evaluate(&w);
+        for k in 0..m {
+            row[k] = (0..3).map(|a| (g[k][a] - marker_puppet.rest[k][a]).powi(2)).sum::<f64>().sqrt();
+        }
+    }
+    let mut channel_region: Vec<Option<Region>> = marker_puppet.channels.iter().map(|c| region_by_name(&c.name)).collect();
+    for (region, names) in &overrides.channels {
+        let r = Region::from_name(region).ok_or_else(|| anyhow::anyhow!("config: unknown region {region:?} (regions: {})", ALL.map(|r| r.name()).join(", ")))?;
+        for n in names {
+            let Some(i) = marker_puppet.channel_index(n) else { bail!("config: region {region}: {n:?} is not a channel") };
+            channel_region[i] = Some(r);
+        }
+    }
+    // Markers moved by at least a tenth of a channel's largest motion; past
+    // `max_markers`, the most-moved ones (pairwise features grow as n²).
+    let markers_of = |chs: &[usize]| -> Vec<usize> {
+        let mut score = vec![0.0f64; m];
+        let mut keep = vec![false; m];
+        for &c in chs {
+            let max = disp[c].iter().cloned().fold(0.0, f64::max);
+            for k in 0..m {
+                if max > 0.0 {
+                    score[k] += disp[c][k] / max;
+                    if disp[c][k] >= 0.1 * max {
+                        keep[k] = true;
+                    }
+                }
+            }
+        }
+        let mut idx: Vec<usize> = (0..m).filter(|&k| keep[k]).collect();
+        if idx.len() > max_markers {
+            idx.sort_by(|&a, &b| score[b].total_cmp(&score[a]).then(a.cmp(&b)));
+            idx.truncate(max_markers);
+            idx.sort_unstable();
+        }
+        idx
+    };
+    // Named channels first, then unnamed ones go where their motion is.
+    let mut channels: BTreeMap<Region, Vec<usize>> = ALL.iter().map(|&r| (r, Vec::new())).collect();
+    for (c, r) in channel_region.iter().enumerate() {
+        if let Some(r) = r {
+            channels.get_mut(r).unwrap().push(c);
+        }
+    }
+    let named_markers: BTreeMap<Region, Vec<usize>> = channels.iter().map(|(&r, chs)| (r, markers_of(chs))).collect();
+    for (c, r) in channel_region.iter().enumerate() {
+        if r.is_none() {
+            let best = ALL
+                .iter()
+                .max_by(|a, b| {
+                    let s = |r: &Region| named_markers[r].iter().map(|&k| disp[c][k]).sum::<f64>();
+                    s(a).total_cmp(&s(b))
+                })
+                .copied()
+                .unwrap();
+            log::info!("channel {} follows no naming convention; it joins the {} region", marker_puppet.channels[c].name, best.name());
+            channels.get_mut(&best).unwrap().push(c);
+        }
+    }
+    let nose = marker_names.iter().position(|n| n.to_ascii_lowercase().contains("nosebridge"));
+    let mut markers: BTreeMap<Region, Vec<usize>> = BTreeMap::new();
+    for (&r, chs) in &channels {
+        let mut mk = markers_of(chs);
+        if let Some(nb) = nose {
+            if !mk.contains(&nb) {
+                mk.push(nb);
+                mk.sort_unstable();
+            }
+        }
+        markers.insert(r, mk);
+    }
+    for (region, names) in &overrides.markers {
+        let r = Region::from_name(region).ok_or_else(|| anyhow::anyhow!("config: unknown region {region:?}"))?;
+        let idx = names
+            .iter()
+            .map(|n| marker_names.iter().position(|x| x == n).ok_or_else(|| anyhow::anyhow!("config: region {region}: {n:?} is not a neutral marker")))
+            .collect::<Result<Vec<_>>>()?;
+        markers.insert(r, idx);
+    }
+    if nose.is_none() {
+        log::warn!("no nose-bridge marker (a name containing \"noseBridge\"): regions see only their own markers");
+    }
+    // A region with channels needs at least two markers to have features.
+    for (r, chs) in &channels {
+        if !chs.is_empty() && markers[r].len() < 2 {
+            bail!("region {}: its channels move fewer than two markers; assign markers in the config", r.name());
+        }
+    }
+    Ok(Membership { channels, markers })
+}

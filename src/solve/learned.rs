@@ -1,0 +1,137 @@
+//! The learned solve (paper §4.4): one forward pass of the region networks
+//! per frame, jaw first, on the aligned shot.
+//!
+//! Occluded markers are imputed from the puppet before the forward pass: the
+//! frame's matching solve on the markers it does have gives g(w) at the
+//! missing ones, shifted by the mean residual of their nearest visible
+//! neighbours. The networks then always see a complete, plausible face, so an
+//! occlusion costs accuracy near the hole rather than wrecking the frame.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+
+use super::matching::{residual_rmse, MatchingSolver};
+use super::shot::{prepare, ShotInputs, ShotSolve, SolveOptions};
+use super::FrameSolve;
+use crate::layers::{self, WeightAnimation};
+use crate::net::Model;
+use crate::rig::Puppet;
+
+/// Fills occluded markers of every frame; returns complete poses and how many were filled.
+pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[f64; 3]>>, usize) {
+    let solver = MatchingSolver::new(marker_puppet);
+    let rest = &marker_puppet.rest;
+    let d = marker_puppet.channels.len();
+    let mut filled = 0;
+    let poses = x
+        .iter()
+        .map(|row| {
+            if row.iter().all(|p| p.is_some()) {
+                return row.iter().map(|p| p.unwrap()).collect();
+            }
+            let visible: Vec<usize> = (0..row.len()).filter(|&m| row[m].is_some()).collect();
+            if visible.is_empty() {
+                return rest.clone();
+            }
+            let s = solver.solve_frame(0.0, row, &vec![0.0; d]);
+            let g = marker_puppet.evaluate(&s.weights);
+            (0..row.len())
+                .map(|m| match row[m] {
+                    Some(p) => p,
+                    None => {
+                        filled += 1;
+                        let mut near: Vec<(f64, usize)> =
+                            visible.iter().map(|&k| ((0..3).map(|c| (rest[k][c] - rest[m][c]).powi(2)).sum::<f64>(), k)).collect();
+                        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+                        let take = &near[..near.len().min(4)];
+                        let mut p = g[m];
+                        for c in 0..3 {
+                            p[c] += take.iter().map(|&(_, k)| row[k].unwrap()[c] - g[k][c]).sum::<f64>() / take.len() as f64;
+                        }
+                        p
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    (poses, filled)
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct LearnedOptions {
+    pub model: PathBuf,
+    /// A layer whose jaw channels replace the predicted jaw (an artist's jaw pass).
+    pub jaw: Option<PathBuf>,
+}
+
+pub fn solve_learned(inputs: &ShotInputs, opts: &SolveOptions, learned: &LearnedOptions) -> Result<ShotSolve> {
+    let model = Model::load(&learned.model)?;
+    let prep = prepare(inputs, opts, "solve")?;
+    model.check_rig(&prep.marker_puppet, &prep.markers.names, &learned.model)?;
+    let anim_path = prep.puppet.paths.animation.clone().with_context(|| {
+        format!("{}: the Skeleton has no skel:animationSource, so there is no SkelAnimation to write weights to", inputs.puppet.display())
+    })?;
+    let t = Instant::now();
+    let (poses, filled) = impute(&prep.marker_puppet, &prep.track.x);
+    if filled > 0 {
+        log::info!("imputed {filled} occluded marker position(s) from the puppet before the forward pass");
+    }
+    let poses32: Vec<Vec<[f32; 3]>> = poses.iter().map(|r| r.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect()).collect();
+    let neutral: Vec<[f32; 3]> = prep.marker_puppet.rest.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect();
+    let jaw_rows = match &learned.jaw {
+        Some(path) => Some(jaw_override(path, &model, &prep.track.frames)?),
+        None => None,
+    };
+    let weights = model.predict(&poses32, &neutral, jaw_rows.as_deref())?;
+    let solve_time: Duration = t.elapsed();
+    let frames: Vec<FrameSolve> = prep
+        .track
+        .frames
+        .iter()
+        .zip(&weights)
+        .zip(&prep.track.x)
+        .map(|((&f, w), x)| FrameSolve {
+            frame: f,
+            weights: w.clone(),
+            rmse: residual_rmse(&prep.marker_puppet, w, x),
+            markers_used: x.iter().filter(|p| p.is_some()).count(),
+        })
+        .collect();
+    let animation = WeightAnimation {
+        anim_path,
+        channels: prep.puppet.channel_names(),
+        frames: prep.track.frames.clone(),
+        weights,
+    };
+    let mut provenance = prep
+        .provenance
+        .setting("method", "learned")
+        .input("model", &learned.model.join("manifest.json"), &crate::provenance::file_hash(&learned.model.join("manifest.json"))?)
+        .input("model-weights", &learned.model.join("model.safetensors"), &crate::provenance::file_hash(&learned.model.join("model.safetensors"))?);
+    if let Some(j) = &learned.jaw {
+        provenance = provenance.input("jaw", j, &crate::provenance::file_hash(j)?);
+    }
+    Ok(ShotSolve { animation, frames, meta: prep.meta, provenance, solve_time, meters_per_unit: prep.puppet.units.meters_per_unit })
+}
+
+/// The jaw channels of a layer, per shot frame (None where the layer has no sample).
+fn jaw_override(path: &Path, model: &Model, frames: &[f64]) -> Result<Vec<Option<Vec<f32>>>> {
+    let a = layers::read_weight_layer(path)?;
+    let idx: Vec<usize> = model
+        .manifest
+        .jaw_channels
+        .iter()
+        .map(|c| a.channel_index(c).with_context(|| format!("{}: no jaw channel {c:?} in the layer", path.display())))
+        .collect::<Result<_>>()?;
+    let rows: Vec<Option<Vec<f32>>> = frames.iter().map(|&f| a.frame_index(f).map(|i| idx.iter().map(|&k| a.weights[i][k] as f32).collect())).collect();
+    if rows.iter().all(|r| r.is_none()) {
+        bail!("{}: the jaw layer has no sample on any solved frame", path.display());
+    }
+    let missing = rows.iter().filter(|r| r.is_none()).count();
+    if missing > 0 {
+        log::warn!("{}: no jaw sample on {missing} solved frame(s); those use the predicted jaw", path.display());
+    }
+    Ok(rows)
+}
