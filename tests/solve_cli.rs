@@ -33,10 +33,13 @@ fn rmse_mm(stderr: &str) -> f64 {
 fn demo_solves_the_sample_and_reports_accuracy() {
     let dir = tmp();
     let out = fdls_ok(&["demo", "--out", s(&dir.path().join("d"))]);
-    let line = out.lines().find(|l| l.contains("weight MAE")).expect(&out);
-    let mae: f64 = line.split_whitespace().nth(2).unwrap().parse().unwrap();
-    assert!(mae < 0.04, "demo MAE {mae}");
+    let maes: Vec<f64> = out.lines().filter(|l| l.contains("weight MAE")).map(|l| l.split_whitespace().nth(2).unwrap().parse().unwrap()).collect();
+    assert_eq!(maes.len(), 2, "both the matching and the learned solve report: {out}");
+    assert!(maes[0] < 0.04, "demo matching MAE {}", maes[0]);
+    assert!(maes[1] < 0.08, "demo learned MAE {}", maes[1]);
+    assert!(out.contains("trained 6 region networks"));
     assert!(dir.path().join("d/shot/shot.usda").exists());
+    assert!(dir.path().join("d/model/manifest.json").exists());
 }
 
 #[test]

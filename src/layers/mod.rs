@@ -80,6 +80,13 @@ pub fn write_weight_layer(path: &Path, anim: &WeightAnimation, meta: LayerMeta, 
 /// Reads the animated weights from a layer (a solve, an edit or a truth
 /// layer): the prim holding time-sampled `blendShapeWeights`.
 pub fn read_weight_layer(path: &Path) -> Result<WeightAnimation> {
+    read_weight_layer_with(path, None)
+}
+
+/// As [`read_weight_layer`], for layers that may carry only weights (an
+/// artist's edit made over the solve in a DCC): without `blendShapes` of its
+/// own, the arrays are in the order of `channels`, the composed animation's.
+pub fn read_weight_layer_with(path: &Path, channels: Option<&[String]>) -> Result<WeightAnimation> {
     let stage = usdio::open_stage(path)?;
     let mut prims = Vec::new();
     stage.traverse(PrimPredicate::ALL, |p| prims.push(p.as_str().to_string()))?;
@@ -89,11 +96,12 @@ pub fn read_weight_layer(path: &Path) -> Result<WeightAnimation> {
         .find(|p| stage.prim(p.as_str()).map(|pr| pr.attribute("blendShapeWeights").has_authored_value().unwrap_or(false)).unwrap_or(false))
         .with_context(|| format!("{f}: no prim with blendShapeWeights: not a weight layer"))?;
     let prim = stage.prim(anim_path.as_str())?;
-    let channels = prim
-        .attribute("blendShapes")
-        .get::<Value>()?
-        .and_then(|v| usdio::token_array(&v))
-        .with_context(|| format!("{f}: {anim_path} has no blendShapes"))?;
+    let own = prim.attribute("blendShapes").get::<Value>()?.and_then(|v| usdio::token_array(&v));
+    let channels = match (own, channels) {
+        (Some(c), _) => c,
+        (None, Some(c)) => c.to_vec(),
+        (None, None) => bail!("{f}: {anim_path} has no blendShapes"),
+    };
     let samples = prim.attribute("blendShapeWeights").time_samples()?.unwrap_or_default();
     if samples.is_empty() {
         bail!("{f}: {anim_path}.blendShapeWeights has no time samples");

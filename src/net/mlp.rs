@@ -222,20 +222,23 @@ mod tests {
         let (y, cache) = net.forward_cached(&x, Some(&z)).unwrap();
         let dy = ((&y - &t).unwrap() * 2.0).unwrap();
         let grads = net.backward(&cache, &dy).unwrap();
-        let base = loss(&net, &x, &z, &t);
         let n_params = net.params().len();
         for p in 0..n_params {
             let g = grads[p].flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let orig = net.params()[p].1.clone();
             let vals = orig.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             for i in [0, vals.len() / 2, vals.len() - 1] {
-                let mut v = vals.clone();
-                let eps = 1e-2f32;
-                v[i] += eps;
-                *net.params_mut()[p] = Tensor::from_vec(v, orig.dims(), &dev).unwrap();
-                let up = loss(&net, &x, &z, &t);
-                *net.params_mut()[p] = orig.clone();
-                let fd = (up - base) / eps as f64;
+                // Central differences; small enough to stay clear of ReLU kinks.
+                let eps = 2e-3f32;
+                let mut eval = |delta: f32| {
+                    let mut v = vals.clone();
+                    v[i] += delta;
+                    *net.params_mut()[p] = Tensor::from_vec(v, orig.dims(), &dev).unwrap();
+                    let l = loss(&net, &x, &z, &t);
+                    *net.params_mut()[p] = orig.clone();
+                    l
+                };
+                let fd = (eval(eps) - eval(-eps)) / (2.0 * eps as f64);
                 assert!((fd - g[i] as f64).abs() < 2e-2 * (1.0 + fd.abs()), "param {} [{i}]: fd {fd} vs {}", net.params()[p].0, g[i]);
             }
         }

@@ -81,7 +81,7 @@ pub fn solve_learned(inputs: &ShotInputs, opts: &SolveOptions, learned: &Learned
     let poses32: Vec<Vec<[f32; 3]>> = poses.iter().map(|r| r.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect()).collect();
     let neutral: Vec<[f32; 3]> = prep.marker_puppet.rest.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect();
     let jaw_rows = match &learned.jaw {
-        Some(path) => Some(jaw_override(path, &model, &prep.track.frames)?),
+        Some(path) => Some(jaw_override(path, &model, &prep.track.frames, &prep.puppet.channel_names())?),
         None => None,
     };
     let weights = model.predict(&poses32, &neutral, jaw_rows.as_deref())?;
@@ -117,8 +117,8 @@ pub fn solve_learned(inputs: &ShotInputs, opts: &SolveOptions, learned: &Learned
 }
 
 /// The jaw channels of a layer, per shot frame (None where the layer has no sample).
-fn jaw_override(path: &Path, model: &Model, frames: &[f64]) -> Result<Vec<Option<Vec<f32>>>> {
-    let a = layers::read_weight_layer(path)?;
+fn jaw_override(path: &Path, model: &Model, frames: &[f64], channels: &[String]) -> Result<Vec<Option<Vec<f32>>>> {
+    let a = layers::read_weight_layer_with(path, Some(channels))?;
     let idx: Vec<usize> = model
         .manifest
         .jaw_channels

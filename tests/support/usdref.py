@@ -183,6 +183,19 @@ def write_bad_puppet(dst, mode):
     st.GetRootLayer().Save()
 
 
+def edit_puppet(src, dst, channel, scale):
+    """A copy of a puppet with one blend shape's offsets scaled (a shape edit)."""
+    import shutil
+
+    shutil.copy(src, dst)
+    st = Usd.Stage.Open(dst)
+    for prim in st.Traverse():
+        if prim.IsA(UsdSkel.BlendShape) and prim.GetName() == channel:
+            a = UsdSkel.BlendShape(prim).GetOffsetsAttr()
+            a.Set(Vt.Vec3fArray([Gf.Vec3f(o) * float(scale) for o in a.Get()]))
+    st.GetRootLayer().Save()
+
+
 def scipy_check(problem_json):
     """Re-solves every exported frame with scipy's BVLS on the same rows and
     compares the objective: fdls must be at least as good (KKT-optimal)."""
@@ -251,5 +264,6 @@ if __name__ == "__main__":
         "transform-shot": transform_shot,
         "bad-puppet": write_bad_puppet,
         "scipy-check": scipy_check,
+        "edit-puppet": edit_puppet,
         "scipy-bench": scipy_bench,
     }[cmd](*args)
