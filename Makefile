@@ -4,7 +4,7 @@ CARGO_FLAGS := --release --ignore-rust-version
 PYTHON ?= python3
 VENV := .venv
 
-.PHONY: demo test bench build venv clean
+.PHONY: demo test bench build venv clean fuzz
 
 build:
 	cargo build $(CARGO_FLAGS)
@@ -23,9 +23,21 @@ $(VENV)/.installed: tests/requirements.txt
 test: venv
 	FDLS_PYTHON=$(abspath $(VENV))/bin/python cargo test $(CARGO_FLAGS)
 
-bench: venv
-	FDLS_PYTHON=$(abspath $(VENV))/bin/python cargo bench --ignore-rust-version
+# Benchmarks print fdls's figures next to the reference implementations
+# measured in the same run: scipy (matching solve), PyTorch CPU (training; a
+# large download, installed once into .venv-bench), PyAlembic-written archives.
+bench: venv $(VENV)-bench/.installed
+	FDLS_PYTHON=$(abspath $(VENV))/bin/python FDLS_TORCH_PYTHON=$(abspath $(VENV))-bench/bin/python cargo bench --ignore-rust-version
+
+$(VENV)-bench/.installed:
+	$(PYTHON) -m venv $(VENV)-bench
+	$(VENV)-bench/bin/python -m pip install -q --disable-pip-version-check torch numpy
+	touch $@
+
+# Ten minutes of coverage-guided fuzzing of the Alembic reader (needs cargo-fuzz's toolchain bits: see fuzz/README.md).
+fuzz:
+	fuzz/run.sh 600
 
 clean:
 	cargo clean
-	rm -rf $(VENV) fdls-demo
+	rm -rf $(VENV) $(VENV)-bench fdls-demo

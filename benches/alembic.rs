@@ -18,14 +18,24 @@ fn main() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join(format!("points_{frames}x{markers}.abc"));
     if !file.exists() {
-        eprintln!("writing {} with PyAlembic (once; about a minute)...", file.display());
+        eprintln!(
+            "writing {} with PyAlembic (once; about a minute)...",
+            file.display()
+        );
         let tmp = dir.join("points.abc.tmp");
         let st = Command::new(python())
             .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/abcref.py"))
-            .args(["bench-points", tmp.to_str().unwrap(), &frames.to_string(), &markers.to_string()])
+            .args([
+                "bench-points",
+                tmp.to_str().unwrap(),
+                &frames.to_string(),
+                &markers.to_string(),
+            ])
             .status();
         if !st.map(|s| s.success()).unwrap_or(false) {
-            eprintln!("bench alembic: PyAlembic unavailable (run `make bench`), nothing to measure");
+            eprintln!(
+                "bench alembic: PyAlembic unavailable (run `make bench`), nothing to measure"
+            );
             return;
         }
         std::fs::rename(&tmp, &file).unwrap();
@@ -40,6 +50,14 @@ fn main() {
         n = track.frames.len();
         assert_eq!(track.names.len(), markers);
     }
-    println!("fdls Alembic read, Points {n} frames x {markers} markers ({:.0} MB):", size / 1e6);
-    println!("  read into a marker track  {:.3} s  = {:.0} MB/s  ({:.0} frames/s)", best, size / 1e6 / best, n as f64 / best);
+    println!(
+        "fdls Alembic read, Points {n} frames x {markers} markers ({:.0} MB):",
+        size / 1e6
+    );
+    println!(
+        "  read into a marker track  {:.3} s  = {:.0} MB/s  ({:.0} frames/s)",
+        best,
+        size / 1e6 / best,
+        n as f64 / best
+    );
 }

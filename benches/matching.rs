@@ -28,7 +28,10 @@ fn main() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let problem = tmp.path().join("problem.json");
-    let opts = SolveOptions { neutral_frame: Some(1001.0), ..Default::default() };
+    let opts = SolveOptions {
+        neutral_frame: Some(1001.0),
+        ..Default::default()
+    };
 
     // End to end: read puppet, markers, shot; attach; align; solve.
     let t = Instant::now();
@@ -36,10 +39,25 @@ fn main() {
     let end_to_end = t.elapsed().as_secs_f64();
     let n = solved.frames.len();
     // The same problems, exported for scipy.
-    shot::solve_matching(&inputs, &SolveOptions { export_problem: Some(problem.clone()), ..opts.clone() }).unwrap();
+    shot::solve_matching(
+        &inputs,
+        &SolveOptions {
+            export_problem: Some(problem.clone()),
+            ..opts.clone()
+        },
+    )
+    .unwrap();
 
     // Solve only, best of several runs over the prepared shot.
-    let prep = shot::prepare(&inputs, &SolveOptions { neutral_frame: Some(1001.0), ..Default::default() }, "bench").unwrap();
+    let prep = shot::prepare(
+        &inputs,
+        &SolveOptions {
+            neutral_frame: Some(1001.0),
+            ..Default::default()
+        },
+        "bench",
+    )
+    .unwrap();
     let solver = MatchingSolver::new(&prep.marker_puppet);
     let mut best = f64::INFINITY;
     for _ in 0..20 {
@@ -49,9 +67,20 @@ fn main() {
         assert_eq!(r.len(), n);
     }
     let ours = n as f64 / best;
-    println!("fdls matching solve, ICT sh010 ({n} frames, 93 markers, 53 channels, {} threads):", rayon::current_num_threads());
-    println!("  solve only        {:>10.0} frames/s  ({:.2} ms per shot)", ours, best * 1e3);
-    println!("  end to end        {:>10.0} frames/s  ({:.0} ms incl. reading USD)", n as f64 / end_to_end, end_to_end * 1e3);
+    println!(
+        "fdls matching solve, ICT sh010 ({n} frames, 93 markers, 53 channels, {} threads):",
+        rayon::current_num_threads()
+    );
+    println!(
+        "  solve only        {:>10.0} frames/s  ({:.2} ms per shot)",
+        ours,
+        best * 1e3
+    );
+    println!(
+        "  end to end        {:>10.0} frames/s  ({:.0} ms incl. reading USD)",
+        n as f64 / end_to_end,
+        end_to_end * 1e3
+    );
 
     let out = Command::new(python())
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/usdref.py"))

@@ -12,7 +12,11 @@ use fdls::report;
 use fdls::solve::shot::{self, ShotInputs, SolveOptions};
 
 #[derive(Parser)]
-#[command(name = "fdls", version, about = "Facial performance solver: marker tracks + blendshape puppet -> USD weight layers")]
+#[command(
+    name = "fdls",
+    version,
+    about = "Facial performance solver: marker tracks + blendshape puppet -> USD weight layers"
+)]
 struct Cli {
     /// More log output.
     #[arg(long, short, global = true)]
@@ -220,23 +224,62 @@ fn main() -> ExitCode {
 
 fn run(cmd: Command) -> Result<()> {
     match cmd {
-        Command::Solve { method, model, jaw, puppet, markers, shot, frames, neutral_frame, ignore_unknown_markers, out, stage, export_problem } => {
-            let method = method.unwrap_or(if model.is_some() { Method::Learned } else { Method::Qp });
+        Command::Solve {
+            method,
+            model,
+            jaw,
+            puppet,
+            markers,
+            shot,
+            frames,
+            neutral_frame,
+            ignore_unknown_markers,
+            out,
+            stage,
+            export_problem,
+        } => {
+            let method = method.unwrap_or(if model.is_some() {
+                Method::Learned
+            } else {
+                Method::Qp
+            });
             let trained = match (&model, method) {
                 (Some(m), _) => Some(fdls::net::Model::load(m)?),
-                (None, Method::Learned) => bail!("--method learned needs --model MODEL_DIR (from `fdls train`)"),
+                (None, Method::Learned) => {
+                    bail!("--method learned needs --model MODEL_DIR (from `fdls train`)")
+                }
                 (None, Method::Qp) => None,
             };
             if jaw.is_some() && method != Method::Learned {
                 bail!("--jaw needs the learned solve (--model)");
             }
             let from_model = |role: &str| -> Option<PathBuf> {
-                trained.as_ref()?.manifest.inputs.iter().find(|(r, _, _)| r == role).map(|(_, p, _)| PathBuf::from(p))
+                trained
+                    .as_ref()?
+                    .manifest
+                    .inputs
+                    .iter()
+                    .find(|(r, _, _)| r == role)
+                    .map(|(_, p, _)| PathBuf::from(p))
             };
-            let puppet = puppet.or_else(|| from_model("puppet")).context("--puppet is required")?;
-            let markers = markers.or_else(|| from_model("markers")).context("--markers is required")?;
-            let inputs = ShotInputs { puppet: puppet.clone(), markers, shot };
-            let opts = SolveOptions { frames, neutral_frame, ignore_unknown_markers, progress: true, export_problem };
+            let puppet = puppet
+                .or_else(|| from_model("puppet"))
+                .context("--puppet is required")?;
+            let markers = markers
+                .or_else(|| from_model("markers"))
+                .context("--markers is required")?;
+            let inputs = ShotInputs {
+                puppet: puppet.clone(),
+                markers,
+                shot,
+            };
+            let opts = SolveOptions {
+                frames,
+                neutral_frame,
+                ignore_unknown_markers,
+                progress: true,
+                export_problem,
+            };
             // Refuse early, before solving, if the outputs would replace an artist's file.
             fdls::atomic::check_overwritable(&out)?;
             if let Some(s) = &stage {
@@ -245,7 +288,10 @@ fn run(cmd: Command) -> Result<()> {
             let solved = match method {
                 Method::Qp => shot::solve_matching(&inputs, &opts)?,
                 Method::Learned => {
-                    let lo = fdls::solve::learned::LearnedOptions { model: model.clone().unwrap(), jaw };
+                    let lo = fdls::solve::learned::LearnedOptions {
+                        model: model.clone().unwrap(),
+                        jaw,
+                    };
                     fdls::solve::learned::solve_learned(&inputs, &opts, &lo)?
                 }
             };
@@ -261,15 +307,36 @@ fn run(cmd: Command) -> Result<()> {
             );
             if let Some(s) = stage {
                 let root = fdls::rig::read::read_puppet(&puppet)?.paths.skel_root;
-                layers::write_shot_stage(&s, &[&out], &puppet, &root, &solved.animation.frames, solved.meta, &solved.provenance)?;
+                layers::write_shot_stage(
+                    &s,
+                    &[&out],
+                    &puppet,
+                    &root,
+                    &solved.animation.frames,
+                    solved.meta,
+                    &solved.provenance,
+                )?;
                 eprintln!("fdls: shot stage -> {}", s.display());
             }
             Ok(())
         }
-        Command::Train { puppet, markers, rom, baked, no_facs, config, seed, out } => {
+        Command::Train {
+            puppet,
+            markers,
+            rom,
+            baked,
+            no_facs,
+            config,
+            seed,
+            out,
+        } => {
             let baked = baked
                 .iter()
-                .map(|b| b.split_once('=').map(|(t, w)| (PathBuf::from(t), PathBuf::from(w))).with_context(|| format!("--baked {b:?}: expected TRACK=WEIGHTS")))
+                .map(|b| {
+                    b.split_once('=')
+                        .map(|(t, w)| (PathBuf::from(t), PathBuf::from(w)))
+                        .with_context(|| format!("--baked {b:?}: expected TRACK=WEIGHTS"))
+                })
                 .collect::<Result<Vec<_>>>()?;
             let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
             let req = fdls::net::develop::TrainRequest {
@@ -294,42 +361,92 @@ fn run(cmd: Command) -> Result<()> {
             );
             Ok(())
         }
-        Command::Noise { puppet, markers, shot, neutral_frame, out } => {
-            let inputs = ShotInputs { puppet, markers, shot: shot.clone() };
-            let opts = SolveOptions { neutral_frame, ..Default::default() };
+        Command::Noise {
+            puppet,
+            markers,
+            shot,
+            neutral_frame,
+            out,
+        } => {
+            let inputs = ShotInputs {
+                puppet,
+                markers,
+                shot: shot.clone(),
+            };
+            let opts = SolveOptions {
+                neutral_frame,
+                ..Default::default()
+            };
             let prep = shot::prepare(&inputs, &opts, "noise")?;
             let mm = prep.puppet.units.meters_per_unit * 1000.0;
-            let model = fdls::dataset::noise::estimate(&prep.track, &prep.markers.names, mm, &shot.display().to_string())?;
+            let model = fdls::dataset::noise::estimate(
+                &prep.track,
+                &prep.markers.names,
+                mm,
+                &shot.display().to_string(),
+            )?;
             let mut v: Vec<f64> = model.sigma_mm.iter().map(|(_, s)| *s).collect();
             v.sort_by(f64::total_cmp);
-            eprintln!("fdls: jitter over {} markers: median {:.3} mm, range {:.3}-{:.3} mm -> {}", v.len(), v[v.len() / 2], v[0], v[v.len() - 1], out.display());
+            eprintln!(
+                "fdls: jitter over {} markers: median {:.3} mm, range {:.3}-{:.3} mm -> {}",
+                v.len(),
+                v[v.len() / 2],
+                v[0],
+                v[v.len() - 1],
+                out.display()
+            );
             fdls::atomic::write_file(&out, serde_json::to_string_pretty(&model)?.as_bytes())
         }
-        Command::Stage { puppet, layers: stack, out } => {
+        Command::Stage {
+            puppet,
+            layers: stack,
+            out,
+        } => {
             let p = fdls::rig::read::read_puppet(&puppet)?;
             let mut frames = Vec::new();
             let mut tcps = None;
-            let mut prov = fdls::provenance::Provenance::new("stage").input("puppet", &puppet, &p.content_hash);
+            let mut prov = fdls::provenance::Provenance::new("stage").input(
+                "puppet",
+                &puppet,
+                &p.content_hash,
+            );
             for (i, l) in stack.iter().enumerate() {
                 // Any layer a DCC wrote will do; its time range, where authored, extends the stage's.
                 let stage = fdls::usdio::open_stage(l)?;
                 if stage.has_authored_time_code_range() {
                     frames.extend([stage.start_time_code(), stage.end_time_code()]);
                 }
-                let rate = stage.stage_metadata("timeCodesPerSecond").ok().flatten().and_then(|v| fdls::usdio::scalar_f64(&v));
+                let rate = stage
+                    .stage_metadata("timeCodesPerSecond")
+                    .ok()
+                    .flatten()
+                    .and_then(|v| fdls::usdio::scalar_f64(&v));
                 tcps = tcps.or(rate);
                 prov = prov.input(&format!("layer{i}"), l, &fdls::provenance::file_hash(l)?);
             }
-            let meta = layers::LayerMeta { time_codes_per_second: tcps.unwrap_or(24.0), units: p.units };
+            let meta = layers::LayerMeta {
+                time_codes_per_second: tcps.unwrap_or(24.0),
+                units: p.units,
+            };
             let refs: Vec<&Path> = stack.iter().map(|p| p.as_path()).collect();
-            layers::write_shot_stage(&out, &refs, &puppet, &p.paths.skel_root, &frames, meta, &prov)?;
+            layers::write_shot_stage(
+                &out,
+                &refs,
+                &puppet,
+                &p.paths.skel_root,
+                &frames,
+                meta,
+                &prov,
+            )?;
             eprintln!("fdls: shot stage -> {}", out.display());
             Ok(())
         }
         Command::Compare { solve, truth, json } => {
             let s = layers::read_weight_layer(&solve)?;
             let t = layers::read_weight_layer(&truth)?;
-            let e = report::weight_error(&s, &t).with_context(|| format!("comparing {} with {}", solve.display(), truth.display()))?;
+            let e = report::weight_error(&s, &t).with_context(|| {
+                format!("comparing {} with {}", solve.display(), truth.display())
+            })?;
             let (js, jt) = (report::jitter(&s), report::jitter(&t));
             if json {
                 println!(
@@ -354,7 +471,9 @@ fn run(cmd: Command) -> Result<()> {
             Ok(())
         }
         Command::Demo { out } => demo(&out),
-        Command::Track { command: TrackCommand::Dump { shot } } => {
+        Command::Track {
+            command: TrackCommand::Dump { shot },
+        } => {
             let t = fdls::capture::read_track(&shot)?;
             let doc = serde_json::json!({
                 "frames": t.frames, "names": t.names, "timeCodesPerSecond": t.time_codes_per_second,
@@ -363,60 +482,139 @@ fn run(cmd: Command) -> Result<()> {
             println!("{doc}");
             Ok(())
         }
-        Command::Track { command: TrackCommand::Info { shot } } => {
+        Command::Track {
+            command: TrackCommand::Info { shot },
+        } => {
             let t = fdls::capture::read_track(&shot)?;
             println!("track       {}", shot.display());
-            println!("frames      {} ({}-{}) at {} fps", t.frames.len(), t.frames[0], t.frames[t.frames.len() - 1], t.time_codes_per_second);
+            println!(
+                "frames      {} ({}-{}) at {} fps",
+                t.frames.len(),
+                t.frames[0],
+                t.frames[t.frames.len() - 1],
+                t.time_codes_per_second
+            );
             println!("markers     {}", t.names.len());
-            println!("units       metersPerUnit {} upAxis {}", t.units.meters_per_unit, t.units.up_axis.token());
+            println!(
+                "units       metersPerUnit {} upAxis {}",
+                t.units.meters_per_unit,
+                t.units.up_axis.token()
+            );
             for (m, name) in t.names.iter().enumerate() {
-                let gone: Vec<f64> = t.frames.iter().zip(&t.positions).filter(|(_, r)| r[m].is_none()).map(|(f, _)| *f).collect();
+                let gone: Vec<f64> = t
+                    .frames
+                    .iter()
+                    .zip(&t.positions)
+                    .filter(|(_, r)| r[m].is_none())
+                    .map(|(f, _)| *f)
+                    .collect();
                 if !gone.is_empty() {
-                    println!("occluded    {name}: {} frame(s), {}-{}", gone.len(), gone[0], gone[gone.len() - 1]);
+                    println!(
+                        "occluded    {name}: {} frame(s), {}-{}",
+                        gone.len(),
+                        gone[0],
+                        gone[gone.len() - 1]
+                    );
                 }
             }
             Ok(())
         }
-        Command::Abc { command: AbcCommand::Ls { file } } => {
+        Command::Abc {
+            command: AbcCommand::Ls { file },
+        } => {
             let a = fdls::alembic::Archive::open(&file)?;
             print!("{}", fdls::alembic::describe(&a)?);
             Ok(())
         }
-        Command::Abc { command: AbcCommand::Dump { file, object } } => {
+        Command::Abc {
+            command: AbcCommand::Dump { file, object },
+        } => {
             let a = fdls::alembic::Archive::open(&file)?;
             println!("{}", fdls::alembic::dump_object(&a, &object)?);
             Ok(())
         }
-        Command::Rig { command: RigCommand::Info { puppet } } => {
+        Command::Rig {
+            command: RigCommand::Info { puppet },
+        } => {
             let p = fdls::rig::read::read_puppet(&puppet)?;
             println!("puppet      {}", puppet.display());
             println!("skel root   {}", p.paths.skel_root);
             println!("skeleton    {}", p.paths.skeleton.as_deref().unwrap_or("-"));
-            println!("animation   {}", p.paths.animation.as_deref().unwrap_or("- (no skel:animationSource)"));
+            println!(
+                "animation   {}",
+                p.paths
+                    .animation
+                    .as_deref()
+                    .unwrap_or("- (no skel:animationSource)")
+            );
             println!("meshes      {}", p.paths.meshes.join(", "));
             println!("points      {}", p.rest.len());
-            println!("units       metersPerUnit {} upAxis {}", p.units.meters_per_unit, p.units.up_axis.token());
+            println!(
+                "units       metersPerUnit {} upAxis {}",
+                p.units.meters_per_unit,
+                p.units.up_axis.token()
+            );
             println!("channels    {}", p.channels.len());
             for c in &p.channels {
-                let ib: Vec<String> = c.parts.iter().flat_map(|s| s.inbetweens.iter().map(|i| format!("{}@{}", i.name, i.weight))).collect();
+                let ib: Vec<String> = c
+                    .parts
+                    .iter()
+                    .flat_map(|s| {
+                        s.inbetweens
+                            .iter()
+                            .map(|i| format!("{}@{}", i.name, i.weight))
+                    })
+                    .collect();
                 let pts: usize = c.parts.iter().map(|s| s.offsets.len()).sum();
-                println!("  {:<20} {:>6} points{}", c.name, pts, if ib.is_empty() { String::new() } else { format!("  inbetweens {}", ib.join(" ")) });
+                println!(
+                    "  {:<20} {:>6} points{}",
+                    c.name,
+                    pts,
+                    if ib.is_empty() {
+                        String::new()
+                    } else {
+                        format!("  inbetweens {}", ib.join(" "))
+                    }
+                );
             }
             println!("correctives {}", p.correctives.len());
             for c in &p.correctives {
-                let d: Vec<&str> = c.drivers.iter().map(|&i| p.channels[i].name.as_str()).collect();
+                let d: Vec<&str> = c
+                    .drivers
+                    .iter()
+                    .map(|&i| p.channels[i].name.as_str())
+                    .collect();
                 println!("  {:<20} drivers {}", c.name, d.join(" x "));
             }
             Ok(())
         }
-        Command::Rig { command: RigCommand::Eval { puppet, weights, out } } => {
+        Command::Rig {
+            command:
+                RigCommand::Eval {
+                    puppet,
+                    weights,
+                    out,
+                },
+        } => {
             let p = fdls::rig::read::read_puppet(&puppet)?;
-            let text = std::fs::read_to_string(&weights).with_context(|| format!("{}: cannot read", weights.display()))?;
-            let map: std::collections::BTreeMap<String, f64> =
-                serde_json::from_str(&text).with_context(|| format!("{}: not a JSON object of channel weights", weights.display()))?;
+            let text = std::fs::read_to_string(&weights)
+                .with_context(|| format!("{}: cannot read", weights.display()))?;
+            let map: std::collections::BTreeMap<String, f64> = serde_json::from_str(&text)
+                .with_context(|| {
+                    format!(
+                        "{}: not a JSON object of channel weights",
+                        weights.display()
+                    )
+                })?;
             let mut w = vec![0.0; p.channels.len()];
             for (k, v) in map {
-                let i = p.channel_index(&k).with_context(|| format!("{}: {k:?} is not a channel of {}", weights.display(), puppet.display()))?;
+                let i = p.channel_index(&k).with_context(|| {
+                    format!(
+                        "{}: {k:?} is not a channel of {}",
+                        weights.display(),
+                        puppet.display()
+                    )
+                })?;
                 w[i] = v;
             }
             let pts = p.evaluate(&w);
@@ -427,22 +625,44 @@ fn run(cmd: Command) -> Result<()> {
 }
 
 fn demo(dir: &Path) -> Result<()> {
-    if dir.exists() && std::fs::read_dir(dir)?.next().is_some() && !dir.join("puppet.usda").exists() {
-        bail!("{}: exists and is not an fdls demo folder; choose another --out", dir.display());
+    if dir.exists() && std::fs::read_dir(dir)?.next().is_some() && !dir.join("puppet.usda").exists()
+    {
+        bail!(
+            "{}: exists and is not an fdls demo folder; choose another --out",
+            dir.display()
+        );
     }
     let t = std::time::Instant::now();
     let files = fdls::sample::write_sample(dir)?;
     println!("sample written to {}", dir.display());
-    let inputs = ShotInputs { puppet: files.puppet.clone(), markers: files.markers.clone(), shot: files.shot.clone() };
-    let opts = SolveOptions { neutral_frame: Some(fdls::sample::FIRST_FRAME), progress: false, ..Default::default() };
+    let inputs = ShotInputs {
+        puppet: files.puppet.clone(),
+        markers: files.markers.clone(),
+        shot: files.shot.clone(),
+    };
+    let opts = SolveOptions {
+        neutral_frame: Some(fdls::sample::FIRST_FRAME),
+        progress: false,
+        ..Default::default()
+    };
     let truth = layers::read_weight_layer(&files.truth)?;
     let report = |name: &str, solved: &fdls::solve::shot::ShotSolve, out: &Path| -> Result<()> {
         let e = report::weight_error(&solved.animation, &truth)?;
         let mm = solved.meters_per_unit * 1000.0;
         println!("{name}:");
-        println!("  weight MAE        {:.4} against the truth ({} frames x {} channels)", e.mae, e.frames, e.channels);
-        println!("  marker RMSE       {:.3} mm", report::marker_rmse(&solved.frames) * mm);
-        println!("  jitter            {:.4} (truth {:.4})", report::jitter(&solved.animation), report::jitter(&truth));
+        println!(
+            "  weight MAE        {:.4} against the truth ({} frames x {} channels)",
+            e.mae, e.frames, e.channels
+        );
+        println!(
+            "  marker RMSE       {:.3} mm",
+            report::marker_rmse(&solved.frames) * mm
+        );
+        println!(
+            "  jitter            {:.4} (truth {:.4})",
+            report::jitter(&solved.animation),
+            report::jitter(&truth)
+        );
         println!("  layer             {}", out.display());
         Ok(())
     };
@@ -450,7 +670,11 @@ fn demo(dir: &Path) -> Result<()> {
     let qp_out = dir.join("shot").join("solve_qp.usda");
     let qp = shot::solve_matching(&inputs, &opts)?;
     layers::write_weight_layer(&qp_out, &qp.animation, qp.meta, &qp.provenance)?;
-    report("matching solve (qp, aligned on the first frame)", &qp, &qp_out)?;
+    report(
+        "matching solve (qp, aligned on the first frame)",
+        &qp,
+        &qp_out,
+    )?;
     // The learned solve: train on the puppet's own FACS one-hot + ROM, solve.
     let model_dir = dir.join("model");
     let req = fdls::net::develop::TrainRequest {
@@ -463,15 +687,43 @@ fn demo(dir: &Path) -> Result<()> {
         ..Default::default()
     };
     let trained = fdls::net::develop::train_model(&req)?;
-    println!("trained {} region networks in {:.1} s -> {}", trained.model.regions.len(), trained.seconds, model_dir.display());
+    println!(
+        "trained {} region networks in {:.1} s -> {}",
+        trained.model.regions.len(),
+        trained.seconds,
+        model_dir.display()
+    );
     let learned_out = dir.join("shot").join("solve_learned.usda");
-    let lo = fdls::solve::learned::LearnedOptions { model: model_dir, jaw: None };
+    let lo = fdls::solve::learned::LearnedOptions {
+        model: model_dir,
+        jaw: None,
+    };
     let learned = fdls::solve::learned::solve_learned(&inputs, &opts, &lo)?;
-    layers::write_weight_layer(&learned_out, &learned.animation, learned.meta, &learned.provenance)?;
-    report("learned solve (region networks, aligned on the first frame)", &learned, &learned_out)?;
+    layers::write_weight_layer(
+        &learned_out,
+        &learned.animation,
+        learned.meta,
+        &learned.provenance,
+    )?;
+    report(
+        "learned solve (region networks, aligned on the first frame)",
+        &learned,
+        &learned_out,
+    )?;
     let stage = dir.join("shot").join("shot.usda");
-    layers::write_shot_stage(&stage, &[&learned_out], &files.puppet, "/Face", &learned.animation.frames, learned.meta, &learned.provenance)?;
-    println!("shot stage          {}  (open it in usdview or any USD DCC)", stage.display());
+    layers::write_shot_stage(
+        &stage,
+        &[&learned_out],
+        &files.puppet,
+        "/Face",
+        &learned.animation.frames,
+        learned.meta,
+        &learned.provenance,
+    )?;
+    println!(
+        "shot stage          {}  (open it in usdview or any USD DCC)",
+        stage.display()
+    );
     println!("done in {:.1} s", t.elapsed().as_secs_f64());
     Ok(())
 }

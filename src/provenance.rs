@@ -14,11 +14,14 @@ use crate::usdio::dict;
 
 /// sha256 of a file's bytes, hex.
 pub fn file_hash(path: &Path) -> Result<String> {
-    let mut f = std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 1 << 16];
     loop {
-        let n = f.read(&mut buf).with_context(|| format!("{}: read failed", path.display()))?;
+        let n = f
+            .read(&mut buf)
+            .with_context(|| format!("{}: read failed", path.display()))?;
         if n == 0 {
             break;
         }
@@ -44,12 +47,23 @@ pub struct Provenance {
 
 impl Provenance {
     pub fn new(stage: &str) -> Self {
-        let command = std::env::args().map(|a| shell_quote(&a)).collect::<Vec<_>>().join(" ");
-        Provenance { stage: stage.to_string(), command, ..Default::default() }
+        let command = std::env::args()
+            .map(|a| shell_quote(&a))
+            .collect::<Vec<_>>()
+            .join(" ");
+        Provenance {
+            stage: stage.to_string(),
+            command,
+            ..Default::default()
+        }
     }
 
     pub fn input(mut self, role: &str, path: &Path, sha256: &str) -> Self {
-        self.inputs.push(Input { role: role.to_string(), path: path.to_path_buf(), sha256: sha256.to_string() });
+        self.inputs.push(Input {
+            role: role.to_string(),
+            path: path.to_path_buf(),
+            sha256: sha256.to_string(),
+        });
         self
     }
 
@@ -66,15 +80,25 @@ impl Provenance {
             .map(|i| {
                 (
                     i.role.as_str(),
-                    dict(vec![("path", Value::String(i.path.display().to_string())), ("sha256", Value::String(i.sha256.clone()))]),
+                    dict(vec![
+                        ("path", Value::String(i.path.display().to_string())),
+                        ("sha256", Value::String(i.sha256.clone())),
+                    ]),
                 )
             })
             .collect();
-        let settings = self.settings.iter().map(|(k, v)| (k.as_str(), Value::String(v.clone()))).collect();
+        let settings = self
+            .settings
+            .iter()
+            .map(|(k, v)| (k.as_str(), Value::String(v.clone())))
+            .collect();
         dict(vec![(
             crate::atomic::PROVENANCE_KEY,
             dict(vec![
-                ("version", Value::String(env!("CARGO_PKG_VERSION").to_string())),
+                (
+                    "version",
+                    Value::String(env!("CARGO_PKG_VERSION").to_string()),
+                ),
                 ("stage", Value::String(self.stage.clone())),
                 ("command", Value::String(self.command.clone())),
                 ("inputs", dict(inputs)),
@@ -85,7 +109,10 @@ impl Provenance {
 }
 
 fn shell_quote(s: &str) -> String {
-    if !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,@+".contains(c)) {
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,@+".contains(c))
+    {
         s.to_string()
     } else {
         format!("'{}'", s.replace('\'', "'\\''"))

@@ -18,14 +18,20 @@ pub struct WeightError {
 
 /// Compares channels by name over the frames both layers have.
 pub fn weight_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Result<WeightError> {
-    let pairs: Vec<(usize, usize)> =
-        solve.channels.iter().enumerate().filter_map(|(i, c)| truth.channel_index(c).map(|j| (i, j))).collect();
+    let pairs: Vec<(usize, usize)> = solve
+        .channels
+        .iter()
+        .enumerate()
+        .filter_map(|(i, c)| truth.channel_index(c).map(|j| (i, j)))
+        .collect();
     if pairs.is_empty() {
         bail!("the solve and the truth share no channel names");
     }
     let (mut sum, mut max, mut n, mut frames) = (0.0, 0.0f64, 0usize, 0usize);
     for (fi, &f) in solve.frames.iter().enumerate() {
-        let Some(ti) = truth.frame_index(f) else { continue };
+        let Some(ti) = truth.frame_index(f) else {
+            continue;
+        };
         frames += 1;
         for &(i, j) in &pairs {
             let e = (solve.weights[fi][i] - truth.weights[ti][j]).abs();
@@ -37,7 +43,12 @@ pub fn weight_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Result<
     if frames == 0 {
         bail!("the solve and the truth share no frames");
     }
-    Ok(WeightError { mae: sum / n as f64, max_abs: max, frames, channels: pairs.len() })
+    Ok(WeightError {
+        mae: sum / n as f64,
+        max_abs: max,
+        frames,
+        channels: pairs.len(),
+    })
 }
 
 /// Mean |second difference over frames| of the weights: how much a solve

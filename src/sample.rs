@@ -106,18 +106,30 @@ fn channels() -> Vec<(&'static str, Field)> {
         ("cheekPuff_R", mirror(puff)),
         ("eyeBlink_L", Box::new(blink)),
         ("eyeBlink_R", mirror(blink)),
-        ("jawForward", Box::new(|_, v, _| [0.0, 0.0, 0.7 * jaw_mask(v)])),
+        (
+            "jawForward",
+            Box::new(|_, v, _| [0.0, 0.0, 0.7 * jaw_mask(v)]),
+        ),
         ("jawLeft", Box::new(|_, v, _| [0.8 * jaw_mask(v), 0.0, 0.0])),
         ("jawOpen", Box::new(|_, v, p| jaw_rotation(p, v, 0.32))),
-        ("jawRight", Box::new(|_, v, _| [-0.8 * jaw_mask(v), 0.0, 0.0])),
-        ("mouthFunnel", Box::new(|u, v, _| {
-            let g = gauss(u, v, 0.0, -0.38, 0.2);
-            [0.0, 0.0, 0.5 * g]
-        })),
-        ("mouthPucker", Box::new(|u, v, _| {
-            let g = gauss(u, v, 0.0, -0.38, 0.25);
-            [-0.9 * u * g, 0.0, 0.35 * g]
-        })),
+        (
+            "jawRight",
+            Box::new(|_, v, _| [-0.8 * jaw_mask(v), 0.0, 0.0]),
+        ),
+        (
+            "mouthFunnel",
+            Box::new(|u, v, _| {
+                let g = gauss(u, v, 0.0, -0.38, 0.2);
+                [0.0, 0.0, 0.5 * g]
+            }),
+        ),
+        (
+            "mouthPucker",
+            Box::new(|u, v, _| {
+                let g = gauss(u, v, 0.0, -0.38, 0.25);
+                [-0.9 * u * g, 0.0, 0.35 * g]
+            }),
+        ),
         ("mouthSmile_L", Box::new(smile)),
         ("mouthSmile_R", mirror(smile)),
     ]
@@ -166,7 +178,10 @@ const MARKERS: &[(&str, f64, f64)] = &[
 ];
 
 fn grid_uv(i: usize, j: usize) -> (f64, f64) {
-    (-1.0 + 2.0 * i as f64 / (NU - 1) as f64, -1.0 + 2.0 * j as f64 / (NV - 1) as f64)
+    (
+        -1.0 + 2.0 * i as f64 / (NU - 1) as f64,
+        -1.0 + 2.0 * j as f64 / (NV - 1) as f64,
+    )
 }
 
 fn nearest_vertex(u: f64, v: f64) -> usize {
@@ -179,7 +194,10 @@ fn nearest_vertex(u: f64, v: f64) -> usize {
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
     }
     fn normal(&mut self) -> f64 {
@@ -202,7 +220,11 @@ fn truth_weights(names: &[String]) -> Vec<Vec<f64>> {
                 .map(|(n, p)| {
                     let s = (2.0 * PI * (0.15 + 0.5 * p[0]) * t + 6.0 * p[1]).sin()
                         + 0.6 * (2.0 * PI * (0.4 + 0.8 * p[2]) * t + 6.0 * p[3]).sin();
-                    let amp = if n.starts_with("jawLeft") || n.starts_with("jawRight") { 0.5 } else { 0.9 };
+                    let amp = if n.starts_with("jawLeft") || n.starts_with("jawRight") {
+                        0.5
+                    } else {
+                        0.9
+                    };
                     (ramp * amp * (0.55 * s - 0.15 + 0.3 * p[4])).clamp(0.0, 1.0)
                 })
                 .collect()
@@ -229,7 +251,8 @@ fn rom_weights(names: &[String]) -> Vec<Vec<f64>> {
     for level in [0.3, 0.6, 0.9] {
         let mut base = vec![0.0; d];
         base[jaw] = level;
-        for k in (0..d).filter(|&k| names[k].starts_with("mouth") || names[k].starts_with("cheek")) {
+        for k in (0..d).filter(|&k| names[k].starts_with("mouth") || names[k].starts_with("cheek"))
+        {
             ramp(&mut out, &base, k, 1.0);
         }
     }
@@ -243,7 +266,12 @@ fn rom_weights(names: &[String]) -> Vec<Vec<f64>> {
         }
         for f in 1..=8 {
             let t = smoothstep(0.0, 1.0, f as f64 / 8.0);
-            out.push(prev.iter().zip(&next).map(|(a, b)| a + t * (b - a)).collect());
+            out.push(
+                prev.iter()
+                    .zip(&next)
+                    .map(|(a, b)| a + t * (b - a))
+                    .collect(),
+            );
         }
         prev = next;
     }
@@ -259,7 +287,10 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
         shot: dir.join("shot").join("markers.usda"),
         truth: dir.join("shot").join("truth_weights.usda"),
     };
-    let units = StageUnits { meters_per_unit: 0.01, up_axis: UpAxis::Y };
+    let units = StageUnits {
+        meters_per_unit: 0.01,
+        up_axis: UpAxis::Y,
+    };
     let mut rest = Vec::with_capacity(NU * NV);
     let mut uv = Vec::with_capacity(NU * NV);
     for j in 0..NV {
@@ -285,7 +316,10 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     b.layer_meta("defaultPrim", Value::Token("Face".into()));
     b.layer_meta("metersPerUnit", Value::Double(units.meters_per_unit));
     b.layer_meta("upAxis", Value::Token("Y".into()));
-    b.layer_meta("customLayerData", Provenance::new("sample").to_custom_layer_data());
+    b.layer_meta(
+        "customLayerData",
+        Provenance::new("sample").to_custom_layer_data(),
+    );
     b.prim("/Face", Specifier::Def, Some("SkelRoot"))?;
     b.prim("/Face/Skel", Specifier::Def, Some("Skeleton"))?;
     let binding = || {
@@ -294,22 +328,96 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
         Value::TokenListOp(l)
     };
     b.prim_meta("/Face/Skel", FieldKey::ApiSchemas.as_str(), binding())?;
-    b.attr("/Face/Skel", "joints", "token[]", true, false, usdio::tokens(&["root".to_string()]))?;
-    b.attr("/Face/Skel", "bindTransforms", "matrix4d[]", true, false, Value::Matrix4dVec(vec![openusd::gf::Matrix4d::IDENTITY]))?;
-    b.attr("/Face/Skel", "restTransforms", "matrix4d[]", true, false, Value::Matrix4dVec(vec![openusd::gf::Matrix4d::IDENTITY]))?;
+    b.attr(
+        "/Face/Skel",
+        "joints",
+        "token[]",
+        true,
+        false,
+        usdio::tokens(&["root".to_string()]),
+    )?;
+    b.attr(
+        "/Face/Skel",
+        "bindTransforms",
+        "matrix4d[]",
+        true,
+        false,
+        Value::Matrix4dVec(vec![openusd::gf::Matrix4d::IDENTITY]),
+    )?;
+    b.attr(
+        "/Face/Skel",
+        "restTransforms",
+        "matrix4d[]",
+        true,
+        false,
+        Value::Matrix4dVec(vec![openusd::gf::Matrix4d::IDENTITY]),
+    )?;
     b.rel("/Face/Skel", "skel:animationSource", &[ANIM_PATH])?;
     b.prim(ANIM_PATH, Specifier::Def, Some("SkelAnimation"))?;
-    b.attr(ANIM_PATH, "blendShapes", "token[]", true, false, usdio::tokens(&names))?;
-    b.attr(ANIM_PATH, "blendShapeWeights", "float[]", false, false, usdio::float_vec(&vec![0.0; names.len()]))?;
+    b.attr(
+        ANIM_PATH,
+        "blendShapes",
+        "token[]",
+        true,
+        false,
+        usdio::tokens(&names),
+    )?;
+    b.attr(
+        ANIM_PATH,
+        "blendShapeWeights",
+        "float[]",
+        false,
+        false,
+        usdio::float_vec(&vec![0.0; names.len()]),
+    )?;
     b.prim("/Face/Head", Specifier::Def, Some("Mesh"))?;
     b.prim_meta("/Face/Head", FieldKey::ApiSchemas.as_str(), binding())?;
-    b.attr("/Face/Head", "points", "point3f[]", false, false, usdio::point3f_vec(&rest))?;
-    b.attr("/Face/Head", "faceVertexCounts", "int[]", false, false, Value::IntVec(counts))?;
-    b.attr("/Face/Head", "faceVertexIndices", "int[]", false, false, Value::IntVec(indices))?;
-    b.attr("/Face/Head", "subdivisionScheme", "token", true, false, Value::Token("none".into()))?;
-    b.attr("/Face/Head", "skel:blendShapes", "token[]", true, false, usdio::tokens(&names))?;
+    b.attr(
+        "/Face/Head",
+        "points",
+        "point3f[]",
+        false,
+        false,
+        usdio::point3f_vec(&rest),
+    )?;
+    b.attr(
+        "/Face/Head",
+        "faceVertexCounts",
+        "int[]",
+        false,
+        false,
+        Value::IntVec(counts),
+    )?;
+    b.attr(
+        "/Face/Head",
+        "faceVertexIndices",
+        "int[]",
+        false,
+        false,
+        Value::IntVec(indices),
+    )?;
+    b.attr(
+        "/Face/Head",
+        "subdivisionScheme",
+        "token",
+        true,
+        false,
+        Value::Token("none".into()),
+    )?;
+    b.attr(
+        "/Face/Head",
+        "skel:blendShapes",
+        "token[]",
+        true,
+        false,
+        usdio::tokens(&names),
+    )?;
     let targets: Vec<String> = names.iter().map(|n| format!("/Face/Head/{n}")).collect();
-    b.rel("/Face/Head", "skel:blendShapeTargets", &targets.iter().map(|s| s.as_str()).collect::<Vec<_>>())?;
+    b.rel(
+        "/Face/Head",
+        "skel:blendShapeTargets",
+        &targets.iter().map(|s| s.as_str()).collect::<Vec<_>>(),
+    )?;
     b.rel("/Face/Head", "skel:skeleton", &["/Face/Skel"])?;
     let corrective = "/Face/Head/jawOpen_mouthSmile_L";
     b.rel("/Face/Head", "fdls:correctiveTargets", &[corrective])?;
@@ -334,24 +442,79 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
         if *name == "jawOpen" {
             // The in-between at half weight is the true half rotation; the
             // primary stays the full one, so the response is an arc, not a chord.
-            let half: Vec<[f64; 3]> = ix.iter().map(|&k| jaw_rotation(rest[k as usize], uv[k as usize].1, 0.16)).collect();
-            b.attr(&path, "inbetweens:half", "vector3f[]", true, false, usdio::point3f_vec(&half))?;
+            let half: Vec<[f64; 3]> = ix
+                .iter()
+                .map(|&k| jaw_rotation(rest[k as usize], uv[k as usize].1, 0.16))
+                .collect();
+            b.attr(
+                &path,
+                "inbetweens:half",
+                "vector3f[]",
+                true,
+                false,
+                usdio::point3f_vec(&half),
+            )?;
             b.attr_meta(&path, "inbetweens:half", "weight", Value::Float(0.5))?;
         }
-        b.attr(&path, "offsets", "vector3f[]", true, false, usdio::point3f_vec(&off))?;
-        b.attr(&path, "pointIndices", "int[]", true, false, Value::IntVec(ix))?;
+        b.attr(
+            &path,
+            "offsets",
+            "vector3f[]",
+            true,
+            false,
+            usdio::point3f_vec(&off),
+        )?;
+        b.attr(
+            &path,
+            "pointIndices",
+            "int[]",
+            true,
+            false,
+            Value::IntVec(ix),
+        )?;
     }
     b.prim(corrective, Specifier::Def, Some("BlendShape"))?;
     let (ix, off) = sparse(&|k| corrective_jaw_smile(uv[k].0, uv[k].1));
-    b.attr(corrective, "offsets", "vector3f[]", true, false, usdio::point3f_vec(&off))?;
-    b.attr(corrective, "pointIndices", "int[]", true, false, Value::IntVec(ix))?;
-    b.attr(corrective, "fdls:drivers", "token[]", true, true, usdio::tokens(&["jawOpen".into(), "mouthSmile_L".into()]))?;
-    b.attr(corrective, "fdls:schemaVersion", "int", true, true, Value::Int(1))?;
+    b.attr(
+        corrective,
+        "offsets",
+        "vector3f[]",
+        true,
+        false,
+        usdio::point3f_vec(&off),
+    )?;
+    b.attr(
+        corrective,
+        "pointIndices",
+        "int[]",
+        true,
+        false,
+        Value::IntVec(ix),
+    )?;
+    b.attr(
+        corrective,
+        "fdls:drivers",
+        "token[]",
+        true,
+        true,
+        usdio::tokens(&["jawOpen".into(), "mouthSmile_L".into()]),
+    )?;
+    b.attr(
+        corrective,
+        "fdls:schemaVersion",
+        "int",
+        true,
+        true,
+        Value::Int(1),
+    )?;
     b.write(&files.puppet)?;
 
     // Neutral markers at mesh vertices: they lie on the neutral surface.
     let marker_names: Vec<String> = MARKERS.iter().map(|m| m.0.to_string()).collect();
-    let marker_vertex: Vec<usize> = MARKERS.iter().map(|&(_, u, v)| nearest_vertex(u, v)).collect();
+    let marker_vertex: Vec<usize> = MARKERS
+        .iter()
+        .map(|&(_, u, v)| nearest_vertex(u, v))
+        .collect();
     let neutral: Vec<[f64; 3]> = marker_vertex.iter().map(|&k| rest[k]).collect();
     let mut m = LayerBuilder::new();
     m.layer_meta("defaultPrim", Value::Token("Face".into()));
@@ -359,8 +522,22 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     m.layer_meta("upAxis", Value::Token("Y".into()));
     m.prim("/Face", Specifier::Def, None)?;
     m.prim("/Face/Markers", Specifier::Def, Some("Points"))?;
-    m.attr("/Face/Markers", "markerNames", "token[]", true, true, usdio::tokens(&marker_names))?;
-    m.attr("/Face/Markers", "points", "point3f[]", false, false, usdio::point3f_vec(&neutral))?;
+    m.attr(
+        "/Face/Markers",
+        "markerNames",
+        "token[]",
+        true,
+        true,
+        usdio::tokens(&marker_names),
+    )?;
+    m.attr(
+        "/Face/Markers",
+        "points",
+        "point3f[]",
+        false,
+        false,
+        usdio::point3f_vec(&neutral),
+    )?;
     m.write(&files.markers)?;
 
     // The shot: the puppet driven by the truth, seen through a shifted mask
@@ -368,8 +545,16 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     let truth = truth_weights(&names);
     let puppet = crate::rig::read::read_puppet(&files.puppet)?;
     let mut rng = Lcg(77);
-    let mask_shift: Vec<[f64; 3]> =
-        neutral.iter().map(|_| [0.06 + 0.03 * rng.normal(), -0.04 + 0.03 * rng.normal(), 0.02 * rng.normal()]).collect();
+    let mask_shift: Vec<[f64; 3]> = neutral
+        .iter()
+        .map(|_| {
+            [
+                0.06 + 0.03 * rng.normal(),
+                -0.04 + 0.03 * rng.normal(),
+                0.02 * rng.normal(),
+            ]
+        })
+        .collect();
     let occluded = |name: &str, f: usize| name == "lipL_02" && (50..56).contains(&f);
     let mut pts_samples = Vec::new();
     let mut id_samples = Vec::new();
@@ -399,7 +584,14 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     s.layer_meta("timeCodesPerSecond", Value::Double(FPS));
     s.prim("/Shot", Specifier::Def, None)?;
     s.prim("/Shot/Markers", Specifier::Def, Some("Points"))?;
-    s.attr("/Shot/Markers", "markerNames", "token[]", true, true, usdio::tokens(&marker_names))?;
+    s.attr(
+        "/Shot/Markers",
+        "markerNames",
+        "token[]",
+        true,
+        true,
+        usdio::tokens(&marker_names),
+    )?;
     s.attr_samples("/Shot/Markers", "points", "point3f[]", pts_samples)?;
     s.attr_samples("/Shot/Markers", "ids", "int64[]", id_samples)?;
     s.write(&files.shot)?;
@@ -411,9 +603,17 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
         frames: (0..rom.len()).map(|f| FIRST_FRAME + f as f64).collect(),
         weights: rom,
     };
-    let meta = LayerMeta { time_codes_per_second: FPS, units };
+    let meta = LayerMeta {
+        time_codes_per_second: FPS,
+        units,
+    };
     layers::write_weight_layer(&files.rom, &rom_anim, meta, &Provenance::new("sample-rom"))?;
-    let anim = WeightAnimation { anim_path: ANIM_PATH.to_string(), channels: names, frames, weights: truth };
+    let anim = WeightAnimation {
+        anim_path: ANIM_PATH.to_string(),
+        channels: names,
+        frames,
+        weights: truth,
+    };
     layers::write_weight_layer(&files.truth, &anim, meta, &Provenance::new("sample-truth"))?;
     Ok(files)
 }

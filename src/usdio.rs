@@ -17,7 +17,10 @@ use crate::atomic;
 /// The USD file extensions fdls reads as USD.
 pub fn is_usd_path(path: &Path) -> bool {
     matches!(
-        path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),
+        path.extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref(),
         Some("usd" | "usda" | "usdc" | "usdz")
     )
 }
@@ -27,18 +30,31 @@ pub fn open_stage(path: &Path) -> Result<Stage> {
     if !path.exists() {
         bail!("{}: no such file", path.display());
     }
-    let meta = std::fs::metadata(path).with_context(|| format!("{}: cannot stat", path.display()))?;
+    let meta =
+        std::fs::metadata(path).with_context(|| format!("{}: cannot stat", path.display()))?;
     if meta.len() == 0 {
         bail!("{}: file is empty", path.display());
     }
-    let s = path.to_str().with_context(|| format!("{}: path is not UTF-8", path.display()))?;
+    let s = path
+        .to_str()
+        .with_context(|| format!("{}: path is not UTF-8", path.display()))?;
     // openusd is a young parser: never let one of its panics on malformed
     // input escape as a crash instead of an error naming the file.
-    let opened = std::panic::catch_unwind(|| Stage::builder().schema_registry(openusd_schemas::schema_registry()).open(s));
+    let opened = std::panic::catch_unwind(|| {
+        Stage::builder()
+            .schema_registry(openusd_schemas::schema_registry())
+            .open(s)
+    });
     match opened {
         Ok(Ok(stage)) => Ok(stage),
-        Ok(Err(e)) => Err(anyhow::anyhow!("{}: not a readable USD layer: {e}", path.display())),
-        Err(_) => bail!("{}: not a readable USD layer (the parser failed on malformed data)", path.display()),
+        Ok(Err(e)) => Err(anyhow::anyhow!(
+            "{}: not a readable USD layer: {e}",
+            path.display()
+        )),
+        Err(_) => bail!(
+            "{}: not a readable USD layer (the parser failed on malformed data)",
+            path.display()
+        ),
     }
 }
 
@@ -68,10 +84,14 @@ impl UpAxis {
 pub fn stage_units(stage: &Stage, file: &Path) -> Result<StageUnits> {
     let mpu = match stage.stage_metadata("metersPerUnit").ok().flatten() {
         None => 0.01,
-        Some(v) => scalar_f64(&v).with_context(|| format!("{}: metersPerUnit is not a number", file.display()))?,
+        Some(v) => scalar_f64(&v)
+            .with_context(|| format!("{}: metersPerUnit is not a number", file.display()))?,
     };
     if !(mpu.is_finite() && mpu > 0.0) {
-        bail!("{}: metersPerUnit = {mpu} is not a positive number", file.display());
+        bail!(
+            "{}: metersPerUnit = {mpu} is not a positive number",
+            file.display()
+        );
     }
     let up = match stage.stage_metadata("upAxis").ok().flatten() {
         None => UpAxis::Y,
@@ -79,7 +99,10 @@ pub fn stage_units(stage: &Stage, file: &Path) -> Result<StageUnits> {
         Some(Value::Token(t)) if t.as_str() == "Z" => UpAxis::Z,
         Some(other) => bail!("{}: upAxis {:?} is neither Y nor Z", file.display(), other),
     };
-    Ok(StageUnits { meters_per_unit: mpu, up_axis: up })
+    Ok(StageUnits {
+        meters_per_unit: mpu,
+        up_axis: up,
+    })
 }
 
 /// Maps positions from one stage's units and up axis into another's.
@@ -128,9 +151,15 @@ pub fn scalar_f64(v: &Value) -> Option<f64> {
 /// Any point/vector array (`point3f[]`, `double3[]`, `half3[]`, ...) as f64 triples.
 pub fn vec3_array(v: &Value) -> Option<Vec<[f64; 3]>> {
     Some(match v {
-        Value::Vec3fVec(a) => a.iter().map(|p| [p.x as f64, p.y as f64, p.z as f64]).collect(),
+        Value::Vec3fVec(a) => a
+            .iter()
+            .map(|p| [p.x as f64, p.y as f64, p.z as f64])
+            .collect(),
         Value::Vec3dVec(a) => a.iter().map(|p| [p.x, p.y, p.z]).collect(),
-        Value::Vec3hVec(a) => a.iter().map(|p| [p.x.to_f64(), p.y.to_f64(), p.z.to_f64()]).collect(),
+        Value::Vec3hVec(a) => a
+            .iter()
+            .map(|p| [p.x.to_f64(), p.y.to_f64(), p.z.to_f64()])
+            .collect(),
         _ => return None,
     })
 }
@@ -185,7 +214,9 @@ pub fn token(v: &Value) -> Option<String> {
 pub fn custom_layer_data(path: &Path) -> Result<Option<HashMap<String, Value>>> {
     let stage = open_stage(path)?;
     let root = stage.root_layer();
-    let v = root.data().get_field(&sdf::Path::abs_root(), FieldKey::CustomLayerData.as_str());
+    let v = root
+        .data()
+        .get_field(&sdf::Path::abs_root(), FieldKey::CustomLayerData.as_str());
     Ok(match v.as_deref() {
         Ok(Value::Dictionary(d)) => Some(d.clone()),
         _ => None,
@@ -213,7 +244,10 @@ impl LayerBuilder {
     }
 
     pub fn layer_meta(&mut self, key: &str, value: impl Into<Value>) -> &mut Self {
-        let root = self.data.spec_mut(&sdf::Path::abs_root()).expect("pseudo-root");
+        let root = self
+            .data
+            .spec_mut(&sdf::Path::abs_root())
+            .expect("pseudo-root");
         root.add(key, value.into());
         self
     }
@@ -231,7 +265,12 @@ impl LayerBuilder {
     }
 
     /// Adds a prim spec (and `over` ancestors that are missing).
-    pub fn prim(&mut self, path: &str, specifier: Specifier, type_name: Option<&str>) -> Result<&mut Self> {
+    pub fn prim(
+        &mut self,
+        path: &str,
+        specifier: Specifier,
+        type_name: Option<&str>,
+    ) -> Result<&mut Self> {
         let p = sdf::Path::new(path).with_context(|| format!("bad prim path {path}"))?;
         let parent = p.parent().unwrap_or_else(sdf::Path::abs_root);
         if !parent.is_abs_root() && self.data.spec(&parent).is_none() {
@@ -249,9 +288,17 @@ impl LayerBuilder {
         Ok(self)
     }
 
-    pub fn prim_meta(&mut self, path: &str, key: &str, value: impl Into<Value>) -> Result<&mut Self> {
+    pub fn prim_meta(
+        &mut self,
+        path: &str,
+        key: &str,
+        value: impl Into<Value>,
+    ) -> Result<&mut Self> {
         let p = sdf::Path::new(path)?;
-        let spec = self.data.spec_mut(&p).with_context(|| format!("no prim spec {path}"))?;
+        let spec = self
+            .data
+            .spec_mut(&p)
+            .with_context(|| format!("no prim spec {path}"))?;
         spec.add(key, value.into());
         Ok(self)
     }
@@ -285,25 +332,46 @@ impl LayerBuilder {
             spec.add(FieldKey::Custom, Value::Bool(true));
         }
         if uniform {
-            spec.add(FieldKey::Variability, Value::Variability(Variability::Uniform));
+            spec.add(
+                FieldKey::Variability,
+                Value::Variability(Variability::Uniform),
+            );
         }
         spec.add(FieldKey::Default, value.into());
         Ok(self)
     }
 
     /// Attribute-level metadata (e.g. an inbetween's `weight`).
-    pub fn attr_meta(&mut self, prim: &str, name: &str, key: &str, value: impl Into<Value>) -> Result<&mut Self> {
+    pub fn attr_meta(
+        &mut self,
+        prim: &str,
+        name: &str,
+        key: &str,
+        value: impl Into<Value>,
+    ) -> Result<&mut Self> {
         let ap = sdf::Path::new(&format!("{prim}.{name}"))?;
-        let spec = self.data.spec_mut(&ap).with_context(|| format!("no attribute spec {prim}.{name}"))?;
+        let spec = self
+            .data
+            .spec_mut(&ap)
+            .with_context(|| format!("no attribute spec {prim}.{name}"))?;
         spec.add(key, value.into());
         Ok(self)
     }
 
     /// A time-sampled attribute.
-    pub fn attr_samples(&mut self, prim: &str, name: &str, type_name: &str, samples: Vec<(f64, Value)>) -> Result<&mut Self> {
+    pub fn attr_samples(
+        &mut self,
+        prim: &str,
+        name: &str,
+        type_name: &str,
+        samples: Vec<(f64, Value)>,
+    ) -> Result<&mut Self> {
         let spec = self.property(prim, name, SpecType::Attribute)?;
         spec.add(FieldKey::TypeName, Value::Token(type_name.into()));
-        spec.add(FieldKey::TimeSamples, Value::TimeSamples(sdf::normalize_time_samples(samples)));
+        spec.add(
+            FieldKey::TimeSamples,
+            Value::TimeSamples(sdf::normalize_time_samples(samples)),
+        );
         Ok(self)
     }
 
@@ -313,17 +381,25 @@ impl LayerBuilder {
             .map(|t| sdf::Path::new(t).with_context(|| format!("bad target path {t}")))
             .collect::<Result<Vec<_>>>()?;
         let spec = self.property(prim, name, SpecType::Relationship)?;
-        spec.add(FieldKey::TargetPaths, Value::PathListOp(sdf::ListOp::explicit(paths)));
+        spec.add(
+            FieldKey::TargetPaths,
+            Value::PathListOp(sdf::ListOp::explicit(paths)),
+        );
         Ok(self)
     }
 
     pub fn to_usda(&self) -> Result<String> {
-        openusd::usda::TextWriter::write_to_string(&self.data).map_err(|e| anyhow::anyhow!("cannot serialise layer: {e}"))
+        openusd::usda::TextWriter::write_to_string(&self.data)
+            .map_err(|e| anyhow::anyhow!("cannot serialise layer: {e}"))
     }
 
     /// Writes `.usda` text or `.usdc` binary by extension, atomically.
     pub fn write(&self, path: &Path) -> Result<()> {
-        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_ascii_lowercase();
         let bytes = match ext.as_str() {
             "usda" | "usd" => self.to_usda()?.into_bytes(),
             "usdc" => {
@@ -332,7 +408,10 @@ impl LayerBuilder {
                     .map_err(|e| anyhow::anyhow!("cannot serialise layer: {e}"))?;
                 cur.into_inner()
             }
-            _ => bail!("{}: output must end in .usda, .usd or .usdc", path.display()),
+            _ => bail!(
+                "{}: output must end in .usda, .usd or .usdc",
+                path.display()
+            ),
         };
         atomic::write_file(path, &bytes)
     }
@@ -348,9 +427,22 @@ pub fn tokens(v: &[String]) -> Value {
 }
 
 pub fn point3f_vec(v: &[[f64; 3]]) -> Value {
-    Value::Vec3fVec(v.iter().map(|p| openusd::gf::Vec3f { x: p[0] as f32, y: p[1] as f32, z: p[2] as f32 }).collect())
+    Value::Vec3fVec(
+        v.iter()
+            .map(|p| openusd::gf::Vec3f {
+                x: p[0] as f32,
+                y: p[1] as f32,
+                z: p[2] as f32,
+            })
+            .collect(),
+    )
 }
 
 pub fn dict(entries: Vec<(&str, Value)>) -> Value {
-    Value::Dictionary(entries.into_iter().map(|(k, v)| (k.to_string(), v)).collect())
+    Value::Dictionary(
+        entries
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect(),
+    )
 }

@@ -6,13 +6,38 @@ use std::path::Path;
 
 fn train_sample(d: &Path, out: &str) -> std::path::PathBuf {
     let m = d.join(out);
-    fdls_ok(&["train", "--puppet", s(&d.join("puppet.usda")), "--markers", s(&d.join("markers_neutral.usda")), "--rom", s(&d.join("rom.usda")), "--seed", "7", "--out", s(&m)]);
+    fdls_ok(&[
+        "train",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        "--markers",
+        s(&d.join("markers_neutral.usda")),
+        "--rom",
+        s(&d.join("rom.usda")),
+        "--seed",
+        "7",
+        "--out",
+        s(&m),
+    ]);
     m
 }
 
 fn weights(layer: &Path, frames: &str) -> (Vec<String>, serde_json::Value) {
-    let r = json(&usdref(&["read-composed", s(layer), "/Face/Skel/Anim", frames]));
-    (r["channels"].as_array().unwrap().iter().map(|c| c.as_str().unwrap().to_string()).collect(), r["weights"].clone())
+    let r = json(&usdref(&[
+        "read-composed",
+        s(layer),
+        "/Face/Skel/Anim",
+        frames,
+    ]));
+    (
+        r["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_str().unwrap().to_string())
+            .collect(),
+        r["weights"].clone(),
+    )
 }
 
 #[test]
@@ -23,21 +48,60 @@ fn training_is_deterministic_for_a_seed() {
     let a = train_sample(d, "a");
     let b = train_sample(d, "b");
     for f in ["model.safetensors", "manifest.json"] {
-        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f} differs between identical runs");
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between identical runs"
+        );
     }
     let m = json(&std::fs::read_to_string(a.join("manifest.json")).unwrap());
-    assert_eq!(m["regions"].as_array().unwrap().len(), 6, "the sample has no eyeball channels: six regions");
-    let jaw = m["regions"].as_array().unwrap().iter().find(|r| r["region"] == "jaw").unwrap();
-    assert!(jaw["channels"].as_array().unwrap().iter().any(|c| c == "jawOpen"));
+    assert_eq!(
+        m["regions"].as_array().unwrap().len(),
+        6,
+        "the sample has no eyeball channels: six regions"
+    );
+    let jaw = m["regions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["region"] == "jaw")
+        .unwrap();
+    assert!(jaw["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|c| c == "jawOpen"));
     for r in m["regions"].as_array().unwrap() {
-        assert!(r["markers"].as_array().unwrap().iter().any(|x| x == "noseBridge"), "every region sees the nose bridge");
+        assert!(
+            r["markers"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|x| x == "noseBridge"),
+            "every region sees the nose bridge"
+        );
         assert!(!r["curve"].as_array().unwrap().is_empty());
     }
     assert!(m["samples"]["salient"].as_u64().unwrap() < m["samples"]["total"].as_u64().unwrap());
     // Another seed gives another model.
     let c = d.join("c");
-    fdls_ok(&["train", "--puppet", s(&d.join("puppet.usda")), "--markers", s(&d.join("markers_neutral.usda")), "--rom", s(&d.join("rom.usda")), "--seed", "8", "--out", s(&c)]);
-    assert_ne!(std::fs::read(a.join("model.safetensors")).unwrap(), std::fs::read(c.join("model.safetensors")).unwrap());
+    fdls_ok(&[
+        "train",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        "--markers",
+        s(&d.join("markers_neutral.usda")),
+        "--rom",
+        s(&d.join("rom.usda")),
+        "--seed",
+        "8",
+        "--out",
+        s(&c),
+    ]);
+    assert_ne!(
+        std::fs::read(a.join("model.safetensors")).unwrap(),
+        std::fs::read(c.join("model.safetensors")).unwrap()
+    );
 }
 
 #[test]
@@ -48,20 +112,53 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
     let m = train_sample(d, "m");
     let shot = d.join("shot/markers.usda");
     let raw = d.join("raw.usda");
-    fdls_ok(&["solve", "--model", s(&m), "--shot", s(&shot), "--neutral-frame", "1001", "--out", s(&raw)]);
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--out",
+        s(&raw),
+    ]);
     let frames: Vec<String> = (1001..=1120).map(|f| f.to_string()).collect();
     let frames = frames.join(",");
     let jaw = d.join("jaw_edit.usda");
-    usdref(&["author-edit", s(&jaw), s(&raw), "/Face/Skel/Anim", "jawOpen", "0.9", &frames]);
+    usdref(&[
+        "author-edit",
+        s(&jaw),
+        s(&raw),
+        "/Face/Skel/Anim",
+        "jawOpen",
+        "0.9",
+        &frames,
+    ]);
     let edited = d.join("edited.usda");
-    fdls_ok(&["solve", "--model", s(&m), "--shot", s(&shot), "--neutral-frame", "1001", "--jaw", s(&jaw), "--out", s(&edited)]);
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--jaw",
+        s(&jaw),
+        "--out",
+        s(&edited),
+    ]);
     let (names, a) = weights(&raw, &frames);
     let (_, b) = weights(&edited, &frames);
     let idx = |n: &str| names.iter().position(|x| x == n).unwrap();
     let mut changed = std::collections::BTreeMap::new();
     for f in frames.split(',') {
         let (wa, wb) = (a[f].as_array().unwrap(), b[f].as_array().unwrap());
-        assert!((wb[idx("jawOpen")].as_f64().unwrap() - 0.9).abs() < 1e-6, "frame {f}: the jaw layer's value is used");
+        assert!(
+            (wb[idx("jawOpen")].as_f64().unwrap() - 0.9).abs() < 1e-6,
+            "frame {f}: the jaw layer's value is used"
+        );
         for (c, n) in names.iter().enumerate() {
             if wa[c] != wb[c] {
                 *changed.entry(n.clone()).or_insert(0) += 1;
@@ -69,12 +166,32 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
         }
     }
     // Upper face and eyelids do not see the jaw: bit-identical.
-    for n in ["browDown_L", "browDown_R", "browInnerUp_L", "browInnerUp_R", "eyeBlink_L", "eyeBlink_R"] {
-        assert!(!changed.contains_key(n), "{n} changed with the jaw: {changed:?}");
+    for n in [
+        "browDown_L",
+        "browDown_R",
+        "browInnerUp_L",
+        "browInnerUp_R",
+        "eyeBlink_L",
+        "eyeBlink_R",
+    ] {
+        assert!(
+            !changed.contains_key(n),
+            "{n} changed with the jaw: {changed:?}"
+        );
     }
     // Lower face, lips and cheek are conditioned on it.
-    for n in ["mouthSmile_L", "mouthSmile_R", "mouthFunnel", "mouthPucker", "cheekPuff_L", "cheekPuff_R"] {
-        assert!(changed.get(n).copied().unwrap_or(0) > 60, "{n} ignores the jaw: {changed:?}");
+    for n in [
+        "mouthSmile_L",
+        "mouthSmile_R",
+        "mouthFunnel",
+        "mouthPucker",
+        "cheekPuff_L",
+        "cheekPuff_R",
+    ] {
+        assert!(
+            changed.get(n).copied().unwrap_or(0) > 60,
+            "{n} ignores the jaw: {changed:?}"
+        );
     }
     // The other jaw channels come from the layer too (it copied the raw solve's).
     assert!(!changed.contains_key("jawLeft"));
@@ -87,12 +204,41 @@ fn a_model_is_refused_for_another_puppet() {
     sample(d);
     let m = train_sample(d, "m");
     let edited = d.join("puppet_edit.usda");
-    usdref(&["edit-puppet", s(&d.join("puppet.usda")), s(&edited), "mouthSmile_L", "1.2"]);
+    usdref(&[
+        "edit-puppet",
+        s(&d.join("puppet.usda")),
+        s(&edited),
+        "mouthSmile_L",
+        "1.2",
+    ]);
     fdls_fails(
-        &["solve", "--model", s(&m), "--puppet", s(&edited), "--markers", s(&d.join("markers_neutral.usda")), "--shot", s(&d.join("shot/markers.usda")), "--out", s(&d.join("o.usda"))],
+        &[
+            "solve",
+            "--model",
+            s(&m),
+            "--puppet",
+            s(&edited),
+            "--markers",
+            s(&d.join("markers_neutral.usda")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--out",
+            s(&d.join("o.usda")),
+        ],
         &["fingerprint", "retrain"],
     );
-    fdls_fails(&["solve", "--model", s(&d.join("nomodel")), "--shot", s(&d.join("shot/markers.usda")), "--out", s(&d.join("o.usda"))], &["nomodel", "manifest.json"]);
+    fdls_fails(
+        &[
+            "solve",
+            "--model",
+            s(&d.join("nomodel")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--out",
+            s(&d.join("o.usda")),
+        ],
+        &["nomodel", "manifest.json"],
+    );
     assert!(!d.join("o.usda").exists());
 }
 
@@ -102,7 +248,17 @@ fn ict_learned_solve_beats_the_matching_solve() {
     let dir = tmp();
     let m = dir.path().join("model");
     let t = std::time::Instant::now();
-    fdls_ok(&["train", "--puppet", s(&ict.join("puppet.usdc")), "--markers", s(&ict.join("markers_neutral.usda")), "--rom", s(&ict.join("rom/rom.usda")), "--out", s(&m)]);
+    fdls_ok(&[
+        "train",
+        "--puppet",
+        s(&ict.join("puppet.usdc")),
+        "--markers",
+        s(&ict.join("markers_neutral.usda")),
+        "--rom",
+        s(&ict.join("rom/rom.usda")),
+        "--out",
+        s(&m),
+    ]);
     eprintln!("ICT training took {:.0} s", t.elapsed().as_secs_f64());
     // (shot, file, anchor frame, matching-solve MAE and jitter (scipy reference / fdls qp), bound)
     for (shot, file, frame, qp_mae, qp_jitter, bound) in [
@@ -113,20 +269,65 @@ fn ict_learned_solve_beats_the_matching_solve() {
         ("sh030", "markers.abc", "1001", 0.069, 0.068, 0.045),
     ] {
         let out = dir.path().join(format!("{shot}.usda"));
-        fdls_ok(&["solve", "--model", s(&m), "--shot", s(&ict.join(format!("shots/{shot}/{file}"))), "--neutral-frame", frame, "--out", s(&out)]);
+        fdls_ok(&[
+            "solve",
+            "--model",
+            s(&m),
+            "--shot",
+            s(&ict.join(format!("shots/{shot}/{file}"))),
+            "--neutral-frame",
+            frame,
+            "--out",
+            s(&out),
+        ]);
         let truth = ict.join(format!("shots/{shot}/truth_weights.usda"));
-        let e = json(&fdls_ok(&["compare", "--solve", s(&out), "--truth", s(&truth), "--json"]));
+        let e = json(&fdls_ok(&[
+            "compare",
+            "--solve",
+            s(&out),
+            "--truth",
+            s(&truth),
+            "--json",
+        ]));
         let (mae, jitter) = (e["mae"].as_f64().unwrap(), e["jitter"].as_f64().unwrap());
         eprintln!("{shot}: learned MAE {mae:.4} jitter {jitter:.4}");
-        assert!(mae < qp_mae, "{shot}: learned MAE {mae} not below the matching solve's {qp_mae}");
+        assert!(
+            mae < qp_mae,
+            "{shot}: learned MAE {mae} not below the matching solve's {qp_mae}"
+        );
         assert!(mae < bound, "{shot}: learned MAE {mae} above {bound}");
-        assert!(jitter < qp_jitter, "{shot}: learned jitter {jitter} not below the matching solve's {qp_jitter}");
+        assert!(
+            jitter < qp_jitter,
+            "{shot}: learned jitter {jitter} not below the matching solve's {qp_jitter}"
+        );
         if shot == "sh010" {
             // lipL_03 is occluded on 1100-1120: those frames stay accurate.
             let occ = dir.path().join("occ.usda");
-            fdls_ok(&["solve", "--model", s(&m), "--shot", s(&ict.join("shots/sh010/markers.usda")), "--neutral-frame", "1001", "--frames", "1100-1120", "--out", s(&occ)]);
-            let eo = json(&fdls_ok(&["compare", "--solve", s(&occ), "--truth", s(&truth), "--json"]));
-            assert!(eo["mae"].as_f64().unwrap() < 1.5 * mae + 0.005, "occluded frames: {eo} vs {mae}");
+            fdls_ok(&[
+                "solve",
+                "--model",
+                s(&m),
+                "--shot",
+                s(&ict.join("shots/sh010/markers.usda")),
+                "--neutral-frame",
+                "1001",
+                "--frames",
+                "1100-1120",
+                "--out",
+                s(&occ),
+            ]);
+            let eo = json(&fdls_ok(&[
+                "compare",
+                "--solve",
+                s(&occ),
+                "--truth",
+                s(&truth),
+                "--json",
+            ]));
+            assert!(
+                eo["mae"].as_f64().unwrap() < 1.5 * mae + 0.005,
+                "occluded frames: {eo} vs {mae}"
+            );
         }
     }
 }

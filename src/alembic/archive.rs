@@ -74,12 +74,18 @@ impl MetaData {
         MetaData(
             s.split(';')
                 .filter(|kv| !kv.is_empty())
-                .filter_map(|kv| kv.split_once('=').map(|(k, v)| (k.to_string(), v.to_string())))
+                .filter_map(|kv| {
+                    kv.split_once('=')
+                        .map(|(k, v)| (k.to_string(), v.to_string()))
+                })
                 .collect(),
         )
     }
     pub fn get(&self, key: &str) -> Option<&str> {
-        self.0.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str())
+        self.0
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
     }
 }
 
@@ -107,7 +113,9 @@ impl TimeSampling {
     pub fn rate(&self) -> Option<f64> {
         match self {
             TimeSampling::Uniform { step, .. } if *step > 0.0 => Some(1.0 / step),
-            TimeSampling::Cyclic { period, times } if *period > 0.0 => Some(times.len() as f64 / period),
+            TimeSampling::Cyclic { period, times } if *period > 0.0 => {
+                Some(times.len() as f64 / period)
+            }
             _ => None,
         }
     }
@@ -190,7 +198,12 @@ impl<'a> Cursor<'a> {
                 self.pos = end;
                 Ok(s)
             }
-            _ => bail!("{} truncated (needs {n} bytes at {} of {})", self.what, self.pos, self.buf.len()),
+            _ => bail!(
+                "{} truncated (needs {n} bytes at {} of {})",
+                self.what,
+                self.pos,
+                self.buf.len()
+            ),
         }
     }
     fn u8(&mut self) -> Result<u8> {
@@ -232,7 +245,12 @@ impl Archive {
         let meta = MetaData::parse(&String::from_utf8_lossy(meta_bytes));
         let time_samplings = read_time_samplings(ogawa.data_child(root, 4)?).map_err(ctx)?;
         let indexed_meta = read_indexed_meta(ogawa.data_child(root, 5)?).map_err(ctx)?;
-        Ok(Archive { ogawa, time_samplings, meta, indexed_meta })
+        Ok(Archive {
+            ogawa,
+            time_samplings,
+            meta,
+            indexed_meta,
+        })
     }
 
     fn file(&self) -> String {
@@ -242,7 +260,12 @@ impl Archive {
     /// The top object (named "ABC").
     pub fn top(&self) -> Result<ObjectHeader> {
         let g = self.ogawa.group_child(self.ogawa.root(), 2)?;
-        Ok(ObjectHeader { name: "ABC".into(), full_name: String::new(), meta: MetaData::default(), group: g })
+        Ok(ObjectHeader {
+            name: "ABC".into(),
+            full_name: String::new(),
+            meta: MetaData::default(),
+            group: g,
+        })
     }
 
     pub fn children(&self, obj: &ObjectHeader) -> Result<Vec<ObjectHeader>> {
@@ -254,7 +277,11 @@ impl Archive {
         if data.len() <= 32 {
             return Ok(Vec::new());
         }
-        let mut c = Cursor { buf: &data[..data.len() - 32], pos: 0, what: "object headers" };
+        let mut c = Cursor {
+            buf: &data[..data.len() - 32],
+            pos: 0,
+            what: "object headers",
+        };
         let mut out = Vec::new();
         while !c.done() {
             let name_len = c.u32()? as usize;
@@ -264,18 +291,29 @@ impl Archive {
                 let l = c.u32()? as usize;
                 MetaData::parse(&String::from_utf8_lossy(c.take(l)?))
             } else {
-                self.indexed_meta
-                    .get(mi as usize)
-                    .cloned()
-                    .ok_or_else(|| anyhow::anyhow!("{}: object {name}: metadata index {mi} out of range", self.file()))?
+                self.indexed_meta.get(mi as usize).cloned().ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{}: object {name}: metadata index {mi} out of range",
+                        self.file()
+                    )
+                })?
             };
             let k = out.len() + 1;
             if k >= n - 1 {
-                bail!("{}: {} lists more child objects than its group holds: corrupt", self.file(), obj.full_name);
+                bail!(
+                    "{}: {} lists more child objects than its group holds: corrupt",
+                    self.file(),
+                    obj.full_name
+                );
             }
             let group = self.ogawa.group_child(obj.group, k)?;
             let full_name = format!("{}/{}", obj.full_name, name);
-            out.push(ObjectHeader { name, full_name, meta, group });
+            out.push(ObjectHeader {
+                name,
+                full_name,
+                meta,
+                group,
+            });
         }
         Ok(out)
     }
@@ -294,7 +332,11 @@ impl Archive {
             return Ok(Vec::new());
         }
         let data = self.ogawa.data_child(compound, n - 1)?;
-        let mut c = Cursor { buf: data, pos: 0, what: "property headers" };
+        let mut c = Cursor {
+            buf: data,
+            pos: 0,
+            what: "property headers",
+        };
         let mut out = Vec::new();
         while !c.done() {
             let info = c.u32()?;
@@ -304,9 +346,12 @@ impl Archive {
                 _ => PropertyKind::Array,
             };
             let hint = (info & 0xc) >> 2;
-            let (mut pod, mut extent, mut num, mut first, mut last, mut ts) = (Pod::U8, 0, 0, 0, 0, 0usize);
+            let (mut pod, mut extent, mut num, mut first, mut last, mut ts) =
+                (Pod::U8, 0, 0, 0, 0, 0usize);
             if kind != PropertyKind::Compound {
-                pod = Pod::from_code((info & 0xf0) >> 4).ok_or_else(|| anyhow::anyhow!("{}: bad POD type {}", self.file(), (info & 0xf0) >> 4))?;
+                pod = Pod::from_code((info & 0xf0) >> 4).ok_or_else(|| {
+                    anyhow::anyhow!("{}: bad POD type {}", self.file(), (info & 0xf0) >> 4)
+                })?;
                 extent = (info & 0xff000) >> 12;
                 num = c.hinted(hint)?;
                 if info & 0x200 != 0 {
@@ -324,10 +369,17 @@ impl Archive {
                     ts = c.hinted(hint)? as usize;
                 }
                 if ts >= self.time_samplings.len() {
-                    bail!("{}: property time sampling index {ts} out of range ({} samplings)", self.file(), self.time_samplings.len());
+                    bail!(
+                        "{}: property time sampling index {ts} out of range ({} samplings)",
+                        self.file(),
+                        self.time_samplings.len()
+                    );
                 }
                 if first > last && !(first == 1 && last == 0) {
-                    bail!("{}: property first/last changed index {first} > {last}: corrupt", self.file());
+                    bail!(
+                        "{}: property first/last changed index {first} > {last}: corrupt",
+                        self.file()
+                    );
                 }
             }
             let name_len = c.hinted(hint)? as usize;
@@ -337,46 +389,81 @@ impl Archive {
                 let l = c.hinted(hint)? as usize;
                 MetaData::parse(&String::from_utf8_lossy(c.take(l)?))
             } else {
-                self.indexed_meta
-                    .get(mi as usize)
-                    .cloned()
-                    .ok_or_else(|| anyhow::anyhow!("{}: property {name}: metadata index {mi} out of range", self.file()))?
+                self.indexed_meta.get(mi as usize).cloned().ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{}: property {name}: metadata index {mi} out of range",
+                        self.file()
+                    )
+                })?
             };
             if out.len() >= n - 1 {
-                bail!("{}: more property headers than property groups: corrupt", self.file());
+                bail!(
+                    "{}: more property headers than property groups: corrupt",
+                    self.file()
+                );
             }
             let group = match self.ogawa.child(compound, out.len())? {
                 Node::Group(g) => g,
                 Node::Data(_) => bail!("{}: property {name} is not a group: corrupt", self.file()),
             };
-            out.push(PropertyHeader { name, kind, pod, extent, num_samples: num, first_changed: first, last_changed: last, time_sampling: ts, meta, group });
+            out.push(PropertyHeader {
+                name,
+                kind,
+                pod,
+                extent,
+                num_samples: num,
+                first_changed: first,
+                last_changed: last,
+                time_sampling: ts,
+                meta,
+                group,
+            });
         }
         Ok(out)
     }
 
     pub fn property(&self, compound: u64, name: &str) -> Result<Option<PropertyHeader>> {
-        Ok(self.properties(compound)?.into_iter().find(|p| p.name == name))
+        Ok(self
+            .properties(compound)?
+            .into_iter()
+            .find(|p| p.name == name))
     }
 
     /// Raw bytes of logical sample `i` of a scalar or array property (key
     /// stripped), and for arrays the element count from the dims block.
     pub fn sample(&self, p: &PropertyHeader, i: u32) -> Result<(&[u8], usize)> {
         if p.kind == PropertyKind::Compound {
-            bail!("{}: {} is a compound, not a sampled property", self.file(), p.name);
+            bail!(
+                "{}: {} is a compound, not a sampled property",
+                self.file(),
+                p.name
+            );
         }
         if i >= p.num_samples.max(1) {
-            bail!("{}: {} has {} samples, asked for {i}", self.file(), p.name, p.num_samples);
+            bail!(
+                "{}: {} has {} samples, asked for {i}",
+                self.file(),
+                p.name,
+                p.num_samples
+            );
         }
         let s = p.stored_index(i) as usize;
         let (data, dims) = match p.kind {
             PropertyKind::Scalar => (self.ogawa.data_child(p.group, s)?, &[][..]),
-            _ => (self.ogawa.data_child(p.group, 2 * s)?, self.ogawa.data_child(p.group, 2 * s + 1)?),
+            _ => (
+                self.ogawa.data_child(p.group, 2 * s)?,
+                self.ogawa.data_child(p.group, 2 * s + 1)?,
+            ),
         };
         if data.is_empty() {
             return Ok((&[], 0));
         }
         if data.len() < 16 {
-            bail!("{}: {} sample {i} is shorter than its 16-byte key: corrupt", self.file(), p.name);
+            bail!(
+                "{}: {} sample {i} is shorter than its 16-byte key: corrupt",
+                self.file(),
+                p.name
+            );
         }
         let body = &data[16..];
         let elem = p.pod.size() * p.extent.max(1) as usize;
@@ -384,16 +471,30 @@ impl Archive {
             body.len() / elem
         } else {
             if dims.len() % 8 != 0 {
-                bail!("{}: {} sample {i} has malformed dimensions", self.file(), p.name);
+                bail!(
+                    "{}: {} sample {i} has malformed dimensions",
+                    self.file(),
+                    p.name
+                );
             }
             let mut n: u64 = 1;
             for d in dims.chunks(8) {
-                n = n.checked_mul(u64::from_le_bytes(d.try_into().unwrap())).unwrap_or(u64::MAX);
+                n = n
+                    .checked_mul(u64::from_le_bytes(d.try_into().unwrap()))
+                    .unwrap_or(u64::MAX);
             }
             n as usize
         };
-        if p.pod != Pod::String && p.pod != Pod::WString && count.checked_mul(elem).is_none_or(|b| b > body.len()) {
-            bail!("{}: {} sample {i} claims {count} elements but holds {} bytes: corrupt", self.file(), p.name, body.len());
+        if p.pod != Pod::String
+            && p.pod != Pod::WString
+            && count.checked_mul(elem).is_none_or(|b| b > body.len())
+        {
+            bail!(
+                "{}: {} sample {i} claims {count} elements but holds {} bytes: corrupt",
+                self.file(),
+                p.name,
+                body.len()
+            );
         }
         Ok((body, count))
     }
@@ -401,24 +502,44 @@ impl Archive {
     pub fn sample_time(&self, p: &PropertyHeader, i: u32) -> Result<f64> {
         self.time_samplings[p.time_sampling]
             .time(i as usize)
-            .ok_or_else(|| anyhow::anyhow!("{}: {} sample {i} has no time in its acyclic sampling", self.file(), p.name))
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "{}: {} sample {i} has no time in its acyclic sampling",
+                    self.file(),
+                    p.name
+                )
+            })
     }
 
     /// Walks every object depth-first; `visit` gets each with its parent chain.
-    pub fn walk(&self, mut visit: impl FnMut(&ObjectHeader, &[ObjectHeader]) -> Result<()>) -> Result<()> {
+    pub fn walk(
+        &self,
+        mut visit: impl FnMut(&ObjectHeader, &[ObjectHeader]) -> Result<()>,
+    ) -> Result<()> {
         let top = self.top()?;
         let mut stack = vec![top];
         self.walk_rec(&mut stack, &mut visit)
     }
 
-    fn walk_rec(&self, stack: &mut Vec<ObjectHeader>, visit: &mut impl FnMut(&ObjectHeader, &[ObjectHeader]) -> Result<()>) -> Result<()> {
+    fn walk_rec(
+        &self,
+        stack: &mut Vec<ObjectHeader>,
+        visit: &mut impl FnMut(&ObjectHeader, &[ObjectHeader]) -> Result<()>,
+    ) -> Result<()> {
         if stack.len() > MAX_DEPTH {
-            bail!("{}: objects nest deeper than {MAX_DEPTH}: a cycle or corrupt file", self.file());
+            bail!(
+                "{}: objects nest deeper than {MAX_DEPTH}: a cycle or corrupt file",
+                self.file()
+            );
         }
         let me = stack.last().unwrap().clone();
         for child in self.children(&me)? {
             if stack.iter().any(|o| o.group == child.group) {
-                bail!("{}: object {} contains itself: corrupt", self.file(), child.full_name);
+                bail!(
+                    "{}: object {} contains itself: corrupt",
+                    self.file(),
+                    child.full_name
+                );
             }
             visit(&child, stack)?;
             stack.push(child);
@@ -430,7 +551,11 @@ impl Archive {
 }
 
 fn read_time_samplings(data: &[u8]) -> Result<Vec<TimeSampling>> {
-    let mut c = Cursor { buf: data, pos: 0, what: "time samplings" };
+    let mut c = Cursor {
+        buf: data,
+        pos: 0,
+        what: "time samplings",
+    };
     let mut out = Vec::new();
     while !c.done() {
         let _max_sample = c.u32()?;
@@ -446,14 +571,20 @@ fn read_time_samplings(data: &[u8]) -> Result<Vec<TimeSampling>> {
         out.push(if tpc == ACYCLIC_TPC {
             TimeSampling::Acyclic { times }
         } else if n == 1 {
-            TimeSampling::Uniform { start: times[0], step: tpc }
+            TimeSampling::Uniform {
+                start: times[0],
+                step: tpc,
+            }
         } else {
             TimeSampling::Cyclic { period: tpc, times }
         });
     }
     if out.is_empty() {
         // Every archive has the identity sampling at index 0.
-        out.push(TimeSampling::Uniform { start: 0.0, step: 1.0 });
+        out.push(TimeSampling::Uniform {
+            start: 0.0,
+            step: 1.0,
+        });
     }
     Ok(out)
 }
@@ -461,7 +592,11 @@ fn read_time_samplings(data: &[u8]) -> Result<Vec<TimeSampling>> {
 fn read_indexed_meta(data: &[u8]) -> Result<Vec<MetaData>> {
     // Index 0 is always the empty metadata; the file lists the rest.
     let mut out = vec![MetaData::default()];
-    let mut c = Cursor { buf: data, pos: 0, what: "indexed metadata" };
+    let mut c = Cursor {
+        buf: data,
+        pos: 0,
+        what: "indexed metadata",
+    };
     while !c.done() {
         let n = c.u8()? as usize;
         out.push(MetaData::parse(&String::from_utf8_lossy(c.take(n)?)));
@@ -477,15 +612,42 @@ pub fn decode_f64(pod: Pod, bytes: &[u8], count: usize) -> Result<Vec<f64>> {
     }
     let b = &bytes[..need];
     Ok(match pod {
-        Pod::F32 => b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        Pod::F64 => b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
-        Pod::F16 => b.chunks_exact(2).map(|c| half::f16::from_le_bytes(c.try_into().unwrap()).to_f64()).collect(),
-        Pod::I32 => b.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        Pod::U32 => b.chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        Pod::I64 => b.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        Pod::U64 => b.chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        Pod::I16 => b.chunks_exact(2).map(|c| i16::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        Pod::U16 => b.chunks_exact(2).map(|c| u16::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+        Pod::F32 => b
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        Pod::F64 => b
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect(),
+        Pod::F16 => b
+            .chunks_exact(2)
+            .map(|c| half::f16::from_le_bytes(c.try_into().unwrap()).to_f64())
+            .collect(),
+        Pod::I32 => b
+            .chunks_exact(4)
+            .map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        Pod::U32 => b
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        Pod::I64 => b
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        Pod::U64 => b
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        Pod::I16 => b
+            .chunks_exact(2)
+            .map(|c| i16::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        Pod::U16 => b
+            .chunks_exact(2)
+            .map(|c| u16::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
         Pod::I8 => b.iter().map(|&x| x as i8 as f64).collect(),
         Pod::U8 | Pod::Bool => b.iter().map(|&x| x as f64).collect(),
         Pod::String | Pod::WString => bail!("a string property where numbers were expected"),
@@ -500,12 +662,30 @@ pub fn decode_i64(pod: Pod, bytes: &[u8], count: usize) -> Result<Vec<i64>> {
     }
     let b = &bytes[..need];
     Ok(match pod {
-        Pod::I32 => b.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().unwrap()) as i64).collect(),
-        Pod::U32 => b.chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap()) as i64).collect(),
-        Pod::I64 => b.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect(),
-        Pod::U64 => b.chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().unwrap()).min(i64::MAX as u64) as i64).collect(),
-        Pod::I16 => b.chunks_exact(2).map(|c| i16::from_le_bytes(c.try_into().unwrap()) as i64).collect(),
-        Pod::U16 => b.chunks_exact(2).map(|c| u16::from_le_bytes(c.try_into().unwrap()) as i64).collect(),
+        Pod::I32 => b
+            .chunks_exact(4)
+            .map(|c| i32::from_le_bytes(c.try_into().unwrap()) as i64)
+            .collect(),
+        Pod::U32 => b
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes(c.try_into().unwrap()) as i64)
+            .collect(),
+        Pod::I64 => b
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+            .collect(),
+        Pod::U64 => b
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().unwrap()).min(i64::MAX as u64) as i64)
+            .collect(),
+        Pod::I16 => b
+            .chunks_exact(2)
+            .map(|c| i16::from_le_bytes(c.try_into().unwrap()) as i64)
+            .collect(),
+        Pod::U16 => b
+            .chunks_exact(2)
+            .map(|c| u16::from_le_bytes(c.try_into().unwrap()) as i64)
+            .collect(),
         Pod::I8 => b.iter().map(|&x| x as i8 as i64).collect(),
         Pod::U8 | Pod::Bool => b.iter().map(|&x| x as i64).collect(),
         _ => bail!("a non-integer property where integers were expected"),
@@ -514,7 +694,10 @@ pub fn decode_i64(pod: Pod, bytes: &[u8], count: usize) -> Result<Vec<i64>> {
 
 /// Null-terminated strings of a string sample.
 pub fn decode_strings(bytes: &[u8]) -> Vec<String> {
-    let mut out: Vec<String> = bytes.split(|&b| b == 0).map(|s| String::from_utf8_lossy(s).into_owned()).collect();
+    let mut out: Vec<String> = bytes
+        .split(|&b| b == 0)
+        .map(|s| String::from_utf8_lossy(s).into_owned())
+        .collect();
     if bytes.last() == Some(&0) {
         out.pop();
     }

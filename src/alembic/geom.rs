@@ -5,12 +5,19 @@
 
 use anyhow::{bail, Context, Result};
 
-use super::archive::{self, Archive, ObjectHeader, Pod, PropertyHeader, PropertyKind, TimeSampling};
+use super::archive::{
+    self, Archive, ObjectHeader, Pod, PropertyHeader, PropertyKind, TimeSampling,
+};
 
 /// A 4×4 matrix acting on column vectors: p' = M p.
 pub type Mat4 = [[f64; 4]; 4];
 
-pub const IDENTITY: Mat4 = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+pub const IDENTITY: Mat4 = [
+    [1.0, 0.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
 
 pub fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
     let mut m = [[0.0; 4]; 4];
@@ -25,9 +32,19 @@ pub fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
 /// The `.geom` (or `.xform`) compound of an object.
 fn schema_compound(a: &Archive, obj: &ObjectHeader, name: &str) -> Result<u64> {
     let top = a.properties_group(obj)?;
-    let p = a.property(top, name)?.with_context(|| format!("{}: {} has no {name} compound", a.ogawa.file.display(), obj.full_name))?;
+    let p = a.property(top, name)?.with_context(|| {
+        format!(
+            "{}: {} has no {name} compound",
+            a.ogawa.file.display(),
+            obj.full_name
+        )
+    })?;
     if p.kind != PropertyKind::Compound {
-        bail!("{}: {}/{name} is not a compound", a.ogawa.file.display(), obj.full_name);
+        bail!(
+            "{}: {}/{name} is not a compound",
+            a.ogawa.file.display(),
+            obj.full_name
+        );
     }
     Ok(p.group)
 }
@@ -38,6 +55,14 @@ fn vec3s(a: &Archive, p: &PropertyHeader, i: u32) -> Result<Vec<[f64; 3]>> {
     }
     let (bytes, count) = a.sample(p, i)?;
     let n = if p.extent == 3 { count } else { count / 3 };
+    // The common case, straight from the mapped bytes.
+    if p.pod == Pod::F32 && bytes.len() >= 12 * n {
+        let f = |c: &[u8]| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64;
+        return Ok(bytes[..12 * n]
+            .chunks_exact(12)
+            .map(|c| [f(&c[0..4]), f(&c[4..8]), f(&c[8..12])])
+            .collect());
+    }
     let flat = archive::decode_f64(p.pod, bytes, 3 * n)?;
     Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
@@ -54,24 +79,47 @@ pub struct PointsSamples {
 pub fn read_points(a: &Archive, obj: &ObjectHeader) -> Result<PointsSamples> {
     let geom = schema_compound(a, obj, ".geom")?;
     let f = a.ogawa.file.display();
-    let p = a.property(geom, "P")?.with_context(|| format!("{f}: {} has no P", obj.full_name))?;
+    let p = a
+        .property(geom, "P")?
+        .with_context(|| format!("{f}: {} has no P", obj.full_name))?;
     let ids = a.property(geom, ".pointIds")?;
-    let mut out = PointsSamples { times: vec![], positions: vec![], ids: vec![], time_sampling: a.time_samplings[p.time_sampling].clone() };
-    for i in 0..p.num_samples {
-        out.times.push(a.sample_time(&p, i)?);
-        let pts = vec3s(a, &p, i).with_context(|| format!("{f}: {}/P sample {i}", obj.full_name))?;
-        let id = match &ids {
-            Some(ip) if ip.num_samples > 0 => {
-                let k = i.min(ip.num_samples - 1);
-                let (bytes, count) = a.sample(ip, k)?;
-                let v = archive::decode_i64(ip.pod, bytes, count).with_context(|| format!("{f}: {}/.pointIds sample {k}", obj.full_name))?;
-                if v.len() != pts.len() {
-                    bail!("{f}: {} sample {i}: {} .pointIds for {} points", obj.full_name, v.len(), pts.len());
+    use rayon::prelude::*;
+    // Samples decode independently: in parallel, straight from the map.
+    let decoded: Vec<(f64, Vec<[f64; 3]>, Option<Vec<i64>>)> = (0..p.num_samples)
+        .into_par_iter()
+        .map(|i| -> Result<_> {
+            let t = a.sample_time(&p, i)?;
+            let pts =
+                vec3s(a, &p, i).with_context(|| format!("{f}: {}/P sample {i}", obj.full_name))?;
+            let id = match &ids {
+                Some(ip) if ip.num_samples > 0 => {
+                    let k = i.min(ip.num_samples - 1);
+                    let (bytes, count) = a.sample(ip, k)?;
+                    let v = archive::decode_i64(ip.pod, bytes, count)
+                        .with_context(|| format!("{f}: {}/.pointIds sample {k}", obj.full_name))?;
+                    if v.len() != pts.len() {
+                        bail!(
+                            "{f}: {} sample {i}: {} .pointIds for {} points",
+                            obj.full_name,
+                            v.len(),
+                            pts.len()
+                        );
+                    }
+                    Some(v)
                 }
-                Some(v)
-            }
-            _ => None,
-        };
+                _ => None,
+            };
+            Ok((t, pts, id))
+        })
+        .collect::<Result<_>>()?;
+    let mut out = PointsSamples {
+        times: vec![],
+        positions: vec![],
+        ids: vec![],
+        time_sampling: a.time_samplings[p.time_sampling].clone(),
+    };
+    for (t, pts, id) in decoded {
+        out.times.push(t);
         out.positions.push(pts);
         out.ids.push(id);
     }
@@ -81,13 +129,19 @@ pub fn read_points(a: &Archive, obj: &ObjectHeader) -> Result<PointsSamples> {
 /// A `markerNames` string array from `.userProperties` or `.arbGeomParams`
 /// (plain, or indexed with `.vals`).
 pub fn marker_names(a: &Archive, obj: &ObjectHeader) -> Result<Option<Vec<String>>> {
-    let Ok(geom) = schema_compound(a, obj, ".geom") else { return Ok(None) };
+    let Ok(geom) = schema_compound(a, obj, ".geom") else {
+        return Ok(None);
+    };
     for holder in [".userProperties", ".arbGeomParams"] {
-        let Some(h) = a.property(geom, holder)? else { continue };
+        let Some(h) = a.property(geom, holder)? else {
+            continue;
+        };
         if h.kind != PropertyKind::Compound {
             continue;
         }
-        let Some(mut p) = a.property(h.group, "markerNames")? else { continue };
+        let Some(mut p) = a.property(h.group, "markerNames")? else {
+            continue;
+        };
         if p.kind == PropertyKind::Compound {
             match a.property(p.group, ".vals")? {
                 Some(v) => p = v,
@@ -95,7 +149,11 @@ pub fn marker_names(a: &Archive, obj: &ObjectHeader) -> Result<Option<Vec<String
             }
         }
         if p.pod != Pod::String {
-            bail!("{}: {}/{holder}/markerNames is not a string array", a.ogawa.file.display(), obj.full_name);
+            bail!(
+                "{}: {}/{holder}/markerNames is not a string array",
+                a.ogawa.file.display(),
+                obj.full_name
+            );
         }
         let (bytes, _) = a.sample(&p, 0)?;
         return Ok(Some(archive::decode_strings(bytes)));
@@ -135,11 +193,23 @@ impl XformReader {
             _ => Vec::new(),
         };
         let vals = a.property(x, ".vals")?;
-        let need: usize = ops.iter().map(|&o| channels_of(o)).sum::<Result<usize>>().with_context(|| format!("{f}: {}", obj.full_name))?;
+        let need: usize = ops
+            .iter()
+            .map(|&o| channels_of(o))
+            .sum::<Result<usize>>()
+            .with_context(|| format!("{f}: {}", obj.full_name))?;
         if let Some(v) = &vals {
-            let have = if v.kind == PropertyKind::Scalar { v.extent as usize } else { need };
+            let have = if v.kind == PropertyKind::Scalar {
+                v.extent as usize
+            } else {
+                need
+            };
             if have != need {
-                bail!("{f}: {}: {} xform channels for ops needing {need}", obj.full_name, have);
+                bail!(
+                    "{f}: {}: {} xform channels for ops needing {need}",
+                    obj.full_name,
+                    have
+                );
             }
         } else if need > 0 {
             bail!("{f}: {}: xform ops but no .vals", obj.full_name);
@@ -148,9 +218,22 @@ impl XformReader {
         let visible = a.property(a.properties_group(obj)?, "visible")?;
         let (num_samples, ts) = match &vals {
             Some(v) => (v.num_samples, a.time_samplings[v.time_sampling].clone()),
-            None => (1, TimeSampling::Uniform { start: 0.0, step: 1.0 }),
+            None => (
+                1,
+                TimeSampling::Uniform {
+                    start: 0.0,
+                    step: 1.0,
+                },
+            ),
         };
-        Ok(XformReader { ops, vals, inherits, visible, num_samples, time_sampling: ts })
+        Ok(XformReader {
+            ops,
+            vals,
+            inherits,
+            visible,
+            num_samples,
+            time_sampling: ts,
+        })
     }
 
     /// The sample at or before time `t` (seconds).
@@ -163,7 +246,11 @@ impl XformReader {
         let vals = match &self.vals {
             Some(v) => {
                 let (bytes, count) = a.sample(v, i.min(v.num_samples.saturating_sub(1)))?;
-                let n = if v.kind == PropertyKind::Scalar { v.extent as usize } else { count };
+                let n = if v.kind == PropertyKind::Scalar {
+                    v.extent as usize
+                } else {
+                    count
+                };
                 archive::decode_f64(v.pod, bytes, n)?
             }
             None => Vec::new(),
@@ -172,12 +259,21 @@ impl XformReader {
         let mut at = 0usize;
         for &op in &self.ops {
             let n = channels_of(op)?;
-            let c = vals.get(at..at + n).context("xform .vals shorter than its ops")?;
+            let c = vals
+                .get(at..at + n)
+                .context("xform .vals shorter than its ops")?;
             at += n;
             m = mul(&m, &op_matrix(op >> 4, c));
         }
         let inherits = match &self.inherits {
-            Some(p) if p.num_samples > 0 => a.sample(p, i.min(p.num_samples - 1))?.0.first().copied().unwrap_or(1) != 0,
+            Some(p) if p.num_samples > 0 => {
+                a.sample(p, i.min(p.num_samples - 1))?
+                    .0
+                    .first()
+                    .copied()
+                    .unwrap_or(1)
+                    != 0
+            }
             _ => true,
         };
         Ok((m, inherits))
@@ -189,7 +285,11 @@ impl XformReader {
             Some(p) if p.num_samples > 0 => {
                 let ts = &a.time_samplings[p.time_sampling];
                 let i = index_at(ts, p.num_samples, t);
-                Ok(a.sample(p, i)?.0.first().map(|&b| b as i8 == 0).unwrap_or(false))
+                Ok(a.sample(p, i)?
+                    .0
+                    .first()
+                    .map(|&b| b as i8 == 0)
+                    .unwrap_or(false))
             }
             _ => Ok(false),
         }
@@ -274,7 +374,8 @@ pub fn read_polymesh(a: &Archive, obj: &ObjectHeader, sample: u32) -> Result<Pol
     let geom = schema_compound(a, obj, ".geom")?;
     let f = a.ogawa.file.display();
     let get = |name: &str| -> Result<PropertyHeader> {
-        a.property(geom, name)?.with_context(|| format!("{f}: {} has no {name}", obj.full_name))
+        a.property(geom, name)?
+            .with_context(|| format!("{f}: {} has no {name}", obj.full_name))
     };
     let p = get("P")?;
     let points = vec3s(a, &p, sample.min(p.num_samples.saturating_sub(1)))?;
@@ -286,12 +387,27 @@ pub fn read_polymesh(a: &Archive, obj: &ObjectHeader, sample: u32) -> Result<Pol
     let face_indices = archive::decode_i64(fi.pod, b, n)?;
     let total: i64 = face_counts.iter().sum();
     if total != face_indices.len() as i64 || face_counts.iter().any(|&c| c < 0) {
-        bail!("{f}: {}: face counts sum to {total} but there are {} face indices", obj.full_name, face_indices.len());
+        bail!(
+            "{f}: {}: face counts sum to {total} but there are {} face indices",
+            obj.full_name,
+            face_indices.len()
+        );
     }
-    if let Some(bad) = face_indices.iter().find(|&&i| i < 0 || i as usize >= points.len()) {
-        bail!("{f}: {}: face index {bad} outside the {} points", obj.full_name, points.len());
+    if let Some(bad) = face_indices
+        .iter()
+        .find(|&&i| i < 0 || i as usize >= points.len())
+    {
+        bail!(
+            "{f}: {}: face index {bad} outside the {} points",
+            obj.full_name,
+            points.len()
+        );
     }
-    Ok(PolyMesh { points, face_counts, face_indices })
+    Ok(PolyMesh {
+        points,
+        face_counts,
+        face_indices,
+    })
 }
 
 /// Local-to-world transforms along a chain of objects (outermost first):
@@ -306,7 +422,10 @@ impl XformChain {
         let readers = chain
             .iter()
             .filter(|o| o.schema().starts_with("AbcGeom_Xform"))
-            .map(|o| XformReader::new(a, o).with_context(|| format!("{}: {}", a.ogawa.file.display(), o.full_name)))
+            .map(|o| {
+                XformReader::new(a, o)
+                    .with_context(|| format!("{}: {}", a.ogawa.file.display(), o.full_name))
+            })
             .collect::<Result<_>>()?;
         Ok(XformChain { readers })
     }

@@ -23,7 +23,14 @@ pub fn describe(archive: &Archive) -> anyhow::Result<String> {
     }
     archive.walk(|obj, parents| {
         let depth = parents.len();
-        writeln!(out, "{:indent$}{} [{}]", "", obj.full_name, obj.schema(), indent = 2 * (depth - 1))?;
+        writeln!(
+            out,
+            "{:indent$}{} [{}]",
+            "",
+            obj.full_name,
+            obj.schema(),
+            indent = 2 * (depth - 1)
+        )?;
         let top = archive.properties_group(obj)?;
         describe_props(archive, top, depth, &mut out)?;
         Ok(())
@@ -31,7 +38,12 @@ pub fn describe(archive: &Archive) -> anyhow::Result<String> {
     Ok(out)
 }
 
-fn describe_props(archive: &Archive, compound: u64, depth: usize, out: &mut String) -> anyhow::Result<()> {
+fn describe_props(
+    archive: &Archive,
+    compound: u64,
+    depth: usize,
+    out: &mut String,
+) -> anyhow::Result<()> {
     use std::fmt::Write;
     for p in archive.properties(compound)? {
         writeln!(
@@ -68,7 +80,8 @@ pub fn dump_object(archive: &Archive, path: &str) -> anyhow::Result<serde_json::
         }
         Ok(())
     })?;
-    let (obj, parents) = found.with_context(|| format!("{}: no object {path}", archive.ogawa.file.display()))?;
+    let (obj, parents) =
+        found.with_context(|| format!("{}: no object {path}", archive.ogawa.file.display()))?;
     let schema = obj.schema();
     Ok(if schema.starts_with("AbcGeom_Points") {
         let s = geom::read_points(archive, &obj)?;
@@ -92,6 +105,9 @@ pub fn dump_object(archive: &Archive, path: &str) -> anyhow::Result<serde_json::
         }
         serde_json::json!({"xform": samples})
     } else {
-        anyhow::bail!("{}: {path} is a {schema:?} object; fdls decodes Points, PolyMesh and Xform", archive.ogawa.file.display())
+        anyhow::bail!(
+            "{}: {path} is a {schema:?} object; fdls decodes Points, PolyMesh and Xform",
+            archive.ogawa.file.display()
+        )
     })
 }

@@ -48,15 +48,22 @@ pub struct Ogawa {
 
 impl Ogawa {
     pub fn open(path: &Path) -> Result<Ogawa> {
-        let f = std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
-        let len = f.metadata().with_context(|| format!("{}: cannot stat", path.display()))?.len();
+        let f = std::fs::File::open(path)
+            .with_context(|| format!("{}: cannot open", path.display()))?;
+        let len = f
+            .metadata()
+            .with_context(|| format!("{}: cannot stat", path.display()))?
+            .len();
         let bytes = if len == 0 {
             Bytes::Owned(Vec::new())
         } else {
             // SAFETY: the map is read-only and private to this process; a file
             // truncated underneath us by another process is the one hazard,
             // as with every mmap reader.
-            Bytes::Mapped(unsafe { memmap2::Mmap::map(&f) }.with_context(|| format!("{}: cannot map", path.display()))?)
+            Bytes::Mapped(
+                unsafe { memmap2::Mmap::map(&f) }
+                    .with_context(|| format!("{}: cannot map", path.display()))?,
+            )
         };
         Self::from_bytes(path, bytes)
     }
@@ -67,7 +74,11 @@ impl Ogawa {
     }
 
     fn from_bytes(path: &Path, bytes: Bytes) -> Result<Ogawa> {
-        let mut o = Ogawa { file: path.to_path_buf(), bytes, root: 0 };
+        let mut o = Ogawa {
+            file: path.to_path_buf(),
+            bytes,
+            root: 0,
+        };
         let b = o.buf();
         let f = path.display();
         if b.len() >= 8 && &b[..8] == b"\x89HDF\r\n\x1a\n" {
@@ -113,10 +124,16 @@ impl Ogawa {
 
     fn u64_at(&self, off: u64) -> Result<u64> {
         let b = self.buf();
-        let o = usize::try_from(off).ok().filter(|&o| o.checked_add(8).is_some_and(|e| e <= b.len()));
+        let o = usize::try_from(off)
+            .ok()
+            .filter(|&o| o.checked_add(8).is_some_and(|e| e <= b.len()));
         match o {
             Some(o) => Ok(u64::from_le_bytes(b[o..o + 8].try_into().unwrap())),
-            None => bail!("{}: offset {off} is past the end of the file ({} bytes): truncated or corrupt", self.file.display(), b.len()),
+            None => bail!(
+                "{}: offset {off} is past the end of the file ({} bytes): truncated or corrupt",
+                self.file.display(),
+                b.len()
+            ),
         }
     }
 
@@ -127,7 +144,10 @@ impl Ogawa {
         let n = self.u64_at(off)?;
         let room = (self.len().saturating_sub(off + 8)) / 8;
         if n > room {
-            bail!("{}: group at {off} claims {n} children, more than the file can hold: corrupt", self.file.display());
+            bail!(
+                "{}: group at {off} claims {n} children, more than the file can hold: corrupt",
+                self.file.display()
+            );
         }
         Ok(n)
     }
@@ -135,15 +155,21 @@ impl Ogawa {
     /// The children of the group at `off` (empty for offset 0).
     pub fn children(&self, off: u64) -> Result<Vec<Node>> {
         let n = self.check_group(off)?;
-        (0..n).map(|i| self.u64_at(off + 8 + 8 * i).map(Node::from_raw)).collect()
+        (0..n)
+            .map(|i| self.u64_at(off + 8 + 8 * i).map(Node::from_raw))
+            .collect()
     }
 
     pub fn child(&self, group: u64, index: usize) -> Result<Node> {
         let n = self.check_group(group)?;
         if index as u64 >= n {
-            bail!("{}: group at {group} has {n} children, wanted child {index}: corrupt", self.file.display());
+            bail!(
+                "{}: group at {group} has {n} children, wanted child {index}: corrupt",
+                self.file.display()
+            );
         }
-        self.u64_at(group + 8 + 8 * index as u64).map(Node::from_raw)
+        self.u64_at(group + 8 + 8 * index as u64)
+            .map(Node::from_raw)
     }
 
     pub fn num_children(&self, group: u64) -> Result<u64> {
@@ -166,7 +192,10 @@ impl Ogawa {
     pub fn group_child(&self, group: u64, index: usize) -> Result<u64> {
         match self.child(group, index)? {
             Node::Group(g) => Ok(g),
-            Node::Data(_) => bail!("{}: child {index} of group {group} should be a group: corrupt", self.file.display()),
+            Node::Data(_) => bail!(
+                "{}: child {index} of group {group} should be a group: corrupt",
+                self.file.display()
+            ),
         }
     }
 
@@ -174,7 +203,10 @@ impl Ogawa {
         match self.child(group, index)? {
             Node::Data(d) => self.data(d),
             Node::Group(0) => Ok(&[]),
-            Node::Group(_) => bail!("{}: child {index} of group {group} should be data: corrupt", self.file.display()),
+            Node::Group(_) => bail!(
+                "{}: child {index} of group {group} should be data: corrupt",
+                self.file.display()
+            ),
         }
     }
 }

@@ -21,9 +21,13 @@ use crate::alembic::geom::{self, XformChain, XformReader};
 use crate::usdio::{StageUnits, UpAxis};
 
 pub fn read(file: &Path) -> Result<MarkerTrack> {
-    let a = Archive::open(file)?;
-    let mut track = from_archive(&a)?;
-    track.content_hash = crate::provenance::file_hash(file)?;
+    // Hash the file for provenance while decoding it.
+    let (hash, track) = rayon::join(
+        || crate::provenance::file_hash(file),
+        || Archive::open(file).and_then(|a| from_archive(&a)),
+    );
+    let mut track = track?;
+    track.content_hash = hash?;
     Ok(track)
 }
 
@@ -37,19 +41,29 @@ pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
         Ok(())
     })?;
     // Alembic has no unit metadata; trackers and Maya write centimetres, Y up.
-    let units = StageUnits { meters_per_unit: archive_meters_per_unit(&a), up_axis: UpAxis::Y };
+    let units = StageUnits {
+        meters_per_unit: archive_meters_per_unit(&a),
+        up_axis: UpAxis::Y,
+    };
     let content_hash = String::new();
 
-    if let Some((obj, _)) = objects.iter().find(|(o, _)| o.schema().starts_with("AbcGeom_Points")) {
+    if let Some((obj, _)) = objects
+        .iter()
+        .find(|(o, _)| o.schema().starts_with("AbcGeom_Points"))
+    {
         let names = geom::marker_names(a, obj)?
             .with_context(|| format!("{f}: Points {} has no markerNames (user property or arbGeomParam) to name its points", obj.full_name))?;
         let s = geom::read_points(a, obj).with_context(|| format!("{f}: {}", obj.full_name))?;
         if s.times.is_empty() {
-            bail!("{f}: Points {} has no samples: the shot is empty", obj.full_name);
+            bail!(
+                "{f}: Points {} has no samples: the shot is empty",
+                obj.full_name
+            );
         }
-        let fps = frame_rate(a, &s.time_sampling).with_context(|| format!("{f}: {}", obj.full_name))?;
-        let mut positions = Vec::with_capacity(s.times.len());
-        for (i, (pts, ids)) in s.positions.iter().zip(&s.ids).enumerate() {
+        let fps =
+            frame_rate(a, &s.time_sampling).with_context(|| format!("{f}: {}", obj.full_name))?;
+        use rayon::prelude::*;
+        let positions: Vec<Vec<Option<[f64; 3]>>> = s.positions.par_iter().zip(&s.ids).enumerate().map(|(i, (pts, ids))| -> Result<_> {
             let mut row = vec![None; names.len()];
             match ids {
                 Some(ids) => {
@@ -70,10 +84,18 @@ pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
                     row = pts.iter().map(|p| Some(*p)).collect();
                 }
             }
-            positions.push(row);
-        }
+            Ok(row)
+        }).collect::<Result<_>>()?;
         let frames = s.times.iter().map(|&t| to_frame(t, fps)).collect();
-        return Ok(MarkerTrack { file: file.to_path_buf(), names, frames, positions, units, time_codes_per_second: fps, content_hash });
+        return Ok(MarkerTrack {
+            file: file.to_path_buf(),
+            names,
+            frames,
+            positions,
+            units,
+            time_codes_per_second: fps,
+            content_hash,
+        });
     }
 
     // Locators: the Xform group whose children are leaf Xforms.
@@ -81,7 +103,15 @@ pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
     let group = objects.iter().find(|(o, _)| {
         is_xform(o)
             && a.children(o)
-                .map(|c| !c.is_empty() && c.iter().all(|ch| is_xform(ch) && a.children(ch).map(|cc| cc.iter().all(|x| !is_xform(x))).unwrap_or(false)))
+                .map(|c| {
+                    !c.is_empty()
+                        && c.iter().all(|ch| {
+                            is_xform(ch)
+                                && a.children(ch)
+                                    .map(|cc| cc.iter().all(|x| !is_xform(x)))
+                                    .unwrap_or(false)
+                        })
+                })
                 .unwrap_or(false)
     });
     let Some((group, parents)) = group else {
@@ -96,10 +126,17 @@ pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
         .map(|m| {
             let mut c = chain.clone();
             c.push(m.clone());
-            Ok((XformChain::new(a, &c)?, XformReader::new(a, m).with_context(|| format!("{f}: {}", m.full_name))?))
+            Ok((
+                XformChain::new(a, &c)?,
+                XformReader::new(a, m).with_context(|| format!("{f}: {}", m.full_name))?,
+            ))
         })
         .collect::<Result<_>>()?;
-    let driver = chains.iter().map(|(_, r)| r).max_by_key(|r| r.num_samples).unwrap();
+    let driver = chains
+        .iter()
+        .map(|(_, r)| r)
+        .max_by_key(|r| r.num_samples)
+        .unwrap();
     let fps = frame_rate(a, &driver.time_sampling)?;
     let mut times: Vec<f64> = Vec::new();
     for (_, r) in &chains {
@@ -137,16 +174,28 @@ pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
 }
 
 fn archive_meters_per_unit(a: &Archive) -> f64 {
-    ["metersPerUnit", "meters_per_unit"].iter().find_map(|k| a.meta.get(k)).and_then(|v| v.parse().ok()).filter(|&v: &f64| v > 0.0).unwrap_or(0.01)
+    ["metersPerUnit", "meters_per_unit"]
+        .iter()
+        .find_map(|k| a.meta.get(k))
+        .and_then(|v| v.parse().ok())
+        .filter(|&v: &f64| v > 0.0)
+        .unwrap_or(0.01)
 }
 
 fn frame_rate(a: &Archive, ts: &TimeSampling) -> Result<f64> {
     for key in ["_ai_DCC_FPS", "fps", "framesPerSecond", "FramesPerSecond"] {
-        if let Some(v) = a.meta.get(key).and_then(|v| v.parse::<f64>().ok()).filter(|v| *v > 0.0) {
+        if let Some(v) = a
+            .meta
+            .get(key)
+            .and_then(|v| v.parse::<f64>().ok())
+            .filter(|v| *v > 0.0)
+        {
             return Ok(v);
         }
     }
-    ts.rate().context("the time sampling is acyclic and the archive names no fps, so frame numbers are unknown")
+    ts.rate().context(
+        "the time sampling is acyclic and the archive names no fps, so frame numbers are unknown",
+    )
 }
 
 /// Frame number of a sample time; snapped to integers where within 1e-6.

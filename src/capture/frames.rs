@@ -26,20 +26,35 @@ pub fn parse(text: &str) -> Result<FrameRange> {
     for part in text.split(',') {
         let part = part.trim();
         let (span, step) = match part.split_once(':') {
-            Some((a, b)) => (a, b.trim().parse::<i64>().with_context(|| format!("bad step {b:?} in frame range {text:?}"))?),
+            Some((a, b)) => (
+                a,
+                b.trim()
+                    .parse::<i64>()
+                    .with_context(|| format!("bad step {b:?} in frame range {text:?}"))?,
+            ),
             None => (part, 1),
         };
         if step <= 0 {
             bail!("frame range {text:?}: step must be positive");
         }
         // A leading '-' is a negative frame, not a range separator.
-        let dash = span.char_indices().skip(1).find(|&(_, c)| c == '-').map(|(i, _)| i);
+        let dash = span
+            .char_indices()
+            .skip(1)
+            .find(|&(_, c)| c == '-')
+            .map(|(i, _)| i);
         let (a, b) = match dash {
             Some(i) => (&span[..i], &span[i + 1..]),
             None => (span, span),
         };
-        let a: i64 = a.trim().parse().with_context(|| format!("bad frame {a:?} in frame range {text:?}"))?;
-        let b: i64 = b.trim().parse().with_context(|| format!("bad frame {b:?} in frame range {text:?}"))?;
+        let a: i64 = a
+            .trim()
+            .parse()
+            .with_context(|| format!("bad frame {a:?} in frame range {text:?}"))?;
+        let b: i64 = b
+            .trim()
+            .parse()
+            .with_context(|| format!("bad frame {b:?} in frame range {text:?}"))?;
         if b < a {
             bail!("frame range {text:?}: {a}-{b} runs backwards");
         }
@@ -54,7 +69,10 @@ pub fn parse(text: &str) -> Result<FrameRange> {
     }
     frames.sort_unstable();
     frames.dedup();
-    Ok(FrameRange { text: text.to_string(), frames })
+    Ok(FrameRange {
+        text: text.to_string(),
+        frames,
+    })
 }
 
 #[cfg(test)]
@@ -62,9 +80,15 @@ mod tests {
     use super::*;
     #[test]
     fn forms() {
-        assert_eq!(parse("1001-1004").unwrap().frames, vec![1001, 1002, 1003, 1004]);
+        assert_eq!(
+            parse("1001-1004").unwrap().frames,
+            vec![1001, 1002, 1003, 1004]
+        );
         assert_eq!(parse("1001-1007:3").unwrap().frames, vec![1001, 1004, 1007]);
-        assert_eq!(parse("1001,1005,1010-1012").unwrap().frames, vec![1001, 1005, 1010, 1011, 1012]);
+        assert_eq!(
+            parse("1001,1005,1010-1012").unwrap().frames,
+            vec![1001, 1005, 1010, 1011, 1012]
+        );
         assert_eq!(parse("-3--1").unwrap().frames, vec![-3, -2, -1]);
         assert_eq!(parse("7").unwrap().frames, vec![7]);
         assert!(parse("10-5").is_err());

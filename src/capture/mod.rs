@@ -39,11 +39,18 @@ pub fn track_from_archive(a: &crate::alembic::Archive) -> Result<MarkerTrack> {
 }
 
 pub fn read_track(file: &Path) -> Result<MarkerTrack> {
-    let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = file
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     let track = match ext.as_str() {
         "usd" | "usda" | "usdc" | "usdz" => usd::read(file)?,
         "abc" => abc::read(file)?,
-        _ => bail!("{}: unknown marker track format (expected .abc, .usd, .usda, .usdc or .usdz)", file.display()),
+        _ => bail!(
+            "{}: unknown marker track format (expected .abc, .usd, .usda, .usdc or .usdz)",
+            file.display()
+        ),
     };
     if track.frames.is_empty() {
         bail!("{}: the marker track has no frames", file.display());
@@ -52,7 +59,10 @@ pub fn read_track(file: &Path) -> Result<MarkerTrack> {
         for (n, p) in track.names.iter().zip(row) {
             if let Some(p) = p {
                 if !p.iter().all(|c| c.is_finite()) {
-                    bail!("{}: marker {n} at frame {f} has a non-finite position {p:?}", file.display());
+                    bail!(
+                        "{}: marker {n} at frame {f} has a non-finite position {p:?}",
+                        file.display()
+                    );
                 }
             }
         }
@@ -75,7 +85,10 @@ impl AlignedTrack {
 
     pub fn select(&self, frames: &[f64]) -> AlignedTrack {
         let idx: Vec<usize> = frames.iter().filter_map(|&f| self.frame_index(f)).collect();
-        AlignedTrack { frames: idx.iter().map(|&i| self.frames[i]).collect(), x: idx.iter().map(|&i| self.x[i].clone()).collect() }
+        AlignedTrack {
+            frames: idx.iter().map(|&i| self.frames[i]).collect(),
+            x: idx.iter().map(|&i| self.x[i].clone()).collect(),
+        }
     }
 }
 
@@ -84,8 +97,18 @@ impl MarkerTrack {
     /// Names the neutral set does not know are an error unless
     /// `ignore_unknown`; neutral markers the track never shows are warned about
     /// and treated as occluded throughout.
-    pub fn align_to(&self, markers: &MarkerSet, puppet_units: StageUnits, ignore_unknown: bool) -> Result<AlignedTrack> {
-        let unknown: Vec<&str> = self.names.iter().filter(|n| !markers.index.contains_key(*n)).map(|s| s.as_str()).collect();
+    pub fn align_to(
+        &self,
+        markers: &MarkerSet,
+        puppet_units: StageUnits,
+        ignore_unknown: bool,
+    ) -> Result<AlignedTrack> {
+        let unknown: Vec<&str> = self
+            .names
+            .iter()
+            .filter(|n| !markers.index.contains_key(*n))
+            .map(|s| s.as_str())
+            .collect();
         if !unknown.is_empty() && !ignore_unknown {
             bail!(
                 "{}: {} marker(s) are not in the neutral marker set: {}{} (pass --ignore-unknown-markers to skip them)",
@@ -96,15 +119,32 @@ impl MarkerTrack {
             );
         }
         let present: HashMap<&str, ()> = self.names.iter().map(|n| (n.as_str(), ())).collect();
-        let missing: Vec<&str> = markers.names.iter().filter(|n| !present.contains_key(n.as_str())).map(|s| s.as_str()).collect();
+        let missing: Vec<&str> = markers
+            .names
+            .iter()
+            .filter(|n| !present.contains_key(n.as_str()))
+            .map(|s| s.as_str())
+            .collect();
         if missing.len() == markers.len() {
-            bail!("{}: none of the track's markers are in the neutral marker set", self.file.display());
+            bail!(
+                "{}: none of the track's markers are in the neutral marker set",
+                self.file.display()
+            );
         }
         if !missing.is_empty() {
-            log::warn!("{}: {} neutral marker(s) never appear in the track: {}", self.file.display(), missing.len(), missing.join(", "));
+            log::warn!(
+                "{}: {} neutral marker(s) never appear in the track: {}",
+                self.file.display(),
+                missing.len(),
+                missing.join(", ")
+            );
         }
         let conv = UnitConversion::new(self.units, puppet_units);
-        let slot: Vec<Option<usize>> = self.names.iter().map(|n| markers.index.get(n).copied()).collect();
+        let slot: Vec<Option<usize>> = self
+            .names
+            .iter()
+            .map(|n| markers.index.get(n).copied())
+            .collect();
         let x = self
             .positions
             .iter()
@@ -118,6 +158,9 @@ impl MarkerTrack {
                 out
             })
             .collect();
-        Ok(AlignedTrack { frames: self.frames.clone(), x })
+        Ok(AlignedTrack {
+            frames: self.frames.clone(),
+            x,
+        })
     }
 }

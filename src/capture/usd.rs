@@ -19,15 +19,31 @@ use crate::usdio;
 pub fn read(file: &Path) -> Result<MarkerTrack> {
     let stage = usdio::open_stage(file)?;
     let units = usdio::stage_units(&stage, file)?;
-    let tcps = stage.stage_metadata("timeCodesPerSecond").ok().flatten().and_then(|v| usdio::scalar_f64(&v)).unwrap_or(24.0);
+    let tcps = stage
+        .stage_metadata("timeCodesPerSecond")
+        .ok()
+        .flatten()
+        .and_then(|v| usdio::scalar_f64(&v))
+        .unwrap_or(24.0);
     let mut prims = Vec::new();
-    stage.traverse(PrimPredicate::DEFAULT, |p| prims.push(p.as_str().to_string()))?;
+    stage.traverse(PrimPredicate::DEFAULT, |p| {
+        prims.push(p.as_str().to_string())
+    })?;
     let typed = |p: &str, t: &str| {
-        stage.prim(p).ok().and_then(|pr| pr.type_name().ok().flatten()).map(|n| n.as_str() == t).unwrap_or(false)
+        stage
+            .prim(p)
+            .ok()
+            .and_then(|pr| pr.type_name().ok().flatten())
+            .map(|n| n.as_str() == t)
+            .unwrap_or(false)
     };
     // Points layout: a Points prim with markerNames.
-    if let Some(points_prim) = prims.iter().find(|p| typed(p, "Points") && has(&stage, p, "markerNames")) {
-        let (names, frames, positions) = read_points(&stage, points_prim).with_context(|| format!("{}: {points_prim}", file.display()))?;
+    if let Some(points_prim) = prims
+        .iter()
+        .find(|p| typed(p, "Points") && has(&stage, p, "markerNames"))
+    {
+        let (names, frames, positions) = read_points(&stage, points_prim)
+            .with_context(|| format!("{}: {points_prim}", file.display()))?;
         return Ok(MarkerTrack {
             file: file.to_path_buf(),
             names,
@@ -47,7 +63,11 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
                 .map(|c| {
                     !c.is_empty()
                         && c.iter().all(|ch| {
-                            ch.type_name().ok().flatten().map(|t| t.as_str() == "Xform").unwrap_or(false)
+                            ch.type_name()
+                                .ok()
+                                .flatten()
+                                .map(|t| t.as_str() == "Xform")
+                                .unwrap_or(false)
                                 && ch.children().map(|cc| cc.is_empty()).unwrap_or(false)
                         })
                 })
@@ -59,7 +79,8 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
             file.display()
         );
     };
-    let (names, frames, positions) = read_xforms(&stage, group).with_context(|| format!("{}: {group}", file.display()))?;
+    let (names, frames, positions) =
+        read_xforms(&stage, group).with_context(|| format!("{}: {group}", file.display()))?;
     Ok(MarkerTrack {
         file: file.to_path_buf(),
         names,
@@ -72,14 +93,21 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
 }
 
 fn has(stage: &Stage, prim: &str, attr: &str) -> bool {
-    stage.prim(prim).map(|p| p.attribute(attr).has_authored_value().unwrap_or(false)).unwrap_or(false)
+    stage
+        .prim(prim)
+        .map(|p| p.attribute(attr).has_authored_value().unwrap_or(false))
+        .unwrap_or(false)
 }
 
 type Track = (Vec<String>, Vec<f64>, Vec<Vec<Option<[f64; 3]>>>);
 
 fn read_points(stage: &Stage, prim: &str) -> Result<Track> {
     let p = stage.prim(prim)?;
-    let names = p.attribute("markerNames").get::<Value>()?.and_then(|v| usdio::token_array(&v)).context("markerNames is not a token[]")?;
+    let names = p
+        .attribute("markerNames")
+        .get::<Value>()?
+        .and_then(|v| usdio::token_array(&v))
+        .context("markerNames is not a token[]")?;
     let pts_attr = p.attribute("points");
     let ids_attr = p.attribute("ids");
     let samples = pts_attr.time_samples()?.unwrap_or_default();
@@ -91,9 +119,13 @@ fn read_points(stage: &Stage, prim: &str) -> Result<Track> {
     let mut frames = Vec::with_capacity(samples.len());
     let mut positions = Vec::with_capacity(samples.len());
     for (t, v) in &samples {
-        let pts = usdio::vec3_array(v).with_context(|| format!("points at frame {t} is not a point array"))?;
+        let pts = usdio::vec3_array(v)
+            .with_context(|| format!("points at frame {t} is not a point array"))?;
         let ids = match id_samples.iter().find(|(ti, _)| ti == t) {
-            Some((_, iv)) => Some(usdio::int_array(iv).with_context(|| format!("ids at frame {t} is not an int array"))?),
+            Some((_, iv)) => Some(
+                usdio::int_array(iv)
+                    .with_context(|| format!("ids at frame {t} is not an int array"))?,
+            ),
             None if !id_samples.is_empty() => bail!("frame {t} has points but no ids sample"),
             None => static_ids.clone(),
         };
@@ -105,7 +137,10 @@ fn read_points(stage: &Stage, prim: &str) -> Result<Track> {
                 }
                 for (&id, p) in ids.iter().zip(&pts) {
                     if id < 0 || id as usize >= names.len() {
-                        bail!("frame {t}: id {id} does not index markerNames ({} names)", names.len());
+                        bail!(
+                            "frame {t}: id {id} does not index markerNames ({} names)",
+                            names.len()
+                        );
                     }
                     if row[id as usize].is_some() {
                         bail!("frame {t}: id {id} ({}) appears twice", names[id as usize]);
@@ -115,7 +150,11 @@ fn read_points(stage: &Stage, prim: &str) -> Result<Track> {
             }
             None => {
                 if pts.len() != names.len() {
-                    bail!("frame {t}: {} points for {} markerNames and no ids to say which is which", pts.len(), names.len());
+                    bail!(
+                        "frame {t}: {} points for {} markerNames and no ids to say which is which",
+                        pts.len(),
+                        names.len()
+                    );
                 }
                 row = pts.into_iter().map(Some).collect();
             }
@@ -129,7 +168,10 @@ fn read_points(stage: &Stage, prim: &str) -> Result<Track> {
 fn read_xforms(stage: &Stage, group: &str) -> Result<Track> {
     let g = stage.prim(group)?;
     let children = g.children()?;
-    let names: Vec<String> = children.iter().map(|c| c.path().name().unwrap_or_default().to_string()).collect();
+    let names: Vec<String> = children
+        .iter()
+        .map(|c| c.path().name().unwrap_or_default().to_string())
+        .collect();
     // Frames: the union of every marker's transform sample times.
     let mut times: Vec<f64> = Vec::new();
     for c in &children {
@@ -149,11 +191,16 @@ fn read_xforms(stage: &Stage, group: &str) -> Result<Track> {
     for (fi, &t) in times.iter().enumerate() {
         cache.set_time(Some(TimeCode::new(t)));
         for (mi, c) in children.iter().enumerate() {
-            let vis = c.attribute("visibility").get_at::<Value>(Some(TimeCode::new(t)))?.and_then(|v| usdio::token(&v));
+            let vis = c
+                .attribute("visibility")
+                .get_at::<Value>(Some(TimeCode::new(t)))?
+                .and_then(|v| usdio::token(&v));
             if vis.as_deref() == Some("invisible") {
                 continue;
             }
-            let m = cache.local_to_world_transform(c).map_err(|e| anyhow::anyhow!("{}: transform at frame {t}: {e}", c.path()))?;
+            let m = cache
+                .local_to_world_transform(c)
+                .map_err(|e| anyhow::anyhow!("{}: transform at frame {t}: {e}", c.path()))?;
             // Row-major with translation in the last row (USD convention).
             positions[fi][mi] = Some([m.0[12], m.0[13], m.0[14]]);
         }

@@ -50,11 +50,22 @@ impl TrainingSet {
     }
 
     /// Adds weight vectors, with markers from the marker-restricted puppet.
-    pub fn add_from_puppet(&mut self, marker_puppet: &Puppet, weights: Vec<Vec<f64>>, source: Source) {
+    pub fn add_from_puppet(
+        &mut self,
+        marker_puppet: &Puppet,
+        weights: Vec<Vec<f64>>,
+        source: Source,
+    ) {
         use rayon::prelude::*;
         let markers: Vec<Vec<[f32; 3]>> = weights
             .par_iter()
-            .map(|w| marker_puppet.evaluate(w).into_iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect())
+            .map(|w| {
+                marker_puppet
+                    .evaluate(w)
+                    .into_iter()
+                    .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                    .collect()
+            })
             .collect();
         for (w, m) in weights.into_iter().zip(markers) {
             self.weights.push(w.into_iter().map(|x| x as f32).collect());
@@ -80,7 +91,12 @@ pub fn facs_one_hot(puppet: &Puppet, steps: usize) -> Vec<Vec<f64>> {
     for (c, ch) in puppet.channels.iter().enumerate() {
         let mut levels: Vec<f64> = (1..=steps).map(|k| k as f64 / steps as f64).collect();
         for part in &ch.parts {
-            levels.extend(part.inbetweens.iter().map(|ib| ib.weight).filter(|w| (0.0..=1.0).contains(w)));
+            levels.extend(
+                part.inbetweens
+                    .iter()
+                    .map(|ib| ib.weight)
+                    .filter(|w| (0.0..=1.0).contains(w)),
+            );
         }
         levels.sort_by(f64::total_cmp);
         levels.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
@@ -100,7 +116,15 @@ pub fn rom_weights(puppet: &Puppet, file: &Path) -> Result<Vec<Vec<f64>>> {
     let map: Vec<usize> = anim
         .channels
         .iter()
-        .map(|c| puppet.channel_index(c).with_context(|| format!("{}: channel {c:?} is not a channel of the puppet {}", file.display(), puppet.paths.file.display())))
+        .map(|c| {
+            puppet.channel_index(c).with_context(|| {
+                format!(
+                    "{}: channel {c:?} is not a channel of the puppet {}",
+                    file.display(),
+                    puppet.paths.file.display()
+                )
+            })
+        })
         .collect::<Result<_>>()?;
     Ok(anim
         .weights
@@ -117,24 +141,40 @@ pub fn rom_weights(puppet: &Puppet, file: &Path) -> Result<Vec<Vec<f64>>> {
 
 /// Baked pairs: a marker track and the weights that drove it, frame by frame
 /// (frames present in both; markers missing in a frame make it unusable).
-pub fn add_baked(set: &mut TrainingSet, puppet: &Puppet, markers: &MarkerSet, track: &MarkerTrack, weights_file: &Path) -> Result<usize> {
+pub fn add_baked(
+    set: &mut TrainingSet,
+    puppet: &Puppet,
+    markers: &MarkerSet,
+    track: &MarkerTrack,
+    weights_file: &Path,
+) -> Result<usize> {
     let w = rom_weights(puppet, weights_file)?;
     let anim = layers::read_weight_layer(weights_file)?;
     let aligned = track.align_to(markers, puppet.units, false)?;
     let mut added = 0;
     for (fi, &f) in anim.frames.iter().enumerate() {
-        let Some(ti) = aligned.frame_index(f) else { continue };
+        let Some(ti) = aligned.frame_index(f) else {
+            continue;
+        };
         let row = &aligned.x[ti];
         if row.iter().any(|p| p.is_none()) {
             continue;
         }
         set.weights.push(w[fi].iter().map(|&x| x as f32).collect());
-        set.markers.push(row.iter().map(|p| p.map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).unwrap()).collect());
+        set.markers.push(
+            row.iter()
+                .map(|p| p.map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).unwrap())
+                .collect(),
+        );
         set.sources.push(Source::Baked);
         added += 1;
     }
     if added == 0 {
-        bail!("{} and {}: no frame has both complete markers and weights", track.file.display(), weights_file.display());
+        bail!(
+            "{} and {}: no frame has both complete markers and weights",
+            track.file.display(),
+            weights_file.display()
+        );
     }
     Ok(added)
 }

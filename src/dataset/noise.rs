@@ -22,7 +22,10 @@ pub struct NoiseModel {
 
 impl NoiseModel {
     pub fn uniform(names: &[String], sigma_mm: f64) -> NoiseModel {
-        NoiseModel { sigma_mm: names.iter().map(|n| (n.clone(), sigma_mm)).collect(), source: "config".into() }
+        NoiseModel {
+            sigma_mm: names.iter().map(|n| (n.clone(), sigma_mm)).collect(),
+            source: "config".into(),
+        }
     }
 
     /// σ per marker of `names`, in puppet units; markers the model lacks get its median.
@@ -32,31 +35,58 @@ impl NoiseModel {
         let median = v.get(v.len() / 2).copied().unwrap_or(0.3);
         names
             .iter()
-            .map(|n| self.sigma_mm.iter().find(|(m, _)| m == n).map(|(_, s)| *s).unwrap_or(median) / mm_per_unit)
+            .map(|n| {
+                self.sigma_mm
+                    .iter()
+                    .find(|(m, _)| m == n)
+                    .map(|(_, s)| *s)
+                    .unwrap_or(median)
+                    / mm_per_unit
+            })
             .collect()
     }
 
     pub fn load(path: &Path) -> Result<NoiseModel> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-        let m: NoiseModel = serde_json::from_str(&text).with_context(|| format!("{}: not an fdls noise model", path.display()))?;
-        if m.sigma_mm.iter().any(|(_, s)| !(s.is_finite() && *s >= 0.0)) {
-            bail!("{}: noise sigmas must be finite and non-negative", path.display());
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let m: NoiseModel = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not an fdls noise model", path.display()))?;
+        if m.sigma_mm
+            .iter()
+            .any(|(_, s)| !(s.is_finite() && *s >= 0.0))
+        {
+            bail!(
+                "{}: noise sigmas must be finite and non-negative",
+                path.display()
+            );
         }
         Ok(m)
     }
 }
 
 /// Estimates per-marker jitter from consecutive frames of a track.
-pub fn estimate(track: &AlignedTrack, names: &[String], mm_per_unit: f64, source: &str) -> Result<NoiseModel> {
+pub fn estimate(
+    track: &AlignedTrack,
+    names: &[String],
+    mm_per_unit: f64,
+    source: &str,
+) -> Result<NoiseModel> {
     let mut out = Vec::new();
     for (m, name) in names.iter().enumerate() {
         let (mut s, mut n) = (0.0, 0usize);
         for f in 1..track.x.len().saturating_sub(1) {
             // Only consecutive frames with the marker seen on all three.
-            if (track.frames[f + 1] - track.frames[f - 1] - 2.0 * (track.frames[f] - track.frames[f - 1])).abs() > 1e-6 {
+            if (track.frames[f + 1]
+                - track.frames[f - 1]
+                - 2.0 * (track.frames[f] - track.frames[f - 1]))
+                .abs()
+                > 1e-6
+            {
                 continue;
             }
-            if let (Some(a), Some(b), Some(c)) = (track.x[f - 1][m], track.x[f][m], track.x[f + 1][m]) {
+            if let (Some(a), Some(b), Some(c)) =
+                (track.x[f - 1][m], track.x[f][m], track.x[f + 1][m])
+            {
                 for k in 0..3 {
                     let r = b[k] - 0.5 * (a[k] + c[k]);
                     s += r * r;
@@ -65,11 +95,17 @@ pub fn estimate(track: &AlignedTrack, names: &[String], mm_per_unit: f64, source
             }
         }
         if n >= 30 {
-            out.push((name.clone(), (s / n as f64).sqrt() / 1.5f64.sqrt() * mm_per_unit));
+            out.push((
+                name.clone(),
+                (s / n as f64).sqrt() / 1.5f64.sqrt() * mm_per_unit,
+            ));
         }
     }
     if out.is_empty() {
         bail!("{source}: too few consecutive frames to estimate jitter");
     }
-    Ok(NoiseModel { sigma_mm: out, source: source.to_string() })
+    Ok(NoiseModel {
+        sigma_mm: out,
+        source: source.to_string(),
+    })
 }

@@ -19,7 +19,10 @@ pub struct SalientConfig {
 
 impl Default for SalientConfig {
     fn default() -> Self {
-        SalientConfig { sigma: 0.3, length_mm: 0.1 }
+        SalientConfig {
+            sigma: 0.3,
+            length_mm: 0.1,
+        }
     }
 }
 
@@ -32,13 +35,21 @@ pub fn select(set: &TrainingSet, cfg: &SalientConfig, mm_per_unit: f64) -> Vec<u
     let inv = 1.0 / (2.0 * l * l);
     // k >= σ  <=>  d² <= −ln(σ)·2ℓ²: compare squared distances directly.
     let limit = -(cfg.sigma.ln()) / inv;
-    let flat: Vec<Vec<f32>> = set.markers.iter().map(|m| m.iter().flat_map(|p| p.iter().copied()).collect()).collect();
+    let flat: Vec<Vec<f32>> = set
+        .markers
+        .iter()
+        .map(|m| m.iter().flat_map(|p| p.iter().copied()).collect())
+        .collect();
     let n_markers = set.markers.first().map(|m| m.len()).unwrap_or(1) as f64;
     let mut kept: Vec<usize> = Vec::new();
     for i in 0..flat.len() {
         let xi = &flat[i];
         let similar = kept.iter().rev().any(|&j| {
-            let d2: f32 = xi.iter().zip(&flat[j]).map(|(a, b)| (a - b) * (a - b)).sum();
+            let d2: f32 = xi
+                .iter()
+                .zip(&flat[j])
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum();
             (d2 as f64 / n_markers) <= limit
         });
         if !similar {
@@ -58,15 +69,33 @@ mod tests {
         let mut set = TrainingSet::default();
         for k in 0..50 {
             // 40 near-identical neutral frames, then 10 clearly different poses.
-            let x = if k < 40 { 0.0001 * k as f32 } else { 0.5 * (k - 39) as f32 };
+            let x = if k < 40 {
+                0.0001 * k as f32
+            } else {
+                0.5 * (k - 39) as f32
+            };
             set.markers.push(vec![[x, 0.0, 0.0], [0.0, x, 0.0]]);
             set.weights.push(vec![0.0]);
             set.sources.push(Source::Rom);
         }
-        let kept = select(&set, &SalientConfig { sigma: 0.3, length_mm: 0.5 }, 10.0);
+        let kept = select(
+            &set,
+            &SalientConfig {
+                sigma: 0.3,
+                length_mm: 0.5,
+            },
+            10.0,
+        );
         assert_eq!(kept.len(), 11, "{kept:?}");
         assert_eq!(kept[0], 0);
-        let all = select(&set, &SalientConfig { sigma: 1.0, length_mm: 0.5 }, 10.0);
+        let all = select(
+            &set,
+            &SalientConfig {
+                sigma: 1.0,
+                length_mm: 0.5,
+            },
+            10.0,
+        );
         assert_eq!(all.len(), 50);
     }
 }

@@ -61,7 +61,9 @@ impl FeatureSpec {
         use rayon::prelude::*;
         let f = self.len();
         let mut out = vec![0.0f32; poses.len() * f];
-        out.par_chunks_mut(f).zip(poses.par_iter()).for_each(|(row, x)| self.compute(x, neutral, row));
+        out.par_chunks_mut(f)
+            .zip(poses.par_iter())
+            .for_each(|(row, x)| self.compute(x, neutral, row));
         out
     }
 }
@@ -89,9 +91,16 @@ impl Normalizer {
             mean[k] /= n;
             let var = (sq[k] / n - mean[k] * mean[k]).max(0.0);
             // A constant feature carries nothing: leave it centred at 0.
-            inv_std[k] = if var.sqrt() > 1e-7 { (1.0 / var.sqrt()) as f32 } else { 0.0 };
+            inv_std[k] = if var.sqrt() > 1e-7 {
+                (1.0 / var.sqrt()) as f32
+            } else {
+                0.0
+            };
         }
-        Normalizer { mean: mean.into_iter().map(|m| m as f32).collect(), inv_std }
+        Normalizer {
+            mean: mean.into_iter().map(|m| m as f32).collect(),
+            inv_std,
+        }
     }
 
     pub fn apply(&self, rows: &mut [f32]) {
@@ -113,7 +122,9 @@ mod tests {
         // Three markers: a 3-4-5 triangle, moved from a neutral at the origin.
         let x = [[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0]];
         let neutral = [[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 3.0, 1.0]];
-        let spec = FeatureSpec { markers: vec![0, 1, 2] };
+        let spec = FeatureSpec {
+            markers: vec![0, 1, 2],
+        };
         assert_eq!(spec.len(), 3 + 9 + 9);
         let mut f = vec![0.0; spec.len()];
         spec.compute(&x, &neutral, &mut f);
@@ -126,7 +137,9 @@ mod tests {
         // Deltas from neutral.
         assert_eq!(&f[12..], &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]);
         // A subset of markers sees only its own pairs.
-        let sub = FeatureSpec { markers: vec![1, 2] };
+        let sub = FeatureSpec {
+            markers: vec![1, 2],
+        };
         let mut g = vec![0.0; sub.len()];
         sub.compute(&x, &neutral, &mut g);
         assert_eq!(g[0], 5.0);

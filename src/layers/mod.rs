@@ -55,24 +55,47 @@ fn set_time_meta(b: &mut LayerBuilder, frames: &[f64], meta: LayerMeta) {
         b.layer_meta("startTimeCode", Value::Double(start));
         b.layer_meta("endTimeCode", Value::Double(end));
     }
-    b.layer_meta("timeCodesPerSecond", Value::Double(meta.time_codes_per_second));
+    b.layer_meta(
+        "timeCodesPerSecond",
+        Value::Double(meta.time_codes_per_second),
+    );
     b.layer_meta("framesPerSecond", Value::Double(meta.time_codes_per_second));
     b.layer_meta("upAxis", Value::Token(meta.units.up_axis.token().into()));
     b.layer_meta("metersPerUnit", Value::Double(meta.units.meters_per_unit));
 }
 
 /// Writes the weight layer atomically, refusing to replace a file fdls did not write.
-pub fn write_weight_layer(path: &Path, anim: &WeightAnimation, meta: LayerMeta, prov: &Provenance) -> Result<()> {
+pub fn write_weight_layer(
+    path: &Path,
+    anim: &WeightAnimation,
+    meta: LayerMeta,
+    prov: &Provenance,
+) -> Result<()> {
     atomic::check_overwritable(path)?;
     if anim.frames.is_empty() {
-        bail!("{}: nothing to write: no frames were solved", path.display());
+        bail!(
+            "{}: nothing to write: no frames were solved",
+            path.display()
+        );
     }
     let mut b = LayerBuilder::new();
     set_time_meta(&mut b, &anim.frames, meta);
     b.layer_meta("customLayerData", prov.to_custom_layer_data());
     b.prim(&anim.anim_path, Specifier::Over, None)?;
-    b.attr(&anim.anim_path, "blendShapes", "token[]", true, false, usdio::tokens(&anim.channels))?;
-    let samples = anim.frames.iter().zip(&anim.weights).map(|(&f, w)| (f, usdio::float_vec(w))).collect();
+    b.attr(
+        &anim.anim_path,
+        "blendShapes",
+        "token[]",
+        true,
+        false,
+        usdio::tokens(&anim.channels),
+    )?;
+    let samples = anim
+        .frames
+        .iter()
+        .zip(&anim.weights)
+        .map(|(&f, w)| (f, usdio::float_vec(w)))
+        .collect();
     b.attr_samples(&anim.anim_path, "blendShapeWeights", "float[]", samples)?;
     b.write(path)
 }
@@ -93,36 +116,65 @@ pub fn read_weight_layer_with(path: &Path, channels: Option<&[String]>) -> Resul
     let f = path.display();
     let anim_path = prims
         .into_iter()
-        .find(|p| stage.prim(p.as_str()).map(|pr| pr.attribute("blendShapeWeights").has_authored_value().unwrap_or(false)).unwrap_or(false))
+        .find(|p| {
+            stage
+                .prim(p.as_str())
+                .map(|pr| {
+                    pr.attribute("blendShapeWeights")
+                        .has_authored_value()
+                        .unwrap_or(false)
+                })
+                .unwrap_or(false)
+        })
         .with_context(|| format!("{f}: no prim with blendShapeWeights: not a weight layer"))?;
     let prim = stage.prim(anim_path.as_str())?;
-    let own = prim.attribute("blendShapes").get::<Value>()?.and_then(|v| usdio::token_array(&v));
+    let own = prim
+        .attribute("blendShapes")
+        .get::<Value>()?
+        .and_then(|v| usdio::token_array(&v));
     let channels = match (own, channels) {
         (Some(c), _) => c,
         (None, Some(c)) => c.to_vec(),
         (None, None) => bail!("{f}: {anim_path} has no blendShapes"),
     };
-    let samples = prim.attribute("blendShapeWeights").time_samples()?.unwrap_or_default();
+    let samples = prim
+        .attribute("blendShapeWeights")
+        .time_samples()?
+        .unwrap_or_default();
     if samples.is_empty() {
         bail!("{f}: {anim_path}.blendShapeWeights has no time samples");
     }
     let mut frames = Vec::new();
     let mut weights = Vec::new();
     for (t, v) in samples {
-        let w = usdio::float_array(&v).with_context(|| format!("{f}: blendShapeWeights at {t} is not a float[]"))?;
+        let w = usdio::float_array(&v)
+            .with_context(|| format!("{f}: blendShapeWeights at {t} is not a float[]"))?;
         if w.len() != channels.len() {
-            bail!("{f}: blendShapeWeights at {t} has {} values for {} blendShapes", w.len(), channels.len());
+            bail!(
+                "{f}: blendShapeWeights at {t} has {} values for {} blendShapes",
+                w.len(),
+                channels.len()
+            );
         }
         frames.push(t);
         weights.push(w);
     }
-    Ok(WeightAnimation { anim_path, channels, frames, weights })
+    Ok(WeightAnimation {
+        anim_path,
+        channels,
+        frames,
+        weights,
+    })
 }
 
 /// Path of `target` relative to the directory `from_dir` (both made absolute).
 pub fn relative_path(target: &Path, from_dir: &Path) -> PathBuf {
     let abs = |p: &Path| -> PathBuf {
-        let p = if p.is_absolute() { p.to_path_buf() } else { std::env::current_dir().unwrap_or_default().join(p) };
+        let p = if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            std::env::current_dir().unwrap_or_default().join(p)
+        };
         let mut out = PathBuf::new();
         for c in p.components() {
             match c {
@@ -160,12 +212,21 @@ pub fn write_shot_stage(
     prov: &Provenance,
 ) -> Result<()> {
     atomic::check_overwritable(path)?;
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let mut subs: Vec<String> = layers.iter().map(|l| relative_path(l, dir).display().to_string()).collect();
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut subs: Vec<String> = layers
+        .iter()
+        .map(|l| relative_path(l, dir).display().to_string())
+        .collect();
     subs.push(relative_path(puppet, dir).display().to_string());
     let mut b = LayerBuilder::new();
     set_time_meta(&mut b, frames, meta);
-    b.layer_meta("defaultPrim", Value::Token(default_prim.trim_start_matches('/').into()));
+    b.layer_meta(
+        "defaultPrim",
+        Value::Token(default_prim.trim_start_matches('/').into()),
+    );
     b.layer_meta("customLayerData", prov.to_custom_layer_data());
     b.layer_meta("subLayers", Value::StringVec(subs));
     b.write(path)

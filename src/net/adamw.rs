@@ -19,7 +19,13 @@ pub struct AdamWConfig {
 
 impl Default for AdamWConfig {
     fn default() -> Self {
-        AdamWConfig { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 1e-4 }
+        AdamWConfig {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 1e-4,
+        }
     }
 }
 
@@ -45,8 +51,16 @@ impl InplaceOp2 for Update<'_> {
         "fdls-adamw"
     }
 
-    fn cpu_fwd(&self, dst: &mut CpuStorage, dst_l: &Layout, src: &CpuStorage, src_l: &Layout) -> candle_core::Result<()> {
-        let (CpuStorage::F32(p), CpuStorage::F32(g)) = (dst, src) else { candle_core::bail!("adamw: f32 tensors only") };
+    fn cpu_fwd(
+        &self,
+        dst: &mut CpuStorage,
+        dst_l: &Layout,
+        src: &CpuStorage,
+        src_l: &Layout,
+    ) -> candle_core::Result<()> {
+        let (CpuStorage::F32(p), CpuStorage::F32(g)) = (dst, src) else {
+            candle_core::bail!("adamw: f32 tensors only")
+        };
         if !dst_l.is_contiguous() || !src_l.is_contiguous() {
             candle_core::bail!("adamw: contiguous tensors only");
         }
@@ -55,13 +69,16 @@ impl InplaceOp2 for Update<'_> {
         let g = &g[src_l.start_offset()..src_l.start_offset() + n];
         let mut guard = self.moments.lock().unwrap();
         let (m, v) = &mut *guard;
-        for i in 0..n {
-            let gi = g[i];
-            m[i] = self.b1 * m[i] + (1.0 - self.b1) * gi;
-            v[i] = self.b2 * v[i] + (1.0 - self.b2) * gi * gi;
-            let mh = m[i] / self.c1;
-            let vh = v[i] / self.c2;
-            p[i] -= self.lr * (mh / (vh.sqrt() + self.eps) + self.decay * p[i]);
+        let (b1, b2, eps) = (self.b1, self.b2, self.eps);
+        // Bias corrections folded into two constants; zipped slices so the
+        // loop has no bounds checks and vectorises.
+        let step = self.lr / self.c1;
+        let inv_sqrt_c2 = 1.0 / self.c2.sqrt();
+        let shrink = 1.0 - self.lr * self.decay;
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p = shrink * *p - step * *m / (v.sqrt() * inv_sqrt_c2 + eps);
         }
         Ok(())
     }
@@ -69,15 +86,29 @@ impl InplaceOp2 for Update<'_> {
 
 impl AdamW {
     pub fn new(cfg: AdamWConfig, sizes: &[usize]) -> AdamW {
-        AdamW { cfg, step: 0, moments: sizes.iter().map(|&n| Mutex::new((vec![0.0; n], vec![0.0; n]))).collect() }
+        AdamW {
+            cfg,
+            step: 0,
+            moments: sizes
+                .iter()
+                .map(|&n| Mutex::new((vec![0.0; n], vec![0.0; n])))
+                .collect(),
+        }
     }
 
     /// One step with learning rate `lr` over parameters and their gradients.
-    pub fn step(&mut self, params: &[&Tensor], grads: &[Tensor], lr: f64) -> candle_core::Result<()> {
+    pub fn step(
+        &mut self,
+        params: &[&Tensor],
+        grads: &[Tensor],
+        lr: f64,
+    ) -> candle_core::Result<()> {
         self.step += 1;
         let t = self.step as i32;
         let c = &self.cfg;
-        for ((p, g), mo) in params.iter().zip(grads).zip(&self.moments) {
+        use rayon::prelude::*;
+        let jobs: Vec<_> = params.iter().zip(grads).zip(&self.moments).collect();
+        jobs.into_par_iter().try_for_each(|((p, g), mo)| -> candle_core::Result<()> {
             let g = g.contiguous()?;
             let op = Update {
                 moments: mo,
@@ -89,8 +120,7 @@ impl AdamW {
                 c1: 1.0 - (c.beta1 as f32).powi(t),
                 c2: 1.0 - (c.beta2 as f32).powi(t),
             };
-            p.inplace_op2(&g, &op)?;
-        }
-        Ok(())
+            p.inplace_op2(&g, &op)
+        })
     }
 }

@@ -72,23 +72,32 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     pub fn load(path: &Path) -> Result<TrainConfig> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-        let cfg: TrainConfig = toml::from_str(&text).with_context(|| format!("{}: not a valid fdls training config", path.display()))?;
-        cfg.validate().with_context(|| format!("{}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let cfg: TrainConfig = toml::from_str(&text)
+            .with_context(|| format!("{}: not a valid fdls training config", path.display()))?;
+        cfg.validate()
+            .with_context(|| format!("{}", path.display()))?;
         Ok(cfg)
     }
 
     pub fn validate(&self) -> Result<()> {
-        if self.hidden == 0 || self.batch_size == 0 || self.max_epochs == 0 || self.oversample == 0 {
+        if self.hidden == 0 || self.batch_size == 0 || self.max_epochs == 0 || self.oversample == 0
+        {
             bail!("hidden, batch_size, max_epochs and oversample must be positive");
         }
         if !(0.0..0.9).contains(&self.validation_fraction) {
             bail!("validation_fraction must be in [0, 0.9)");
         }
-        if !(self.salient.sigma > 0.0 && self.salient.sigma <= 1.0 && self.salient.length_mm > 0.0) {
+        if !(self.salient.sigma > 0.0 && self.salient.sigma <= 1.0 && self.salient.length_mm > 0.0)
+        {
             bail!("salient.sigma must be in (0, 1] and salient.length_mm positive");
         }
-        if !(self.learning_rate > 0.0 && self.noise_mm >= 0.0 && self.offset_mm >= 0.0 && self.strength_jitter >= 0.0) {
+        if !(self.learning_rate > 0.0
+            && self.noise_mm >= 0.0
+            && self.offset_mm >= 0.0
+            && self.strength_jitter >= 0.0)
+        {
             bail!("learning_rate must be positive; noise_mm, offset_mm and strength_jitter non-negative");
         }
         if self.max_markers_per_region < 2 {

@@ -42,7 +42,9 @@ pub struct TrainReport {
 
 /// The puppet's jaw channels, in the paper's order where named so.
 pub fn jaw_channels(names: &[String]) -> Vec<usize> {
-    (0..names.len()).filter(|&i| regions::region_by_name(&names[i]) == Some(Region::Jaw)).collect()
+    (0..names.len())
+        .filter(|&i| regions::region_by_name(&names[i]) == Some(Region::Jaw))
+        .collect()
 }
 
 pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
@@ -59,11 +61,23 @@ pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
 
     let mut set = TrainingSet::default();
     let mut inputs = vec![
-        ("puppet".to_string(), req.puppet.display().to_string(), puppet.content_hash.clone()),
-        ("markers".to_string(), req.markers.display().to_string(), neutral.content_hash.clone()),
+        (
+            "puppet".to_string(),
+            req.puppet.display().to_string(),
+            puppet.content_hash.clone(),
+        ),
+        (
+            "markers".to_string(),
+            req.markers.display().to_string(),
+            neutral.content_hash.clone(),
+        ),
     ];
     if !req.no_facs {
-        set.add_from_puppet(&mp, dataset::facs_one_hot(&mp, cfg.facs_steps), Source::FacsOneHot);
+        set.add_from_puppet(
+            &mp,
+            dataset::facs_one_hot(&mp, cfg.facs_steps),
+            Source::FacsOneHot,
+        );
     }
     for rom in &req.roms {
         let w = dataset::rom_weights(&mp, rom)?;
@@ -74,9 +88,21 @@ pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
     for (track, weights) in &req.baked {
         let t = crate::capture::read_track(track)?;
         let n = dataset::add_baked(&mut set, &mp, &markers, &t, weights)?;
-        log::info!("baked pairs {} + {}: {n} frames", track.display(), weights.display());
-        inputs.push(("baked-markers".into(), track.display().to_string(), t.content_hash.clone()));
-        inputs.push(("baked-weights".into(), weights.display().to_string(), file_hash(weights)?));
+        log::info!(
+            "baked pairs {} + {}: {n} frames",
+            track.display(),
+            weights.display()
+        );
+        inputs.push((
+            "baked-markers".into(),
+            track.display().to_string(),
+            t.content_hash.clone(),
+        ));
+        inputs.push((
+            "baked-weights".into(),
+            weights.display().to_string(),
+            file_hash(weights)?,
+        ));
     }
     if set.is_empty() {
         bail!("no training data: give --rom, --baked, or leave the FACS one-hot animation on");
@@ -100,21 +126,46 @@ pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
     let mut val_idx = val_idx.to_vec();
     val_idx.sort_unstable();
     let train_set = set.keep(&train_idx);
-    let val_set = if val_idx.is_empty() { set.keep(&train_idx[..1]) } else { set.keep(&val_idx) };
+    let val_set = if val_idx.is_empty() {
+        set.keep(&train_idx[..1])
+    } else {
+        set.keep(&val_idx)
+    };
 
     let noise = match &cfg.noise_file {
         Some(f) => {
             let p = Path::new(f);
-            let p = if p.is_relative() { req.config.as_ref().and_then(|c| c.parent()).unwrap_or(Path::new(".")).join(p) } else { p.to_path_buf() };
+            let p = if p.is_relative() {
+                req.config
+                    .as_ref()
+                    .and_then(|c| c.parent())
+                    .unwrap_or(Path::new("."))
+                    .join(p)
+            } else {
+                p.to_path_buf()
+            };
             NoiseModel::load(&p)?
         }
         None => NoiseModel::uniform(&markers.names, cfg.noise_mm),
     };
-    let membership = regions::infer(&mp, &markers.names, &cfg.regions, cfg.max_markers_per_region)?;
+    let membership = regions::infer(
+        &mp,
+        &markers.names,
+        &cfg.regions,
+        cfg.max_markers_per_region,
+    )?;
     let jaw = jaw_channels(&mp.channel_names());
-    let neutral_pose: Vec<[f32; 3]> = mp.rest.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect();
+    let neutral_pose: Vec<[f32; 3]> = mp
+        .rest
+        .iter()
+        .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+        .collect();
     let inp = train::TrainInputs {
-        marker_puppet: if req.baked.is_empty() { Some(&mp) } else { None },
+        marker_puppet: if req.baked.is_empty() {
+            Some(&mp)
+        } else {
+            None
+        },
         neutral: neutral_pose,
         train: train_set,
         validation: val_set,
@@ -150,7 +201,12 @@ pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
             .iter()
             .map(|r| RegionManifest {
                 region: r.region,
-                markers: r.spec.markers.iter().map(|&m| markers.names[m].clone()).collect(),
+                markers: r
+                    .spec
+                    .markers
+                    .iter()
+                    .map(|&m| markers.names[m].clone())
+                    .collect(),
                 channels: r.channels.iter().map(|&c| names[c].clone()).collect(),
                 shape: r.net.shape,
                 best_epoch: r.best_epoch,
@@ -159,6 +215,13 @@ pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
             .collect(),
     };
     let model = Model { manifest, regions };
-    model.save(&req.out).with_context(|| format!("{}: writing the model", req.out.display()))?;
-    Ok(TrainReport { model, seconds: t0.elapsed().as_secs_f64(), samples_total: total, samples_salient: kept.len() })
+    model
+        .save(&req.out)
+        .with_context(|| format!("{}: writing the model", req.out.display()))?;
+    Ok(TrainReport {
+        model,
+        seconds: t0.elapsed().as_secs_f64(),
+        samples_total: total,
+        samples_salient: kept.len(),
+    })
 }

@@ -34,8 +34,13 @@ impl Linear {
     fn new(rng: &mut ChaCha8Rng, fan_in: usize, fan_out: usize, gain: f32) -> Result<Linear> {
         // He-uniform: keeps activations' scale through ReLU layers.
         let bound = gain * (6.0 / fan_in as f32).sqrt();
-        let w: Vec<f32> = (0..fan_in * fan_out).map(|_| rng.random_range(-bound..bound)).collect();
-        Ok(Linear { w: Tensor::from_vec(w, (fan_in, fan_out), &Device::Cpu)?, b: Tensor::zeros((1, fan_out), DType::F32, &Device::Cpu)? })
+        let w: Vec<f32> = (0..fan_in * fan_out)
+            .map(|_| rng.random_range(-bound..bound))
+            .collect();
+        Ok(Linear {
+            w: Tensor::from_vec(w, (fan_in, fan_out), &Device::Cpu)?,
+            b: Tensor::zeros((1, fan_out), DType::F32, &Device::Cpu)?,
+        })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -76,9 +81,18 @@ fn relu_grad(d: &Tensor, pre: &Tensor) -> Result<Tensor> {
     d.mul(&pre.gt(0f32)?.to_dtype(DType::F32)?)
 }
 
-/// `aᵀ b` with contiguous operands.
+/// `aᵀ b`. Measured on candle 0.11's CPU gemm, the strided transpose is
+/// faster than copying `aᵀ` contiguous first (the copy alone costs half the
+/// product); see `examples/matmul_layouts.rs`.
 fn tmatmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    a.t()?.contiguous()?.matmul(b)
+    a.t()?.matmul(b)
+}
+
+/// Column sums of `d` (a bias gradient) as a (1 × B)·(B × n) product:
+/// candle's `sum_keepdim(0)` walks the batch with a stride and is ~20× slower.
+fn col_sum(d: &Tensor) -> Result<Tensor> {
+    let ones = Tensor::ones((1, d.dim(0)?), d.dtype(), d.device())?;
+    ones.matmul(d)
 }
 
 impl ResidualMlp {
@@ -88,16 +102,30 @@ impl ResidualMlp {
         let input = Linear::new(&mut rng, shape.inputs, h, 1.0)?;
         // Residual branches start small so the stack starts near identity.
         let blocks = (0..shape.blocks)
-            .map(|_| Ok((Linear::new(&mut rng, h, h, 1.0)?, Linear::new(&mut rng, h, h, 0.1)?)))
+            .map(|_| {
+                Ok((
+                    Linear::new(&mut rng, h, h, 1.0)?,
+                    Linear::new(&mut rng, h, h, 0.1)?,
+                ))
+            })
             .collect::<Result<Vec<_>>>()?;
         let head = Linear::new(&mut rng, h + shape.jaw_inputs, h, 1.0)?;
         let out = Linear::new(&mut rng, h, shape.outputs, 0.5)?;
-        Ok(ResidualMlp { shape, input, blocks, head, out })
+        Ok(ResidualMlp {
+            shape,
+            input,
+            blocks,
+            head,
+            out,
+        })
     }
 
     /// Parameters in a fixed order, with their names (safetensors keys).
     pub fn params(&self) -> Vec<(String, &Tensor)> {
-        let mut v: Vec<(String, &Tensor)> = vec![("input.weight".into(), &self.input.w), ("input.bias".into(), &self.input.b)];
+        let mut v: Vec<(String, &Tensor)> = vec![
+            ("input.weight".into(), &self.input.w),
+            ("input.bias".into(), &self.input.b),
+        ];
         for (k, (a, b)) in self.blocks.iter().enumerate() {
             v.push((format!("block{k}.fc1.weight"), &a.w));
             v.push((format!("block{k}.fc1.bias"), &a.b));
@@ -116,23 +144,47 @@ impl ResidualMlp {
         for (a, b) in self.blocks.iter_mut() {
             v.extend([&mut a.w, &mut a.b, &mut b.w, &mut b.b]);
         }
-        v.extend([&mut self.head.w, &mut self.head.b, &mut self.out.w, &mut self.out.b]);
+        v.extend([
+            &mut self.head.w,
+            &mut self.head.b,
+            &mut self.out.w,
+            &mut self.out.b,
+        ]);
         v
     }
 
     /// Rebuilds a network from named tensors (a loaded model).
-    pub fn from_params(shape: MlpShape, get: &mut dyn FnMut(&str) -> Result<Tensor>) -> Result<ResidualMlp> {
+    pub fn from_params(
+        shape: MlpShape,
+        get: &mut dyn FnMut(&str) -> Result<Tensor>,
+    ) -> Result<ResidualMlp> {
         let lin = |g: &mut dyn FnMut(&str) -> Result<Tensor>, n: &str| -> Result<Linear> {
-            Ok(Linear { w: g(&format!("{n}.weight"))?, b: g(&format!("{n}.bias"))? })
+            Ok(Linear {
+                w: g(&format!("{n}.weight"))?,
+                b: g(&format!("{n}.bias"))?,
+            })
         };
         let input = lin(get, "input")?;
         let blocks = (0..shape.blocks)
-            .map(|k| Ok((lin(get, &format!("block{k}.fc1"))?, lin(get, &format!("block{k}.fc2"))?)))
+            .map(|k| {
+                Ok((
+                    lin(get, &format!("block{k}.fc1"))?,
+                    lin(get, &format!("block{k}.fc2"))?,
+                ))
+            })
             .collect::<Result<Vec<_>>>()?;
         let head = lin(get, "head")?;
         let out = lin(get, "out")?;
-        let net = ResidualMlp { shape, input, blocks, head, out };
-        if net.input.w.dims() != [shape.inputs, shape.hidden] || net.out.w.dims() != [shape.hidden, shape.outputs] {
+        let net = ResidualMlp {
+            shape,
+            input,
+            blocks,
+            head,
+            out,
+        };
+        if net.input.w.dims() != [shape.inputs, shape.hidden]
+            || net.out.w.dims() != [shape.hidden, shape.outputs]
+        {
             candle_core::bail!("network tensors do not match the manifest's shape");
         }
         Ok(net)
@@ -163,36 +215,52 @@ impl ResidualMlp {
         let ah = self.head.forward(&c)?;
         let q = ah.relu()?;
         let y = self.out.forward(&q)?;
-        Ok((y, Cache { x: x.clone(), a0, h: hs, u: us, r: rs, c, ah, q }))
+        Ok((
+            y,
+            Cache {
+                x: x.clone(),
+                a0,
+                h: hs,
+                u: us,
+                r: rs,
+                c,
+                ah,
+                q,
+            },
+        ))
     }
 
     /// Gradients of a loss with dL/dy = `dy`, in `params()` order.
     pub fn backward(&self, cache: &Cache, dy: &Tensor) -> Result<Vec<Tensor>> {
         let mut g_blocks = Vec::with_capacity(self.blocks.len());
         let d_out_w = tmatmul(&cache.q, dy)?;
-        let d_out_b = dy.sum_keepdim(0)?;
+        let d_out_b = col_sum(dy)?;
         let dq = dy.matmul(&self.out.w.t()?)?;
         let dah = relu_grad(&dq, &cache.ah)?;
         let d_head_w = tmatmul(&cache.c, &dah)?;
-        let d_head_b = dah.sum_keepdim(0)?;
+        let d_head_b = col_sum(&dah)?;
         let dc = dah.matmul(&self.head.w.t()?)?;
-        let mut dh = if self.shape.jaw_inputs > 0 { dc.narrow(1, 0, self.shape.hidden)? } else { dc };
+        let mut dh = if self.shape.jaw_inputs > 0 {
+            dc.narrow(1, 0, self.shape.hidden)?
+        } else {
+            dc
+        };
         for k in (0..self.blocks.len()).rev() {
             let (fc1, fc2) = &self.blocks[k];
             // h_{k+1} = h_k + r W2 + b2, r = relu(u), u = h_k W1 + b1.
             let d2w = tmatmul(&cache.r[k], &dh)?;
-            let d2b = dh.sum_keepdim(0)?;
+            let d2b = col_sum(&dh)?;
             let dr = dh.matmul(&fc2.w.t()?)?;
             let du = relu_grad(&dr, &cache.u[k])?;
             let d1w = tmatmul(&cache.h[k], &du)?;
-            let d1b = du.sum_keepdim(0)?;
+            let d1b = col_sum(&du)?;
             dh = (&dh + du.matmul(&fc1.w.t()?)?)?;
             g_blocks.push([d1w, d1b, d2w, d2b]);
         }
         g_blocks.reverse();
         let da0 = relu_grad(&dh, &cache.a0)?;
         let d_in_w = tmatmul(&cache.x, &da0)?;
-        let d_in_b = da0.sum_keepdim(0)?;
+        let d_in_b = col_sum(&da0)?;
         let mut out = vec![d_in_w, d_in_b];
         for g in g_blocks {
             out.extend(g);
@@ -208,17 +276,45 @@ mod tests {
 
     fn loss(net: &ResidualMlp, x: &Tensor, z: &Tensor, t: &Tensor) -> f64 {
         let y = net.forward(x, Some(z)).unwrap();
-        (y - t).unwrap().sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64
+        (y - t)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap() as f64
     }
 
     #[test]
     fn backward_matches_finite_differences() {
-        let shape = MlpShape { inputs: 5, hidden: 6, blocks: 2, jaw_inputs: 2, outputs: 3 };
+        let shape = MlpShape {
+            inputs: 5,
+            hidden: 6,
+            blocks: 2,
+            jaw_inputs: 2,
+            outputs: 3,
+        };
         let mut net = ResidualMlp::new(shape, 3).unwrap();
         let dev = Device::Cpu;
-        let x = Tensor::from_vec((0..20).map(|i| (i as f32 * 0.37).sin()).collect::<Vec<_>>(), (4, 5), &dev).unwrap();
-        let z = Tensor::from_vec(vec![0.1f32, 0.5, 0.9, 0.2, 0.0, 1.0, 0.3, 0.3], (4, 2), &dev).unwrap();
-        let t = Tensor::from_vec((0..12).map(|i| (i as f32 * 0.11).cos()).collect::<Vec<_>>(), (4, 3), &dev).unwrap();
+        let x = Tensor::from_vec(
+            (0..20).map(|i| (i as f32 * 0.37).sin()).collect::<Vec<_>>(),
+            (4, 5),
+            &dev,
+        )
+        .unwrap();
+        let z = Tensor::from_vec(
+            vec![0.1f32, 0.5, 0.9, 0.2, 0.0, 1.0, 0.3, 0.3],
+            (4, 2),
+            &dev,
+        )
+        .unwrap();
+        let t = Tensor::from_vec(
+            (0..12).map(|i| (i as f32 * 0.11).cos()).collect::<Vec<_>>(),
+            (4, 3),
+            &dev,
+        )
+        .unwrap();
         let (y, cache) = net.forward_cached(&x, Some(&z)).unwrap();
         let dy = ((&y - &t).unwrap() * 2.0).unwrap();
         let grads = net.backward(&cache, &dy).unwrap();
@@ -239,7 +335,12 @@ mod tests {
                     l
                 };
                 let fd = (eval(eps) - eval(-eps)) / (2.0 * eps as f64);
-                assert!((fd - g[i] as f64).abs() < 2e-2 * (1.0 + fd.abs()), "param {} [{i}]: fd {fd} vs {}", net.params()[p].0, g[i]);
+                assert!(
+                    (fd - g[i] as f64).abs() < 2e-2 * (1.0 + fd.abs()),
+                    "param {} [{i}]: fd {fd} vs {}",
+                    net.params()[p].0,
+                    g[i]
+                );
             }
         }
     }

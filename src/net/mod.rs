@@ -128,7 +128,8 @@ impl Model {
 
     /// Writes `model.safetensors` and `manifest.json` atomically into `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
-        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
         let mut tensors: Vec<(String, Tensor)> = Vec::new();
         for r in &self.regions {
             let p = r.region.name();
@@ -136,8 +137,14 @@ impl Model {
                 tensors.push((format!("{p}.{n}"), t.clone()));
             }
             let f = r.norm.mean.len();
-            tensors.push((format!("{p}.feature_mean"), Tensor::from_slice(&r.norm.mean, f, &Device::Cpu)?));
-            tensors.push((format!("{p}.feature_inv_std"), Tensor::from_slice(&r.norm.inv_std, f, &Device::Cpu)?));
+            tensors.push((
+                format!("{p}.feature_mean"),
+                Tensor::from_slice(&r.norm.mean, f, &Device::Cpu)?,
+            ));
+            tensors.push((
+                format!("{p}.feature_inv_std"),
+                Tensor::from_slice(&r.norm.inv_std, f, &Device::Cpu)?,
+            ));
         }
         tensors.sort_by(|a, b| a.0.cmp(&b.0));
         let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), None)
@@ -149,21 +156,40 @@ impl Model {
 
     pub fn load(dir: &Path) -> Result<Model> {
         let mpath = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&mpath).with_context(|| format!("{}: not an fdls model directory (no manifest.json)", dir.display()))?;
-        let manifest: Manifest = serde_json::from_str(&text).with_context(|| format!("{}: unreadable manifest", mpath.display()))?;
+        let text = std::fs::read_to_string(&mpath).with_context(|| {
+            format!(
+                "{}: not an fdls model directory (no manifest.json)",
+                dir.display()
+            )
+        })?;
+        let manifest: Manifest = serde_json::from_str(&text)
+            .with_context(|| format!("{}: unreadable manifest", mpath.display()))?;
         if manifest.format > MODEL_FORMAT {
-            bail!("{}: model format {} is newer than this fdls understands ({MODEL_FORMAT})", mpath.display(), manifest.format);
+            bail!(
+                "{}: model format {} is newer than this fdls understands ({MODEL_FORMAT})",
+                mpath.display(),
+                manifest.format
+            );
         }
         let wpath = dir.join("model.safetensors");
-        let bytes = std::fs::read(&wpath).with_context(|| format!("{}: cannot read", wpath.display()))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", wpath.display()))?;
+        let bytes =
+            std::fs::read(&wpath).with_context(|| format!("{}: cannot read", wpath.display()))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", wpath.display()))?;
         let mut all: HashMap<String, Tensor> = HashMap::new();
         for (name, view) in st.tensors() {
             if view.dtype() != safetensors::Dtype::F32 {
                 bail!("{}: tensor {name} is not f32", wpath.display());
             }
-            let data: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
-            all.insert(name.to_string(), Tensor::from_vec(data, view.shape(), &Device::Cpu)?);
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect();
+            all.insert(
+                name.to_string(),
+                Tensor::from_vec(data, view.shape(), &Device::Cpu)?,
+            );
         }
         let ch_index = |n: &String| manifest.channels.iter().position(|c| c == n);
         let mk_index = |n: &String| manifest.markers.iter().position(|c| c == n);
@@ -171,24 +197,59 @@ impl Model {
         for rm in &manifest.regions {
             let p = rm.region.name();
             let mut get = |n: &str| -> candle_core::Result<Tensor> {
-                all.get(&format!("{p}.{n}")).cloned().ok_or_else(|| candle_core::Error::Msg(format!("missing tensor {p}.{n}")))
+                all.get(&format!("{p}.{n}"))
+                    .cloned()
+                    .ok_or_else(|| candle_core::Error::Msg(format!("missing tensor {p}.{n}")))
             };
-            let net = ResidualMlp::from_params(rm.shape, &mut get).with_context(|| format!("{}: region {p}", wpath.display()))?;
+            let net = ResidualMlp::from_params(rm.shape, &mut get)
+                .with_context(|| format!("{}: region {p}", wpath.display()))?;
             let mean = get("feature_mean")?.to_vec1::<f32>()?;
             let inv_std = get("feature_inv_std")?.to_vec1::<f32>()?;
-            let markers = rm.markers.iter().map(|n| mk_index(n).with_context(|| format!("{}: region {p}: unknown marker {n}", mpath.display()))).collect::<Result<Vec<_>>>()?;
-            let channels = rm.channels.iter().map(|n| ch_index(n).with_context(|| format!("{}: region {p}: unknown channel {n}", mpath.display()))).collect::<Result<Vec<_>>>()?;
+            let markers = rm
+                .markers
+                .iter()
+                .map(|n| {
+                    mk_index(n).with_context(|| {
+                        format!("{}: region {p}: unknown marker {n}", mpath.display())
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let channels = rm
+                .channels
+                .iter()
+                .map(|n| {
+                    ch_index(n).with_context(|| {
+                        format!("{}: region {p}: unknown channel {n}", mpath.display())
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
             let spec = FeatureSpec { markers };
             if spec.len() != rm.shape.inputs || mean.len() != spec.len() {
-                bail!("{}: region {p}: feature sizes do not match its network", wpath.display());
+                bail!(
+                    "{}: region {p}: feature sizes do not match its network",
+                    wpath.display()
+                );
             }
-            regions.push(RegionModel { region: rm.region, spec, channels, norm: Normalizer { mean, inv_std }, net, curve: rm.curve.clone(), best_epoch: rm.best_epoch });
+            regions.push(RegionModel {
+                region: rm.region,
+                spec,
+                channels,
+                norm: Normalizer { mean, inv_std },
+                net,
+                curve: rm.curve.clone(),
+                best_epoch: rm.best_epoch,
+            });
         }
         Ok(Model { manifest, regions })
     }
 
     /// Refuses a puppet or marker set other than the one the model was trained for.
-    pub fn check_rig(&self, marker_puppet: &Puppet, marker_names: &[String], dir: &Path) -> Result<()> {
+    pub fn check_rig(
+        &self,
+        marker_puppet: &Puppet,
+        marker_names: &[String],
+        dir: &Path,
+    ) -> Result<()> {
         let f = dir.display();
         let channels: Vec<String> = marker_puppet.channel_names();
         if channels != self.manifest.channels {
@@ -207,11 +268,21 @@ impl Model {
     /// jaw weights (`jaw_override` rows replace the predicted jaw where given).
     /// `poses` are frames of markers in the neutral set's order, puppet units,
     /// with no gaps. Returns weights per frame, clamped to [0, 1].
-    pub fn predict(&self, poses: &[Vec<[f32; 3]>], neutral: &[[f32; 3]], jaw_override: Option<&[Option<Vec<f32>>]>) -> Result<Vec<Vec<f64>>> {
+    pub fn predict(
+        &self,
+        poses: &[Vec<[f32; 3]>],
+        neutral: &[[f32; 3]],
+        jaw_override: Option<&[Option<Vec<f32>>]>,
+    ) -> Result<Vec<Vec<f64>>> {
         let n = poses.len();
         let d = self.manifest.channels.len();
         let mut out = vec![vec![0.0f64; d]; n];
-        let jaw_idx: Vec<usize> = self.manifest.jaw_channels.iter().filter_map(|c| self.manifest.channels.iter().position(|x| x == c)).collect();
+        let jaw_idx: Vec<usize> = self
+            .manifest
+            .jaw_channels
+            .iter()
+            .filter_map(|c| self.manifest.channels.iter().position(|x| x == c))
+            .collect();
         let run = |r: &RegionModel, z: Option<&Tensor>| -> Result<Vec<f32>> {
             let mut x = r.spec.compute_batch(poses, neutral);
             r.norm.apply(&mut x);

@@ -27,7 +27,15 @@ pub enum Region {
     Eyeballs,
 }
 
-pub const ALL: [Region; 7] = [Region::Jaw, Region::UpperFace, Region::LowerFace, Region::Lips, Region::Cheek, Region::EyeLids, Region::Eyeballs];
+pub const ALL: [Region; 7] = [
+    Region::Jaw,
+    Region::UpperFace,
+    Region::LowerFace,
+    Region::Lips,
+    Region::Cheek,
+    Region::EyeLids,
+    Region::Eyeballs,
+];
 
 impl Region {
     pub fn name(self) -> &'static str {
@@ -66,11 +74,23 @@ pub fn region_by_name(name: &str) -> Option<Region> {
         Region::UpperFace
     } else if has("cheek") || has("nosesneer") || has("nose") {
         Region::Cheek
-    } else if has("funnel") || has("pucker") || has("roll") || has("shrug") || has("mouthclose") || has("press") || has("upperup")
-        || has("lowerdown") || has("lip")
+    } else if has("funnel")
+        || has("pucker")
+        || has("roll")
+        || has("shrug")
+        || has("mouthclose")
+        || has("press")
+        || has("upperup")
+        || has("lowerdown")
+        || has("lip")
     {
         Region::Lips
-    } else if n.starts_with("mouth") || has("smile") || has("frown") || has("dimple") || has("stretch") {
+    } else if n.starts_with("mouth")
+        || has("smile")
+        || has("frown")
+        || has("dimple")
+        || has("stretch")
+    {
         Region::LowerFace
     } else {
         return None;
@@ -94,7 +114,12 @@ pub struct RegionOverrides {
 }
 
 /// Infers membership from the marker-restricted puppet.
-pub fn infer(marker_puppet: &Puppet, marker_names: &[String], overrides: &RegionOverrides, max_markers: usize) -> Result<Membership> {
+pub fn infer(
+    marker_puppet: &Puppet,
+    marker_names: &[String],
+    overrides: &RegionOverrides,
+    max_markers: usize,
+) -> Result<Membership> {
     let d = marker_puppet.channels.len();
     let m = marker_puppet.rest.len();
     // Displacement of every marker under every channel at full weight.
@@ -104,14 +129,28 @@ pub fn infer(marker_puppet: &Puppet, marker_names: &[String], overrides: &Region
         w[c] = 1.0;
         let g = marker_puppet.evaluate(&w);
         for k in 0..m {
-            row[k] = (0..3).map(|a| (g[k][a] - marker_puppet.rest[k][a]).powi(2)).sum::<f64>().sqrt();
+            row[k] = (0..3)
+                .map(|a| (g[k][a] - marker_puppet.rest[k][a]).powi(2))
+                .sum::<f64>()
+                .sqrt();
         }
     }
-    let mut channel_region: Vec<Option<Region>> = marker_puppet.channels.iter().map(|c| region_by_name(&c.name)).collect();
+    let mut channel_region: Vec<Option<Region>> = marker_puppet
+        .channels
+        .iter()
+        .map(|c| region_by_name(&c.name))
+        .collect();
     for (region, names) in &overrides.channels {
-        let r = Region::from_name(region).ok_or_else(|| anyhow::anyhow!("config: unknown region {region:?} (regions: {})", ALL.map(|r| r.name()).join(", ")))?;
+        let r = Region::from_name(region).ok_or_else(|| {
+            anyhow::anyhow!(
+                "config: unknown region {region:?} (regions: {})",
+                ALL.map(|r| r.name()).join(", ")
+            )
+        })?;
         for n in names {
-            let Some(i) = marker_puppet.channel_index(n) else { bail!("config: region {region}: {n:?} is not a channel") };
+            let Some(i) = marker_puppet.channel_index(n) else {
+                bail!("config: region {region}: {n:?} is not a channel")
+            };
             channel_region[i] = Some(r);
         }
     }
@@ -146,7 +185,10 @@ pub fn infer(marker_puppet: &Puppet, marker_names: &[String], overrides: &Region
             channels.get_mut(r).unwrap().push(c);
         }
     }
-    let named_markers: BTreeMap<Region, Vec<usize>> = channels.iter().map(|(&r, chs)| (r, markers_of(chs))).collect();
+    let named_markers: BTreeMap<Region, Vec<usize>> = channels
+        .iter()
+        .map(|(&r, chs)| (r, markers_of(chs)))
+        .collect();
     for (c, r) in channel_region.iter().enumerate() {
         if r.is_none() {
             let best = ALL
@@ -157,11 +199,17 @@ pub fn infer(marker_puppet: &Puppet, marker_names: &[String], overrides: &Region
                 })
                 .copied()
                 .unwrap();
-            log::info!("channel {} follows no naming convention; it joins the {} region", marker_puppet.channels[c].name, best.name());
+            log::info!(
+                "channel {} follows no naming convention; it joins the {} region",
+                marker_puppet.channels[c].name,
+                best.name()
+            );
             channels.get_mut(&best).unwrap().push(c);
         }
     }
-    let nose = marker_names.iter().position(|n| n.to_ascii_lowercase().contains("nosebridge"));
+    let nose = marker_names
+        .iter()
+        .position(|n| n.to_ascii_lowercase().contains("nosebridge"));
     let mut markers: BTreeMap<Region, Vec<usize>> = BTreeMap::new();
     for (&r, chs) in &channels {
         let mut mk = markers_of(chs);
@@ -174,10 +222,15 @@ pub fn infer(marker_puppet: &Puppet, marker_names: &[String], overrides: &Region
         markers.insert(r, mk);
     }
     for (region, names) in &overrides.markers {
-        let r = Region::from_name(region).ok_or_else(|| anyhow::anyhow!("config: unknown region {region:?}"))?;
+        let r = Region::from_name(region)
+            .ok_or_else(|| anyhow::anyhow!("config: unknown region {region:?}"))?;
         let idx = names
             .iter()
-            .map(|n| marker_names.iter().position(|x| x == n).ok_or_else(|| anyhow::anyhow!("config: region {region}: {n:?} is not a neutral marker")))
+            .map(|n| {
+                marker_names.iter().position(|x| x == n).ok_or_else(|| {
+                    anyhow::anyhow!("config: region {region}: {n:?} is not a neutral marker")
+                })
+            })
             .collect::<Result<Vec<_>>>()?;
         markers.insert(r, idx);
     }
@@ -187,7 +240,10 @@ pub fn infer(marker_puppet: &Puppet, marker_names: &[String], overrides: &Region
     // A region with channels needs at least two markers to have features.
     for (r, chs) in &channels {
         if !chs.is_empty() && markers[r].len() < 2 {
-            bail!("region {}: its channels move fewer than two markers; assign markers in the config", r.name());
+            bail!(
+                "region {}: its channels move fewer than two markers; assign markers in the config",
+                r.name()
+            );
         }
     }
     Ok(Membership { channels, markers })

@@ -63,26 +63,51 @@ fn to_tensor(v: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
 }
 
 fn pick(weights: &[Vec<f32>], channels: &[usize]) -> Vec<f32> {
-    weights.iter().flat_map(|w| channels.iter().map(move |&c| w[c])).collect()
+    weights
+        .iter()
+        .flat_map(|w| channels.iter().map(move |&c| w[c]))
+        .collect()
 }
 
 /// Noisy copies of the training poses for one epoch.
-fn augment(inp: &TrainInputs, set: &TrainingSet, copies: usize, cfg: &TrainConfig, seed: u64) -> (Vec<Vec<[f32; 3]>>, Vec<Vec<f32>>) {
+fn augment(
+    inp: &TrainInputs,
+    set: &TrainingSet,
+    copies: usize,
+    cfg: &TrainConfig,
+    seed: u64,
+) -> (Vec<Vec<[f32; 3]>>, Vec<Vec<f32>>) {
     let n = set.len();
-    let jobs: Vec<(usize, usize)> = (0..copies).flat_map(|c| (0..n).map(move |i| (c, i))).collect();
+    let jobs: Vec<(usize, usize)> = (0..copies)
+        .flat_map(|c| (0..n).map(move |i| (c, i)))
+        .collect();
     let offset = cfg.offset_mm / inp.mm_per_unit;
     jobs.par_iter()
         .map(|&(c, i)| {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ ((c as u64) << 40) ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                seed ^ ((c as u64) << 40) ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
             let w = &set.weights[i];
             let base: Vec<[f32; 3]> = match inp.marker_puppet {
                 Some(mp) if cfg.strength_jitter > 0.0 => {
-                    let ws: Vec<f64> = w.iter().map(|&x| x as f64 * (1.0 + cfg.strength_jitter * (2.0 * rng.random::<f64>() - 1.0))).collect();
-                    mp.evaluate(&ws).into_iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect()
+                    let ws: Vec<f64> = w
+                        .iter()
+                        .map(|&x| {
+                            x as f64
+                                * (1.0 + cfg.strength_jitter * (2.0 * rng.random::<f64>() - 1.0))
+                        })
+                        .collect();
+                    mp.evaluate(&ws)
+                        .into_iter()
+                        .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                        .collect()
                 }
                 _ => set.markers[i].clone(),
             };
-            let shift: [f64; 3] = [0, 1, 2].map(|_| { let e: f64 = StandardNormal.sample(&mut rng); offset * e / 3f64.sqrt() });
+            let shift: [f64; 3] = [0, 1, 2].map(|_| {
+                let e: f64 = StandardNormal.sample(&mut rng);
+                offset * e / 3f64.sqrt()
+            });
             let x = base
                 .iter()
                 .zip(&inp.sigmas)
@@ -98,8 +123,19 @@ fn augment(inp: &TrainInputs, set: &TrainingSet, copies: usize, cfg: &TrainConfi
         .unzip()
 }
 
-pub fn train(inp: &TrainInputs, cfg: &TrainConfig, seed: u64, progress: bool) -> Result<Vec<RegionModel>> {
-    let regions: Vec<Region> = inp.membership.channels.iter().filter(|(_, c)| !c.is_empty()).map(|(r, _)| *r).collect();
+pub fn train(
+    inp: &TrainInputs,
+    cfg: &TrainConfig,
+    seed: u64,
+    progress: bool,
+) -> Result<Vec<RegionModel>> {
+    let regions: Vec<Region> = inp
+        .membership
+        .channels
+        .iter()
+        .filter(|(_, c)| !c.is_empty())
+        .map(|(r, _)| *r)
+        .collect();
     let jaw_n = inp.jaw_channels.len();
     let (val_x, val_w) = augment(inp, &inp.validation, 1, cfg, seed ^ 0x5eed_0f_7a11);
     // Normalisation statistics from one noisy copy of the training poses: what
@@ -110,20 +146,39 @@ pub fn train(inp: &TrainInputs, cfg: &TrainConfig, seed: u64, progress: bool) ->
         .iter()
         .enumerate()
         .map(|(ri, &region)| -> Result<RegionState> {
-            let spec = FeatureSpec { markers: inp.membership.markers[&region].clone() };
+            let spec = FeatureSpec {
+                markers: inp.membership.markers[&region].clone(),
+            };
             let channels = inp.membership.channels[&region].clone();
             let norm = Normalizer::fit(&spec.compute_batch(&norm_x, &inp.neutral), spec.len());
             let jaw_inputs = if region.jaw_conditioned() { jaw_n } else { 0 };
-            let shape = MlpShape { inputs: spec.len(), hidden: cfg.hidden, blocks: cfg.blocks, jaw_inputs, outputs: channels.len() };
+            let shape = MlpShape {
+                inputs: spec.len(),
+                hidden: cfg.hidden,
+                blocks: cfg.blocks,
+                jaw_inputs,
+                outputs: channels.len(),
+            };
             let net = ResidualMlp::new(shape, seed.wrapping_add(1000 + ri as u64))?;
             let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
-            let opt = AdamW::new(AdamWConfig { lr: cfg.learning_rate, weight_decay: cfg.weight_decay, ..Default::default() }, &sizes);
+            let opt = AdamW::new(
+                AdamWConfig {
+                    lr: cfg.learning_rate,
+                    weight_decay: cfg.weight_decay,
+                    ..Default::default()
+                },
+                &sizes,
+            );
             let mut vx = spec.compute_batch(&val_x, &inp.neutral);
             norm.apply(&mut vx);
             let nv = val_x.len();
             let val_x_t = to_tensor(vx, nv, spec.len())?;
             let val_y = to_tensor(pick(&val_w, &channels), nv, channels.len())?;
-            let val_z = if jaw_inputs > 0 { Some(to_tensor(pick(&val_w, &inp.jaw_channels), nv, jaw_n)?) } else { None };
+            let val_z = if jaw_inputs > 0 {
+                Some(to_tensor(pick(&val_w, &inp.jaw_channels), nv, jaw_n)?)
+            } else {
+                None
+            };
             Ok(RegionState {
                 region,
                 spec,
@@ -165,60 +220,101 @@ pub fn train(inp: &TrainInputs, cfg: &TrainConfig, seed: u64, progress: bool) ->
         if states.iter().all(|s| s.done) {
             break;
         }
-        let (xs, ws) = augment(inp, &inp.train, cfg.oversample, cfg, seed.wrapping_add(epoch as u64 * 7919));
+        let (xs, ws) = augment(
+            inp,
+            &inp.train,
+            cfg.oversample,
+            cfg,
+            seed.wrapping_add(epoch as u64 * 7919),
+        );
         let n = xs.len();
         let wsr = &ws;
         let mut order: Vec<usize> = (0..n).collect();
-        order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(31337)));
-        let lr = cfg.learning_rate * 0.5 * (1.0 + (std::f64::consts::PI * epoch as f64 / cfg.max_epochs as f64).cos());
-        states.par_iter_mut().zip(&bars).filter(|(s, _)| !s.done).try_for_each(|(s, bar)| -> Result<()> {
-            let f = s.spec.len();
-            let mut feats = s.spec.compute_batch(&xs, &inp.neutral);
-            s.norm.apply(&mut feats);
-            let mut train_loss = 0.0;
-            let mut batches = 0;
-            for chunk in order.chunks(cfg.batch_size) {
-                let b = chunk.len();
-                let mut xb = Vec::with_capacity(b * f);
-                for &i in chunk {
-                    xb.extend_from_slice(&feats[i * f..(i + 1) * f]);
+        order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+            seed ^ (epoch as u64).wrapping_mul(31337),
+        ));
+        let lr = cfg.learning_rate
+            * 0.5
+            * (1.0 + (std::f64::consts::PI * epoch as f64 / cfg.max_epochs as f64).cos());
+        states
+            .par_iter_mut()
+            .zip(&bars)
+            .filter(|(s, _)| !s.done)
+            .try_for_each(|(s, bar)| -> Result<()> {
+                let f = s.spec.len();
+                let mut feats = s.spec.compute_batch(&xs, &inp.neutral);
+                s.norm.apply(&mut feats);
+                let mut train_loss = 0.0;
+                let mut batches = 0;
+                for chunk in order.chunks(cfg.batch_size) {
+                    let b = chunk.len();
+                    let mut xb = Vec::with_capacity(b * f);
+                    for &i in chunk {
+                        xb.extend_from_slice(&feats[i * f..(i + 1) * f]);
+                    }
+                    let x = to_tensor(xb, b, f)?;
+                    let y = to_tensor(
+                        chunk
+                            .iter()
+                            .flat_map(|&i| s.channels.iter().map(move |&c| wsr[i][c]))
+                            .collect(),
+                        b,
+                        s.channels.len(),
+                    )?;
+                    let z = if s.net.shape.jaw_inputs > 0 {
+                        Some(to_tensor(
+                            chunk
+                                .iter()
+                                .flat_map(|&i| inp.jaw_channels.iter().map(move |&c| wsr[i][c]))
+                                .collect(),
+                            b,
+                            jaw_n,
+                        )?)
+                    } else {
+                        None
+                    };
+                    let (pred, cache) = s.net.forward_cached(&x, z.as_ref())?;
+                    let diff = (&pred - &y)?;
+                    let scale = 2.0 / (b * s.channels.len()) as f64;
+                    train_loss += diff.sqr()?.mean_all()?.to_scalar::<f32>()? as f64;
+                    batches += 1;
+                    let dy = (&diff * scale)?;
+                    let grads = s.net.backward(&cache, &dy)?;
+                    let params: Vec<&Tensor> = s.net.params().into_iter().map(|(_, t)| t).collect();
+                    s.opt.step(&params, &grads, lr)?;
                 }
-                let x = to_tensor(xb, b, f)?;
-                let y = to_tensor(chunk.iter().flat_map(|&i| s.channels.iter().map(move |&c| wsr[i][c])).collect(), b, s.channels.len())?;
-                let z = if s.net.shape.jaw_inputs > 0 {
-                    Some(to_tensor(chunk.iter().flat_map(|&i| inp.jaw_channels.iter().map(move |&c| wsr[i][c])).collect(), b, jaw_n)?)
+                let vp = s.net.forward(&s.val_x, s.val_z.as_ref())?;
+                // Validation on what a solve returns: clamped to the channel bounds.
+                let val_loss = (vp.clamp(0f32, 1f32)? - &s.val_y)?
+                    .sqr()?
+                    .mean_all()?
+                    .to_scalar::<f32>()? as f64;
+                s.curve.push(EpochStats {
+                    epoch,
+                    train_loss: train_loss / batches.max(1) as f64,
+                    val_loss,
+                });
+                if val_loss < s.best_loss {
+                    s.best_loss = val_loss;
+                    s.best_epoch = epoch;
+                    s.since_best = 0;
+                    s.best = Some(
+                        s.net
+                            .params()
+                            .iter()
+                            .map(|(_, t)| t.copy())
+                            .collect::<candle_core::Result<_>>()?,
+                    );
                 } else {
-                    None
-                };
-                let (pred, cache) = s.net.forward_cached(&x, z.as_ref())?;
-                let diff = (&pred - &y)?;
-                let scale = 2.0 / (b * s.channels.len()) as f64;
-                train_loss += diff.sqr()?.mean_all()?.to_scalar::<f32>()? as f64;
-                batches += 1;
-                let dy = (&diff * scale)?;
-                let grads = s.net.backward(&cache, &dy)?;
-                let params: Vec<&Tensor> = s.net.params().into_iter().map(|(_, t)| t).collect();
-                s.opt.step(&params, &grads, lr)?;
-            }
-            let vp = s.net.forward(&s.val_x, s.val_z.as_ref())?;
-            // Validation on what a solve returns: clamped to the channel bounds.
-            let val_loss = (vp.clamp(0f32, 1f32)? - &s.val_y)?.sqr()?.mean_all()?.to_scalar::<f32>()? as f64;
-            s.curve.push(EpochStats { epoch, train_loss: train_loss / batches.max(1) as f64, val_loss });
-            if val_loss < s.best_loss {
-                s.best_loss = val_loss;
-                s.best_epoch = epoch;
-                s.since_best = 0;
-                s.best = Some(s.net.params().iter().map(|(_, t)| t.copy()).collect::<candle_core::Result<_>>()?);
-            } else {
-                s.since_best += 1;
-                if s.since_best >= cfg.patience {
-                    s.done = true;
+                    s.since_best += 1;
+                    if s.since_best >= cfg.patience {
+                        s.done = true;
+                    }
                 }
-            }
-            bar.set_position(epoch as u64 + 1);
-            bar.set_message(format!("{} val {:.5}", s.region.name(), val_loss));
-            Ok(())
-        })?;
+                bar.set_position(epoch as u64 + 1);
+                bar.set_message(format!("{} val {:.5}", s.region.name(), val_loss));
+                Ok(())
+            })?;
     }
     for b in &bars {
         b.finish_and_clear();

@@ -16,7 +16,11 @@ use super::{Puppet, Shape};
 fn knot<'a>(shape: &'a Shape, k: usize) -> (f64, Option<&'a [[f64; 3]]>) {
     // Knots in weight order: in-betweens below 0, rest at 0, in-betweens in
     // (0, 1) and above, with the primary inserted at 1.
-    let below = shape.inbetweens.iter().take_while(|ib| ib.weight < 0.0).count();
+    let below = shape
+        .inbetweens
+        .iter()
+        .take_while(|ib| ib.weight < 0.0)
+        .count();
     let ibs = &shape.inbetweens;
     if k < below {
         return (ibs[k].weight, Some(&ibs[k].offsets));
@@ -149,7 +153,13 @@ impl Puppet {
                 let mut da = 0.0;
                 for (k, &d) in corr.drivers.iter().enumerate() {
                     if d == ci {
-                        da += corr.drivers.iter().enumerate().filter(|&(j, _)| j != k).map(|(_, &o)| w[o]).product::<f64>();
+                        da += corr
+                            .drivers
+                            .iter()
+                            .enumerate()
+                            .filter(|&(j, _)| j != k)
+                            .map(|(_, &o)| w[o])
+                            .product::<f64>();
                     }
                 }
                 for part in &corr.parts {
@@ -195,7 +205,14 @@ mod tests {
         Shape {
             point_indices: None,
             offsets: vec![[1.0, 0.0, 0.0]],
-            inbetweens: ibs.iter().map(|&(w, x)| Inbetween { name: format!("ib{w}"), weight: w, offsets: vec![[x, 0.0, 0.0]] }).collect(),
+            inbetweens: ibs
+                .iter()
+                .map(|&(w, x)| Inbetween {
+                    name: format!("ib{w}"),
+                    weight: w,
+                    offsets: vec![[x, 0.0, 0.0]],
+                })
+                .collect(),
         }
     }
 

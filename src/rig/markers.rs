@@ -51,13 +51,24 @@ pub fn read_neutral_markers(file: &Path) -> Result<NeutralMarkers> {
     let units = usdio::stage_units(&stage, file)?;
     let f = file.display();
     let mut candidates = Vec::new();
-    stage.traverse(PrimPredicate::DEFAULT, |p| candidates.push(p.as_str().to_string()))?;
+    stage.traverse(PrimPredicate::DEFAULT, |p| {
+        candidates.push(p.as_str().to_string())
+    })?;
     let prim = candidates
         .into_iter()
         .find(|p| {
-            stage.prim(p.as_str()).map(|pr| pr.attribute("markerNames").has_authored_value().unwrap_or(false)).unwrap_or(false)
+            stage
+                .prim(p.as_str())
+                .map(|pr| {
+                    pr.attribute("markerNames")
+                        .has_authored_value()
+                        .unwrap_or(false)
+                })
+                .unwrap_or(false)
         })
-        .with_context(|| format!("{f}: no Points prim with `markerNames`: not a neutral marker file"))?;
+        .with_context(|| {
+            format!("{f}: no Points prim with `markerNames`: not a neutral marker file")
+        })?;
     let p = stage.prim(prim.as_str())?;
     let names = p
         .attribute("markerNames")
@@ -70,7 +81,11 @@ pub fn read_neutral_markers(file: &Path) -> Result<NeutralMarkers> {
         .and_then(|v| usdio::vec3_array(&v))
         .with_context(|| format!("{f}: {prim} has no (static) points: a neutral marker file holds one pose, is this a shot track?"))?;
     if names.len() != positions.len() {
-        bail!("{f}: {prim} has {} markerNames but {} points", names.len(), positions.len());
+        bail!(
+            "{f}: {prim} has {} markerNames but {} points",
+            names.len(),
+            positions.len()
+        );
     }
     if names.is_empty() {
         bail!("{f}: {prim} has no markers");
@@ -81,17 +96,30 @@ pub fn read_neutral_markers(file: &Path) -> Result<NeutralMarkers> {
             bail!("{f}: marker name {n:?} appears twice (entries {j} and {i})");
         }
     }
-    if let Some(i) = positions.iter().position(|q| !q.iter().all(|c| c.is_finite())) {
+    if let Some(i) = positions
+        .iter()
+        .position(|q| !q.iter().all(|c| c.is_finite()))
+    {
         bail!("{f}: marker {} has a non-finite position", names[i]);
     }
-    Ok(NeutralMarkers { file: file.to_path_buf(), prim, names, positions, units, content_hash: crate::provenance::file_hash(file)? })
+    Ok(NeutralMarkers {
+        file: file.to_path_buf(),
+        prim,
+        names,
+        positions,
+        units,
+        content_hash: crate::provenance::file_hash(file)?,
+    })
 }
 
 impl MarkerSet {
     /// Attaches each neutral marker to its closest point on the puppet's rest surface.
     pub fn attach(puppet: &Puppet, neutral: &NeutralMarkers) -> Result<MarkerSet> {
         if puppet.triangles.is_empty() {
-            bail!("{}: the puppet has no faces to attach markers to", puppet.paths.file.display());
+            bail!(
+                "{}: the puppet has no faces to attach markers to",
+                puppet.paths.file.display()
+            );
         }
         let conv = UnitConversion::new(neutral.units, puppet.units);
         use rayon::prelude::*;
@@ -120,10 +148,23 @@ impl MarkerSet {
             );
         }
         if !far.is_empty() {
-            log::warn!("{} neutral markers lie over 5 mm from the surface: {}", far.len(), far.join(", "));
+            log::warn!(
+                "{} neutral markers lie over 5 mm from the surface: {}",
+                far.len(),
+                far.join(", ")
+            );
         }
-        let index = neutral.names.iter().enumerate().map(|(i, n)| (n.clone(), i)).collect();
-        Ok(MarkerSet { names: neutral.names.clone(), attachments, index })
+        let index = neutral
+            .names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (n.clone(), i))
+            .collect();
+        Ok(MarkerSet {
+            names: neutral.names.clone(),
+            attachments,
+            index,
+        })
     }
 
     pub fn len(&self) -> usize {
@@ -141,10 +182,17 @@ impl MarkerSet {
         let mut touches: HashMap<u32, Vec<(u32, f64)>> = HashMap::new();
         for (m, a) in self.attachments.iter().enumerate() {
             for k in 0..3 {
-                touches.entry(a.triangle[k]).or_default().push((m as u32, a.barycentric[k]));
+                touches
+                    .entry(a.triangle[k])
+                    .or_default()
+                    .push((m as u32, a.barycentric[k]));
             }
         }
-        let rest = self.attachments.iter().map(|a| interp(&puppet.rest, a)).collect();
+        let rest = self
+            .attachments
+            .iter()
+            .map(|a| interp(&puppet.rest, a))
+            .collect();
         let restrict_shape = |s: &Shape| -> Shape {
             let map_offsets = |offs: &[[f64; 3]]| -> Vec<[f64; 3]> {
                 let mut out = vec![[0.0; 3]; self.len()];
@@ -170,7 +218,11 @@ impl MarkerSet {
                 inbetweens: s
                     .inbetweens
                     .iter()
-                    .map(|ib| super::Inbetween { name: ib.name.clone(), weight: ib.weight, offsets: map_offsets(&ib.offsets) })
+                    .map(|ib| super::Inbetween {
+                        name: ib.name.clone(),
+                        weight: ib.weight,
+                        offsets: map_offsets(&ib.offsets),
+                    })
                     .collect(),
             }
         };
@@ -182,12 +234,19 @@ impl MarkerSet {
             channels: puppet
                 .channels
                 .iter()
-                .map(|c| Channel { name: c.name.clone(), parts: c.parts.iter().map(&restrict_shape).collect() })
+                .map(|c| Channel {
+                    name: c.name.clone(),
+                    parts: c.parts.iter().map(&restrict_shape).collect(),
+                })
                 .collect(),
             correctives: puppet
                 .correctives
                 .iter()
-                .map(|c| Corrective { name: c.name.clone(), drivers: c.drivers.clone(), parts: c.parts.iter().map(&restrict_shape).collect() })
+                .map(|c| Corrective {
+                    name: c.name.clone(),
+                    drivers: c.drivers.clone(),
+                    parts: c.parts.iter().map(&restrict_shape).collect(),
+                })
                 .collect(),
             content_hash: puppet.content_hash.clone(),
         }
@@ -206,14 +265,26 @@ fn interp(points: &[[f64; 3]], a: &Attachment) -> [f64; 3] {
 }
 
 fn closest_on_mesh(points: &[[f64; 3]], tris: &[[u32; 3]], p: [f64; 3]) -> Attachment {
-    let mut best = Attachment { triangle: tris[0], barycentric: [1.0, 0.0, 0.0], distance: f64::INFINITY };
+    let mut best = Attachment {
+        triangle: tris[0],
+        barycentric: [1.0, 0.0, 0.0],
+        distance: f64::INFINITY,
+    };
     for t in tris {
-        let (a, b, c) = (points[t[0] as usize], points[t[1] as usize], points[t[2] as usize]);
+        let (a, b, c) = (
+            points[t[0] as usize],
+            points[t[1] as usize],
+            points[t[2] as usize],
+        );
         let bary = closest_on_triangle(p, a, b, c);
         let q = [0, 1, 2].map(|d| bary[0] * a[d] + bary[1] * b[d] + bary[2] * c[d]);
         let dist = ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt();
         if dist < best.distance {
-            best = Attachment { triangle: *t, barycentric: bary, distance: dist };
+            best = Attachment {
+                triangle: *t,
+                barycentric: bary,
+                distance: dist,
+            };
         }
     }
     best
@@ -280,8 +351,15 @@ mod tests {
     fn closest_point_inside_and_outside() {
         let (a, b, c) = ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
         let w = closest_on_triangle([0.25, 0.25, 3.0], a, b, c);
-        assert!((w[0] - 0.5).abs() < 1e-12 && (w[1] - 0.25).abs() < 1e-12 && (w[2] - 0.25).abs() < 1e-12);
-        assert_eq!(closest_on_triangle([-1.0, -1.0, 0.0], a, b, c), [1.0, 0.0, 0.0]);
+        assert!(
+            (w[0] - 0.5).abs() < 1e-12
+                && (w[1] - 0.25).abs() < 1e-12
+                && (w[2] - 0.25).abs() < 1e-12
+        );
+        assert_eq!(
+            closest_on_triangle([-1.0, -1.0, 0.0], a, b, c),
+            [1.0, 0.0, 0.0]
+        );
         let e = closest_on_triangle([0.5, -2.0, 0.0], a, b, c);
         assert!((e[1] - 0.5).abs() < 1e-12 && e[2] == 0.0);
     }

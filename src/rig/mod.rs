@@ -93,6 +93,10 @@ impl Puppet {
 
     /// Whether g(w) is exactly linear in w on [0,1] (no in-betweens, no correctives).
     pub fn is_linear(&self) -> bool {
-        self.correctives.is_empty() && self.channels.iter().all(|c| c.parts.iter().all(|p| p.inbetweens.is_empty()))
+        self.correctives.is_empty()
+            && self
+                .channels
+                .iter()
+                .all(|c| c.parts.iter().all(|p| p.inbetweens.is_empty()))
     }
 }

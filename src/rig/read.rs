@@ -26,7 +26,8 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
     let units = usdio::stage_units(&stage, file)?;
     let f = file.display();
 
-    let skel_root = find_skel_root(&stage).with_context(|| format!("{f}: no SkelRoot prim: not a UsdSkel puppet"))?;
+    let skel_root = find_skel_root(&stage)
+        .with_context(|| format!("{f}: no SkelRoot prim: not a UsdSkel puppet"))?;
     let mut meshes = Vec::new();
     stage.traverse(PrimPredicate::DEFAULT, |p| {
         if p.as_str().starts_with(&skel_root) {
@@ -35,14 +36,25 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
     })?;
     meshes.retain(|m| {
         let prim = stage.prim(m.as_str()).ok();
-        prim.map(|p| p.type_name().ok().flatten().map(|t| t.as_str() == "Mesh").unwrap_or(false)).unwrap_or(false)
+        prim.map(|p| {
+            p.type_name()
+                .ok()
+                .flatten()
+                .map(|t| t.as_str() == "Mesh")
+                .unwrap_or(false)
+        })
+        .unwrap_or(false)
     });
     let bound: Vec<String> = meshes
         .iter()
         .filter(|m| {
             stage
                 .prim(m.as_str())
-                .map(|p| p.attribute("skel:blendShapes").has_authored_value().unwrap_or(false))
+                .map(|p| {
+                    p.attribute("skel:blendShapes")
+                        .has_authored_value()
+                        .unwrap_or(false)
+                })
                 .unwrap_or(false)
         })
         .cloned()
@@ -64,14 +76,22 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
     for mesh_path in &bound {
         let mesh = stage.prim(mesh_path.as_str())?;
         let ctx = |what: &str| format!("{f}: {mesh_path}: {what}");
-        if mesh.attribute("primvars:skel:jointIndices").has_authored_value().unwrap_or(false) {
+        if mesh
+            .attribute("primvars:skel:jointIndices")
+            .has_authored_value()
+            .unwrap_or(false)
+        {
             bail!(
                 "{}",
                 ctx("has joint influences (primvars:skel:jointIndices); fdls evaluates blend-shape puppets only: \
                      bake joint skinning into blend shapes, or export baked training pairs")
             );
         }
-        if mesh.attribute("xformOpOrder").has_authored_value().unwrap_or(false) {
+        if mesh
+            .attribute("xformOpOrder")
+            .has_authored_value()
+            .unwrap_or(false)
+        {
             bail!("{}", ctx("has its own xformOps; fdls expects the bound meshes in SkelRoot space (freeze transforms)"));
         }
         let pts = get(&stage, mesh_path, "points")?
@@ -81,16 +101,24 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
         let base = rest.len() as u32;
         let n = pts.len();
         rest.extend(pts);
-        let counts = get(&stage, mesh_path, "faceVertexCounts")?.and_then(|v| usdio::int_array(&v)).unwrap_or_default();
-        let indices = get(&stage, mesh_path, "faceVertexIndices")?.and_then(|v| usdio::int_array(&v)).unwrap_or_default();
-        triangulate(&counts, &indices, n, base, &mut triangles).with_context(|| ctx("bad topology"))?;
+        let counts = get(&stage, mesh_path, "faceVertexCounts")?
+            .and_then(|v| usdio::int_array(&v))
+            .unwrap_or_default();
+        let indices = get(&stage, mesh_path, "faceVertexIndices")?
+            .and_then(|v| usdio::int_array(&v))
+            .unwrap_or_default();
+        triangulate(&counts, &indices, n, base, &mut triangles)
+            .with_context(|| ctx("bad topology"))?;
 
         let names = get(&stage, mesh_path, "skel:blendShapes")?
             .and_then(|v| usdio::token_array(&v))
             .with_context(|| ctx("skel:blendShapes is not a token[]"))?;
         let targets = mesh.relationship("skel:blendShapeTargets").targets()?;
         if names.is_empty() {
-            bail!("{}", ctx("skel:blendShapes is empty: the mesh has no blend shapes"));
+            bail!(
+                "{}",
+                ctx("skel:blendShapes is empty: the mesh has no blend shapes")
+            );
         }
         if names.len() != targets.len() {
             bail!(
@@ -103,7 +131,8 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
             );
         }
         for (name, target) in names.iter().zip(&targets) {
-            let shape = read_shape(&stage, target.as_str(), n, base).with_context(|| format!("{f}: blend shape {target}"))?;
+            let shape = read_shape(&stage, target.as_str(), n, base)
+                .with_context(|| format!("{f}: blend shape {target}"))?;
             match channel_parts.iter_mut().find(|(c, _)| c == name) {
                 Some((_, parts)) => parts.push(shape),
                 None => channel_parts.push((name.clone(), vec![shape])),
@@ -113,16 +142,21 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
             let t = target.as_str();
             let drivers = get(&stage, t, "fdls:drivers")?
                 .and_then(|v| usdio::token_array(&v))
-                .with_context(|| format!("{f}: corrective {t}: fdls:drivers (token[]) is missing"))?;
+                .with_context(|| {
+                    format!("{f}: corrective {t}: fdls:drivers (token[]) is missing")
+                })?;
             if drivers.is_empty() {
                 bail!("{f}: corrective {t}: fdls:drivers is empty");
             }
-            if let Some(v) = get(&stage, t, "fdls:schemaVersion")?.and_then(|v| usdio::scalar_f64(&v)) {
+            if let Some(v) =
+                get(&stage, t, "fdls:schemaVersion")?.and_then(|v| usdio::scalar_f64(&v))
+            {
                 if v as i64 > CORRECTIVE_SCHEMA_VERSION {
                     bail!("{f}: corrective {t}: fdls:schemaVersion {v} is newer than this fdls ({CORRECTIVE_SCHEMA_VERSION})");
                 }
             }
-            let shape = read_shape(&stage, t, n, base).with_context(|| format!("{f}: corrective {t}"))?;
+            let shape =
+                read_shape(&stage, t, n, base).with_context(|| format!("{f}: corrective {t}"))?;
             let name = t.rsplit('/').next().unwrap_or(t).to_string();
             correctives_raw.push((name, drivers, shape));
         }
@@ -132,32 +166,66 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
     }
 
     let animation = match &skeleton {
-        Some(s) => stage.prim(s.as_str())?.relationship("skel:animationSource").targets()?.first().map(|p| p.as_str().to_string()),
+        Some(s) => stage
+            .prim(s.as_str())?
+            .relationship("skel:animationSource")
+            .targets()?
+            .first()
+            .map(|p| p.as_str().to_string()),
         None => None,
     };
     // Channel order follows the animation's `blendShapes` where it lists them.
     if let Some(anim) = &animation {
-        if let Some(order) = get(&stage, anim, "blendShapes")?.and_then(|v| usdio::token_array(&v)) {
-            let pos: HashMap<&str, usize> = order.iter().enumerate().map(|(i, n)| (n.as_str(), i)).collect();
+        if let Some(order) = get(&stage, anim, "blendShapes")?.and_then(|v| usdio::token_array(&v))
+        {
+            let pos: HashMap<&str, usize> = order
+                .iter()
+                .enumerate()
+                .map(|(i, n)| (n.as_str(), i))
+                .collect();
             channel_parts.sort_by_key(|(n, _)| pos.get(n.as_str()).copied().unwrap_or(usize::MAX));
         }
     }
-    let channels: Vec<Channel> = channel_parts.into_iter().map(|(name, parts)| Channel { name, parts }).collect();
-    let index: HashMap<&str, usize> = channels.iter().enumerate().map(|(i, c)| (c.name.as_str(), i)).collect();
+    let channels: Vec<Channel> = channel_parts
+        .into_iter()
+        .map(|(name, parts)| Channel { name, parts })
+        .collect();
+    let index: HashMap<&str, usize> = channels
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (c.name.as_str(), i))
+        .collect();
     let mut correctives = Vec::new();
     for (name, drivers, shape) in correctives_raw {
         let d = drivers
             .iter()
-            .map(|d| index.get(d.as_str()).copied().with_context(|| format!("{f}: corrective {name}: driver {d:?} is not a channel")))
+            .map(|d| {
+                index.get(d.as_str()).copied().with_context(|| {
+                    format!("{f}: corrective {name}: driver {d:?} is not a channel")
+                })
+            })
             .collect::<Result<Vec<_>>>()?;
-        match correctives.iter_mut().find(|c: &&mut Corrective| c.name == name && c.drivers == d) {
+        match correctives
+            .iter_mut()
+            .find(|c: &&mut Corrective| c.name == name && c.drivers == d)
+        {
             Some(c) => c.parts.push(shape),
-            None => correctives.push(Corrective { name, drivers: d, parts: vec![shape] }),
+            None => correctives.push(Corrective {
+                name,
+                drivers: d,
+                parts: vec![shape],
+            }),
         }
     }
 
     Ok(Puppet {
-        paths: PuppetPaths { file: file.to_path_buf(), skel_root, skeleton, animation, meshes: bound },
+        paths: PuppetPaths {
+            file: file.to_path_buf(),
+            skel_root,
+            skeleton,
+            animation,
+            meshes: bound,
+        },
         units,
         rest,
         triangles,
@@ -174,7 +242,15 @@ fn get(stage: &Stage, prim: &str, attr: &str) -> Result<Option<Value>> {
 fn find_skel_root(stage: &Stage) -> Option<String> {
     if let Some(dp) = stage.default_prim() {
         let p = format!("/{}", dp.as_str());
-        if stage.prim(p.as_str()).ok()?.type_name().ok().flatten().map(|t| t.as_str() == "SkelRoot").unwrap_or(false) {
+        if stage
+            .prim(p.as_str())
+            .ok()?
+            .type_name()
+            .ok()
+            .flatten()
+            .map(|t| t.as_str() == "SkelRoot")
+            .unwrap_or(false)
+        {
             return Some(p);
         }
     }
@@ -182,7 +258,13 @@ fn find_skel_root(stage: &Stage) -> Option<String> {
     let _ = stage.traverse(PrimPredicate::DEFAULT, |p| {
         if found.is_none() {
             if let Ok(prim) = stage.prim(p.clone()) {
-                if prim.type_name().ok().flatten().map(|t| t.as_str() == "SkelRoot").unwrap_or(false) {
+                if prim
+                    .type_name()
+                    .ok()
+                    .flatten()
+                    .map(|t| t.as_str() == "SkelRoot")
+                    .unwrap_or(false)
+                {
                     found = Some(p.as_str().to_string());
                 }
             }
@@ -194,7 +276,12 @@ fn find_skel_root(stage: &Stage) -> Option<String> {
 fn inherited_target(stage: &Stage, prim: &str, rel: &str) -> Result<Option<String>> {
     let mut cur = prim.to_string();
     loop {
-        if let Some(t) = stage.prim(cur.as_str())?.relationship(rel).targets()?.first() {
+        if let Some(t) = stage
+            .prim(cur.as_str())?
+            .relationship(rel)
+            .targets()?
+            .first()
+        {
             return Ok(Some(t.as_str().to_string()));
         }
         match cur.rfind('/') {
@@ -235,7 +322,10 @@ fn read_shape(stage: &Stage, path: &str, n_points: usize, base: u32) -> Result<S
         }
         _ => {
             if offsets.len() != n_points {
-                bail!("dense offsets ({}) must match the mesh's {n_points} points", offsets.len());
+                bail!(
+                    "dense offsets ({}) must match the mesh's {n_points} points",
+                    offsets.len()
+                );
             }
             if base == 0 {
                 None
@@ -246,7 +336,9 @@ fn read_shape(stage: &Stage, path: &str, n_points: usize, base: u32) -> Result<S
     };
     let mut inbetweens = Vec::new();
     for name in prim.authored_property_names()? {
-        let Some(rest) = name.as_str().strip_prefix("inbetweens:") else { continue };
+        let Some(rest) = name.as_str().strip_prefix("inbetweens:") else {
+            continue;
+        };
         if rest.contains(':') {
             continue; // normalOffsets of an inbetween
         }
@@ -255,21 +347,44 @@ fn read_shape(stage: &Stage, path: &str, n_points: usize, base: u32) -> Result<S
             .get_metadata::<Value>("weight")?
             .and_then(|v| usdio::scalar_f64(&v))
             .with_context(|| format!("inbetween {rest} has no weight"))?;
-        let ib = attr.get::<Value>()?.and_then(|v| usdio::vec3_array(&v)).with_context(|| format!("inbetween {rest} has no offsets"))?;
+        let ib = attr
+            .get::<Value>()?
+            .and_then(|v| usdio::vec3_array(&v))
+            .with_context(|| format!("inbetween {rest} has no offsets"))?;
         if ib.len() != offsets.len() {
-            bail!("inbetween {rest} has {} offsets, the primary has {}", ib.len(), offsets.len());
+            bail!(
+                "inbetween {rest} has {} offsets, the primary has {}",
+                ib.len(),
+                offsets.len()
+            );
         }
         check_finite(&ib).with_context(|| format!("inbetween {rest}"))?;
         if !weight.is_finite() || weight == 0.0 || weight == 1.0 {
-            bail!("inbetween {rest} has weight {weight}; UsdSkel needs a weight other than 0 and 1");
+            bail!(
+                "inbetween {rest} has weight {weight}; UsdSkel needs a weight other than 0 and 1"
+            );
         }
-        inbetweens.push(Inbetween { name: rest.to_string(), weight, offsets: ib });
+        inbetweens.push(Inbetween {
+            name: rest.to_string(),
+            weight,
+            offsets: ib,
+        });
     }
     inbetweens.sort_by(|a, b| a.weight.total_cmp(&b.weight));
-    Ok(Shape { point_indices, offsets, inbetweens })
+    Ok(Shape {
+        point_indices,
+        offsets,
+        inbetweens,
+    })
 }
 
-fn triangulate(counts: &[i64], indices: &[i64], n: usize, base: u32, out: &mut Vec<[u32; 3]>) -> Result<()> {
+fn triangulate(
+    counts: &[i64],
+    indices: &[i64],
+    n: usize,
+    base: u32,
+    out: &mut Vec<[u32; 3]>,
+) -> Result<()> {
     let mut at = 0usize;
     for (fi, &c) in counts.iter().enumerate() {
         if c < 3 {
@@ -277,14 +392,21 @@ fn triangulate(counts: &[i64], indices: &[i64], n: usize, base: u32, out: &mut V
         }
         let c = c as usize;
         if at + c > indices.len() {
-            bail!("faceVertexCounts needs more faceVertexIndices than the {} authored", indices.len());
+            bail!(
+                "faceVertexCounts needs more faceVertexIndices than the {} authored",
+                indices.len()
+            );
         }
         let face = &indices[at..at + c];
         if let Some(bad) = face.iter().find(|&&i| i < 0 || i as usize >= n) {
             bail!("face {fi} uses point {bad}, outside the {n} points");
         }
         for k in 1..c - 1 {
-            out.push([face[0] as u32 + base, face[k] as u32 + base, face[k + 1] as u32 + base]);
+            out.push([
+                face[0] as u32 + base,
+                face[k] as u32 + base,
+                face[k + 1] as u32 + base,
+            ]);
         }
         at += c;
     }

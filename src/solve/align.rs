@@ -19,14 +19,22 @@ pub struct Anchor {
 
 impl Anchor {
     pub fn neutral(frame: f64, channels: usize) -> Anchor {
-        Anchor { frame, weights: vec![0.0; channels] }
+        Anchor {
+            frame,
+            weights: vec![0.0; channels],
+        }
     }
 }
 
 /// Per-marker offsets of an anchor, `d_a = x_a − g(w_a)`. Markers occluded at
 /// the anchor frame take the mean offset of their nearest visible neighbours
 /// on the neutral (a mask shift is smooth across the face), and are reported.
-pub fn anchor_offsets(track: &AlignedTrack, marker_puppet: &Puppet, anchor: &Anchor, names: &[String]) -> Result<Vec<[f64; 3]>> {
+pub fn anchor_offsets(
+    track: &AlignedTrack,
+    marker_puppet: &Puppet,
+    anchor: &Anchor,
+    names: &[String],
+) -> Result<Vec<[f64; 3]>> {
     let Some(fi) = track.frame_index(anchor.frame) else {
         bail!(
             "anchor frame {} is not in the shot (frames {}-{})",
@@ -54,7 +62,14 @@ pub fn anchor_offsets(track: &AlignedTrack, marker_puppet: &Puppet, anchor: &Anc
         let rest = &marker_puppet.rest;
         let mut near: Vec<(f64, usize)> = known
             .iter()
-            .map(|&k| ((0..3).map(|c| (rest[k][c] - rest[m][c]).powi(2)).sum::<f64>(), k))
+            .map(|&k| {
+                (
+                    (0..3)
+                        .map(|c| (rest[k][c] - rest[m][c]).powi(2))
+                        .sum::<f64>(),
+                    k,
+                )
+            })
             .collect();
         near.sort_by(|a, b| a.0.total_cmp(&b.0));
         let take = &near[..near.len().min(4)];
@@ -78,7 +93,13 @@ pub fn anchor_offsets(track: &AlignedTrack, marker_puppet: &Puppet, anchor: &Anc
 /// (q = 1); later anchors' offsets are weighted by pose similarity
 /// q_fa = exp(−‖x_a − x_f‖² / (2 s²)), per frame, measured on the already
 /// aligned markers, with `kernel_width` s in puppet units.
-pub fn align(track: &AlignedTrack, marker_puppet: &Puppet, anchors: &[Anchor], names: &[String], kernel_width: f64) -> Result<AlignedTrack> {
+pub fn align(
+    track: &AlignedTrack,
+    marker_puppet: &Puppet,
+    anchors: &[Anchor],
+    names: &[String],
+    kernel_width: f64,
+) -> Result<AlignedTrack> {
     let mut out = track.clone();
     for (k, anchor) in anchors.iter().enumerate() {
         let d = anchor_offsets(&out, marker_puppet, anchor, names)?;

@@ -27,7 +27,13 @@ pub struct BoxQpResult {
 }
 
 /// Solves the box QP from the warm start `w0` (clamped into the box).
-pub fn solve(h: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64], w0: &[f64]) -> BoxQpResult {
+pub fn solve(
+    h: &DMatrix<f64>,
+    g: &DVector<f64>,
+    lo: &[f64],
+    hi: &[f64],
+    w0: &[f64],
+) -> BoxQpResult {
     let n = g.len();
     let mean_diag = (0..n).map(|i| h[(i, i)]).sum::<f64>() / n.max(1) as f64;
     let ridge = 1e-9 * mean_diag.max(1e-300);
@@ -141,7 +147,13 @@ pub fn solve(h: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64], w0: &[f
 
 /// The largest violation of the KKT conditions at `w`, relative to the scale
 /// of g: 0 at an exact optimum.
-pub fn kkt_violation(h: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64], w: &DVector<f64>) -> f64 {
+pub fn kkt_violation(
+    h: &DMatrix<f64>,
+    g: &DVector<f64>,
+    lo: &[f64],
+    hi: &[f64],
+    w: &DVector<f64>,
+) -> f64 {
     let grad = h * w - g;
     let scale = g.amax().max(1e-300);
     let mut worst = 0.0f64;
@@ -166,7 +178,9 @@ mod tests {
     use super::*;
 
     fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*seed >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
     }
 
@@ -182,7 +196,10 @@ mod tests {
             let lo = vec![0.0; n];
             let hi = vec![1.0; n];
             let r = solve(&h, &g, &lo, &hi, &vec![0.0; n]);
-            assert!(kkt_violation(&h, &g, &lo, &hi, &r.w) < 1e-8, "trial {trial}");
+            assert!(
+                kkt_violation(&h, &g, &lo, &hi, &r.w) < 1e-8,
+                "trial {trial}"
+            );
             // Warm start from elsewhere reaches the same optimum (strictly convex here).
             let r2 = solve(&h, &g, &lo, &hi, &vec![1.0; n]);
             assert!((&r.w - &r2.w).amax() < 1e-7);

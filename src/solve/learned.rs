@@ -42,13 +42,26 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
                     Some(p) => p,
                     None => {
                         filled += 1;
-                        let mut near: Vec<(f64, usize)> =
-                            visible.iter().map(|&k| ((0..3).map(|c| (rest[k][c] - rest[m][c]).powi(2)).sum::<f64>(), k)).collect();
+                        let mut near: Vec<(f64, usize)> = visible
+                            .iter()
+                            .map(|&k| {
+                                (
+                                    (0..3)
+                                        .map(|c| (rest[k][c] - rest[m][c]).powi(2))
+                                        .sum::<f64>(),
+                                    k,
+                                )
+                            })
+                            .collect();
                         near.sort_by(|a, b| a.0.total_cmp(&b.0));
                         let take = &near[..near.len().min(4)];
                         let mut p = g[m];
                         for c in 0..3 {
-                            p[c] += take.iter().map(|&(_, k)| row[k].unwrap()[c] - g[k][c]).sum::<f64>() / take.len() as f64;
+                            p[c] += take
+                                .iter()
+                                .map(|&(_, k)| row[k].unwrap()[c] - g[k][c])
+                                .sum::<f64>()
+                                / take.len() as f64;
                         }
                         p
                     }
@@ -66,7 +79,11 @@ pub struct LearnedOptions {
     pub jaw: Option<PathBuf>,
 }
 
-pub fn solve_learned(inputs: &ShotInputs, opts: &SolveOptions, learned: &LearnedOptions) -> Result<ShotSolve> {
+pub fn solve_learned(
+    inputs: &ShotInputs,
+    opts: &SolveOptions,
+    learned: &LearnedOptions,
+) -> Result<ShotSolve> {
     let model = Model::load(&learned.model)?;
     let prep = prepare(inputs, opts, "solve")?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, &learned.model)?;
@@ -76,12 +93,31 @@ pub fn solve_learned(inputs: &ShotInputs, opts: &SolveOptions, learned: &Learned
     let t = Instant::now();
     let (poses, filled) = impute(&prep.marker_puppet, &prep.track.x);
     if filled > 0 {
-        log::info!("imputed {filled} occluded marker position(s) from the puppet before the forward pass");
+        log::info!(
+            "imputed {filled} occluded marker position(s) from the puppet before the forward pass"
+        );
     }
-    let poses32: Vec<Vec<[f32; 3]>> = poses.iter().map(|r| r.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect()).collect();
-    let neutral: Vec<[f32; 3]> = prep.marker_puppet.rest.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect();
+    let poses32: Vec<Vec<[f32; 3]>> = poses
+        .iter()
+        .map(|r| {
+            r.iter()
+                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                .collect()
+        })
+        .collect();
+    let neutral: Vec<[f32; 3]> = prep
+        .marker_puppet
+        .rest
+        .iter()
+        .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+        .collect();
     let jaw_rows = match &learned.jaw {
-        Some(path) => Some(jaw_override(path, &model, &prep.track.frames, &prep.puppet.channel_names())?),
+        Some(path) => Some(jaw_override(
+            path,
+            &model,
+            &prep.track.frames,
+            &prep.puppet.channel_names(),
+        )?),
         None => None,
     };
     let weights = model.predict(&poses32, &neutral, jaw_rows.as_deref())?;
@@ -108,30 +144,65 @@ pub fn solve_learned(inputs: &ShotInputs, opts: &SolveOptions, learned: &Learned
     let mut provenance = prep
         .provenance
         .setting("method", "learned")
-        .input("model", &learned.model.join("manifest.json"), &crate::provenance::file_hash(&learned.model.join("manifest.json"))?)
-        .input("model-weights", &learned.model.join("model.safetensors"), &crate::provenance::file_hash(&learned.model.join("model.safetensors"))?);
+        .input(
+            "model",
+            &learned.model.join("manifest.json"),
+            &crate::provenance::file_hash(&learned.model.join("manifest.json"))?,
+        )
+        .input(
+            "model-weights",
+            &learned.model.join("model.safetensors"),
+            &crate::provenance::file_hash(&learned.model.join("model.safetensors"))?,
+        );
     if let Some(j) = &learned.jaw {
         provenance = provenance.input("jaw", j, &crate::provenance::file_hash(j)?);
     }
-    Ok(ShotSolve { animation, frames, meta: prep.meta, provenance, solve_time, meters_per_unit: prep.puppet.units.meters_per_unit })
+    Ok(ShotSolve {
+        animation,
+        frames,
+        meta: prep.meta,
+        provenance,
+        solve_time,
+        meters_per_unit: prep.puppet.units.meters_per_unit,
+    })
 }
 
 /// The jaw channels of a layer, per shot frame (None where the layer has no sample).
-fn jaw_override(path: &Path, model: &Model, frames: &[f64], channels: &[String]) -> Result<Vec<Option<Vec<f32>>>> {
+fn jaw_override(
+    path: &Path,
+    model: &Model,
+    frames: &[f64],
+    channels: &[String],
+) -> Result<Vec<Option<Vec<f32>>>> {
     let a = layers::read_weight_layer_with(path, Some(channels))?;
     let idx: Vec<usize> = model
         .manifest
         .jaw_channels
         .iter()
-        .map(|c| a.channel_index(c).with_context(|| format!("{}: no jaw channel {c:?} in the layer", path.display())))
+        .map(|c| {
+            a.channel_index(c)
+                .with_context(|| format!("{}: no jaw channel {c:?} in the layer", path.display()))
+        })
         .collect::<Result<_>>()?;
-    let rows: Vec<Option<Vec<f32>>> = frames.iter().map(|&f| a.frame_index(f).map(|i| idx.iter().map(|&k| a.weights[i][k] as f32).collect())).collect();
+    let rows: Vec<Option<Vec<f32>>> = frames
+        .iter()
+        .map(|&f| {
+            a.frame_index(f)
+                .map(|i| idx.iter().map(|&k| a.weights[i][k] as f32).collect())
+        })
+        .collect();
     if rows.iter().all(|r| r.is_none()) {
-        bail!("{}: the jaw layer has no sample on any solved frame", path.display());
+        bail!(
+            "{}: the jaw layer has no sample on any solved frame",
+            path.display()
+        );
     }
     let missing = rows.iter().filter(|r| r.is_none()).count();
     if missing > 0 {
-        log::warn!("{}: no jaw sample on {missing} solved frame(s); those use the predicted jaw", path.display());
+        log::warn!(
+            "{}: no jaw sample on {missing} solved frame(s); those use the predicted jaw",
+            path.display()
+        );
     }
     Ok(rows)
 }

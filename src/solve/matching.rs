@@ -64,7 +64,11 @@ impl<'a> MatchingSolver<'a> {
         self
     }
 
-    pub fn solve_track(&self, track: &AlignedTrack, progress: Option<&indicatif::ProgressBar>) -> Vec<FrameSolve> {
+    pub fn solve_track(
+        &self,
+        track: &AlignedTrack,
+        progress: Option<&indicatif::ProgressBar>,
+    ) -> Vec<FrameSolve> {
         const RUN: usize = 16;
         let idx: Vec<usize> = (0..track.frames.len()).collect();
         idx.par_chunks(RUN)
@@ -95,7 +99,11 @@ impl<'a> MatchingSolver<'a> {
             match p {
                 Some(p) => {
                     used += 1;
-                    let r = [p[0] - self.rest[m][0], p[1] - self.rest[m][1], p[2] - self.rest[m][2]];
+                    let r = [
+                        p[0] - self.rest[m][0],
+                        p[1] - self.rest[m][1],
+                        p[2] - self.rest[m][2],
+                    ];
                     for k in 0..3 {
                         let row = self.basis.row(3 * m + k);
                         g.axpy(r[k], &row.transpose(), 1.0);
@@ -110,14 +118,26 @@ impl<'a> MatchingSolver<'a> {
         }
         let weights: Vec<f64> = w.iter().copied().collect();
         let rmse = residual_rmse(self.markers, &weights, x);
-        FrameSolve { frame, weights, rmse, markers_used: used }
+        FrameSolve {
+            frame,
+            weights,
+            rmse,
+            markers_used: used,
+        }
     }
 
     fn gauss_newton(&self, x: &[Option<[f64; 3]>], mut w: DVector<f64>) -> DVector<f64> {
         let present: Vec<usize> = (0..x.len()).filter(|&m| x[m].is_some()).collect();
         let cost = |w: &[f64]| -> f64 {
             let g = self.markers.evaluate(w);
-            present.iter().map(|&m| (0..3).map(|c| (g[m][c] - x[m].unwrap()[c]).powi(2)).sum::<f64>()).sum()
+            present
+                .iter()
+                .map(|&m| {
+                    (0..3)
+                        .map(|c| (g[m][c] - x[m].unwrap()[c]).powi(2))
+                        .sum::<f64>()
+                })
+                .sum()
         };
         let mut c0 = cost(w.as_slice());
         for _ in 0..30 {

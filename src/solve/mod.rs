@@ -8,8 +8,8 @@
 
 pub mod align;
 pub mod boxqp;
-pub mod matching;
 pub mod learned;
+pub mod matching;
 pub mod shot;
 
 /// The result of solving one frame.

@@ -62,9 +62,18 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
     let marker_puppet = markers.restrict(&puppet);
     let raw = capture::read_track(&inputs.shot)?;
     let mut track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
-    let shot_span = format!("{}-{}", track.frames[0], track.frames[track.frames.len() - 1]);
+    let shot_span = format!(
+        "{}-{}",
+        track.frames[0],
+        track.frames[track.frames.len() - 1]
+    );
     if let Some(range) = &opts.frames {
-        let missing: Vec<i64> = range.frames.iter().copied().filter(|&f| track.frame_index(f as f64).is_none()).collect();
+        let missing: Vec<i64> = range
+            .frames
+            .iter()
+            .copied()
+            .filter(|&f| track.frame_index(f as f64).is_none())
+            .collect();
         if !missing.is_empty() {
             bail!(
                 "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {shot_span}",
@@ -75,7 +84,11 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
             );
         }
     }
-    let anchors: Vec<Anchor> = opts.neutral_frame.iter().map(|&f| Anchor::neutral(f, puppet.channels.len())).collect();
+    let anchors: Vec<Anchor> = opts
+        .neutral_frame
+        .iter()
+        .map(|&f| Anchor::neutral(f, puppet.channels.len()))
+        .collect();
     if !anchors.is_empty() {
         track = align::align(&track, &marker_puppet, &anchors, &markers.names, 1.0)
             .with_context(|| format!("{}: shape alignment", inputs.shot.display()))?;
@@ -84,9 +97,19 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
         let want: Vec<f64> = range.frames.iter().map(|&f| f as f64).collect();
         track = track.select(&want);
     }
-    let empty: Vec<f64> = track.frames.iter().zip(&track.x).filter(|(_, x)| x.iter().all(|p| p.is_none())).map(|(f, _)| *f).collect();
+    let empty: Vec<f64> = track
+        .frames
+        .iter()
+        .zip(&track.x)
+        .filter(|(_, x)| x.iter().all(|p| p.is_none()))
+        .map(|(f, _)| *f)
+        .collect();
     if !empty.is_empty() {
-        log::warn!("{} frame(s) have no markers at all and solve to neutral (first: {})", empty.len(), empty[0]);
+        log::warn!(
+            "{} frame(s) have no markers at all and solve to neutral (first: {})",
+            empty.len(),
+            empty[0]
+        );
     }
     let mut provenance = Provenance::new(stage)
         .input("puppet", &inputs.puppet, &puppet.content_hash)
@@ -98,8 +121,18 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
     if let Some(r) = &opts.frames {
         provenance = provenance.setting("frames", &r.text);
     }
-    let meta = LayerMeta { time_codes_per_second: raw.time_codes_per_second, units: puppet.units };
-    Ok(PreparedShot { puppet, marker_puppet, markers, track, meta, provenance })
+    let meta = LayerMeta {
+        time_codes_per_second: raw.time_codes_per_second,
+        units: puppet.units,
+    };
+    Ok(PreparedShot {
+        puppet,
+        marker_puppet,
+        markers,
+        track,
+        meta,
+        provenance,
+    })
 }
 
 /// The matching solve (Eq. 2) of a shot.
@@ -112,7 +145,9 @@ pub fn solve_matching(inputs: &ShotInputs, opts: &SolveOptions) -> Result<ShotSo
         )
     })?;
     let solver = MatchingSolver::new(&prep.marker_puppet);
-    let bar = opts.progress.then(|| crate::progress::bar(prep.track.frames.len() as u64, "matching solve"));
+    let bar = opts
+        .progress
+        .then(|| crate::progress::bar(prep.track.frames.len() as u64, "matching solve"));
     let t = Instant::now();
     let frames = solver.solve_track(&prep.track, bar.as_ref());
     let solve_time = t.elapsed();
@@ -138,10 +173,22 @@ pub fn solve_matching(inputs: &ShotInputs, opts: &SolveOptions) -> Result<ShotSo
     })
 }
 
-fn export_problem(path: &std::path::Path, prep: &PreparedShot, solver: &MatchingSolver, frames: &[FrameSolve]) -> Result<()> {
+fn export_problem(
+    path: &std::path::Path,
+    prep: &PreparedShot,
+    solver: &MatchingSolver,
+    frames: &[FrameSolve],
+) -> Result<()> {
     let basis = solver.basis();
-    let rows: Vec<Vec<f64>> = (0..basis.nrows()).map(|r| basis.row(r).iter().copied().collect()).collect();
-    let rest: Vec<f64> = prep.marker_puppet.rest.iter().flat_map(|p| p.iter().copied()).collect();
+    let rows: Vec<Vec<f64>> = (0..basis.nrows())
+        .map(|r| basis.row(r).iter().copied().collect())
+        .collect();
+    let rest: Vec<f64> = prep
+        .marker_puppet
+        .rest
+        .iter()
+        .flat_map(|p| p.iter().copied())
+        .collect();
     let per_frame: Vec<serde_json::Value> = prep
         .track
         .x

@@ -6,13 +6,21 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 pub fn fdls(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fdls")).args(args).output().expect("run fdls")
+    Command::new(env!("CARGO_BIN_EXE_fdls"))
+        .args(args)
+        .output()
+        .expect("run fdls")
 }
 
 /// Runs fdls and asserts success, returning stdout.
 pub fn fdls_ok(args: &[&str]) -> String {
     let out = fdls(args);
-    assert!(out.status.success(), "fdls {:?} failed:\n{}", args, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "fdls {:?} failed:\n{}",
+        args,
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
@@ -21,7 +29,11 @@ pub fn fdls_ok(args: &[&str]) -> String {
 pub fn fdls_fails(args: &[&str], needles: &[&str]) -> String {
     let out = fdls(args);
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "fdls {:?} should have failed; stderr:\n{err}", args);
+    assert!(
+        !out.status.success(),
+        "fdls {:?} should have failed; stderr:\n{err}",
+        args
+    );
     assert!(!err.contains("panicked"), "fdls panicked:\n{err}");
     assert!(err.contains("error:"), "no error line:\n{err}");
     for n in needles {
@@ -36,14 +48,21 @@ pub fn python() -> PathBuf {
         return PathBuf::from(p);
     }
     let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
-    assert!(venv.exists(), "no reference Python: run the tests with `make test`, which sets up .venv with usd-core");
+    assert!(
+        venv.exists(),
+        "no reference Python: run the tests with `make test`, which sets up .venv with usd-core"
+    );
     venv
 }
 
 /// Runs tests/support/usdref.py; asserts success and returns stdout.
 pub fn usdref(args: &[&str]) -> String {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/usdref.py");
-    let out = Command::new(python()).arg(script).args(args).output().expect("run python");
+    let out = Command::new(python())
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("run python");
     assert!(
         out.status.success(),
         "usdref {:?} failed:\n{}{}",

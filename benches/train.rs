@@ -1,0 +1,91 @@
+//! Training throughput of one region network against PyTorch CPU, same run:
+//! a 3240→256, 4-block residual MLP, batch 256, AdamW, MSE, on the same
+//! synthetic data shape. Also times the whole ICT training (seven networks)
+//! and the learned solve of sh010. `make bench` sets up PyTorch in
+//! .venv-bench and prints the figures.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use fdls::net::adamw::{AdamW, AdamWConfig};
+use fdls::net::mlp::{MlpShape, ResidualMlp};
+use rand::{Rng, SeedableRng};
+
+fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> f64 {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let x: Vec<f32> = (0..n * shape.inputs).map(|_| rng.random::<f32>() - 0.5).collect();
+    let y: Vec<f32> = (0..n * shape.outputs).map(|_| rng.random::<f32>()).collect();
+    let net = ResidualMlp::new(shape, 1).unwrap();
+    let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
+    let mut opt = AdamW::new(AdamWConfig::default(), &sizes);
+    let mut best = f64::INFINITY;
+    for _ in 0..epochs {
+        let t = Instant::now();
+        for start in (0..n).step_by(batch) {
+            let b = batch.min(n - start);
+            let xb = Tensor::from_slice(&x[start * shape.inputs..(start + b) * shape.inputs], (b, shape.inputs), &Device::Cpu).unwrap();
+            let yb = Tensor::from_slice(&y[start * shape.outputs..(start + b) * shape.outputs], (b, shape.outputs), &Device::Cpu).unwrap();
+            let (pred, cache) = net.forward_cached(&xb, None).unwrap();
+            let dy = ((pred - yb).unwrap() * (2.0 / (b * shape.outputs) as f64)).unwrap();
+            let grads = net.backward(&cache, &dy).unwrap();
+            let params: Vec<&Tensor> = net.params().into_iter().map(|(_, t)| t).collect();
+            opt.step(&params, &grads, 1e-3).unwrap();
+        }
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    best
+}
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let shape = MlpShape { inputs: 3240, hidden: 256, blocks: 4, jaw_inputs: 0, outputs: 13 };
+    let (n, batch, epochs) = (8192, 256, 3);
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+    let ours = epoch_seconds(shape, n, batch, epochs);
+    println!("one region network, {}->{} x{} blocks, {n} samples, batch {batch}, AdamW, {threads} threads:", shape.inputs, shape.hidden, shape.blocks);
+    println!("  fdls (candle + fused AdamW)   {:.3} s/epoch", ours);
+    let torch_py: PathBuf = std::env::var("FDLS_TORCH_PYTHON").map(PathBuf::from).unwrap_or_else(|_| root.join(".venv-bench/bin/python"));
+    let out = Command::new(&torch_py)
+        .arg(root.join("benches/torch_mlp.py"))
+        .args([shape.inputs, shape.hidden, shape.blocks, shape.outputs, n, epochs, batch, threads].map(|v| v.to_string()))
+        .output();
+    match out {
+        Ok(o) if o.status.success() => {
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            let theirs = v["epoch_seconds"].as_f64().unwrap();
+            println!("  PyTorch CPU                   {:.3} s/epoch (same run)", theirs);
+            println!("  ratio                         {:.2}x PyTorch's speed", theirs / ours);
+        }
+        _ => println!("  PyTorch unavailable: `make bench` installs it into .venv-bench"),
+    }
+
+    let ict = root.join("../shared/ict-face");
+    if !ict.join("puppet.usdc").exists() {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let model = tmp.path().join("model");
+    let req = fdls::net::develop::TrainRequest {
+        puppet: ict.join("puppet.usdc"),
+        markers: ict.join("markers_neutral.usda"),
+        roms: vec![ict.join("rom/rom.usda")],
+        seed: 1,
+        out: model.clone(),
+        ..Default::default()
+    };
+    let r = fdls::net::develop::train_model(&req).unwrap();
+    println!("ICT: all seven region networks (FACS one-hot + ROM, {} samples, {} salient)  {:.1} s", r.samples_total, r.samples_salient, r.seconds);
+    let inputs = fdls::solve::shot::ShotInputs { puppet: req.puppet.clone(), markers: req.markers.clone(), shot: ict.join("shots/sh010/markers.usda") };
+    let opts = fdls::solve::shot::SolveOptions { neutral_frame: Some(1001.0), ..Default::default() };
+    let lo = fdls::solve::learned::LearnedOptions { model, jaw: None };
+    let mut best = f64::INFINITY;
+    let mut frames = 0;
+    for _ in 0..5 {
+        let s = fdls::solve::learned::solve_learned(&inputs, &opts, &lo).unwrap();
+        best = best.min(s.solve_time.as_secs_f64());
+        frames = s.frames.len();
+    }
+    println!("ICT sh010 learned solve (imputation + features + forward, {frames} frames)  {:.0} frames/s", frames as f64 / best);
+}
