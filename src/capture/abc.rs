@@ -63,29 +63,13 @@ pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
         let fps =
             frame_rate(a, &s.time_sampling).with_context(|| format!("{f}: {}", obj.full_name))?;
         use rayon::prelude::*;
-        let positions: Vec<Vec<Option<[f64; 3]>>> = s.positions.par_iter().zip(&s.ids).enumerate().map(|(i, (pts, ids))| -> Result<_> {
-            let mut row = vec![None; names.len()];
-            match ids {
-                Some(ids) => {
-                    for (&id, p) in ids.iter().zip(pts) {
-                        if id < 0 || id as usize >= names.len() {
-                            bail!("{f}: sample {i}: point id {id} does not index markerNames ({} names)", names.len());
-                        }
-                        if row[id as usize].is_some() {
-                            bail!("{f}: sample {i}: point id {id} ({}) appears twice", names[id as usize]);
-                        }
-                        row[id as usize] = Some(*p);
-                    }
-                }
-                None => {
-                    if pts.len() != names.len() {
-                        bail!("{f}: sample {i}: {} points for {} markerNames and no .pointIds", pts.len(), names.len());
-                    }
-                    row = pts.iter().map(|p| Some(*p)).collect();
-                }
-            }
-            Ok(row)
-        }).collect::<Result<_>>()?;
+        let positions: Vec<Vec<Option<[f64; 3]>>> = s
+            .positions
+            .par_iter()
+            .zip(&s.ids)
+            .enumerate()
+            .map(|(i, (pts, ids))| super::row_from_ids(&names, pts, ids.as_deref(), &format!("{f}: sample {i}")))
+            .collect::<Result<_>>()?;
         let frames = s.times.iter().map(|&t| to_frame(t, fps)).collect();
         return Ok(MarkerTrack {
             file: file.to_path_buf(),

@@ -129,36 +129,7 @@ fn read_points(stage: &Stage, prim: &str) -> Result<Track> {
             None if !id_samples.is_empty() => bail!("frame {t} has points but no ids sample"),
             None => static_ids.clone(),
         };
-        let mut row = vec![None; names.len()];
-        match ids {
-            Some(ids) => {
-                if ids.len() != pts.len() {
-                    bail!("frame {t}: {} ids for {} points", ids.len(), pts.len());
-                }
-                for (&id, p) in ids.iter().zip(&pts) {
-                    if id < 0 || id as usize >= names.len() {
-                        bail!(
-                            "frame {t}: id {id} does not index markerNames ({} names)",
-                            names.len()
-                        );
-                    }
-                    if row[id as usize].is_some() {
-                        bail!("frame {t}: id {id} ({}) appears twice", names[id as usize]);
-                    }
-                    row[id as usize] = Some(*p);
-                }
-            }
-            None => {
-                if pts.len() != names.len() {
-                    bail!(
-                        "frame {t}: {} points for {} markerNames and no ids to say which is which",
-                        pts.len(),
-                        names.len()
-                    );
-                }
-                row = pts.into_iter().map(Some).collect();
-            }
-        }
+        let row = super::row_from_ids(&names, &pts, ids.as_deref(), &format!("frame {t}"))?;
         frames.push(*t);
         positions.push(row);
     }

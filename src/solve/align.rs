@@ -59,23 +59,7 @@ pub fn anchor_offsets(
         if x[m].is_some() {
             continue;
         }
-        let rest = &marker_puppet.rest;
-        let mut near: Vec<(f64, usize)> = known
-            .iter()
-            .map(|&k| {
-                (
-                    (0..3)
-                        .map(|c| (rest[k][c] - rest[m][c]).powi(2))
-                        .sum::<f64>(),
-                    k,
-                )
-            })
-            .collect();
-        near.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let take = &near[..near.len().min(4)];
-        for c in 0..3 {
-            d[m][c] = take.iter().map(|&(_, k)| d[k][c]).sum::<f64>() / take.len() as f64;
-        }
+        d[m] = super::neighbour_mean(&marker_puppet.rest, &known, m, |k| d[k]);
         filled.push(names[m].clone());
     }
     if !filled.is_empty() {

@@ -42,28 +42,11 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
                     Some(p) => p,
                     None => {
                         filled += 1;
-                        let mut near: Vec<(f64, usize)> = visible
-                            .iter()
-                            .map(|&k| {
-                                (
-                                    (0..3)
-                                        .map(|c| (rest[k][c] - rest[m][c]).powi(2))
-                                        .sum::<f64>(),
-                                    k,
-                                )
-                            })
-                            .collect();
-                        near.sort_by(|a, b| a.0.total_cmp(&b.0));
-                        let take = &near[..near.len().min(4)];
-                        let mut p = g[m];
-                        for c in 0..3 {
-                            p[c] += take
-                                .iter()
-                                .map(|&(_, k)| row[k].unwrap()[c] - g[k][c])
-                                .sum::<f64>()
-                                / take.len() as f64;
-                        }
-                        p
+                        let r = super::neighbour_mean(rest, &visible, m, |k| {
+                            let x = row[k].unwrap();
+                            [x[0] - g[k][0], x[1] - g[k][1], x[2] - g[k][2]]
+                        });
+                        [g[m][0] + r[0], g[m][1] + r[1], g[m][2] + r[2]]
                     }
                 })
                 .collect()
