@@ -62,3 +62,19 @@ pub fn check_overwritable(path: &Path) -> Result<()> {
     }
     Ok(())
 }
+
+/// For JSON files fdls writes (model manifests, noise models): errors unless
+/// `path` is absent or a JSON object carrying `key`, i.e. one fdls wrote.
+pub fn check_overwritable_json(path: &Path, key: &str) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let ours = std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|v| v.get(key).is_some());
+    if !ours {
+        bail!("{}: exists and was not written by fdls; refusing to overwrite it. Choose another output", path.display());
+    }
+    Ok(())
+}

@@ -360,6 +360,13 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
     assert!(man["samples"]["noise"].as_str().unwrap().ends_with("markers.usda"));
     assert!(man["inputs"].as_array().unwrap().iter().any(|i| i[0] == "baked-weights"));
     fdls_ok(&["solve", "--model", s(&m), "--shot", s(&shot), "--out", s(&d.join("o.usda"))]);
+    // Training and noise outputs never replace files fdls did not write.
+    let theirs = d.join("theirs");
+    std::fs::create_dir_all(&theirs).unwrap();
+    std::fs::write(theirs.join("manifest.json"), "{\"artist\": true}").unwrap();
+    fdls_fails(&["train", "--puppet", s(&p), "--markers", s(&mk), "--out", s(&theirs)], &["manifest.json", "not written by fdls"]);
+    std::fs::write(d.join("notes.json"), "[1]").unwrap();
+    fdls_fails(&["noise", "--puppet", s(&p), "--markers", s(&mk), "--shot", s(&shot), "--out", s(&d.join("notes.json"))], &["notes.json"]);
     // A bad config is refused with the file named.
     std::fs::write(&cfg, "hiden = 3\n").unwrap();
     fdls_fails(&["train", "--puppet", s(&p), "--markers", s(&mk), "--config", s(&cfg), "--out", s(&d.join("x"))], &["cfg.toml", "hiden"]);

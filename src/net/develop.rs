@@ -49,6 +49,8 @@ pub fn jaw_channels(names: &[String]) -> Vec<usize> {
 
 pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
     let t0 = Instant::now();
+    // Fail before minutes of training, not after.
+    crate::atomic::check_overwritable_json(&req.out.join("manifest.json"), "rig_fingerprint")?;
     let cfg = match &req.config {
         Some(p) => TrainConfig::load(p)?,
         None => TrainConfig::default(),
