@@ -368,6 +368,7 @@ fn run(cmd: Command) -> Result<()> {
             neutral_frame,
             out,
         } => {
+            fdls::atomic::check_overwritable_json(&out, "sigma_mm")?;
             let inputs = ShotInputs {
                 puppet,
                 markers,
