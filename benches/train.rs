@@ -15,8 +15,12 @@ use rand::{Rng, SeedableRng};
 
 fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> f64 {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let x: Vec<f32> = (0..n * shape.inputs).map(|_| rng.random::<f32>() - 0.5).collect();
-    let y: Vec<f32> = (0..n * shape.outputs).map(|_| rng.random::<f32>()).collect();
+    let x: Vec<f32> = (0..n * shape.inputs)
+        .map(|_| rng.random::<f32>() - 0.5)
+        .collect();
+    let y: Vec<f32> = (0..n * shape.outputs)
+        .map(|_| rng.random::<f32>())
+        .collect();
     let net = ResidualMlp::new(shape, 1).unwrap();
     let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
     let mut opt = AdamW::new(AdamWConfig::default(), &sizes);
@@ -25,8 +29,18 @@ fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> f64 
         let t = Instant::now();
         for start in (0..n).step_by(batch) {
             let b = batch.min(n - start);
-            let xb = Tensor::from_slice(&x[start * shape.inputs..(start + b) * shape.inputs], (b, shape.inputs), &Device::Cpu).unwrap();
-            let yb = Tensor::from_slice(&y[start * shape.outputs..(start + b) * shape.outputs], (b, shape.outputs), &Device::Cpu).unwrap();
+            let xb = Tensor::from_slice(
+                &x[start * shape.inputs..(start + b) * shape.inputs],
+                (b, shape.inputs),
+                &Device::Cpu,
+            )
+            .unwrap();
+            let yb = Tensor::from_slice(
+                &y[start * shape.outputs..(start + b) * shape.outputs],
+                (b, shape.outputs),
+                &Device::Cpu,
+            )
+            .unwrap();
             let (pred, cache) = net.forward_cached(&xb, None).unwrap();
             let dy = ((pred - yb).unwrap() * (2.0 / (b * shape.outputs) as f64)).unwrap();
             let grads = net.backward(&cache, &dy).unwrap();
@@ -40,23 +54,51 @@ fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> f64 
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let shape = MlpShape { inputs: 3240, hidden: 256, blocks: 4, jaw_inputs: 0, outputs: 13 };
+    let shape = MlpShape {
+        inputs: 3240,
+        hidden: 256,
+        blocks: 4,
+        jaw_inputs: 0,
+        outputs: 13,
+    };
     let (n, batch, epochs) = (8192, 256, 3);
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(2);
     let ours = epoch_seconds(shape, n, batch, epochs);
     println!("one region network, {}->{} x{} blocks, {n} samples, batch {batch}, AdamW, {threads} threads:", shape.inputs, shape.hidden, shape.blocks);
     println!("  fdls (candle + fused AdamW)   {:.3} s/epoch", ours);
-    let torch_py: PathBuf = std::env::var("FDLS_TORCH_PYTHON").map(PathBuf::from).unwrap_or_else(|_| root.join(".venv-bench/bin/python"));
+    let torch_py: PathBuf = std::env::var("FDLS_TORCH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| root.join(".venv-bench/bin/python"));
     let out = Command::new(&torch_py)
         .arg(root.join("benches/torch_mlp.py"))
-        .args([shape.inputs, shape.hidden, shape.blocks, shape.outputs, n, epochs, batch, threads].map(|v| v.to_string()))
+        .args(
+            [
+                shape.inputs,
+                shape.hidden,
+                shape.blocks,
+                shape.outputs,
+                n,
+                epochs,
+                batch,
+                threads,
+            ]
+            .map(|v| v.to_string()),
+        )
         .output();
     match out {
         Ok(o) if o.status.success() => {
             let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
             let theirs = v["epoch_seconds"].as_f64().unwrap();
-            println!("  PyTorch CPU                   {:.3} s/epoch (same run)", theirs);
-            println!("  ratio                         {:.2}x PyTorch's speed", theirs / ours);
+            println!(
+                "  PyTorch CPU                   {:.3} s/epoch (same run)",
+                theirs
+            );
+            println!(
+                "  ratio                         {:.2}x PyTorch's speed",
+                theirs / ours
+            );
         }
         _ => println!("  PyTorch unavailable: `make bench` installs it into .venv-bench"),
     }
@@ -76,9 +118,19 @@ fn main() {
         ..Default::default()
     };
     let r = fdls::net::develop::train_model(&req).unwrap();
-    println!("ICT: all seven region networks (FACS one-hot + ROM, {} samples, {} salient)  {:.1} s", r.samples_total, r.samples_salient, r.seconds);
-    let inputs = fdls::solve::shot::ShotInputs { puppet: req.puppet.clone(), markers: req.markers.clone(), shot: ict.join("shots/sh010/markers.usda") };
-    let opts = fdls::solve::shot::SolveOptions { neutral_frame: Some(1001.0), ..Default::default() };
+    println!(
+        "ICT: all seven region networks (FACS one-hot + ROM, {} samples, {} salient)  {:.1} s",
+        r.samples_total, r.samples_salient, r.seconds
+    );
+    let inputs = fdls::solve::shot::ShotInputs {
+        puppet: req.puppet.clone(),
+        markers: req.markers.clone(),
+        shot: ict.join("shots/sh010/markers.usda"),
+    };
+    let opts = fdls::solve::shot::SolveOptions {
+        neutral_frame: Some(1001.0),
+        ..Default::default()
+    };
     let lo = fdls::solve::learned::LearnedOptions { model, jaw: None };
     let mut best = f64::INFINITY;
     let mut frames = 0;

@@ -5,7 +5,13 @@ use fdls::net::adamw::{AdamW, AdamWConfig};
 use fdls::net::mlp::{MlpShape, ResidualMlp};
 use std::time::Instant;
 fn main() {
-    let shape = MlpShape { inputs: 3240, hidden: 256, blocks: 4, jaw_inputs: 0, outputs: 13 };
+    let shape = MlpShape {
+        inputs: 3240,
+        hidden: 256,
+        blocks: 4,
+        jaw_inputs: 0,
+        outputs: 13,
+    };
     let net = ResidualMlp::new(shape, 1).unwrap();
     let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
     let mut opt = AdamW::new(AdamWConfig::default(), &sizes);
@@ -25,5 +31,10 @@ fn main() {
         opt.step(&p, &g, 1e-3).unwrap();
         to += t.elapsed().as_secs_f64();
     }
-    println!("forward {:.2} ms  backward {:.2} ms  adamw {:.2} ms per step", tf / 30e-3, tb / 30e-3, to / 30e-3);
+    println!(
+        "forward {:.2} ms  backward {:.2} ms  adamw {:.2} ms per step",
+        tf / 30e-3,
+        tb / 30e-3,
+        to / 30e-3
+    );
 }

@@ -278,6 +278,27 @@ fn rom_weights(names: &[String]) -> Vec<Vec<f64>> {
     out
 }
 
+/// A BlendShape's sparse `offsets` and `pointIndices`.
+fn sparse_target(b: &mut LayerBuilder, path: &str, ix: Vec<i32>, off: &[[f64; 3]]) -> Result<()> {
+    b.attr(
+        path,
+        "offsets",
+        "vector3f[]",
+        true,
+        false,
+        usdio::point3f_vec(off),
+    )?;
+    b.attr(
+        path,
+        "pointIndices",
+        "int[]",
+        true,
+        false,
+        Value::IntVec(ix),
+    )?;
+    Ok(())
+}
+
 /// Writes puppet.usda, rom.usda, markers_neutral.usda, shot/markers.usda and shot/truth_weights.usda into `dir`.
 pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     let files = SampleFiles {
@@ -456,41 +477,11 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
             )?;
             b.attr_meta(&path, "inbetweens:half", "weight", Value::Float(0.5))?;
         }
-        b.attr(
-            &path,
-            "offsets",
-            "vector3f[]",
-            true,
-            false,
-            usdio::point3f_vec(&off),
-        )?;
-        b.attr(
-            &path,
-            "pointIndices",
-            "int[]",
-            true,
-            false,
-            Value::IntVec(ix),
-        )?;
+        sparse_target(&mut b, &path, ix, &off)?;
     }
     b.prim(corrective, Specifier::Def, Some("BlendShape"))?;
     let (ix, off) = sparse(&|k| corrective_jaw_smile(uv[k].0, uv[k].1));
-    b.attr(
-        corrective,
-        "offsets",
-        "vector3f[]",
-        true,
-        false,
-        usdio::point3f_vec(&off),
-    )?;
-    b.attr(
-        corrective,
-        "pointIndices",
-        "int[]",
-        true,
-        false,
-        Value::IntVec(ix),
-    )?;
+    sparse_target(&mut b, corrective, ix, &off)?;
     b.attr(
         corrective,
         "fdls:drivers",

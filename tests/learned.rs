@@ -337,37 +337,127 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
     let dir = tmp();
     let d = dir.path();
     sample(d);
-    let (p, mk, shot) = (d.join("puppet.usda"), d.join("markers_neutral.usda"), d.join("shot/markers.usda"));
+    let (p, mk, shot) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
     // The sample's markers jitter by 0.15 mm (0.015 cm) on every axis.
     let noise = d.join("noise.json");
-    fdls_ok(&["noise", "--puppet", s(&p), "--markers", s(&mk), "--shot", s(&shot), "--neutral-frame", "1001", "--out", s(&noise)]);
+    fdls_ok(&[
+        "noise",
+        "--puppet",
+        s(&p),
+        "--markers",
+        s(&mk),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--out",
+        s(&noise),
+    ]);
     let n = json(&std::fs::read_to_string(&noise).unwrap());
-    let sig: Vec<f64> = n["sigma_mm"].as_array().unwrap().iter().map(|e| e[1].as_f64().unwrap()).collect();
+    let sig: Vec<f64> = n["sigma_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e[1].as_f64().unwrap())
+        .collect();
     let mut sorted = sig.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
-    assert!(sig.len() >= 30 && (0.1..0.3).contains(&median), "median jitter {median} mm from {} markers", sig.len());
+    assert!(
+        sig.len() >= 30 && (0.1..0.3).contains(&median),
+        "median jitter {median} mm from {} markers",
+        sig.len()
+    );
     // Train on baked pairs only (the shot and the weights that drove it), with that noise model.
     let cfg = d.join("cfg.toml");
     std::fs::write(&cfg, "noise_file = \"noise.json\"\nmax_epochs = 5\n").unwrap();
     let m = d.join("baked_model");
     let baked = format!("{}={}", s(&shot), s(&d.join("shot/truth_weights.usda")));
-    fdls_ok(&["train", "--puppet", s(&p), "--markers", s(&mk), "--baked", &baked, "--no-facs", "--config", s(&cfg), "--out", s(&m)]);
+    fdls_ok(&[
+        "train",
+        "--puppet",
+        s(&p),
+        "--markers",
+        s(&mk),
+        "--baked",
+        &baked,
+        "--no-facs",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&m),
+    ]);
     let man = json(&std::fs::read_to_string(m.join("manifest.json")).unwrap());
     // 120 frames, 6 of them with lipL_02 occluded: 114 complete pairs.
     assert_eq!(man["samples"]["baked"], 114);
     assert_eq!(man["samples"]["facs_one_hot"], 0);
-    assert!(man["samples"]["noise"].as_str().unwrap().ends_with("markers.usda"));
-    assert!(man["inputs"].as_array().unwrap().iter().any(|i| i[0] == "baked-weights"));
-    fdls_ok(&["solve", "--model", s(&m), "--shot", s(&shot), "--out", s(&d.join("o.usda"))]);
+    assert!(man["samples"]["noise"]
+        .as_str()
+        .unwrap()
+        .ends_with("markers.usda"));
+    assert!(man["inputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|i| i[0] == "baked-weights"));
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--out",
+        s(&d.join("o.usda")),
+    ]);
     // Training and noise outputs never replace files fdls did not write.
     let theirs = d.join("theirs");
     std::fs::create_dir_all(&theirs).unwrap();
     std::fs::write(theirs.join("manifest.json"), "{\"artist\": true}").unwrap();
-    fdls_fails(&["train", "--puppet", s(&p), "--markers", s(&mk), "--out", s(&theirs)], &["manifest.json", "not written by fdls"]);
+    fdls_fails(
+        &[
+            "train",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&mk),
+            "--out",
+            s(&theirs),
+        ],
+        &["manifest.json", "not written by fdls"],
+    );
     std::fs::write(d.join("notes.json"), "[1]").unwrap();
-    fdls_fails(&["noise", "--puppet", s(&p), "--markers", s(&mk), "--shot", s(&shot), "--out", s(&d.join("notes.json"))], &["notes.json"]);
+    fdls_fails(
+        &[
+            "noise",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&mk),
+            "--shot",
+            s(&shot),
+            "--out",
+            s(&d.join("notes.json")),
+        ],
+        &["notes.json"],
+    );
     // A bad config is refused with the file named.
     std::fs::write(&cfg, "hiden = 3\n").unwrap();
-    fdls_fails(&["train", "--puppet", s(&p), "--markers", s(&mk), "--config", s(&cfg), "--out", s(&d.join("x"))], &["cfg.toml", "hiden"]);
+    fdls_fails(
+        &[
+            "train",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&mk),
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&d.join("x")),
+        ],
+        &["cfg.toml", "hiden"],
+    );
 }

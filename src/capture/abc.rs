@@ -68,7 +68,9 @@ pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
             .par_iter()
             .zip(&s.ids)
             .enumerate()
-            .map(|(i, (pts, ids))| super::row_from_ids(&names, pts, ids.as_deref(), &format!("{f}: sample {i}")))
+            .map(|(i, (pts, ids))| {
+                super::row_from_ids(&names, pts, ids.as_deref(), &format!("{f}: sample {i}"))
+            })
             .collect::<Result<_>>()?;
         let frames = s.times.iter().map(|&t| to_frame(t, fps)).collect();
         return Ok(MarkerTrack {

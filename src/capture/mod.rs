@@ -36,7 +36,12 @@ pub struct MarkerTrack {
 /// One frame of a points-layout track as a row over `names`: `ids[k]` says
 /// which name point k is (absent ids: the points are in `names` order).
 /// `at` names the frame in errors.
-pub(crate) fn row_from_ids(names: &[String], pts: &[[f64; 3]], ids: Option<&[i64]>, at: &str) -> Result<Vec<Option<[f64; 3]>>> {
+pub(crate) fn row_from_ids(
+    names: &[String],
+    pts: &[[f64; 3]],
+    ids: Option<&[i64]>,
+    at: &str,
+) -> Result<Vec<Option<[f64; 3]>>> {
     let mut row = vec![None; names.len()];
     match ids {
         Some(ids) => {
@@ -45,7 +50,10 @@ pub(crate) fn row_from_ids(names: &[String], pts: &[[f64; 3]], ids: Option<&[i64
             }
             for (&id, p) in ids.iter().zip(pts) {
                 if id < 0 || id as usize >= names.len() {
-                    bail!("{at}: id {id} does not index markerNames ({} names)", names.len());
+                    bail!(
+                        "{at}: id {id} does not index markerNames ({} names)",
+                        names.len()
+                    );
                 }
                 if row[id as usize].is_some() {
                     bail!("{at}: id {id} ({}) appears twice", names[id as usize]);
@@ -55,7 +63,11 @@ pub(crate) fn row_from_ids(names: &[String], pts: &[[f64; 3]], ids: Option<&[i64
         }
         None => {
             if pts.len() != names.len() {
-                bail!("{at}: {} points for {} markerNames and no ids to say which is which", pts.len(), names.len());
+                bail!(
+                    "{at}: {} points for {} markerNames and no ids to say which is which",
+                    pts.len(),
+                    names.len()
+                );
             }
             row = pts.iter().map(|p| Some(*p)).collect();
         }

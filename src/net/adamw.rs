@@ -108,19 +108,20 @@ impl AdamW {
         let c = &self.cfg;
         use rayon::prelude::*;
         let jobs: Vec<_> = params.iter().zip(grads).zip(&self.moments).collect();
-        jobs.into_par_iter().try_for_each(|((p, g), mo)| -> candle_core::Result<()> {
-            let g = g.contiguous()?;
-            let op = Update {
-                moments: mo,
-                lr: lr as f32,
-                b1: c.beta1 as f32,
-                b2: c.beta2 as f32,
-                eps: c.eps as f32,
-                decay: c.weight_decay as f32,
-                c1: 1.0 - (c.beta1 as f32).powi(t),
-                c2: 1.0 - (c.beta2 as f32).powi(t),
-            };
-            p.inplace_op2(&g, &op)
-        })
+        jobs.into_par_iter()
+            .try_for_each(|((p, g), mo)| -> candle_core::Result<()> {
+                let g = g.contiguous()?;
+                let op = Update {
+                    moments: mo,
+                    lr: lr as f32,
+                    b1: c.beta1 as f32,
+                    b2: c.beta2 as f32,
+                    eps: c.eps as f32,
+                    decay: c.weight_decay as f32,
+                    c1: 1.0 - (c.beta1 as f32).powi(t),
+                    c2: 1.0 - (c.beta2 as f32).powi(t),
+                };
+                p.inplace_op2(&g, &op)
+            })
     }
 }

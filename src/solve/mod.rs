@@ -26,8 +26,17 @@ pub struct FrameSolve {
 /// marker `m` on the neutral pose `rest`: how a value missing at one marker is
 /// borrowed from its neighbours (alignment offsets, imputation residuals),
 /// since both vary smoothly across the face.
-pub fn neighbour_mean(rest: &[[f64; 3]], known: &[usize], m: usize, value: impl Fn(usize) -> [f64; 3]) -> [f64; 3] {
-    let dist2 = |k: usize| (0..3).map(|c| (rest[k][c] - rest[m][c]).powi(2)).sum::<f64>();
+pub fn neighbour_mean(
+    rest: &[[f64; 3]],
+    known: &[usize],
+    m: usize,
+    value: impl Fn(usize) -> [f64; 3],
+) -> [f64; 3] {
+    let dist2 = |k: usize| {
+        (0..3)
+            .map(|c| (rest[k][c] - rest[m][c]).powi(2))
+            .sum::<f64>()
+    };
     let mut near: Vec<(f64, usize)> = known.iter().map(|&k| (dist2(k), k)).collect();
     near.sort_by(|a, b| a.0.total_cmp(&b.0));
     let take = &near[..near.len().min(4)];
