@@ -41,11 +41,7 @@ fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> f64 
                 &Device::Cpu,
             )
             .unwrap();
-            let (pred, cache) = net.forward_cached(&xb, None).unwrap();
-            let dy = ((pred - yb).unwrap() * (2.0 / (b * shape.outputs) as f64)).unwrap();
-            let grads = net.backward(&cache, &dy).unwrap();
-            let params: Vec<&Tensor> = net.params().into_iter().map(|(_, t)| t).collect();
-            opt.step(&params, &grads, 1e-3).unwrap();
+            fdls::net::train::train_step(&net, &mut opt, &xb, &yb, None, 1e-3).unwrap();
         }
         best = best.min(t.elapsed().as_secs_f64());
     }
@@ -135,7 +131,7 @@ fn main() {
     let mut best = f64::INFINITY;
     let mut frames = 0;
     for _ in 0..5 {
-        let s = fdls::solve::learned::solve_learned(&inputs, &opts, &lo).unwrap();
+        let s = fdls::solve::learned::solve_learned(&inputs, &opts, &r.model, &lo).unwrap();
         best = best.min(s.solve_time.as_secs_f64());
         frames = s.frames.len();
     }

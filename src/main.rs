@@ -292,7 +292,10 @@ fn run(cmd: Command) -> Result<()> {
                         model: model.clone().unwrap(),
                         jaw,
                     };
-                    fdls::solve::learned::solve_learned(&inputs, &opts, &lo)?
+                    let trained = trained
+                        .as_ref()
+                        .expect("loaded above for the learned solve");
+                    fdls::solve::learned::solve_learned(&inputs, &opts, trained, &lo)?
                 }
             };
             layers::write_weight_layer(&out, &solved.animation, solved.meta, &solved.provenance)?;
@@ -306,12 +309,12 @@ fn run(cmd: Command) -> Result<()> {
                 out.display()
             );
             if let Some(s) = stage {
-                let root = fdls::rig::read::read_puppet(&puppet)?.paths.skel_root;
+                let root = &solved.skel_root;
                 layers::write_shot_stage(
                     &s,
                     &[&out],
                     &puppet,
-                    &root,
+                    root,
                     &solved.animation.frames,
                     solved.meta,
                     &solved.provenance,
@@ -699,7 +702,7 @@ fn demo(dir: &Path) -> Result<()> {
         model: model_dir,
         jaw: None,
     };
-    let learned = fdls::solve::learned::solve_learned(&inputs, &opts, &lo)?;
+    let learned = fdls::solve::learned::solve_learned(&inputs, &opts, &trained.model, &lo)?;
     layers::write_weight_layer(
         &learned_out,
         &learned.animation,
@@ -716,7 +719,7 @@ fn demo(dir: &Path) -> Result<()> {
         &stage,
         &[&learned_out],
         &files.puppet,
-        "/Face",
+        &learned.skel_root,
         &learned.animation.frames,
         learned.meta,
         &learned.provenance,

@@ -278,6 +278,31 @@ fn rom_weights(names: &[String]) -> Vec<Vec<f64>> {
     out
 }
 
+/// A layer with the sample's stage metadata (centimetres, Y up).
+fn sample_layer(default_prim: &str, units: StageUnits) -> LayerBuilder {
+    let mut b = LayerBuilder::new();
+    b.layer_meta("defaultPrim", Value::Token(default_prim.into()));
+    b.layer_meta("metersPerUnit", Value::Double(units.meters_per_unit));
+    b.layer_meta("upAxis", Value::Token(units.up_axis.token().into()));
+    b
+}
+
+/// A Points prim (under a typeless root) carrying the marker names.
+fn marker_points(b: &mut LayerBuilder, path: &str, names: &[String]) -> Result<()> {
+    let root = &path[..path[1..].find('/').map(|i| i + 1).unwrap_or(path.len())];
+    b.prim(root, Specifier::Def, None)?;
+    b.prim(path, Specifier::Def, Some("Points"))?;
+    b.attr(
+        path,
+        "markerNames",
+        "token[]",
+        true,
+        true,
+        usdio::tokens(names),
+    )?;
+    Ok(())
+}
+
 /// A BlendShape's sparse `offsets` and `pointIndices`.
 fn sparse_target(b: &mut LayerBuilder, path: &str, ix: Vec<i32>, off: &[[f64; 3]]) -> Result<()> {
     b.attr(
@@ -333,10 +358,7 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     let chans = channels();
     let names: Vec<String> = chans.iter().map(|(n, _)| n.to_string()).collect();
 
-    let mut b = LayerBuilder::new();
-    b.layer_meta("defaultPrim", Value::Token("Face".into()));
-    b.layer_meta("metersPerUnit", Value::Double(units.meters_per_unit));
-    b.layer_meta("upAxis", Value::Token("Y".into()));
+    let mut b = sample_layer("Face", units);
     b.layer_meta(
         "customLayerData",
         Provenance::new("sample").to_custom_layer_data(),
@@ -507,20 +529,8 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
         .map(|&(_, u, v)| nearest_vertex(u, v))
         .collect();
     let neutral: Vec<[f64; 3]> = marker_vertex.iter().map(|&k| rest[k]).collect();
-    let mut m = LayerBuilder::new();
-    m.layer_meta("defaultPrim", Value::Token("Face".into()));
-    m.layer_meta("metersPerUnit", Value::Double(0.01));
-    m.layer_meta("upAxis", Value::Token("Y".into()));
-    m.prim("/Face", Specifier::Def, None)?;
-    m.prim("/Face/Markers", Specifier::Def, Some("Points"))?;
-    m.attr(
-        "/Face/Markers",
-        "markerNames",
-        "token[]",
-        true,
-        true,
-        usdio::tokens(&marker_names),
-    )?;
+    let mut m = sample_layer("Face", units);
+    marker_points(&mut m, "/Face/Markers", &marker_names)?;
     m.attr(
         "/Face/Markers",
         "points",
@@ -566,23 +576,11 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
         id_samples.push((t, Value::Int64Vec(ids)));
     }
     let frames: Vec<f64> = (0..FRAMES).map(|f| FIRST_FRAME + f as f64).collect();
-    let mut s = LayerBuilder::new();
-    s.layer_meta("defaultPrim", Value::Token("Shot".into()));
-    s.layer_meta("metersPerUnit", Value::Double(0.01));
-    s.layer_meta("upAxis", Value::Token("Y".into()));
+    let mut s = sample_layer("Shot", units);
     s.layer_meta("startTimeCode", Value::Double(frames[0]));
     s.layer_meta("endTimeCode", Value::Double(*frames.last().unwrap()));
     s.layer_meta("timeCodesPerSecond", Value::Double(FPS));
-    s.prim("/Shot", Specifier::Def, None)?;
-    s.prim("/Shot/Markers", Specifier::Def, Some("Points"))?;
-    s.attr(
-        "/Shot/Markers",
-        "markerNames",
-        "token[]",
-        true,
-        true,
-        usdio::tokens(&marker_names),
-    )?;
+    marker_points(&mut s, "/Shot/Markers", &marker_names)?;
     s.attr_samples("/Shot/Markers", "points", "point3f[]", pts_samples)?;
     s.attr_samples("/Shot/Markers", "ids", "int64[]", id_samples)?;
     s.write(&files.shot)?;

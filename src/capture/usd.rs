@@ -37,25 +37,41 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
             .map(|n| n.as_str() == t)
             .unwrap_or(false)
     };
-    // Points layout: a Points prim with markerNames.
-    if let Some(points_prim) = prims
+    // Points layout: a Points prim with markerNames; else the Xform layout.
+    let (names, frames, positions) = match prims
         .iter()
         .find(|p| typed(p, "Points") && has(&stage, p, "markerNames"))
     {
-        let (names, frames, positions) = read_points(&stage, points_prim)
-            .with_context(|| format!("{}: {points_prim}", file.display()))?;
-        return Ok(MarkerTrack {
-            file: file.to_path_buf(),
-            names,
-            frames,
-            positions,
-            units,
-            time_codes_per_second: tcps,
-            content_hash: crate::provenance::file_hash(file)?,
-        });
-    }
-    // Xform layout: the Xform whose children are animated Xforms.
-    let group = prims.iter().find(|p| {
+        Some(points_prim) => read_points(&stage, points_prim)
+            .with_context(|| format!("{}: {points_prim}", file.display()))?,
+        None => {
+            let group = find_xform_group(&stage, &prims, &typed).with_context(|| {
+                format!(
+                    "{}: no marker track found: expected a Points prim with `markerNames`, or an Xform holding one Xform per marker",
+                    file.display()
+                )
+            })?;
+            read_xforms(&stage, group).with_context(|| format!("{}: {group}", file.display()))?
+        }
+    };
+    Ok(MarkerTrack {
+        file: file.to_path_buf(),
+        names,
+        frames,
+        positions,
+        units,
+        time_codes_per_second: tcps,
+        content_hash: crate::provenance::file_hash(file)?,
+    })
+}
+
+/// The Xform whose children are all leaf Xforms: one per marker.
+fn find_xform_group<'a>(
+    stage: &Stage,
+    prims: &'a [String],
+    typed: &dyn Fn(&str, &str) -> bool,
+) -> Option<&'a String> {
+    prims.iter().find(|p| {
         typed(p, "Xform")
             && stage
                 .prim(p.as_str())
@@ -72,23 +88,6 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
                         })
                 })
                 .unwrap_or(false)
-    });
-    let Some(group) = group else {
-        bail!(
-            "{}: no marker track found: expected a Points prim with `markerNames`, or an Xform holding one Xform per marker",
-            file.display()
-        );
-    };
-    let (names, frames, positions) =
-        read_xforms(&stage, group).with_context(|| format!("{}: {group}", file.display()))?;
-    Ok(MarkerTrack {
-        file: file.to_path_buf(),
-        names,
-        frames,
-        positions,
-        units,
-        time_codes_per_second: tcps,
-        content_hash: crate::provenance::file_hash(file)?,
     })
 }
 

@@ -112,7 +112,15 @@ pub fn facs_one_hot(puppet: &Puppet, steps: usize) -> Vec<Vec<f64>> {
 /// A ROM (or any weight animation layer), mapped onto the puppet's channels
 /// by name. Channels the ROM does not name are 0; names the puppet lacks are an error.
 pub fn rom_weights(puppet: &Puppet, file: &Path) -> Result<Vec<Vec<f64>>> {
-    let anim = layers::read_weight_layer(file)?;
+    in_puppet_order(puppet, &layers::read_weight_layer(file)?, file)
+}
+
+/// A weight animation's frames as full weight vectors in the puppet's channel order.
+fn in_puppet_order(
+    puppet: &Puppet,
+    anim: &layers::WeightAnimation,
+    file: &Path,
+) -> Result<Vec<Vec<f64>>> {
     let map: Vec<usize> = anim
         .channels
         .iter()
@@ -148,8 +156,8 @@ pub fn add_baked(
     track: &MarkerTrack,
     weights_file: &Path,
 ) -> Result<usize> {
-    let w = rom_weights(puppet, weights_file)?;
     let anim = layers::read_weight_layer(weights_file)?;
+    let w = in_puppet_order(puppet, &anim, weights_file)?;
     let aligned = track.align_to(markers, puppet.units, false)?;
     let mut added = 0;
     for (fi, &f) in anim.frames.iter().enumerate() {

@@ -123,6 +123,26 @@ fn augment(
         .unzip()
 }
 
+/// One minibatch of MSE regression on `net`: forward, the hand-written
+/// backward pass, one AdamW step. Returns the batch's mean squared error.
+pub fn train_step(
+    net: &ResidualMlp,
+    opt: &mut AdamW,
+    x: &Tensor,
+    y: &Tensor,
+    jaw: Option<&Tensor>,
+    lr: f64,
+) -> Result<f64> {
+    let (pred, cache) = net.forward_cached(x, jaw)?;
+    let diff = (&pred - y)?;
+    let loss = diff.sqr()?.mean_all()?.to_scalar::<f32>()? as f64;
+    let dy = (&diff * (2.0 / diff.elem_count() as f64))?;
+    let grads = net.backward(&cache, &dy)?;
+    let params: Vec<&Tensor> = net.params().into_iter().map(|(_, t)| t).collect();
+    opt.step(&params, &grads, lr)?;
+    Ok(loss)
+}
+
 pub fn train(
     inp: &TrainInputs,
     cfg: &TrainConfig,
@@ -273,15 +293,8 @@ pub fn train(
                     } else {
                         None
                     };
-                    let (pred, cache) = s.net.forward_cached(&x, z.as_ref())?;
-                    let diff = (&pred - &y)?;
-                    let scale = 2.0 / (b * s.channels.len()) as f64;
-                    train_loss += diff.sqr()?.mean_all()?.to_scalar::<f32>()? as f64;
+                    train_loss += train_step(&s.net, &mut s.opt, &x, &y, z.as_ref(), lr)?;
                     batches += 1;
-                    let dy = (&diff * scale)?;
-                    let grads = s.net.backward(&cache, &dy)?;
-                    let params: Vec<&Tensor> = s.net.params().into_iter().map(|(_, t)| t).collect();
-                    s.opt.step(&params, &grads, lr)?;
                 }
                 let vp = s.net.forward(&s.val_x, s.val_z.as_ref())?;
                 // Validation on what a solve returns: clamped to the channel bounds.

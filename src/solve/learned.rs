@@ -15,7 +15,7 @@ use anyhow::{bail, Context, Result};
 use super::matching::{residual_rmse, MatchingSolver};
 use super::shot::{prepare, ShotInputs, ShotSolve, SolveOptions};
 use super::FrameSolve;
-use crate::layers::{self, WeightAnimation};
+use crate::layers;
 use crate::net::Model;
 use crate::rig::Puppet;
 
@@ -57,6 +57,7 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
 
 #[derive(Debug, Clone, Default)]
 pub struct LearnedOptions {
+    /// The model's directory (recorded in the provenance).
     pub model: PathBuf,
     /// A layer whose jaw channels replace the predicted jaw (an artist's jaw pass).
     pub jaw: Option<PathBuf>,
@@ -65,14 +66,12 @@ pub struct LearnedOptions {
 pub fn solve_learned(
     inputs: &ShotInputs,
     opts: &SolveOptions,
+    model: &Model,
     learned: &LearnedOptions,
 ) -> Result<ShotSolve> {
-    let model = Model::load(&learned.model)?;
     let prep = prepare(inputs, opts, "solve")?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, &learned.model)?;
-    let anim_path = prep.puppet.paths.animation.clone().with_context(|| {
-        format!("{}: the Skeleton has no skel:animationSource, so there is no SkelAnimation to write weights to", inputs.puppet.display())
-    })?;
+    let anim_path = prep.animation_path()?;
     let t = Instant::now();
     let (poses, filled) = impute(&prep.marker_puppet, &prep.track.x);
     if filled > 0 {
@@ -97,7 +96,7 @@ pub fn solve_learned(
     let jaw_rows = match &learned.jaw {
         Some(path) => Some(jaw_override(
             path,
-            &model,
+            model,
             &prep.track.frames,
             &prep.puppet.channel_names(),
         )?),
@@ -109,23 +108,18 @@ pub fn solve_learned(
         .track
         .frames
         .iter()
-        .zip(&weights)
+        .zip(weights)
         .zip(&prep.track.x)
         .map(|((&f, w), x)| FrameSolve {
             frame: f,
-            weights: w.clone(),
-            rmse: residual_rmse(&prep.marker_puppet, w, x),
+            rmse: residual_rmse(&prep.marker_puppet, &w, x),
+            weights: w,
             markers_used: x.iter().filter(|p| p.is_some()).count(),
         })
         .collect();
-    let animation = WeightAnimation {
-        anim_path,
-        channels: prep.puppet.channel_names(),
-        frames: prep.track.frames.clone(),
-        weights,
-    };
     let mut provenance = prep
         .provenance
+        .clone()
         .setting("method", "learned")
         .input(
             "model",
@@ -140,14 +134,7 @@ pub fn solve_learned(
     if let Some(j) = &learned.jaw {
         provenance = provenance.input("jaw", j, &crate::provenance::file_hash(j)?);
     }
-    Ok(ShotSolve {
-        animation,
-        frames,
-        meta: prep.meta,
-        provenance,
-        solve_time,
-        meters_per_unit: prep.puppet.units.meters_per_unit,
-    })
+    Ok(prep.into_solve(anim_path, frames, solve_time, provenance))
 }
 
 /// The jaw channels of a layer, per shot frame (None where the layer has no sample).

@@ -47,12 +47,51 @@ pub struct PreparedShot {
 
 pub struct ShotSolve {
     pub animation: WeightAnimation,
+    /// The puppet's SkelRoot, the default prim of a shot stage.
+    pub skel_root: String,
     pub frames: Vec<FrameSolve>,
     pub meta: LayerMeta,
     pub provenance: Provenance,
     pub solve_time: Duration,
     /// Metres per puppet unit, to report residuals in millimetres.
     pub meters_per_unit: f64,
+}
+
+impl PreparedShot {
+    /// The SkelAnimation the weights go to: the Skeleton's `skel:animationSource`.
+    pub fn animation_path(&self) -> Result<String> {
+        self.puppet.paths.animation.clone().with_context(|| {
+            format!(
+                "{}: the Skeleton has no skel:animationSource, so there is no SkelAnimation to write weights to",
+                self.puppet.paths.file.display()
+            )
+        })
+    }
+
+    /// The solve of this shot from its per-frame results.
+    pub fn into_solve(
+        self,
+        anim_path: String,
+        frames: Vec<FrameSolve>,
+        solve_time: Duration,
+        provenance: Provenance,
+    ) -> ShotSolve {
+        let animation = WeightAnimation {
+            anim_path,
+            channels: self.puppet.channel_names(),
+            frames: frames.iter().map(|f| f.frame).collect(),
+            weights: frames.iter().map(|f| f.weights.clone()).collect(),
+        };
+        ShotSolve {
+            animation,
+            skel_root: self.puppet.paths.skel_root.clone(),
+            frames,
+            meta: self.meta,
+            provenance,
+            solve_time,
+            meters_per_unit: self.puppet.units.meters_per_unit,
+        }
+    }
 }
 
 pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<PreparedShot> {
@@ -138,12 +177,7 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
 /// The matching solve (Eq. 2) of a shot.
 pub fn solve_matching(inputs: &ShotInputs, opts: &SolveOptions) -> Result<ShotSolve> {
     let prep = prepare(inputs, opts, "solve")?;
-    let anim_path = prep.puppet.paths.animation.clone().with_context(|| {
-        format!(
-            "{}: the Skeleton has no skel:animationSource, so there is no SkelAnimation to write weights to",
-            inputs.puppet.display()
-        )
-    })?;
+    let anim_path = prep.animation_path()?;
     let solver = MatchingSolver::new(&prep.marker_puppet);
     let bar = opts
         .progress
@@ -157,20 +191,8 @@ pub fn solve_matching(inputs: &ShotInputs, opts: &SolveOptions) -> Result<ShotSo
     if let Some(path) = &opts.export_problem {
         export_problem(path, &prep, &solver, &frames)?;
     }
-    let animation = WeightAnimation {
-        anim_path,
-        channels: prep.puppet.channel_names(),
-        frames: frames.iter().map(|f| f.frame).collect(),
-        weights: frames.iter().map(|f| f.weights.clone()).collect(),
-    };
-    Ok(ShotSolve {
-        animation,
-        frames,
-        meta: prep.meta,
-        provenance: prep.provenance.setting("method", "qp"),
-        solve_time,
-        meters_per_unit: prep.puppet.units.meters_per_unit,
-    })
+    let provenance = prep.provenance.clone().setting("method", "qp");
+    Ok(prep.into_solve(anim_path, frames, solve_time, provenance))
 }
 
 fn export_problem(
