@@ -159,27 +159,8 @@ fn ict_alembic_shots_solve_to_reference_accuracy() {
     let dir = tmp();
     for (shot, max_mae, fps) in [("sh020", 0.055, 24.0), ("sh030", 0.075, 48.0)] {
         let out = dir.path().join(format!("{shot}.usda"));
-        fdls_ok(&[
-            "solve",
-            "--puppet",
-            s(&ict.join("puppet.usdc")),
-            "--markers",
-            s(&ict.join("markers_neutral.usda")),
-            "--shot",
-            s(&ict.join(format!("shots/{shot}/markers.abc"))),
-            "--neutral-frame",
-            "1001",
-            "--out",
-            s(&out),
-        ]);
-        let e = json(&fdls_ok(&[
-            "compare",
-            "--solve",
-            s(&out),
-            "--truth",
-            s(&ict.join(format!("shots/{shot}/truth_weights.usda"))),
-            "--json",
-        ]));
+        ict_qp_solve(&ict, &format!("{shot}/markers.abc"), "1001", &out);
+        let e = compare(&out, &ict.join(format!("shots/{shot}/truth_weights.usda")));
         assert!(e["mae"].as_f64().unwrap() <= max_mae, "{shot}: {e}");
         let expect_frames = if shot == "sh030" { 300 } else { 192 };
         assert_eq!(

@@ -5,6 +5,10 @@ use common::*;
 use std::path::Path;
 
 fn train_sample(d: &Path, out: &str) -> std::path::PathBuf {
+    train_sample_seeded(d, out, "7")
+}
+
+fn train_sample_seeded(d: &Path, out: &str, seed: &str) -> std::path::PathBuf {
     let m = d.join(out);
     fdls_ok(&[
         "train",
@@ -15,7 +19,7 @@ fn train_sample(d: &Path, out: &str) -> std::path::PathBuf {
         "--rom",
         s(&d.join("rom.usda")),
         "--seed",
-        "7",
+        seed,
         "--out",
         s(&m),
     ]);
@@ -84,20 +88,7 @@ fn training_is_deterministic_for_a_seed() {
     }
     assert!(m["samples"]["salient"].as_u64().unwrap() < m["samples"]["total"].as_u64().unwrap());
     // Another seed gives another model.
-    let c = d.join("c");
-    fdls_ok(&[
-        "train",
-        "--puppet",
-        s(&d.join("puppet.usda")),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--rom",
-        s(&d.join("rom.usda")),
-        "--seed",
-        "8",
-        "--out",
-        s(&c),
-    ]);
+    let c = train_sample_seeded(d, "c", "8");
     assert_ne!(
         std::fs::read(a.join("model.safetensors")).unwrap(),
         std::fs::read(c.join("model.safetensors")).unwrap()
@@ -281,14 +272,7 @@ fn ict_learned_solve_beats_the_matching_solve() {
             s(&out),
         ]);
         let truth = ict.join(format!("shots/{shot}/truth_weights.usda"));
-        let e = json(&fdls_ok(&[
-            "compare",
-            "--solve",
-            s(&out),
-            "--truth",
-            s(&truth),
-            "--json",
-        ]));
+        let e = compare(&out, &truth);
         let (mae, jitter) = (e["mae"].as_f64().unwrap(), e["jitter"].as_f64().unwrap());
         eprintln!("{shot}: learned MAE {mae:.4} jitter {jitter:.4}");
         assert!(
@@ -316,14 +300,7 @@ fn ict_learned_solve_beats_the_matching_solve() {
                 "--out",
                 s(&occ),
             ]);
-            let eo = json(&fdls_ok(&[
-                "compare",
-                "--solve",
-                s(&occ),
-                "--truth",
-                s(&truth),
-                "--json",
-            ]));
+            let eo = compare(&occ, &truth);
             assert!(
                 eo["mae"].as_f64().unwrap() < 1.5 * mae + 0.005,
                 "occluded frames: {eo} vs {mae}"

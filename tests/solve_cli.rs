@@ -26,17 +26,6 @@ fn solve(dir: &Path, shot: &Path, out: &str, extra: &[&str]) -> (std::path::Path
     (out, err)
 }
 
-fn compare(solve: &Path, truth: &Path) -> serde_json::Value {
-    json(&fdls_ok(&[
-        "compare",
-        "--solve",
-        s(solve),
-        "--truth",
-        s(truth),
-        "--json",
-    ]))
-}
-
 fn rmse_mm(stderr: &str) -> f64 {
     let at = stderr.find("marker RMSE ").expect("RMSE in output") + "marker RMSE ".len();
     stderr[at..]
@@ -190,21 +179,7 @@ fn ict_sh010_and_sh040_match_the_reference_accuracy() {
         [("sh010", "1001", 0.055, 1.1), ("sh040", "1023", 0.075, 1.5)]
     {
         let out = dir.path().join(format!("{shot}.usda"));
-        let o = fdls(&[
-            "solve",
-            "--puppet",
-            s(&ict.join("puppet.usdc")),
-            "--markers",
-            s(&ict.join("markers_neutral.usda")),
-            "--shot",
-            s(&ict.join(format!("shots/{shot}/markers.usda"))),
-            "--neutral-frame",
-            frame,
-            "--out",
-            s(&out),
-        ]);
-        let err = String::from_utf8_lossy(&o.stderr).into_owned();
-        assert!(o.status.success(), "{err}");
+        let err = ict_qp_solve(&ict, &format!("{shot}/markers.usda"), frame, &out);
         let mae = compare(&out, &ict.join(format!("shots/{shot}/truth_weights.usda")))["mae"]
             .as_f64()
             .unwrap();

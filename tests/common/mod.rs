@@ -100,3 +100,36 @@ pub fn sample(dir: &Path) {
 pub fn json(text: &str) -> serde_json::Value {
     serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("bad JSON ({e}): {text}"))
 }
+
+/// `fdls compare --json` of a solve layer against a truth layer.
+pub fn compare(solve: &Path, truth: &Path) -> serde_json::Value {
+    json(&fdls_ok(&[
+        "compare",
+        "--solve",
+        s(solve),
+        "--truth",
+        s(truth),
+        "--json",
+    ]))
+}
+
+/// The matching solve of an ICT shot (`shots/SHOT/FILE`) aligned on `frame`;
+/// asserts success and returns stderr (which reports the marker RMSE).
+pub fn ict_qp_solve(ict: &Path, shot_file: &str, frame: &str, out: &Path) -> String {
+    let o = fdls(&[
+        "solve",
+        "--puppet",
+        s(&ict.join("puppet.usdc")),
+        "--markers",
+        s(&ict.join("markers_neutral.usda")),
+        "--shot",
+        s(&ict.join(format!("shots/{shot_file}"))),
+        "--neutral-frame",
+        frame,
+        "--out",
+        s(out),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "solve {shot_file} failed:\n{err}");
+    err
+}
