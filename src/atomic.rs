@@ -18,7 +18,12 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     };
     std::fs::create_dir_all(dir)
         .with_context(|| format!("{}: cannot create directory", dir.display()))?;
-    let mut tmp = tempfile::Builder::new()
+    let mut builder = tempfile::Builder::new();
+    // Farm outputs are read by other users: the usual 0666 less the umask,
+    // not the private 0600 of a temporary file.
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    let mut tmp = builder
         .prefix(&format!(
             ".{}.",
             path.file_name().and_then(|n| n.to_str()).unwrap_or("fdls")

@@ -223,6 +223,28 @@ pub fn custom_layer_data(path: &Path) -> Result<Option<HashMap<String, Value>>> 
     })
 }
 
+/// The layers a composed read of `path` uses, strongest first: the file and,
+/// recursively, its sublayers (paths as the files name them, resolved
+/// against the naming file's folder).
+pub fn layer_stack(path: &Path) -> Result<Vec<std::path::PathBuf>> {
+    let mut out = vec![path.to_path_buf()];
+    let stage = open_stage(path)?;
+    let subs = stage
+        .root_layer()
+        .data()
+        .get_field(&sdf::Path::abs_root(), "subLayers")
+        .ok()
+        .and_then(|v| token_array(&v));
+    let dir = path.parent().unwrap_or(Path::new("."));
+    for s in subs.unwrap_or_default() {
+        let p = dir.join(&s);
+        if out.len() < 64 && p.exists() {
+            out.extend(layer_stack(&p)?);
+        }
+    }
+    Ok(out)
+}
+
 /// Builds one layer spec by spec. Only what fdls writes is covered: prims
 /// (`def`/`over`), attributes with defaults or time samples, relationships and
 /// layer metadata. Parent/child lists are maintained as specs are added.

@@ -11,6 +11,8 @@
 //! A shot stage is a layer whose sublayers are, strongest first, any edit
 //! layers, the solve, and the puppet: it opens animated in any USD-aware DCC.
 
+pub mod anchors;
+
 use std::path::{Component, Path, PathBuf};
 
 use anyhow::{bail, Context, Result};

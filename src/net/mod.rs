@@ -264,6 +264,39 @@ impl Model {
         Ok(())
     }
 
+    /// The jaw pass (paper §5.2): only the jaw network; every other channel
+    /// is 0, so the puppet shows the jaw alone for the artist to check.
+    pub fn predict_jaw(
+        &self,
+        poses: &[Vec<[f32; 3]>],
+        neutral: &[[f32; 3]],
+    ) -> Result<Vec<Vec<f64>>> {
+        let mut out = vec![vec![0.0f64; self.manifest.channels.len()]; poses.len()];
+        if let Some(jr) = self.region(Region::Jaw) {
+            let y = self.run_region(jr, poses, neutral, None)?;
+            for (f, row) in out.iter_mut().enumerate() {
+                for (k, &c) in jr.channels.iter().enumerate() {
+                    row[c] = y[f * jr.channels.len() + k] as f64;
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    fn run_region(
+        &self,
+        r: &RegionModel,
+        poses: &[Vec<[f32; 3]>],
+        neutral: &[[f32; 3]],
+        z: Option<&Tensor>,
+    ) -> Result<Vec<f32>> {
+        let mut x = r.spec.compute_batch(poses, neutral);
+        r.norm.apply(&mut x);
+        let t = Tensor::from_vec(x, (poses.len(), r.spec.len()), &Device::Cpu)?;
+        let y = r.net.forward(&t, z)?.clamp(0f32, 1f32)?;
+        Ok(y.flatten_all()?.to_vec1::<f32>()?)
+    }
+
     /// The raw solve (paper §4.4): jaw first, then every other region with the
     /// jaw weights (`jaw_override` rows replace the predicted jaw where given).
     /// `poses` are frames of markers in the neutral set's order, puppet units,
@@ -275,31 +308,15 @@ impl Model {
         jaw_override: Option<&[Option<Vec<f32>>]>,
     ) -> Result<Vec<Vec<f64>>> {
         let n = poses.len();
-        let d = self.manifest.channels.len();
-        let mut out = vec![vec![0.0f64; d]; n];
         let jaw_idx: Vec<usize> = self
             .manifest
             .jaw_channels
             .iter()
             .filter_map(|c| self.manifest.channels.iter().position(|x| x == c))
             .collect();
-        let run = |r: &RegionModel, z: Option<&Tensor>| -> Result<Vec<f32>> {
-            let mut x = r.spec.compute_batch(poses, neutral);
-            r.norm.apply(&mut x);
-            let t = Tensor::from_vec(x, (n, r.spec.len()), &Device::Cpu)?;
-            let y = r.net.forward(&t, z)?.clamp(0f32, 1f32)?;
-            Ok(y.flatten_all()?.to_vec1::<f32>()?)
-        };
         // Jaw first.
+        let mut out = self.predict_jaw(poses, neutral)?;
         let mut jaw = vec![0.0f32; n * jaw_idx.len()];
-        if let Some(jr) = self.region(Region::Jaw) {
-            let y = run(jr, None)?;
-            for f in 0..n {
-                for (k, &c) in jr.channels.iter().enumerate() {
-                    out[f][c] = y[f * jr.channels.len() + k] as f64;
-                }
-            }
-        }
         if let Some(ov) = jaw_override {
             for (f, row) in ov.iter().enumerate() {
                 if let Some(row) = row {
@@ -316,7 +333,7 @@ impl Model {
         }
         let z = Tensor::from_vec(jaw, (n, jaw_idx.len()), &Device::Cpu)?;
         for r in self.regions.iter().filter(|r| r.region != Region::Jaw) {
-            let y = run(r, r.region.jaw_conditioned().then_some(&z))?;
+            let y = self.run_region(r, poses, neutral, r.region.jaw_conditioned().then_some(&z))?;
             for f in 0..n {
                 for (k, &c) in r.channels.iter().enumerate() {
                     out[f][c] = y[f * r.channels.len() + k] as f64;

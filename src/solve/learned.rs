@@ -61,6 +61,8 @@ pub struct LearnedOptions {
     pub model: PathBuf,
     /// A layer whose jaw channels replace the predicted jaw (an artist's jaw pass).
     pub jaw: Option<PathBuf>,
+    /// The jaw pass: write only the jaw network's channels (others 0).
+    pub jaw_only: bool,
 }
 
 pub fn solve_learned(
@@ -102,7 +104,11 @@ pub fn solve_learned(
         )?),
         None => None,
     };
-    let weights = model.predict(&poses32, &neutral, jaw_rows.as_deref())?;
+    let weights = if learned.jaw_only {
+        model.predict_jaw(&poses32, &neutral)?
+    } else {
+        model.predict(&poses32, &neutral, jaw_rows.as_deref())?
+    };
     let solve_time: Duration = t.elapsed();
     let frames: Vec<FrameSolve> = prep
         .track
@@ -120,7 +126,14 @@ pub fn solve_learned(
     let mut provenance = prep
         .provenance
         .clone()
-        .setting("method", "learned")
+        .setting(
+            "method",
+            if learned.jaw_only {
+                "learned-jaw-only"
+            } else {
+                "learned"
+            },
+        )
         .input(
             "model",
             &learned.model.join("manifest.json"),

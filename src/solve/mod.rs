@@ -8,6 +8,7 @@
 
 pub mod align;
 pub mod boxqp;
+pub mod finetune;
 pub mod learned;
 pub mod matching;
 pub mod shot;

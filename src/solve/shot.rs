@@ -17,17 +17,26 @@ use crate::provenance::Provenance;
 use crate::rig::markers::{read_neutral_markers, MarkerSet};
 use crate::rig::{read::read_puppet, Puppet};
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct ShotInputs {
     pub puppet: PathBuf,
     pub markers: PathBuf,
     pub shot: PathBuf,
 }
 
+/// Default kernel width of local anchors (see `solve::align`).
+pub const DEFAULT_ANCHOR_WIDTH_MM: f64 = 5.0;
+
 #[derive(Debug, Clone, Default)]
 pub struct SolveOptions {
     pub frames: Option<FrameRange>,
+    /// Shorthand for one neutral anchor at this frame.
     pub neutral_frame: Option<f64>,
+    /// An anchor layer (`fdls anchor add`); exclusive with `neutral_frame`.
+    pub anchors: Option<PathBuf>,
+    /// Width of the pose-similarity kernel of local anchors, millimetres of
+    /// RMS marker distance; 0 means [`DEFAULT_ANCHOR_WIDTH_MM`].
+    pub anchor_width_mm: f64,
     pub ignore_unknown_markers: bool,
     pub progress: bool,
     /// Write the per-frame problems (basis, rest, aligned markers) and the
@@ -123,13 +132,15 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
             );
         }
     }
-    let anchors: Vec<Anchor> = opts
-        .neutral_frame
-        .iter()
-        .map(|&f| Anchor::neutral(f, puppet.channels.len()))
-        .collect();
+    let anchors = shot_anchors(opts, &puppet)?;
+    let width_mm = if opts.anchor_width_mm > 0.0 {
+        opts.anchor_width_mm
+    } else {
+        DEFAULT_ANCHOR_WIDTH_MM
+    };
     if !anchors.is_empty() {
-        track = align::align(&track, &marker_puppet, &anchors, &markers.names, 1.0)
+        let width = width_mm / (puppet.units.meters_per_unit * 1000.0);
+        track = align::align(&track, &marker_puppet, &anchors, &markers.names, width)
             .with_context(|| format!("{}: shape alignment", inputs.shot.display()))?;
     }
     if let Some(range) = &opts.frames {
@@ -157,6 +168,11 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
     if let Some(f) = opts.neutral_frame {
         provenance = provenance.setting("neutralFrame", f);
     }
+    if let Some(a) = &opts.anchors {
+        provenance = provenance
+            .input("anchors", a, &crate::provenance::file_hash(a)?)
+            .setting("anchorWidthMm", width_mm);
+    }
     if let Some(r) = &opts.frames {
         provenance = provenance.setting("frames", &r.text);
     }
@@ -172,6 +188,25 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
         meta,
         provenance,
     })
+}
+
+/// The anchors a solve aligns on: the neutral-frame shorthand or an anchor layer.
+fn shot_anchors(opts: &SolveOptions, puppet: &Puppet) -> Result<Vec<Anchor>> {
+    match (&opts.anchors, opts.neutral_frame) {
+        (Some(a), Some(_)) => bail!(
+            "--neutral-frame and --anchors {} both given: put the neutral frame into the anchor layer (`fdls anchor add --neutral`) instead",
+            a.display()
+        ),
+        (Some(a), None) => {
+            let set = crate::layers::anchors::AnchorSet::read(a)?;
+            if set.anchors.is_empty() {
+                bail!("{}: the anchor layer has no anchors", a.display());
+            }
+            set.resolve(&puppet.channel_names(), a)
+        }
+        (None, Some(f)) => Ok(vec![Anchor::neutral(f, puppet.channels.len())]),
+        (None, None) => Ok(Vec::new()),
+    }
 }
 
 /// The matching solve (Eq. 2) of a shot.

@@ -1,5 +1,9 @@
 //! The `fdls` command line: a thin layer over the `fdls` library.
 
+mod anchor;
+mod finetune;
+mod qc_report;
+
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -61,9 +65,21 @@ enum Command {
         /// Frames to solve: `1001-1100`, `1001-1100:2`, `1001,1005,1010-1020`. Default: all.
         #[arg(long)]
         frames: Option<FrameRange>,
-        /// Align the shot on this (neutral) frame before solving.
-        #[arg(long)]
+        /// Align the shot on this (neutral) frame before solving (shorthand for
+        /// an anchor layer holding one neutral anchor).
+        #[arg(long, conflicts_with = "anchors")]
         neutral_frame: Option<f64>,
+        /// Align the shot on the anchor poses of this layer (`fdls anchor add`).
+        #[arg(long)]
+        anchors: Option<PathBuf>,
+        /// Kernel width of the local (second and later) anchors: RMS marker
+        /// distance, in mm, at which an anchor's offsets fall to 61%.
+        #[arg(long, default_value_t = shot::DEFAULT_ANCHOR_WIDTH_MM)]
+        anchor_width_mm: f64,
+        /// With --model: the jaw pass. Write only the jaw network's channels
+        /// (all others 0) for the artist to check and edit.
+        #[arg(long, conflicts_with = "jaw")]
+        jaw_only: bool,
         /// Skip track markers that the neutral set does not name instead of failing.
         #[arg(long)]
         ignore_unknown_markers: bool,
@@ -78,6 +94,15 @@ enum Command {
         #[arg(long, hide = true)]
         export_problem: Option<PathBuf>,
     },
+    /// Edit a shot's anchor poses (shape alignment, paper §4.4.2).
+    Anchor {
+        #[command(subcommand)]
+        command: anchor::AnchorCommand,
+    },
+    /// Fine-tune a solve with L-BFGS on chosen channels, markers and frames.
+    Finetune(finetune::FinetuneArgs),
+    /// Write a QC report (HTML + SVG plots, qc.json) of a shot's solves.
+    Report(qc_report::ReportArgs),
     /// Train the seven region networks on the puppet's own markers (FACS one-hot + ROMs).
     Train {
         #[arg(long)]
@@ -233,6 +258,9 @@ fn run(cmd: Command) -> Result<()> {
             shot,
             frames,
             neutral_frame,
+            anchors,
+            anchor_width_mm,
+            jaw_only,
             ignore_unknown_markers,
             out,
             stage,
@@ -250,8 +278,11 @@ fn run(cmd: Command) -> Result<()> {
                 }
                 (None, Method::Qp) => None,
             };
-            if jaw.is_some() && method != Method::Learned {
-                bail!("--jaw needs the learned solve (--model)");
+            if (jaw.is_some() || jaw_only) && method != Method::Learned {
+                bail!("--jaw and --jaw-only need the learned solve (--model)");
+            }
+            if !(anchor_width_mm.is_finite() && anchor_width_mm > 0.0) {
+                bail!("--anchor-width-mm must be a positive number of millimetres");
             }
             let from_model = |role: &str| -> Option<PathBuf> {
                 trained
@@ -276,6 +307,8 @@ fn run(cmd: Command) -> Result<()> {
             let opts = SolveOptions {
                 frames,
                 neutral_frame,
+                anchors,
+                anchor_width_mm,
                 ignore_unknown_markers,
                 progress: true,
                 export_problem,
@@ -291,6 +324,7 @@ fn run(cmd: Command) -> Result<()> {
                     let lo = fdls::solve::learned::LearnedOptions {
                         model: model.clone().unwrap(),
                         jaw,
+                        jaw_only,
                     };
                     let trained = trained
                         .as_ref()
@@ -323,6 +357,9 @@ fn run(cmd: Command) -> Result<()> {
             }
             Ok(())
         }
+        Command::Anchor { command } => anchor::run(command),
+        Command::Finetune(args) => finetune::run(args),
+        Command::Report(args) => qc_report::run(args),
         Command::Train {
             puppet,
             markers,
@@ -701,6 +738,7 @@ fn demo(dir: &Path) -> Result<()> {
     let lo = fdls::solve::learned::LearnedOptions {
         model: model_dir,
         jaw: None,
+        jaw_only: false,
     };
     let learned = fdls::solve::learned::solve_learned(&inputs, &opts, &trained.model, &lo)?;
     layers::write_weight_layer(

@@ -2,6 +2,9 @@
 //! residuals, temporal jitter. Used by `fdls compare`, the demo and the
 //! benchmarks, so every number in a note is computed the same way.
 
+pub mod html;
+pub mod qc;
+
 use anyhow::{bail, Result};
 
 use crate::layers::WeightAnimation;

@@ -1,0 +1,375 @@
+//! The QC report page: one self-contained HTML file with inline SVG plots
+//! (no scripts, no network), so it opens from a farm's output folder in any
+//! browser and can be archived with the shot.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::Result;
+
+use super::qc::Qc;
+
+const COLOURS: [&str; 6] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf",
+];
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// A line chart. `lines` are (label, colour, dashed, y per x); None breaks a line.
+pub struct Chart<'a> {
+    pub title: String,
+    pub y_label: &'a str,
+    pub x: &'a [f64],
+    pub lines: Vec<(String, &'a str, bool, Vec<Option<f64>>)>,
+    pub marks: &'a [f64],
+    pub width: f64,
+    pub height: f64,
+    pub y_range: Option<(f64, f64)>,
+}
+
+impl Chart<'_> {
+    pub fn svg(&self) -> String {
+        let (w, h) = (self.width, self.height);
+        let (l, r, t, b) = (48.0, 10.0, 22.0, 28.0);
+        let x0 = self.x.first().copied().unwrap_or(0.0);
+        let x1 = self.x.last().copied().unwrap_or(1.0).max(x0 + 1.0);
+        let all: Vec<f64> = self
+            .lines
+            .iter()
+            .flat_map(|l| l.3.iter().flatten().copied())
+            .collect();
+        let (y0, y1) = self.y_range.unwrap_or_else(|| {
+            let hi = all.iter().copied().fold(0.0f64, f64::max);
+            (0.0, if hi > 0.0 { hi * 1.05 } else { 1.0 })
+        });
+        let px = |x: f64| l + (x - x0) / (x1 - x0) * (w - l - r);
+        let py = |y: f64| t + (1.0 - (y - y0) / (y1 - y0)) * (h - t - b);
+        let mut s = String::new();
+        let _ = write!(
+            s,
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>{}</title>"#,
+            esc(&self.title)
+        );
+        let _ = write!(
+            s,
+            r##"<rect x="0" y="0" width="{w}" height="{h}" fill="#fff"/>"##
+        );
+        let _ = write!(
+            s,
+            r#"<text x="{l}" y="14" font-size="12" font-family="sans-serif" font-weight="bold">{}</text>"#,
+            esc(&self.title)
+        );
+        for k in 0..=4 {
+            let y = y0 + (y1 - y0) * k as f64 / 4.0;
+            let _ = write!(
+                s,
+                r##"<line x1="{l}" x2="{}" y1="{py}" y2="{py}" stroke="#ddd"/><text x="{}" y="{}" font-size="10" text-anchor="end" font-family="sans-serif">{y:.2}</text>"##,
+                w - r,
+                l - 4.0,
+                py(y) + 3.0,
+                py = py(y)
+            );
+        }
+        for k in 0..=5 {
+            let x = x0 + (x1 - x0) * k as f64 / 5.0;
+            let _ = write!(
+                s,
+                r#"<text x="{}" y="{}" font-size="10" text-anchor="middle" font-family="sans-serif">{x:.0}</text>"#,
+                px(x),
+                h - b + 14.0
+            );
+        }
+        let _ = write!(
+            s,
+            r#"<text x="10" y="{}" font-size="10" font-family="sans-serif" transform="rotate(-90 10 {})" text-anchor="middle">{}</text>"#,
+            (t + h - b) / 2.0,
+            (t + h - b) / 2.0,
+            esc(self.y_label)
+        );
+        for &m in self.marks {
+            let _ = write!(
+                s,
+                r##"<line class="anchor" x1="{x}" x2="{x}" y1="{t}" y2="{}" stroke="#999" stroke-dasharray="2,3"/>"##,
+                h - b,
+                x = px(m)
+            );
+        }
+        for (label, colour, dashed, ys) in &self.lines {
+            let mut d = String::new();
+            let mut pen = false;
+            for (x, y) in self.x.iter().zip(ys) {
+                match y {
+                    Some(y) => {
+                        let _ = write!(
+                            d,
+                            "{}{:.1},{:.1} ",
+                            if pen { "L" } else { "M" },
+                            px(*x),
+                            py(y.clamp(y0, y1))
+                        );
+                        pen = true;
+                    }
+                    None => pen = false,
+                }
+            }
+            let _ = write!(
+                s,
+                r#"<path class="curve" d="{d}" fill="none" stroke="{colour}" stroke-width="1.3"{}><title>{}</title></path>"#,
+                if *dashed {
+                    r#" stroke-dasharray="4,3""#
+                } else {
+                    ""
+                },
+                esc(label)
+            );
+        }
+        s.push_str("</svg>");
+        s
+    }
+}
+
+fn legend(items: &[(String, &str, bool)]) -> String {
+    let mut s = String::from(r#"<p class="legend">"#);
+    for (label, colour, dashed) in items {
+        let _ = write!(
+            s,
+            r#"<span><svg width="22" height="8"><line x1="0" x2="22" y1="4" y2="4" stroke="{colour}" stroke-width="2"{}/></svg> {}</span> "#,
+            if *dashed {
+                r#" stroke-dasharray="4,3""#
+            } else {
+                ""
+            },
+            esc(label)
+        );
+    }
+    s.push_str("</p>");
+    s
+}
+
+/// Writes `dir/index.html` (and `dir/qc.json` with the same numbers).
+pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        r#"<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>fdls QC: {shot}</title>
+<style>body{{font-family:sans-serif;margin:24px;color:#222}} h2{{margin-top:32px}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}} th{{background:#f3f3f3}} .grid{{display:flex;flex-wrap:wrap;gap:6px}} .legend span{{margin-right:14px}} .note{{color:#555}}</style></head><body>
+<h1>fdls QC report</h1><p>Shot <code>{shot}</code>, {n} frames ({f0}–{f1}); fdls {ver}.</p>"#,
+        shot = esc(&qc.shot),
+        n = qc.frames.len(),
+        f0 = qc.frames.first().unwrap_or(&0.0),
+        f1 = qc.frames.last().unwrap_or(&0.0),
+        ver = env!("CARGO_PKG_VERSION"),
+    );
+    // Summary.
+    h.push_str(r#"<h2 id="summary">Summary</h2><table><tr><th style="text-align:left">curve</th><th>marker RMSE (mm), all markers, mean over frames</th>"#);
+    if !qc.weight_mae.is_empty() {
+        h.push_str("<th>weight MAE vs truth</th>");
+    }
+    h.push_str("</tr>");
+    for s in &qc.series {
+        let v: Vec<f64> = s.per_region["all"].iter().flatten().copied().collect();
+        let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let _ = write!(
+            h,
+            r#"<tr><td style="text-align:left">{}</td><td>{mean:.3}</td>"#,
+            esc(&s.label)
+        );
+        if !qc.weight_mae.is_empty() {
+            match qc.weight_mae.iter().find(|(l, _)| *l == s.label) {
+                Some((_, m)) => {
+                    let _ = write!(h, "<td>{m:.4}</td>");
+                }
+                None => h.push_str("<td>–</td>"),
+            }
+        }
+        h.push_str("</tr>");
+    }
+    h.push_str("</table>");
+    // Anchors.
+    let _ = write!(
+        h,
+        r#"<h2 id="anchors">Suggested anchor frames</h2><p>Where the residual of <b>{}</b> stays highest (at least {} frames from each other and from the anchors in use{}). Add one with <code>fdls anchor add --anchors A.usda --frame F --set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
+        esc(qc.series.get(1).map(|s| s.label.as_str()).unwrap_or("")),
+        (qc.frames.len() as f64 / 20.0).max(12.0),
+        if qc.anchor_frames.is_empty() {
+            String::new()
+        } else {
+            format!(
+                ": {}",
+                qc.anchor_frames
+                    .iter()
+                    .map(|f| f.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        }
+    );
+    let first_all = &qc.series[1].per_region["all"];
+    for f in &qc.suggested_anchors {
+        let i = qc.frames.iter().position(|x| x == f).unwrap_or(0);
+        let _ = write!(
+            h,
+            "<li>frame <b>{f}</b>: {:.3} mm</li>",
+            first_all[i].unwrap_or(0.0)
+        );
+    }
+    h.push_str("</ol>");
+    // Residual per region.
+    h.push_str(r#"<h2 id="residuals">Marker RMSE per region</h2><p class="note">Per frame, puppet g(w) against the shot's markers; dotted verticals mark anchor frames.</p>"#);
+    let items: Vec<(String, &str, bool)> = qc
+        .series
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.label.clone(), COLOURS[i % COLOURS.len()], i == 0))
+        .collect();
+    h.push_str(&legend(&items));
+    h.push_str(r#"<div class="grid">"#);
+    for region in &qc.regions {
+        let chart = Chart {
+            title: region.clone(),
+            y_label: "RMSE mm",
+            x: &qc.frames,
+            lines: qc
+                .series
+                .iter()
+                .enumerate()
+                .map(|(i, s)| {
+                    (
+                        s.label.clone(),
+                        COLOURS[i % COLOURS.len()],
+                        i == 0,
+                        s.per_region[region].clone(),
+                    )
+                })
+                .collect(),
+            marks: &qc.anchor_frames,
+            width: 460.0,
+            height: 200.0,
+            y_range: None,
+        };
+        h.push_str(&chart.svg());
+    }
+    h.push_str("</div>");
+    // Weight error per frame.
+    if !qc.frame_mae.is_empty() {
+        h.push_str(r#"<h2 id="weight-error">Weight error against the truth</h2>"#);
+        let chart = Chart {
+            title: "weight MAE per frame".into(),
+            y_label: "MAE",
+            x: &qc.frames,
+            lines: qc
+                .frame_mae
+                .iter()
+                .enumerate()
+                .map(|(i, (l, v))| {
+                    (
+                        l.clone(),
+                        COLOURS[(i + 1) % COLOURS.len()],
+                        false,
+                        v.clone(),
+                    )
+                })
+                .collect(),
+            marks: &qc.anchor_frames,
+            width: 940.0,
+            height: 220.0,
+            y_range: None,
+        };
+        h.push_str(&chart.svg());
+        h.push_str("<h3>Channels with the largest error (first curve)</h3><table><tr><th style=\"text-align:left\">channel</th><th>MAE</th></tr>");
+        for c in qc.channel_errors.iter().take(12) {
+            let _ = write!(
+                h,
+                r#"<tr><td style="text-align:left">{}</td><td>{:.4}</td></tr>"#,
+                esc(&c.channel),
+                c.mae
+            );
+        }
+        h.push_str("</table>");
+    }
+    // Worst frames.
+    h.push_str(r#"<h2 id="worst">Worst frames</h2><table><tr><th>frame</th><th>RMSE mm</th><th style="text-align:left">largest residuals (mm)</th></tr>"#);
+    for w in &qc.worst_frames {
+        let ms: Vec<String> = w
+            .markers
+            .iter()
+            .map(|(n, d)| format!("{} {d:.2}", esc(n)))
+            .collect();
+        let _ = write!(
+            h,
+            r#"<tr><td>{}</td><td>{:.3}</td><td style="text-align:left">{}</td></tr>"#,
+            w.frame,
+            w.rmse_mm,
+            ms.join(", ")
+        );
+    }
+    h.push_str("</table>");
+    // Channel curves.
+    h.push_str(r#"<h2 id="curves">Channel curves</h2>"#);
+    let mut items: Vec<(String, &str, bool)> = qc
+        .curves
+        .iter()
+        .enumerate()
+        .map(|(i, (l, _))| (l.clone(), COLOURS[(i + 1) % COLOURS.len()], false))
+        .collect();
+    if qc.truth.is_some() {
+        items.push(("truth".into(), "#000", true));
+    }
+    h.push_str(&legend(&items));
+    h.push_str(r#"<div class="grid">"#);
+    for (c, name) in qc.channels.iter().enumerate() {
+        let mut lines: Vec<(String, &str, bool, Vec<Option<f64>>)> = qc
+            .curves
+            .iter()
+            .enumerate()
+            .map(|(i, (l, w))| {
+                (
+                    l.clone(),
+                    COLOURS[(i + 1) % COLOURS.len()],
+                    false,
+                    w.iter().map(|r| r.as_ref().map(|r| r[c])).collect(),
+                )
+            })
+            .collect();
+        if let Some(t) = &qc.truth {
+            lines.push((
+                "truth".into(),
+                "#000",
+                true,
+                t.iter().map(|r| r.as_ref().map(|r| r[c])).collect(),
+            ));
+        }
+        let chart = Chart {
+            title: name.clone(),
+            y_label: "weight",
+            x: &qc.frames,
+            lines,
+            marks: &qc.anchor_frames,
+            width: 230.0,
+            height: 120.0,
+            y_range: Some((0.0, 1.0)),
+        };
+        h.push_str(&chart.svg());
+    }
+    h.push_str("</div></body></html>\n");
+    std::fs::create_dir_all(dir)?;
+    for (name, mark) in [
+        ("index.html", "fdls QC report"),
+        ("qc.json", "suggested_anchors"),
+    ] {
+        let p = dir.join(name);
+        if p.exists() && !std::fs::read_to_string(&p).is_ok_and(|t| t.contains(mark)) {
+            anyhow::bail!("{}: exists and was not written by fdls report; refusing to overwrite it. Choose another --out", p.display());
+        }
+    }
+    crate::atomic::write_file(&dir.join("index.html"), h.as_bytes())?;
+    crate::atomic::write_file(
+        &dir.join("qc.json"),
+        serde_json::to_string_pretty(qc)?.as_bytes(),
+    )
+}
