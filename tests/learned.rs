@@ -307,6 +307,153 @@ fn ict_learned_solve_beats_the_matching_solve() {
             );
         }
     }
+    ict_artist_loop(&ict, &m, dir.path());
+}
+
+/// sh050 (the mask landed elsewhere that day): a second anchor at the frame
+/// the report suggests, with that frame's truth weights, lowers the learned
+/// solve's MAE; fine-tuning the mouth on the lip markers lowers the lip RMSE
+/// on every frame and leaves every other channel bit-identical.
+fn ict_artist_loop(ict: &std::path::Path, m: &std::path::Path, d: &std::path::Path) {
+    let shot = ict.join("shots/sh050/markers.usda");
+    let truth = ict.join("shots/sh050/truth_weights.usda");
+    let a = d.join("sh050_anchors.usda");
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        "1224",
+        "--neutral",
+    ]);
+    let raw = d.join("sh050_raw.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--out",
+        s(&raw),
+    ]);
+    let one = compare(&raw, &truth)["mae"].as_f64().unwrap();
+    let rep = d.join("sh050_report");
+    let out = fdls_ok(&[
+        "report",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--solve",
+        s(&raw),
+        "--truth",
+        s(&truth),
+        "--out",
+        s(&rep),
+    ]);
+    let frame = out
+        .lines()
+        .find_map(|l| l.strip_prefix("suggested anchor frames: "))
+        .and_then(|l| l.split_whitespace().next())
+        .expect("a suggested frame")
+        .to_string();
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        &frame,
+        "--weights",
+        s(&truth),
+    ]);
+    let two_layer = d.join("sh050_two.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--out",
+        s(&two_layer),
+    ]);
+    let two = compare(&two_layer, &truth)["mae"].as_f64().unwrap();
+    eprintln!("sh050: learned MAE {one:.4} with the neutral anchor, {two:.4} with a second anchor at {frame}");
+    assert!(
+        two < one - 0.002,
+        "a second anchor at {frame}: MAE {two} not below {one}"
+    );
+    // Fine-tune the mouth channels on the lip markers.
+    let ft = d.join("sh050_ft.usda");
+    fdls_ok(&[
+        "finetune",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--solve",
+        s(&two_layer),
+        "--channels",
+        "mouth*",
+        "--marker-set",
+        "lip*",
+        "--out",
+        s(&ft),
+    ]);
+    let rep2 = d.join("sh050_report2");
+    fdls_ok(&[
+        "report",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--solve",
+        s(&two_layer),
+        "--solve",
+        s(&ft),
+        "--marker-set",
+        "lip*",
+        "--out",
+        s(&rep2),
+    ]);
+    let qc = json(&std::fs::read_to_string(rep2.join("qc.json")).unwrap());
+    let before = qc["series"][1]["per_region"]["lip*"].as_array().unwrap();
+    let after = qc["series"][2]["per_region"]["lip*"].as_array().unwrap();
+    for (i, (b, a)) in before.iter().zip(after).enumerate() {
+        let (b, a) = (b.as_f64().unwrap(), a.as_f64().unwrap());
+        assert!(a < b, "frame index {i}: lip RMSE {b} -> {a} not lowered");
+    }
+    let v = |p: &std::path::Path| {
+        json(&usdref(&[
+            "read-composed",
+            s(p),
+            "/Face/Skel/Anim",
+            "1001,1100,1240",
+        ]))
+    };
+    let (sv, fv) = (v(&two_layer), v(&ft));
+    let names = sv["channels"].as_array().unwrap();
+    for f in ["1001", "1100", "1240"] {
+        for (c, n) in names.iter().enumerate() {
+            if !n.as_str().unwrap().starts_with("mouth") {
+                assert_eq!(
+                    sv["weights"][f][c], fv["weights"][f][c],
+                    "frame {f} {n} changed"
+                );
+            }
+        }
+    }
 }
 
 #[test]

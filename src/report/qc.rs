@@ -25,6 +25,8 @@ pub struct QcRequest {
     pub truth: Option<PathBuf>,
     /// How many anchor frames to suggest.
     pub suggestions: usize,
+    /// Extra marker groups to plot, names/globs (e.g. the markers a fine-tune matched).
+    pub marker_sets: Vec<String>,
 }
 
 /// One curve: marker RMSE (mm) per frame for every region; None where the
@@ -175,6 +177,10 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         if !ms.is_empty() {
             groups.push((r.name().to_string(), ms.clone()));
         }
+    }
+    for set in &req.marker_sets {
+        let ms = crate::solve::finetune::select_names(set, &aligned.markers.names, "marker")?;
+        groups.push((set.clone(), ms));
     }
     let mut series = Vec::new();
     let mut curves = Vec::new();

@@ -97,9 +97,10 @@ def check_layer(layer, stage_path, puppet, expect_json):
     print(json.dumps({"channels": names, "weights": per_frame}))
 
 
-def author_edit(out, solve_layer, anim_path, channel, value, frames_csv):
+def author_edit(out, solve_layer, anim_path, channel, value, frames_csv, set_csv=None):
     """Writes an artist layer that copies the solve's arrays at `frames` and
-    sets one channel, as a DCC edit does."""
+    sets one channel (on `set_csv` frames only, if given), as a DCC edit does."""
+    only = None if set_csv is None else {float(x) for x in set_csv.split(",")}
     src = Sdf.Layer.FindOrOpen(solve_layer)
     names = list(src.GetPrimAtPath(anim_path).attributes["blendShapes"].default)
     k = names.index(channel)
@@ -108,7 +109,8 @@ def author_edit(out, solve_layer, anim_path, channel, value, frames_csv):
     attr = prim.CreateAttribute("blendShapeWeights", Sdf.ValueTypeNames.FloatArray)
     for f in [float(x) for x in frames_csv.split(",")]:
         w = list(src.QueryTimeSample(Sdf.Path(anim_path + ".blendShapeWeights"), f))
-        w[k] = float(value)
+        if only is None or f in only:
+            w[k] = float(value)
         attr.Set(Vt.FloatArray(w), f)
     stage.GetRootLayer().Save()
 
@@ -196,6 +198,43 @@ def edit_puppet(src, dst, channel, scale):
     st.GetRootLayer().Save()
 
 
+RENAMES = {"jawOpen": "JAW_open", "mouthSmile_L": "SMILE_l", "mouthSmile_R": "SMILE_both"}
+
+
+def rename_puppet(src, dst):
+    """Another character: the puppet moved to /Character with three channels renamed."""
+    s = Sdf.Layer.FindOrOpen(src)
+    d = Sdf.Layer.CreateNew(dst)
+    Sdf.CopySpec(s, "/Face", d, "/Character")
+    d.defaultPrim = "Character"
+    for key in ("upAxis", "metersPerUnit"):
+        if s.pseudoRoot.HasInfo(key):
+            d.pseudoRoot.SetInfo(key, s.pseudoRoot.GetInfo(key))
+    d.Save()
+    st = Usd.Stage.Open(dst)
+    for prim in st.Traverse():
+        for name in ("skel:blendShapes", "blendShapes", "fdls:drivers"):
+            a = prim.GetAttribute(name)
+            if a and a.HasAuthoredValue():
+                a.Set(Vt.TokenArray([RENAMES.get(t, t) for t in a.Get()]))
+    st.GetRootLayer().Save()
+
+
+def anchor_dump(path):
+    st = Usd.Stage.Open(path)
+    root = st.GetPrimAtPath("/FdlsAnchors")
+    out = {"version": root.GetAttribute("fdls:schemaVersion").Get(), "anchors": []}
+    for c in root.GetChildren():
+        g = lambda n: c.GetAttribute(n).Get()
+        out["anchors"].append({
+            "frame": g("fdls:anchor:frame"),
+            "source": str(g("fdls:anchor:source")),
+            "channels": list(g("fdls:anchor:channels") or []),
+            "weights": [float(x) for x in (g("fdls:anchor:weights") or [])],
+        })
+    print(json.dumps(out))
+
+
 def scipy_check(problem_json):
     """Re-solves every exported frame with scipy's BVLS on the same rows and
     compares the objective: fdls must be at least as good (KKT-optimal)."""
@@ -266,4 +305,6 @@ if __name__ == "__main__":
         "scipy-check": scipy_check,
         "edit-puppet": edit_puppet,
         "scipy-bench": scipy_bench,
+        "rename-puppet": rename_puppet,
+        "anchor-dump": anchor_dump,
     }[cmd](*args)

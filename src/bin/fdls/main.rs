@@ -101,6 +101,21 @@ enum Command {
     },
     /// Fine-tune a solve with L-BFGS on chosen channels, markers and frames.
     Finetune(finetune::FinetuneArgs),
+    /// Write solved weights onto another puppet through a channel map.
+    Retarget {
+        /// The solve (a weight layer or a stage).
+        #[arg(long)]
+        solve: PathBuf,
+        /// Channel map (TOML): rename, multiplier, offset, clamp, one-to-many.
+        #[arg(long)]
+        map: PathBuf,
+        /// The character's UsdSkel puppet.
+        #[arg(long)]
+        to: PathBuf,
+        /// Over layer on the character's SkelAnimation.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write a QC report (HTML + SVG plots, qc.json) of a shot's solves.
     Report(qc_report::ReportArgs),
     /// Train the seven region networks on the puppet's own markers (FACS one-hot + ROMs).
@@ -359,6 +374,47 @@ fn run(cmd: Command) -> Result<()> {
         }
         Command::Anchor { command } => anchor::run(command),
         Command::Finetune(args) => finetune::run(args),
+        Command::Retarget {
+            solve,
+            map,
+            to,
+            out,
+        } => {
+            fdls::atomic::check_overwritable(&out)?;
+            let m = layers::retarget::ChannelMap::read(&map)?;
+            let src = layers::read_weight_layer(&solve)?;
+            let character = fdls::rig::read::read_puppet(&to)?;
+            let anim_path = character.paths.animation.clone().with_context(|| {
+                format!(
+                    "{}: the Skeleton has no skel:animationSource to write weights to",
+                    to.display()
+                )
+            })?;
+            let anim = m.apply(&src, &anim_path, &character.channel_names(), &map)?;
+            let rate = fdls::usdio::open_stage(&solve)?
+                .stage_metadata("timeCodesPerSecond")
+                .ok()
+                .flatten()
+                .and_then(|v| fdls::usdio::scalar_f64(&v))
+                .unwrap_or(24.0);
+            let meta = layers::LayerMeta {
+                time_codes_per_second: rate,
+                units: character.units,
+            };
+            let prov = fdls::provenance::Provenance::new("retarget")
+                .input("solve", &solve, &fdls::provenance::file_hash(&solve)?)
+                .input("map", &map, &fdls::provenance::file_hash(&map)?)
+                .input("character", &to, &character.content_hash);
+            layers::write_weight_layer(&out, &anim, meta, &prov)?;
+            eprintln!(
+                "fdls: retargeted {} frames onto {} channels of {} -> {}",
+                anim.frames.len(),
+                anim.channels.len(),
+                to.display(),
+                out.display()
+            );
+            Ok(())
+        }
         Command::Report(args) => qc_report::run(args),
         Command::Train {
             puppet,
@@ -469,6 +525,7 @@ fn run(cmd: Command) -> Result<()> {
                 time_codes_per_second: tcps.unwrap_or(24.0),
                 units: p.units,
             };
+            warn_on_held_samples(&stack, &p.channel_names());
             let refs: Vec<&Path> = stack.iter().map(|p| p.as_path()).collect();
             layers::write_shot_stage(
                 &out,
@@ -661,6 +718,36 @@ fn run(cmd: Command) -> Result<()> {
             let pts = p.evaluate(&w);
             let json = serde_json::to_string(&pts)?;
             fdls::atomic::write_file(&out, json.as_bytes())
+        }
+    }
+}
+
+/// USD holds a layer's first and last time samples outside its span, so a
+/// stronger layer whose samples cover fewer frames than a weaker one hides
+/// the weaker one there: say so, naming both.
+fn warn_on_held_samples(stack: &[PathBuf], channels: &[String]) {
+    let span = |l: &Path| {
+        layers::read_weight_layer_with(l, Some(channels))
+            .ok()
+            .and_then(|a| Some((*a.frames.first()?, *a.frames.last()?, a.frames.len())))
+    };
+    let spans: Vec<_> = stack.iter().map(|l| span(l)).collect();
+    for (i, s) in spans.iter().enumerate() {
+        let Some((a0, a1, an)) = s else { continue };
+        for (j, w) in spans.iter().enumerate().skip(i + 1) {
+            let Some((b0, b1, bn)) = w else { continue };
+            if a0 > b0 || a1 < b1 || an < bn {
+                log::warn!(
+                    "{} has blendShapeWeights samples on {an} frame(s) ({a0}-{a1}) but the weaker {} has {bn} ({b0}-{b1}): \
+                     USD takes every frame from the stronger layer and holds its samples, so {} is hidden wherever {} has no sample. \
+                     Give the edit layer complete arrays on every frame (as fdls layers have)",
+                    stack[i].display(),
+                    stack[j].display(),
+                    stack[j].display(),
+                    stack[i].display()
+                );
+                break;
+            }
         }
     }
 }

@@ -31,6 +31,9 @@ pub struct ReportArgs {
     anchors: Option<PathBuf>,
     #[arg(long, default_value_t = DEFAULT_ANCHOR_WIDTH_MM)]
     anchor_width_mm: f64,
+    /// Also plot this marker group (names/globs, e.g. `lip*`); repeatable.
+    #[arg(long)]
+    marker_set: Vec<String>,
     /// How many anchor frames to suggest.
     #[arg(long, default_value_t = 3)]
     suggest: usize,
@@ -74,6 +77,7 @@ pub fn run(a: ReportArgs) -> Result<()> {
         solves: a.solve,
         truth: a.truth,
         suggestions: a.suggest,
+        marker_sets: a.marker_set,
     };
     let qc = compute(&req)?;
     fdls::report::html::write_report(&a.out, &qc)?;
