@@ -4,7 +4,7 @@ CARGO_FLAGS := --release --ignore-rust-version
 PYTHON ?= python3
 VENV := .venv
 
-.PHONY: demo test bench build venv clean fuzz
+.PHONY: demo test bench build venv browser clean fuzz
 
 build:
 	cargo build $(CARGO_FLAGS)
@@ -20,7 +20,14 @@ $(VENV)/.installed: tests/requirements.txt
 	$(VENV)/bin/python -m pip install -q --disable-pip-version-check -r tests/requirements.txt
 	touch $@
 
-test: venv
+# Headless Chromium checks the QC report page: Debian's package, installed
+# when missing (as root); without it the browser check is skipped outside CI.
+browser:
+	@test -x /usr/bin/chromium || { command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
+	  echo "chromium is not installed: the QC report's browser check will be skipped"
+
+test: venv browser
 	FDLS_PYTHON=$(abspath $(VENV))/bin/python cargo test $(CARGO_FLAGS)
 
 # Benchmarks print fdls's figures next to the reference implementations

@@ -244,7 +244,7 @@ fn minimise_block(mut block: Block<'_>, x0: Vec<f64>, max_iters: u64) -> Result<
     for i in 0..x.len() {
         block.fixed[i] = (x[i] <= 0.0 && g0[i] > 0.0) || (x[i] >= 1.0 && g0[i] < 0.0);
     }
-    for _round in 0..4 {
+    for _round in 0..8 {
         let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7)
             .with_tolerance_grad(1e-7)?
             .with_tolerance_cost(1e-12)?;
@@ -259,19 +259,17 @@ fn minimise_block(mut block: Block<'_>, x0: Vec<f64>, max_iters: u64) -> Result<
             .unwrap_or_else(|| x.clone());
         block = res.problem.problem.expect("argmin hands the problem back");
         x = best.into_iter().map(|v| v.clamp(0.0, 1.0)).collect();
-        // Fix variables the gradient pushes out of the box; stop when none is new.
+        // The next round's active set: variables on a bound that the gradient
+        // pushes out of the box. Variables it pulls back in are released.
+        // Stop when the set no longer changes.
         let (_, g) = block.eval(&x, false);
-        let mut changed = false;
-        for i in 0..x.len() {
-            let pushes_out = (x[i] <= 0.0 && g[i] > 0.0) || (x[i] >= 1.0 && g[i] < 0.0);
-            if pushes_out && !block.fixed[i] {
-                block.fixed[i] = true;
-                changed = true;
-            }
-        }
-        if !changed {
+        let fixed: Vec<bool> = (0..x.len())
+            .map(|i| (x[i] <= 0.0 && g[i] > 0.0) || (x[i] >= 1.0 && g[i] < 0.0))
+            .collect();
+        if fixed == block.fixed {
             break;
         }
+        block.fixed = fixed;
     }
     if block.eval(&x, false).0 < start_cost {
         Ok((x, iterations))

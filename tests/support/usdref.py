@@ -292,6 +292,32 @@ def scipy_bench(problem_json, repeats="3"):
     print(json.dumps({"frames": len(frames), "seconds": best, "fps": len(frames) / best}))
 
 
+def scipy_lbfgsb_bench(problem_json, repeats="3"):
+    """Frames/s of scipy's L-BFGS-B on fdls's per-frame fine-tune problems
+    (mean squared lip-marker distance in mm², 0 <= w <= 1), and how the
+    objective fdls reached compares with scipy's."""
+    import time
+    import numpy as np
+    from scipy.optimize import minimize
+
+    doc = json.load(open(problem_json))
+    probs = [(np.array(f["a"]), np.array(f["y"]), np.array(f["x0"])) for f in doc["frames"]]
+
+    def fun(x, a, y):
+        r = a @ x - y
+        return r @ r / len(y), 2.0 * (a.T @ r) / len(y)
+
+    best, results = float("inf"), []
+    for _ in range(int(repeats)):
+        t = time.perf_counter()
+        results = [minimize(fun, x0, args=(a, y), jac=True, method="L-BFGS-B", bounds=[(0, 1)] * len(x0)).x
+                   for a, y, x0 in probs]
+        best = min(best, time.perf_counter() - t)
+    gaps = [fun(np.array(o), a, y)[0] - fun(x, a, y)[0] for (a, y, _), x, o in zip(probs, results, doc["ours"])]
+    print(json.dumps({"frames": len(probs), "seconds": best, "fps": len(probs) / best,
+                      "mean_gap": float(np.mean(gaps)), "worst_gap": float(np.max(gaps))}))
+
+
 if __name__ == "__main__":
     cmd, args = sys.argv[1], sys.argv[2:]
     {
@@ -307,4 +333,5 @@ if __name__ == "__main__":
         "scipy-bench": scipy_bench,
         "rename-puppet": rename_puppet,
         "anchor-dump": anchor_dump,
+        "scipy-lbfgsb-bench": scipy_lbfgsb_bench,
     }[cmd](*args)
