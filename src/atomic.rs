@@ -36,6 +36,9 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     tmp.as_file()
         .sync_all()
         .with_context(|| format!("{}: sync failed", path.display()))?;
+    // A stop asked for during the write: the temporary file is deleted on drop.
+    crate::progress::check_interrupted()
+        .with_context(|| format!("{}: not written", path.display()))?;
     tmp.persist(path).map_err(|e| {
         anyhow::anyhow!("{}: cannot rename into place: {}", path.display(), e.error)
     })?;

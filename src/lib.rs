@@ -14,6 +14,7 @@ pub mod alembic;
 pub mod atomic;
 pub mod capture;
 pub mod dataset;
+pub mod farm;
 pub mod features;
 pub mod layers;
 pub mod net;

@@ -108,6 +108,68 @@ impl Provenance {
     }
 }
 
+/// The provenance a layer recorded, with the fdls version that wrote it
+/// (None: not an fdls layer).
+#[derive(Debug, Clone)]
+pub struct Recorded {
+    pub version: String,
+    pub provenance: Provenance,
+}
+
+impl Recorded {
+    pub fn input(&self, role: &str) -> Option<&Input> {
+        self.provenance.inputs.iter().find(|i| i.role == role)
+    }
+
+    pub fn setting(&self, key: &str) -> Option<&str> {
+        self.provenance
+            .settings
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
+/// Reads the provenance of a layer fdls wrote.
+pub fn read_recorded(path: &Path) -> Result<Option<Recorded>> {
+    let Some(d) = crate::usdio::custom_layer_data(path)? else {
+        return Ok(None);
+    };
+    let Some(Value::Dictionary(f)) = d.get(crate::atomic::PROVENANCE_KEY) else {
+        return Ok(None);
+    };
+    let text = |v: Option<&Value>| v.and_then(crate::usdio::token).unwrap_or_default();
+    let mut p = Provenance {
+        stage: text(f.get("stage")),
+        command: text(f.get("command")),
+        ..Default::default()
+    };
+    if let Some(Value::Dictionary(inputs)) = f.get("inputs") {
+        let mut roles: Vec<&String> = inputs.keys().collect();
+        roles.sort();
+        for role in roles {
+            if let Some(Value::Dictionary(i)) = inputs.get(role) {
+                p.inputs.push(Input {
+                    role: role.clone(),
+                    path: PathBuf::from(text(i.get("path"))),
+                    sha256: text(i.get("sha256")),
+                });
+            }
+        }
+    }
+    if let Some(Value::Dictionary(settings)) = f.get("settings") {
+        let mut keys: Vec<&String> = settings.keys().collect();
+        keys.sort();
+        for k in keys {
+            p.settings.push((k.clone(), text(settings.get(k))));
+        }
+    }
+    Ok(Some(Recorded {
+        version: text(f.get("version")),
+        provenance: p,
+    }))
+}
+
 fn shell_quote(s: &str) -> String {
     if !s.is_empty()
         && s.chars()

@@ -31,6 +31,8 @@ pub struct SampleFiles {
     pub markers: PathBuf,
     pub shot: PathBuf,
     pub truth: PathBuf,
+    /// A two-shot sequence manifest of the sample (`fdls farm bundle`).
+    pub sequence: PathBuf,
 }
 
 /// Surface point of grid coordinates (u, v) in [-1, 1]², centimetres, Y up, +Z forward.
@@ -332,6 +334,7 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
         markers: dir.join("markers_neutral.usda"),
         shot: dir.join("shot").join("markers.usda"),
         truth: dir.join("shot").join("truth_weights.usda"),
+        sequence: dir.join("sequence.toml"),
     };
     let units = StageUnits {
         meters_per_unit: 0.01,
@@ -604,5 +607,60 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
         weights: truth,
     };
     layers::write_weight_layer(&files.truth, &anim, meta, &Provenance::new("sample-truth"))?;
+    write_sequence(dir, &files)?;
     Ok(files)
+}
+
+/// The sample as a two-shot sequence: the shot's first and second halves,
+/// each with its own anchor layer (a neutral anchor on the first frame).
+fn write_sequence(dir: &Path, files: &SampleFiles) -> Result<()> {
+    use crate::layers::anchors::{AnchorPose, AnchorSet, AnchorSource};
+    for shot in ["sh010", "sh020"] {
+        let set = AnchorSet {
+            anchors: vec![AnchorPose {
+                frame: FIRST_FRAME,
+                weights: Default::default(),
+                source: AnchorSource::Neutral,
+            }],
+        };
+        set.write(
+            &dir.join("shot").join(format!("anchors_{shot}.usda")),
+            &Provenance::new("anchors"),
+        )?;
+    }
+    let text = "# fdls sequence manifest (format 1): the built-in sample as two shots.
+# fdls farm bundle --sequence sequence.toml --out job   then   openjd run job/template.yaml -p file://job/parameters.json
+version = 1
+name = \"fdls_sample\"
+puppet = \"puppet.usda\"                 # paths are relative to this file
+markers = \"markers_neutral.usda\"
+roms = [\"rom.usda\"]
+seed = 1
+model = \"model\"                        # the Train step writes it (skipped when current)
+method = \"learned\"                     # or \"qp\" (no training)
+output = \"farm\"                        # <output>/<shot>/<shot>.usda, chunks/, qc/
+chunk_size = 24
+
+[[shot]]
+name = \"sh010\"
+markers = \"shot/markers.usda\"
+frames = \"1001-1060\"
+anchors = \"shot/anchors_sh010.usda\"
+
+[[shot]]
+name = \"sh020\"
+markers = \"shot/markers.usda\"
+frames = \"1061-1120\"
+anchors = \"shot/anchors_sh020.usda\"
+";
+    if files.sequence.exists()
+        && !std::fs::read_to_string(&files.sequence)
+            .is_ok_and(|t| t.starts_with("# fdls sequence manifest"))
+    {
+        anyhow::bail!(
+            "{}: exists and was not written by fdls; refusing to overwrite it",
+            files.sequence.display()
+        );
+    }
+    crate::atomic::write_file(&files.sequence, text.as_bytes())
 }

@@ -428,6 +428,47 @@ fn jaw_pass_finetune_and_artist_edit_compose_as_a_stack() {
         lowered >= 35,
         "lip RMSE lowered on only {lowered} of 41 frames"
     );
+    // The smoothness term trades a little fit for steadier curves.
+    let smooth = d.join("smooth.usda");
+    fdls_ok(&[
+        "finetune",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--solve",
+        s(&solve),
+        "--channels",
+        "mouth*",
+        "--marker-set",
+        "lip*",
+        "--frames",
+        "1020-1060",
+        "--smoothness",
+        "20",
+        "--out",
+        s(&smooth),
+    ]);
+    let range = frames_csv(1020, 1060);
+    let jitter = |p: &Path| {
+        let (_, w) = composed(p, &range);
+        let mut j = 0.0;
+        for f in 1021..1060 {
+            let (a, b, c) = (row(&w, f - 1), row(&w, f), row(&w, f + 1));
+            j += (0..a.len())
+                .map(|i| (a[i] - 2.0 * b[i] + c[i]).abs())
+                .sum::<f64>();
+        }
+        j
+    };
+    assert!(
+        jitter(&smooth) < 0.8 * jitter(&ft),
+        "smoothness did not smooth: {} vs {}",
+        jitter(&smooth),
+        jitter(&ft)
+    );
     // 5. An artist edit over the fine-tune: complete arrays, one value set on 1050-1052.
     let edit = d.join("edit.usda");
     usdref(&[

@@ -12,6 +12,7 @@
 //! layers, the solve, and the puppet: it opens animated in any USD-aware DCC.
 
 pub mod anchors;
+pub mod merge;
 pub mod retarget;
 
 use std::path::{Component, Path, PathBuf};

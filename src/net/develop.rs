@@ -47,6 +47,74 @@ pub fn jaw_channels(names: &[String]) -> Vec<usize> {
         .collect()
 }
 
+/// Why the model at `req.out` is not the one `req` would train (None: it is):
+/// a missing model, another fdls version, seed or config, or an input whose
+/// content changed. Used by `fdls train --skip-if-current` on the farm.
+pub fn stale_reason(req: &TrainRequest) -> Result<Option<String>> {
+    let path = req.out.join("manifest.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(Some("no model yet".into()));
+    };
+    let Ok(m) = serde_json::from_str::<Manifest>(&text) else {
+        return Ok(Some(format!(
+            "{} is not a readable model manifest",
+            path.display()
+        )));
+    };
+    if !req.out.join("model.safetensors").exists() {
+        return Ok(Some("the model weights are missing".into()));
+    }
+    if m.fdls_version != env!("CARGO_PKG_VERSION") {
+        return Ok(Some(format!("trained by fdls {}", m.fdls_version)));
+    }
+    if m.seed != req.seed {
+        return Ok(Some(format!("trained with seed {}", m.seed)));
+    }
+    let cfg = match &req.config {
+        Some(p) => TrainConfig::load(p)?,
+        None => TrainConfig::default(),
+    };
+    if serde_json::to_value(&cfg)? != serde_json::to_value(&m.config)? {
+        return Ok(Some("the training config changed".into()));
+    }
+    let mut want = vec![
+        ("puppet".to_string(), file_hash(&req.puppet)?),
+        ("markers".to_string(), file_hash(&req.markers)?),
+    ];
+    for r in &req.roms {
+        want.push(("rom".into(), file_hash(r)?));
+    }
+    for (t, w) in &req.baked {
+        want.push((
+            "baked-markers".into(),
+            crate::capture::read_track(t)?.content_hash,
+        ));
+        want.push(("baked-weights".into(), file_hash(w)?));
+    }
+    let have: Vec<(String, String)> = m
+        .inputs
+        .iter()
+        .map(|(r, _, h)| (r.clone(), h.clone()))
+        .collect();
+    if have != want {
+        let changed: Vec<&str> = want
+            .iter()
+            .zip(have.iter().map(Some).chain(std::iter::repeat(None)))
+            .filter(|(w, h)| Some(*w) != *h)
+            .map(|(w, _)| w.0.as_str())
+            .collect();
+        return Ok(Some(format!(
+            "inputs changed ({})",
+            if changed.is_empty() {
+                "fewer inputs".to_string()
+            } else {
+                changed.join(", ")
+            }
+        )));
+    }
+    Ok(None)
+}
+
 pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
     let t0 = Instant::now();
     // Fail before minutes of training, not after.

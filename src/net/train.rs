@@ -240,6 +240,8 @@ pub fn train(
         if states.iter().all(|s| s.done) {
             break;
         }
+        crate::progress::check_interrupted()?;
+        crate::progress::fraction(epoch as f64 / cfg.max_epochs as f64);
         let (xs, ws) = augment(
             inp,
             &inp.train,
@@ -267,6 +269,7 @@ pub fn train(
                 let mut train_loss = 0.0;
                 let mut batches = 0;
                 for chunk in order.chunks(cfg.batch_size) {
+                    crate::progress::check_interrupted()?;
                     let b = chunk.len();
                     let mut xb = Vec::with_capacity(b * f);
                     for &i in chunk {

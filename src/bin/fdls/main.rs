@@ -1,6 +1,7 @@
 //! The `fdls` command line: a thin layer over the `fdls` library.
 
 mod anchor;
+mod farm;
 mod finetune;
 mod qc_report;
 
@@ -28,8 +29,19 @@ struct Cli {
     /// Errors only.
     #[arg(long, short, global = true)]
     quiet: bool,
+    /// Progress display: bars on a terminal, or `openjd` status/progress lines
+    /// on stdout for Open Job Description runtimes (Deadline Cloud, openjd run).
+    #[arg(long, global = true, value_enum, default_value_t = ProgressMode::Bar)]
+    progress: ProgressMode,
     #[command(subcommand)]
     command: Command,
+}
+
+#[derive(Clone, Copy, PartialEq, ValueEnum)]
+enum ProgressMode {
+    Bar,
+    Openjd,
+    None,
 }
 
 #[derive(Clone, Copy, PartialEq, ValueEnum)]
@@ -99,6 +111,22 @@ enum Command {
         #[command(subcommand)]
         command: anchor::AnchorCommand,
     },
+    /// Farm jobs for whole sequences (Open Job Description, OpenCue).
+    Farm {
+        #[command(subcommand)]
+        command: farm::FarmCommand,
+    },
+    /// Merge a shot's chunk layers (from chunked farm solves) into one shot layer.
+    Merge {
+        /// Chunk layers, or folders of them.
+        #[arg(required = true)]
+        chunks: Vec<PathBuf>,
+        /// The frames the chunks must cover exactly (gaps and strays are errors).
+        #[arg(long)]
+        frames: Option<FrameRange>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Fine-tune a solve with L-BFGS on chosen channels, markers and frames.
     Finetune(finetune::FinetuneArgs),
     /// Write solved weights onto another puppet through a channel map.
@@ -139,6 +167,10 @@ enum Command {
         config: Option<PathBuf>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Do nothing when the model directory already holds a model trained
+        /// on these inputs (content hashes), config, seed and fdls version.
+        #[arg(long)]
+        skip_if_current: bool,
         /// Model directory to write.
         #[arg(long)]
         out: PathBuf,
@@ -253,6 +285,12 @@ enum RigCommand {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     fdls::progress::init_logging(cli.verbose, cli.quiet);
+    fdls::progress::install_signal_handlers();
+    fdls::progress::set_openjd(cli.progress == ProgressMode::Openjd);
+    BARS.store(
+        cli.progress == ProgressMode::Bar,
+        std::sync::atomic::Ordering::Relaxed,
+    );
     match run(cli.command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -260,6 +298,13 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Whether terminal progress bars are wanted.
+static BARS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
+
+fn bars() -> bool {
+    BARS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 fn run(cmd: Command) -> Result<()> {
@@ -325,9 +370,18 @@ fn run(cmd: Command) -> Result<()> {
                 anchors,
                 anchor_width_mm,
                 ignore_unknown_markers,
-                progress: true,
+                progress: bars(),
                 export_problem,
             };
+            fdls::progress::status(&format!(
+                "solving {}{}",
+                inputs.shot.display(),
+                opts.frames
+                    .as_ref()
+                    .map(|r| format!(" frames {}", r.text))
+                    .unwrap_or_default()
+            ));
+            fdls::progress::fraction(0.05);
             // Refuse early, before solving, if the outputs would replace an artist's file.
             fdls::atomic::check_overwritable(&out)?;
             if let Some(s) = &stage {
@@ -347,7 +401,9 @@ fn run(cmd: Command) -> Result<()> {
                     fdls::solve::learned::solve_learned(&inputs, &opts, trained, &lo)?
                 }
             };
+            fdls::progress::fraction(0.9);
             layers::write_weight_layer(&out, &solved.animation, solved.meta, &solved.provenance)?;
+            fdls::progress::fraction(1.0);
             let mm = solved.meters_per_unit * 1000.0;
             let n = solved.frames.len();
             eprintln!(
@@ -374,6 +430,12 @@ fn run(cmd: Command) -> Result<()> {
         }
         Command::Anchor { command } => anchor::run(command),
         Command::Finetune(args) => finetune::run(args),
+        Command::Farm { command } => farm::run(command),
+        Command::Merge {
+            chunks,
+            frames,
+            out,
+        } => farm::merge(chunks, frames, out),
         Command::Retarget {
             solve,
             map,
@@ -424,6 +486,7 @@ fn run(cmd: Command) -> Result<()> {
             no_facs,
             config,
             seed,
+            skip_if_current,
             out,
         } => {
             let baked = baked
@@ -444,9 +507,25 @@ fn run(cmd: Command) -> Result<()> {
                 config,
                 seed,
                 out: out.clone(),
-                progress: true,
+                progress: bars(),
             };
+            if skip_if_current {
+                match fdls::net::develop::stale_reason(&req)? {
+                    None => {
+                        fdls::progress::status("model is current: nothing to train");
+                        fdls::progress::fraction(1.0);
+                        eprintln!(
+                            "fdls: {} is current (same inputs, config, seed and fdls version): not retrained",
+                            out.display()
+                        );
+                        return Ok(());
+                    }
+                    Some(why) => eprintln!("fdls: training {}: {why}", out.display()),
+                }
+            }
+            fdls::progress::status(&format!("training {}", out.display()));
             let r = fdls::net::develop::train_model(&req)?;
+            fdls::progress::fraction(1.0);
             eprintln!(
                 "fdls: trained {} region networks on {} samples ({} salient) in {:.1} s -> {}",
                 r.model.regions.len(),
@@ -566,6 +645,7 @@ fn run(cmd: Command) -> Result<()> {
             println!("markers  {}", files.markers.display());
             println!("shot     {}", files.shot.display());
             println!("truth    {}", files.truth.display());
+            println!("sequence {}", files.sequence.display());
             Ok(())
         }
         Command::Demo { out } => demo(&out),

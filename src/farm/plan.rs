@@ -1,0 +1,221 @@
+//! The steps of a sequence job and the fdls command lines they run. Both job
+//! formats are written from this one plan, so an OpenJD bundle and an OpenCue
+//! outline of a sequence run the same commands.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Result};
+
+use super::sequence::{Sequence, ShotEntry, SolveMethod};
+
+/// One argument of a step's command: literal text, or a placeholder the job
+/// format fills in (a job parameter or the task's frame chunk).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Arg {
+    Text(String),
+    /// The frames of this task (OpenJD `{{Task.Param.Frame}}`, OpenCue
+    /// `#FRAME_START#-#FRAME_END#`), optionally inside surrounding text.
+    Chunk {
+        before: String,
+        after: String,
+    },
+    /// A shot's whole frame range (a job parameter in OpenJD).
+    ShotFrames(String),
+}
+
+fn t(s: impl Into<String>) -> Arg {
+    Arg::Text(s.into())
+}
+
+fn p(path: &Path) -> Arg {
+    Arg::Text(path.display().to_string())
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum StepKind {
+    Train,
+    /// Chunked over the shot's frames.
+    Solve,
+    Merge,
+    Report,
+}
+
+#[derive(Debug, Clone)]
+pub struct Step {
+    pub kind: StepKind,
+    /// The shot, for per-shot steps.
+    pub shot: Option<String>,
+    /// fdls arguments (after the executable and `--progress ...`).
+    pub args: Vec<Arg>,
+    pub depends_on: Vec<usize>,
+}
+
+impl Step {
+    /// The step's name in a job: `Train`, `Solve-<shot>`, `Merge-<shot>`, `Report-<shot>`.
+    pub fn name(&self) -> String {
+        let k = match self.kind {
+            StepKind::Train => return "Train".into(),
+            StepKind::Solve => "Solve",
+            StepKind::Merge => "Merge",
+            StepKind::Report => "Report",
+        };
+        format!("{k}-{}", self.shot.as_deref().unwrap_or(""))
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct ShotPlan {
+    pub name: String,
+    /// OpenJD range expression of the shot's frames.
+    pub frames: String,
+    pub chunk_dir: PathBuf,
+    pub layer: PathBuf,
+}
+
+#[derive(Debug, Clone)]
+pub struct JobPlan {
+    pub name: String,
+    pub steps: Vec<Step>,
+    pub shots: Vec<ShotPlan>,
+    pub chunk_size: u32,
+}
+
+fn alignment(shot: &ShotEntry) -> Vec<Arg> {
+    match (&shot.anchors, shot.neutral_frame) {
+        (Some(a), _) => vec![t("--anchors"), p(a)],
+        (None, Some(f)) => vec![t("--neutral-frame"), t(f.to_string())],
+        (None, None) => Vec::new(),
+    }
+}
+
+/// The job for `shots` of the sequence (all of them, or the changed ones of a
+/// nightly re-solve). `bundle_id` names this job's chunk folder, so chunks of
+/// different jobs never mix.
+pub fn plan(seq: &Sequence, shots: &[&ShotEntry], bundle_id: &str) -> Result<JobPlan> {
+    if shots.is_empty() {
+        bail!("{}: no shot to put in the job", seq.file.display());
+    }
+    let mut steps = Vec::new();
+    let train = match (seq.method, &seq.model) {
+        (SolveMethod::Learned, Some(model)) => {
+            let mut args = vec![
+                t("train"),
+                t("--puppet"),
+                p(&seq.puppet),
+                t("--markers"),
+                p(&seq.markers),
+            ];
+            for r in &seq.roms {
+                args.extend([t("--rom"), p(r)]);
+            }
+            if let Some(c) = &seq.config {
+                args.extend([t("--config"), p(c)]);
+            }
+            args.extend([
+                t("--seed"),
+                t(seq.seed.to_string()),
+                t("--skip-if-current"),
+                t("--out"),
+                p(model),
+            ]);
+            steps.push(Step {
+                kind: StepKind::Train,
+                shot: None,
+                args,
+                depends_on: Vec::new(),
+            });
+            Some(0)
+        }
+        _ => None,
+    };
+    let mut shot_plans = Vec::new();
+    for shot in shots {
+        let frames = seq.shot_frames(shot)?;
+        let dir = seq.shot_dir(shot);
+        let chunk_dir = dir.join("chunks").join(bundle_id);
+        let layer = seq.shot_layer(shot);
+        let mut solve = vec![t("solve")];
+        match (seq.method, &seq.model) {
+            (SolveMethod::Learned, Some(m)) => solve.extend([t("--model"), p(m)]),
+            _ => solve.extend([t("--method"), t("qp")]),
+        }
+        solve.extend([
+            t("--puppet"),
+            p(&seq.puppet),
+            t("--markers"),
+            p(&seq.markers),
+            t("--shot"),
+            p(&shot.markers),
+        ]);
+        solve.extend(alignment(shot));
+        if let Some(j) = &shot.jaw {
+            solve.extend([t("--jaw"), p(j)]);
+        }
+        solve.extend([
+            t("--frames"),
+            Arg::Chunk {
+                before: String::new(),
+                after: String::new(),
+            },
+            t("--out"),
+            Arg::Chunk {
+                before: format!("{}/{}.", chunk_dir.display(), shot.name),
+                after: ".usda".into(),
+            },
+        ]);
+        let si = steps.len();
+        steps.push(Step {
+            kind: StepKind::Solve,
+            shot: Some(shot.name.clone()),
+            args: solve,
+            depends_on: train.into_iter().collect(),
+        });
+        steps.push(Step {
+            kind: StepKind::Merge,
+            shot: Some(shot.name.clone()),
+            args: vec![
+                t("merge"),
+                t("--frames"),
+                Arg::ShotFrames(shot.name.clone()),
+                t("--out"),
+                p(&layer),
+                p(&chunk_dir),
+            ],
+            depends_on: vec![si],
+        });
+        let mut report = vec![t("report")];
+        if let (SolveMethod::Learned, Some(m)) = (seq.method, &seq.model) {
+            report.extend([t("--model"), p(m)]);
+        }
+        report.extend([
+            t("--puppet"),
+            p(&seq.puppet),
+            t("--markers"),
+            p(&seq.markers),
+            t("--shot"),
+            p(&shot.markers),
+            t("--solve"),
+            p(&layer),
+        ]);
+        report.extend(alignment(shot));
+        report.extend([t("--out"), p(&dir.join("qc"))]);
+        steps.push(Step {
+            kind: StepKind::Report,
+            shot: Some(shot.name.clone()),
+            args: report,
+            depends_on: vec![si + 1],
+        });
+        shot_plans.push(ShotPlan {
+            name: shot.name.clone(),
+            frames,
+            chunk_dir,
+            layer,
+        });
+    }
+    Ok(JobPlan {
+        name: seq.name.clone(),
+        steps,
+        shots: shot_plans,
+        chunk_size: seq.chunk_size,
+    })
+}

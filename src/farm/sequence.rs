@@ -1,0 +1,196 @@
+//! The sequence manifest (`SEQ.toml`, format version 1): everything a farm
+//! job needs to train once and solve every shot of a sequence. Relative paths
+//! are relative to the manifest's folder; [`Sequence::read`] makes them
+//! absolute so a job runs from any working directory.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::Deserialize;
+
+use crate::capture::frames::FrameRange;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SolveMethod {
+    Learned,
+    Qp,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShotEntry {
+    /// Letters, digits, `_`, `-`, `.`: a file name, an OpenCue NMTOKEN and
+    /// (sanitised) an OpenJD identifier.
+    pub name: String,
+    /// The marker track (USD or Alembic).
+    pub markers: PathBuf,
+    /// Frames to solve (OpenJD range expression); default: every frame of the track.
+    pub frames: Option<String>,
+    pub neutral_frame: Option<f64>,
+    /// An anchor layer (`fdls anchor add`).
+    pub anchors: Option<PathBuf>,
+    /// A jaw edit layer for the jaw-conditioned solve.
+    pub jaw: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sequence {
+    pub version: u32,
+    pub name: String,
+    pub puppet: PathBuf,
+    /// Neutral markers.
+    pub markers: PathBuf,
+    #[serde(default)]
+    pub roms: Vec<PathBuf>,
+    /// Training config (TOML); default config when absent.
+    pub config: Option<PathBuf>,
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// The model directory the Train step writes and the solves read.
+    pub model: Option<PathBuf>,
+    #[serde(default = "default_method")]
+    pub method: SolveMethod,
+    /// Output root: `<output>/<shot>/<shot>.usda` and its chunks and report.
+    pub output: PathBuf,
+    #[serde(default = "default_chunk")]
+    pub chunk_size: u32,
+    #[serde(rename = "shot")]
+    pub shots: Vec<ShotEntry>,
+    /// The manifest file itself (set by `read`).
+    #[serde(skip)]
+    pub file: PathBuf,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+fn default_method() -> SolveMethod {
+    SolveMethod::Learned
+}
+fn default_chunk() -> u32 {
+    24
+}
+
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Whether `name` is usable as a shot name (see [`ShotEntry::name`]).
+pub fn valid_shot_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 64
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+}
+
+impl Sequence {
+    pub fn read(path: &Path) -> Result<Sequence> {
+        let f = path.display();
+        let text = std::fs::read_to_string(path).with_context(|| format!("{f}: cannot read"))?;
+        let mut s: Sequence =
+            toml::from_str(&text).with_context(|| format!("{f}: not a sequence manifest"))?;
+        if s.version != FORMAT_VERSION {
+            bail!(
+                "{f}: sequence manifest version {} (this fdls reads version {FORMAT_VERSION})",
+                s.version
+            );
+        }
+        if s.shots.is_empty() {
+            bail!("{f}: no [[shot]] entries");
+        }
+        if !(1..=150).contains(&s.chunk_size) {
+            bail!(
+                "{f}: chunk_size {} must be 1-150 (OpenJD's limit)",
+                s.chunk_size
+            );
+        }
+        if !valid_shot_name(&s.name) {
+            bail!(
+                "{f}: sequence name {:?}: use letters, digits, _ - . only",
+                s.name
+            );
+        }
+        let base = std::fs::canonicalize(path)
+            .with_context(|| format!("{f}: cannot resolve"))?
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        let abs = |p: &Path| -> PathBuf {
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base.join(p)
+            }
+        };
+        s.puppet = abs(&s.puppet);
+        s.markers = abs(&s.markers);
+        s.roms = s.roms.iter().map(|r| abs(r)).collect();
+        s.config = s.config.as_deref().map(abs);
+        s.model = s.model.as_deref().map(abs);
+        s.output = abs(&s.output);
+        if s.method == SolveMethod::Learned && s.model.is_none() {
+            bail!("{f}: method = \"learned\" needs model = \"DIR\" (where the Train step writes)");
+        }
+        if s.method == SolveMethod::Learned && s.roms.is_empty() {
+            log::info!("{f}: no roms: the model trains on the FACS one-hot animation alone");
+        }
+        let mut seen = std::collections::HashSet::new();
+        for shot in &mut s.shots {
+            if !valid_shot_name(&shot.name) {
+                bail!(
+                    "{f}: shot name {:?}: use letters, digits, _ - . only (it names files, OpenJD steps and OpenCue layers)",
+                    shot.name
+                );
+            }
+            if !seen.insert(shot.name.to_ascii_lowercase()) {
+                bail!("{f}: shot {:?} is listed twice", shot.name);
+            }
+            if shot.neutral_frame.is_some() && shot.anchors.is_some() {
+                bail!(
+                    "{f}: shot {}: give neutral_frame or anchors, not both",
+                    shot.name
+                );
+            }
+            if shot.jaw.is_some() && s.method != SolveMethod::Learned {
+                bail!("{f}: shot {}: jaw needs method = \"learned\"", shot.name);
+            }
+            if let Some(r) = &shot.frames {
+                r.parse::<FrameRange>()
+                    .map_err(|e| anyhow::anyhow!("{f}: shot {}: frames {r:?}: {e}", shot.name))?;
+            }
+            shot.markers = abs(&shot.markers);
+            shot.anchors = shot.anchors.as_deref().map(abs);
+            shot.jaw = shot.jaw.as_deref().map(abs);
+        }
+        s.file = std::fs::canonicalize(path)?;
+        Ok(s)
+    }
+
+    /// The frames a shot solves: its `frames`, or every frame of its track.
+    pub fn shot_frames(&self, shot: &ShotEntry) -> Result<String> {
+        if let Some(r) = &shot.frames {
+            return Ok(r.clone());
+        }
+        let t = crate::capture::read_track(&shot.markers)?;
+        let (a, b) = (t.frames[0], t.frames[t.frames.len() - 1]);
+        if t.frames.iter().any(|f| f.fract() != 0.0) {
+            bail!(
+                "{}: non-integer frames; give the shot's frames in {}",
+                shot.markers.display(),
+                self.file.display()
+            );
+        }
+        Ok(format!("{a}-{b}"))
+    }
+
+    /// Where a shot's outputs go.
+    pub fn shot_dir(&self, shot: &ShotEntry) -> PathBuf {
+        self.output.join(&shot.name)
+    }
+
+    /// The merged shot layer.
+    pub fn shot_layer(&self, shot: &ShotEntry) -> PathBuf {
+        self.shot_dir(shot).join(format!("{}.usda", shot.name))
+    }
+}
