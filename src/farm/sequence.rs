@@ -168,11 +168,29 @@ impl Sequence {
     }
 
     /// The frames a shot solves: its `frames`, or every frame of its track.
+    /// Frames the track lacks are an error here, at submission, not on the farm.
     pub fn shot_frames(&self, shot: &ShotEntry) -> Result<String> {
+        let t = crate::capture::read_track(&shot.markers)?;
         if let Some(r) = &shot.frames {
+            let range: FrameRange = r.parse()?;
+            let missing: Vec<i64> = range
+                .frames
+                .iter()
+                .copied()
+                .filter(|&f| !t.frames.iter().any(|&g| (g - f as f64).abs() < 1e-6))
+                .collect();
+            if !missing.is_empty() {
+                bail!(
+                    "{}: shot {}: frames {r:?} include {} frame(s) that {} does not have (first {})",
+                    self.file.display(),
+                    shot.name,
+                    missing.len(),
+                    shot.markers.display(),
+                    missing[0]
+                );
+            }
             return Ok(r.clone());
         }
-        let t = crate::capture::read_track(&shot.markers)?;
         let (a, b) = (t.frames[0], t.frames[t.frames.len() - 1]);
         if t.frames.iter().any(|f| f.fract() != 0.0) {
             bail!(

@@ -73,6 +73,35 @@ pub fn usdref(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// A tool installed in the reference venv (e.g. `openjd`, from openjd-cli).
+pub fn venv_tool(name: &str) -> PathBuf {
+    let p = python().parent().unwrap().join(name);
+    assert!(
+        p.exists(),
+        "{}: not installed: run the tests with `make test`",
+        p.display()
+    );
+    p
+}
+
+/// Runs tests/support/farmref.py; asserts success and returns its JSON.
+pub fn farmref(args: &[&str]) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/farmref.py");
+    let out = Command::new(python())
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("run python");
+    assert!(
+        out.status.success(),
+        "farmref {:?} failed:\n{}{}",
+        args,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    json(&String::from_utf8_lossy(&out.stdout))
+}
+
 /// ../shared/ict-face, which CI lays beside the checkout.
 pub fn ict() -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/ict-face");

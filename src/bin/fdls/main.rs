@@ -295,6 +295,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("fdls: error: {e:#}");
+            // Runtimes show this as the task's failure message; the exit code is what fails it.
+            if fdls::progress::openjd() {
+                println!("openjd_fail: {}", format!("{e:#}").replace('\n', " "));
+            }
             ExitCode::FAILURE
         }
     }
