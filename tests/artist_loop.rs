@@ -165,19 +165,7 @@ fn anchor_layers_edit_and_drive_both_solves() {
     );
     // Three anchors change the solve; removing two gives the neutral solve back.
     let three = d.join("three.usda");
-    fdls_ok(&[
-        "solve",
-        "--puppet",
-        s(&puppet),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--shot",
-        s(&d.join("shot/markers.usda")),
-        "--anchors",
-        s(&a),
-        "--out",
-        s(&three),
-    ]);
+    sample_qp_solve(d, &["--anchors", s(&a)], &three);
     let all = frames_csv(1001, 1120);
     assert_ne!(
         composed(&three, &all),
@@ -186,19 +174,7 @@ fn anchor_layers_edit_and_drive_both_solves() {
     fdls_ok(&["anchor", "remove", "--anchors", s(&a), "--frame", "1060"]);
     fdls_ok(&["anchor", "remove", "--anchors", s(&a), "--frame", "1090"]);
     let back = d.join("back.usda");
-    fdls_ok(&[
-        "solve",
-        "--puppet",
-        s(&puppet),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--shot",
-        s(&d.join("shot/markers.usda")),
-        "--anchors",
-        s(&a),
-        "--out",
-        s(&back),
-    ]);
+    sample_qp_solve(d, &["--anchors", s(&a)], &back);
     assert_eq!(
         composed(&back, &all),
         composed(&d.join("qp_flag.usda"), &all)
@@ -573,19 +549,7 @@ fn an_edit_layer_with_sparse_samples_is_warned_about() {
     let d = dir.path();
     sample(d);
     let solve = d.join("solve.usda");
-    fdls_ok(&[
-        "solve",
-        "--puppet",
-        s(&d.join("puppet.usda")),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--shot",
-        s(&d.join("shot/markers.usda")),
-        "--neutral-frame",
-        "1001",
-        "--out",
-        s(&solve),
-    ]);
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
     let edit = d.join("edit.usda");
     usdref(&[
         "author-edit",
@@ -619,19 +583,7 @@ fn retarget_maps_channels_onto_another_puppet() {
     let d = dir.path();
     sample(d);
     let solve = d.join("solve.usda");
-    fdls_ok(&[
-        "solve",
-        "--puppet",
-        s(&d.join("puppet.usda")),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--shot",
-        s(&d.join("shot/markers.usda")),
-        "--neutral-frame",
-        "1001",
-        "--out",
-        s(&solve),
-    ]);
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
     // The character: the sample puppet with renamed channels and its own SkelAnimation path.
     let character = d.join("character.usda");
     usdref(&["rename-puppet", s(&d.join("puppet.usda")), s(&character)]);
@@ -760,19 +712,7 @@ fn the_qc_report_renders_in_headless_chromium() {
     let d = dir.path();
     sample(d);
     let solve = d.join("solve.usda");
-    fdls_ok(&[
-        "solve",
-        "--puppet",
-        s(&d.join("puppet.usda")),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--shot",
-        s(&d.join("shot/markers.usda")),
-        "--neutral-frame",
-        "1001",
-        "--out",
-        s(&solve),
-    ]);
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
     let rep = d.join("qc");
     let out = fdls_ok(&[
         "report",

@@ -80,12 +80,22 @@ pub struct JobPlan {
     pub chunk_size: u32,
 }
 
-fn alignment(shot: &ShotEntry) -> Vec<Arg> {
+/// Puppet, neutral markers, track and alignment of a shot's solve and report.
+fn shot_inputs(seq: &Sequence, shot: &ShotEntry) -> Vec<Arg> {
+    let mut v = vec![
+        t("--puppet"),
+        p(&seq.puppet),
+        t("--markers"),
+        p(&seq.markers),
+        t("--shot"),
+        p(&shot.markers),
+    ];
     match (&shot.anchors, shot.neutral_frame) {
-        (Some(a), _) => vec![t("--anchors"), p(a)],
-        (None, Some(f)) => vec![t("--neutral-frame"), t(f.to_string())],
-        (None, None) => Vec::new(),
+        (Some(a), _) => v.extend([t("--anchors"), p(a)]),
+        (None, Some(f)) => v.extend([t("--neutral-frame"), t(f.to_string())]),
+        (None, None) => {}
     }
+    v
 }
 
 /// The job for `shots` of the sequence (all of them, or the changed ones of a
@@ -139,15 +149,7 @@ pub fn plan(seq: &Sequence, shots: &[&ShotEntry], bundle_id: &str) -> Result<Job
             (SolveMethod::Learned, Some(m)) => solve.extend([t("--model"), p(m)]),
             _ => solve.extend([t("--method"), t("qp")]),
         }
-        solve.extend([
-            t("--puppet"),
-            p(&seq.puppet),
-            t("--markers"),
-            p(&seq.markers),
-            t("--shot"),
-            p(&shot.markers),
-        ]);
-        solve.extend(alignment(shot));
+        solve.extend(shot_inputs(seq, shot));
         if let Some(j) = &shot.jaw {
             solve.extend([t("--jaw"), p(j)]);
         }
@@ -187,18 +189,8 @@ pub fn plan(seq: &Sequence, shots: &[&ShotEntry], bundle_id: &str) -> Result<Job
         if let (SolveMethod::Learned, Some(m)) = (seq.method, &seq.model) {
             report.extend([t("--model"), p(m)]);
         }
-        report.extend([
-            t("--puppet"),
-            p(&seq.puppet),
-            t("--markers"),
-            p(&seq.markers),
-            t("--shot"),
-            p(&shot.markers),
-            t("--solve"),
-            p(&layer),
-        ]);
-        report.extend(alignment(shot));
-        report.extend([t("--out"), p(&dir.join("qc"))]);
+        report.extend(shot_inputs(seq, shot));
+        report.extend([t("--solve"), p(&layer), t("--out"), p(&dir.join("qc"))]);
         steps.push(Step {
             kind: StepKind::Report,
             shot: Some(shot.name.clone()),

@@ -78,6 +78,16 @@ pub struct Manifest {
 
 pub const MODEL_FORMAT: u32 = 1;
 
+impl Manifest {
+    /// The path an input of this role (`puppet`, `markers`, ...) was trained from.
+    pub fn input_path(&self, role: &str) -> Option<std::path::PathBuf> {
+        self.inputs
+            .iter()
+            .find(|(r, _, _)| r == role)
+            .map(|(_, p, _)| std::path::PathBuf::from(p))
+    }
+}
+
 pub struct Model {
     pub manifest: Manifest,
     pub regions: Vec<RegionModel>,

@@ -55,22 +55,30 @@ pub fn python() -> PathBuf {
     venv
 }
 
-/// Runs tests/support/usdref.py; asserts success and returns stdout.
-pub fn usdref(args: &[&str]) -> String {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/usdref.py");
+/// Runs a reference script of tests/support with the venv's Python; asserts
+/// success and returns stdout.
+fn support(script: &str, args: &[&str]) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/support")
+        .join(script);
     let out = Command::new(python())
-        .arg(script)
+        .arg(path)
         .args(args)
         .output()
         .expect("run python");
     assert!(
         out.status.success(),
-        "usdref {:?} failed:\n{}{}",
+        "{script} {:?} failed:\n{}{}",
         args,
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Runs tests/support/usdref.py (usd-core, scipy).
+pub fn usdref(args: &[&str]) -> String {
+    support("usdref.py", args)
 }
 
 /// A tool installed in the reference venv (e.g. `openjd`, from openjd-cli).
@@ -84,22 +92,9 @@ pub fn venv_tool(name: &str) -> PathBuf {
     p
 }
 
-/// Runs tests/support/farmref.py; asserts success and returns its JSON.
+/// Runs tests/support/farmref.py (PyYAML, XML DOM) and returns its JSON.
 pub fn farmref(args: &[&str]) -> serde_json::Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/farmref.py");
-    let out = Command::new(python())
-        .arg(script)
-        .args(args)
-        .output()
-        .expect("run python");
-    assert!(
-        out.status.success(),
-        "farmref {:?} failed:\n{}{}",
-        args,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    json(&String::from_utf8_lossy(&out.stdout))
+    json(&support("farmref.py", args))
 }
 
 /// ../shared/ict-face, which CI lays beside the checkout.
@@ -144,6 +139,32 @@ pub fn compare(solve: &Path, truth: &Path) -> serde_json::Value {
 
 /// The matching solve of an ICT shot (`shots/SHOT/FILE`) aligned on `frame`;
 /// asserts success and returns stderr (which reports the marker RMSE).
+/// The matching solve of the sample in `d` (written by [`sample`]) with
+/// `align` (e.g. `["--neutral-frame", "1001"]`); returns stderr.
+pub fn sample_qp_solve(d: &Path, align: &[&str], out: &Path) -> String {
+    let (puppet, neutral, shot) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
+    let mut args = vec![
+        "solve",
+        "--puppet",
+        s(&puppet),
+        "--markers",
+        s(&neutral),
+        "--shot",
+        s(&shot),
+        "--out",
+        s(out),
+    ];
+    args.extend_from_slice(align);
+    let o = fdls(&args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "sample solve failed:\n{err}");
+    err
+}
+
 pub fn ict_qp_solve(ict: &Path, shot_file: &str, frame: &str, out: &Path) -> String {
     let o = fdls(&[
         "solve",

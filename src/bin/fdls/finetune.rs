@@ -3,23 +3,20 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::Args;
 
 use fdls::capture::frames::FrameRange;
 use fdls::solve::finetune::{finetune_shot, FinetuneRequest};
-use fdls::solve::shot::{ShotInputs, SolveOptions, DEFAULT_ANCHOR_WIDTH_MM};
+use fdls::solve::shot::{ShotInputs, SolveOptions};
+
+use crate::shot_args::{AlignArgs, RigArgs};
 
 #[derive(Args)]
 pub struct FinetuneArgs {
-    /// A model directory: its puppet and neutral markers are the defaults, its
-    /// jaw channels stay frozen unless named in --channels.
-    #[arg(long)]
-    model: Option<PathBuf>,
-    #[arg(long)]
-    puppet: Option<PathBuf>,
-    #[arg(long)]
-    markers: Option<PathBuf>,
+    /// With --model, its jaw channels stay frozen unless named in --channels.
+    #[command(flatten)]
+    rig: RigArgs,
     #[arg(long)]
     shot: PathBuf,
     /// The solve to start from: a weight layer, or a stage of layers (composed).
@@ -35,17 +32,11 @@ pub struct FinetuneArgs {
     /// Frames to fine-tune (OpenJD range syntax). Default: every solved frame.
     #[arg(long)]
     frames: Option<FrameRange>,
-    #[arg(long, conflicts_with = "anchors")]
-    neutral_frame: Option<f64>,
-    #[arg(long)]
-    anchors: Option<PathBuf>,
-    #[arg(long, default_value_t = DEFAULT_ANCHOR_WIDTH_MM)]
-    anchor_width_mm: f64,
+    #[command(flatten)]
+    align: AlignArgs,
     /// λ of the temporal smoothness term (mm² per squared weight step); 0 = off.
     #[arg(long, default_value_t = 0.0)]
     smoothness: f64,
-    #[arg(long)]
-    ignore_unknown_markers: bool,
     /// The fine-tuned layer: complete arrays on every frame of --solve.
     #[arg(long)]
     out: PathBuf,
@@ -67,24 +58,7 @@ pub fn run(a: FinetuneArgs) -> Result<()> {
             a.out.display()
         );
     }
-    let model = a.model.as_deref().map(fdls::net::Model::load).transpose()?;
-    let from_model = |role: &str| -> Option<PathBuf> {
-        model
-            .as_ref()?
-            .manifest
-            .inputs
-            .iter()
-            .find(|(r, _, _)| r == role)
-            .map(|(_, p, _)| PathBuf::from(p))
-    };
-    let puppet = a
-        .puppet
-        .or_else(|| from_model("puppet"))
-        .context("--puppet (or --model) is required")?;
-    let markers = a
-        .markers
-        .or_else(|| from_model("markers"))
-        .context("--markers (or --model) is required")?;
+    let (model, puppet, markers) = a.rig.load()?;
     let jaw_channels = match &model {
         Some(m) => m.manifest.jaw_channels.clone(),
         None => {
@@ -105,11 +79,7 @@ pub fn run(a: FinetuneArgs) -> Result<()> {
         },
         opts: SolveOptions {
             frames: a.frames,
-            neutral_frame: a.neutral_frame,
-            anchors: a.anchors,
-            anchor_width_mm: a.anchor_width_mm,
-            ignore_unknown_markers: a.ignore_unknown_markers,
-            ..Default::default()
+            ..a.align.options()?
         },
         solve: a.solve,
         channels: a.channels,

@@ -4,6 +4,7 @@ mod anchor;
 mod farm;
 mod finetune;
 mod qc_report;
+mod shot_args;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -304,6 +305,24 @@ fn main() -> ExitCode {
     }
 }
 
+/// The puppet and neutral markers of a command: as given, or else those the
+/// model was trained on.
+pub(crate) fn rig_inputs(
+    model: Option<&fdls::net::Model>,
+    puppet: Option<PathBuf>,
+    markers: Option<PathBuf>,
+) -> Result<(PathBuf, PathBuf)> {
+    let from = |role: &str| model.and_then(|m| m.manifest.input_path(role));
+    Ok((
+        puppet
+            .or_else(|| from("puppet"))
+            .context("--puppet (or --model) is required")?,
+        markers
+            .or_else(|| from("markers"))
+            .context("--markers (or --model) is required")?,
+    ))
+}
+
 /// Whether terminal progress bars are wanted.
 static BARS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
 
@@ -348,21 +367,7 @@ fn run(cmd: Command) -> Result<()> {
             if !(anchor_width_mm.is_finite() && anchor_width_mm > 0.0) {
                 bail!("--anchor-width-mm must be a positive number of millimetres");
             }
-            let from_model = |role: &str| -> Option<PathBuf> {
-                trained
-                    .as_ref()?
-                    .manifest
-                    .inputs
-                    .iter()
-                    .find(|(r, _, _)| r == role)
-                    .map(|(_, p, _)| PathBuf::from(p))
-            };
-            let puppet = puppet
-                .or_else(|| from_model("puppet"))
-                .context("--puppet is required")?;
-            let markers = markers
-                .or_else(|| from_model("markers"))
-                .context("--markers is required")?;
+            let (puppet, markers) = rig_inputs(trained.as_ref(), puppet, markers)?;
             let inputs = ShotInputs {
                 puppet: puppet.clone(),
                 markers,

@@ -2,21 +2,18 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
 
 use fdls::report::qc::{compute, QcRequest};
-use fdls::solve::shot::{ShotInputs, SolveOptions, DEFAULT_ANCHOR_WIDTH_MM};
+use fdls::solve::shot::ShotInputs;
+
+use crate::shot_args::{AlignArgs, RigArgs};
 
 #[derive(Args)]
 pub struct ReportArgs {
-    /// A model directory, for its puppet and neutral markers.
-    #[arg(long)]
-    model: Option<PathBuf>,
-    #[arg(long)]
-    puppet: Option<PathBuf>,
-    #[arg(long)]
-    markers: Option<PathBuf>,
+    #[command(flatten)]
+    rig: RigArgs,
     #[arg(long)]
     shot: PathBuf,
     /// Solve layers, repeatable: e.g. the raw solve, then its fine-tune.
@@ -25,55 +22,28 @@ pub struct ReportArgs {
     solve: Vec<PathBuf>,
     #[arg(long)]
     truth: Option<PathBuf>,
-    #[arg(long, conflicts_with = "anchors")]
-    neutral_frame: Option<f64>,
-    #[arg(long)]
-    anchors: Option<PathBuf>,
-    #[arg(long, default_value_t = DEFAULT_ANCHOR_WIDTH_MM)]
-    anchor_width_mm: f64,
+    #[command(flatten)]
+    align: AlignArgs,
     /// Also plot this marker group (names/globs, e.g. `lip*`); repeatable.
     #[arg(long)]
     marker_set: Vec<String>,
     /// How many anchor frames to suggest.
     #[arg(long, default_value_t = 3)]
     suggest: usize,
-    #[arg(long)]
-    ignore_unknown_markers: bool,
     /// Folder for index.html and qc.json.
     #[arg(long)]
     out: PathBuf,
 }
 
 pub fn run(a: ReportArgs) -> Result<()> {
-    let model = a.model.as_deref().map(fdls::net::Model::load).transpose()?;
-    let from_model = |role: &str| -> Option<PathBuf> {
-        model
-            .as_ref()?
-            .manifest
-            .inputs
-            .iter()
-            .find(|(r, _, _)| r == role)
-            .map(|(_, p, _)| PathBuf::from(p))
-    };
+    let (_, puppet, markers) = a.rig.load()?;
     let req = QcRequest {
         inputs: ShotInputs {
-            puppet: a
-                .puppet
-                .or_else(|| from_model("puppet"))
-                .context("--puppet (or --model) is required")?,
-            markers: a
-                .markers
-                .or_else(|| from_model("markers"))
-                .context("--markers (or --model) is required")?,
+            puppet,
+            markers,
             shot: a.shot,
         },
-        opts: SolveOptions {
-            neutral_frame: a.neutral_frame,
-            anchors: a.anchors,
-            anchor_width_mm: a.anchor_width_mm,
-            ignore_unknown_markers: a.ignore_unknown_markers,
-            ..Default::default()
-        },
+        opts: a.align.options()?,
         solves: a.solve,
         truth: a.truth,
         suggestions: a.suggest,
