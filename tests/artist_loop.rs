@@ -445,6 +445,34 @@ fn jaw_pass_finetune_and_artist_edit_compose_as_a_stack() {
         jitter(&smooth),
         jitter(&ft)
     );
+    // Without alignment flags, fine-tuning aligns the shot as the solve recorded.
+    let ft2 = d.join("finetune2.usda");
+    let err = String::from_utf8_lossy(
+        &fdls(&[
+            "finetune",
+            "--model",
+            s(&m),
+            "--shot",
+            s(&shot),
+            "--solve",
+            s(&solve),
+            "--channels",
+            "mouth*",
+            "--marker-set",
+            "lip*",
+            "--frames",
+            "1020-1060",
+            "--out",
+            s(&ft2),
+        ])
+        .stderr,
+    )
+    .to_string();
+    assert!(
+        err.contains("aligning as") && err.contains("neutral frame 1001"),
+        "{err}"
+    );
+    assert_eq!(composed(&ft2, &all), composed(&ft, &all));
     // 5. An artist edit over the fine-tune: complete arrays, one value set on 1050-1052.
     let edit = d.join("edit.usda");
     usdref(&[

@@ -158,6 +158,14 @@ fn jaw_override(
     channels: &[String],
 ) -> Result<Vec<Option<Vec<f32>>>> {
     let a = layers::read_weight_layer_with(path, Some(channels))?;
+    log::info!(
+        "jaw from {}",
+        crate::usdio::layer_stack(path)?
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" over ")
+    );
     let idx: Vec<usize> = model
         .manifest
         .jaw_channels

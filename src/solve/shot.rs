@@ -2,7 +2,7 @@
 //! markers and track, attach, align, solve, and hand back everything a layer
 //! writer or a report needs. The CLI and the demo both call this.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
@@ -188,6 +188,47 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
         meta,
         provenance,
     })
+}
+
+/// The alignment a solve layer recorded (its anchor layer or neutral frame,
+/// and the anchor width), for a later stage that must align the shot the same
+/// way (fine-tuning, reports). None when the layer recorded no alignment.
+pub fn recorded_alignment(layer: &Path) -> Result<Option<SolveOptions>> {
+    let Some(rec) = crate::provenance::read_recorded(layer)? else {
+        return Ok(None);
+    };
+    let width = rec
+        .setting("anchorWidthMm")
+        .and_then(|w| w.parse().ok())
+        .unwrap_or(0.0);
+    if let Some(a) = rec.input("anchors") {
+        if !a.path.exists() {
+            bail!(
+                "{}: solved with anchors {}, which no longer exists; give --anchors or --neutral-frame",
+                layer.display(),
+                a.path.display()
+            );
+        }
+        if crate::provenance::file_hash(&a.path)? != a.sha256 {
+            log::warn!(
+                "{}: its anchor layer {} changed since it was solved; aligning with the anchors as they are now",
+                layer.display(),
+                a.path.display()
+            );
+        }
+        return Ok(Some(SolveOptions {
+            anchors: Some(a.path.clone()),
+            anchor_width_mm: width,
+            ..Default::default()
+        }));
+    }
+    Ok(rec
+        .setting("neutralFrame")
+        .and_then(|f| f.parse().ok())
+        .map(|f| SolveOptions {
+            neutral_frame: Some(f),
+            ..Default::default()
+        }))
 }
 
 /// The anchors a solve aligns on: the neutral-frame shorthand or an anchor layer.

@@ -79,7 +79,7 @@ pub fn run(a: FinetuneArgs) -> Result<()> {
         },
         opts: SolveOptions {
             frames: a.frames,
-            ..a.align.options()?
+            ..a.align.options_like(&a.solve)?
         },
         solve: a.solve,
         channels: a.channels,
@@ -107,7 +107,7 @@ pub fn run(a: FinetuneArgs) -> Result<()> {
             .iter()
             .map(|p| p.display().to_string())
             .collect::<Vec<_>>()
-            .join(" <- ")
+            .join(" over ")
     );
     eprintln!(
         "fdls: fine-tuned {} channel(s) on {} marker(s) over {} frame(s) in {:.3} s ({:.0} frames/s, {} L-BFGS iterations)",

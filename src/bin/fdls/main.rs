@@ -624,7 +624,16 @@ fn run(cmd: Command) -> Result<()> {
                 meta,
                 &prov,
             )?;
-            eprintln!("fdls: shot stage -> {}", out.display());
+            eprintln!(
+                "fdls: shot stage -> {}: {} over {}",
+                out.display(),
+                stack
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(" over "),
+                puppet.display()
+            );
             Ok(())
         }
         Command::Compare { solve, truth, json } => {

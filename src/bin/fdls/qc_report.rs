@@ -43,7 +43,7 @@ pub fn run(a: ReportArgs) -> Result<()> {
             markers,
             shot: a.shot,
         },
-        opts: a.align.options()?,
+        opts: a.align.options_like(&a.solve[0])?,
         solves: a.solve,
         truth: a.truth,
         suggestions: a.suggest,

@@ -52,6 +52,34 @@ pub struct AlignArgs {
 }
 
 impl AlignArgs {
+    /// The alignment to use on a shot that `solve_layer` was solved from: as
+    /// given, or, when neither --anchors nor --neutral-frame is, the one the
+    /// layer's provenance records, so the later stage sees the same markers.
+    pub fn options_like(self, solve_layer: &std::path::Path) -> Result<SolveOptions> {
+        if self.anchors.is_some() || self.neutral_frame.is_some() {
+            return self.options();
+        }
+        let ignore = self.ignore_unknown_markers;
+        match fdls::solve::shot::recorded_alignment(solve_layer)? {
+            Some(o) => {
+                log::info!(
+                    "aligning as {} was solved: {}",
+                    solve_layer.display(),
+                    match (&o.anchors, o.neutral_frame) {
+                        (Some(a), _) => format!("anchors {}", a.display()),
+                        (None, Some(f)) => format!("neutral frame {f}"),
+                        _ => "no alignment".into(),
+                    }
+                );
+                Ok(SolveOptions {
+                    ignore_unknown_markers: ignore,
+                    ..o
+                })
+            }
+            None => self.options(),
+        }
+    }
+
     pub fn options(self) -> Result<SolveOptions> {
         if !(self.anchor_width_mm.is_finite() && self.anchor_width_mm > 0.0) {
             bail!("--anchor-width-mm must be a positive number of millimetres");
