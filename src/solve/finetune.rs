@@ -246,8 +246,8 @@ fn minimise_block(mut block: Block<'_>, x0: Vec<f64>, max_iters: u64) -> Result<
     }
     for _round in 0..8 {
         let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7)
-            .with_tolerance_grad(1e-7)?
-            .with_tolerance_cost(1e-12)?;
+            .with_tolerance_grad(1e-6)?
+            .with_tolerance_cost(1e-10)?;
         let res = Executor::new(block, solver)
             .configure(|s| s.param(x.clone()).max_iters(max_iters))
             .run()?;
@@ -346,7 +346,7 @@ pub fn finetune(
         smoothness: spec.smoothness,
         mm2: mm * mm,
         fixed: Vec::new(),
-        penalty: 1e6,
+        penalty: 1e4,
     };
     let mut weights = start.to_vec();
     let mut iterations = 0;
