@@ -528,4 +528,31 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
         ],
         &["bad.toml", "markers.usda", "1121"],
     );
+    // The matching solve needs no training: no Train step, and solves depend on nothing.
+    std::fs::write(
+        &seq,
+        good.replace("method = \"learned\"", "method = \"qp\""),
+    )
+    .unwrap();
+    let job = d.join("qpjob");
+    fdls_ok(&["farm", "bundle", "--sequence", s(&seq), "--out", s(&job)]);
+    let b = farmref(&["bundle", s(&job)]);
+    let steps = b["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 6);
+    assert_eq!(steps[0]["name"], "Solve-sh010");
+    assert_eq!(steps[0]["depends"], serde_json::json!([]));
+    let args: Vec<&str> = steps[0]["args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap())
+        .collect();
+    assert!(args.windows(2).any(|w| w == ["--method", "qp"]), "{args:?}");
+    let (ok, log) = openjd(&[
+        "check",
+        "--extensions",
+        "TASK_CHUNKING",
+        s(&job.join("template.yaml")),
+    ]);
+    assert!(ok, "{log}");
 }

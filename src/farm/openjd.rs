@@ -44,8 +44,7 @@ pub fn bundle(plan: &JobPlan, fdls: &Path) -> Result<Bundle> {
             "name": "FdlsExecutable",
             "type": "PATH",
             "objectType": "FILE",
-            "dataFlow": "IN",
-            "description": "The fdls binary on the worker.",
+            "description": "The fdls binary on the worker (not uploaded: workers run their own).",
             "default": fdls.display().to_string(),
         }),
         json!({
