@@ -952,5 +952,9 @@ fn demo(dir: &Path) -> Result<()> {
         stage.display()
     );
     println!("done in {:.1} s", t.elapsed().as_secs_f64());
+    let d = dir.display();
+    println!("next:");
+    println!("  fdls report --model {d}/model --shot {d}/shot/markers.usda --neutral-frame 1001 --solve {d}/shot/solve_learned.usda --truth {d}/shot/truth_weights.usda --out {d}/qc");
+    println!("  fdls farm bundle --sequence {d}/sequence.toml --out {d}/job   (then: openjd run {d}/job/template.yaml -p file://{d}/job/parameters.json)");
     Ok(())
 }
