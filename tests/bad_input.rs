@@ -154,3 +154,98 @@ fn output_problems() {
         &["o.txt", ".usda"],
     );
 }
+
+#[test]
+fn artist_loop_commands_refuse_bad_input_naming_the_file() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (p, m, sh) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
+    let solve = d.join("solve.usda");
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
+    let rig = ["--puppet", s(&p), "--markers", s(&m), "--shot", s(&sh)];
+    let (qc, theirs, ft_out, anchors) = (
+        d.join("qc"),
+        d.join("theirs"),
+        d.join("ft.usda"),
+        d.join("a.usda"),
+    );
+    let (r_out, m_out, empty) = (d.join("r.usda"), d.join("m.usda"), d.join("empty"));
+    // A puppet is not a weight layer.
+    let report = [&["report"][..], &rig, &["--solve", s(&p), "--out", s(&qc)]].concat();
+    fdls_fails(&report, &["puppet.usda", "has no time samples"]);
+    // A report folder holding someone else's index.html is not overwritten.
+    std::fs::create_dir_all(d.join("theirs")).unwrap();
+    std::fs::write(d.join("theirs/index.html"), "<p>mine</p>").unwrap();
+    let report = [
+        &["report"][..],
+        &rig,
+        &["--solve", s(&solve), "--out", s(&theirs)],
+    ]
+    .concat();
+    fdls_fails(&report, &["index.html", "refusing to overwrite"]);
+    // Fine-tuning: bad smoothness, frames the solve lacks.
+    let ft_base: Vec<&str> = [
+        &["finetune"][..],
+        &rig,
+        &["--solve", s(&solve), "--out", s(&ft_out)],
+    ]
+    .concat();
+    let ft = |extra: &[&'static str]| -> Vec<&str> {
+        let mut v = ft_base.clone();
+        v.extend_from_slice(extra);
+        v
+    };
+    fdls_fails(&ft(&["--smoothness=-1"]), &["--smoothness must be"]);
+    fdls_fails(
+        &ft(&["--frames", "1100-1130"]),
+        &["solve.usda", "no sample at frame 1121"],
+    );
+    fdls_fails(&ft(&["--marker-set", "lip_*"]), &["lip_*", "matches none"]);
+    // Anchors: a malformed weight list.
+    fdls_fails(
+        &[
+            "anchor",
+            "add",
+            "--anchors",
+            s(&anchors),
+            "--frame",
+            "1001",
+            "--set",
+            "jawOpen=abc",
+        ],
+        &["jawOpen=abc", "not a number"],
+    );
+    assert!(!d.join("a.usda").exists());
+    // Retargeting: a map that is not TOML, or has an unknown key.
+    let map = d.join("map.toml");
+    std::fs::write(&map, "[[map]\nfrom = 1").unwrap();
+    let rt = [
+        "retarget",
+        "--solve",
+        s(&solve),
+        "--map",
+        s(&map),
+        "--to",
+        s(&p),
+        "--out",
+        s(&r_out),
+    ];
+    fdls_fails(&rt, &["map.toml", "not a channel map"]);
+    std::fs::write(
+        &map,
+        "[[map]]\nfrom = \"jawOpen\"\nto = \"jawOpen\"\nscale = 2\n",
+    )
+    .unwrap();
+    fdls_fails(&rt, &["map.toml", "scale"]);
+    // Merging nothing.
+    std::fs::create_dir_all(d.join("empty")).unwrap();
+    fdls_fails(
+        &["merge", "--out", s(&m_out), s(&empty)],
+        &["no chunk layers"],
+    );
+}
