@@ -27,7 +27,10 @@ browser:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
 	  echo "chromium is not installed: the QC report's browser check will be skipped"
 
+# The benchmarks and examples are not tests, but must keep building.
 test: venv browser
+	cargo bench --ignore-rust-version --no-run
+	cargo build $(CARGO_FLAGS) --examples
 	FDLS_PYTHON=$(abspath $(VENV))/bin/python cargo test $(CARGO_FLAGS)
 
 # Benchmarks print fdls's figures next to the reference implementations

@@ -2,15 +2,12 @@
 //! archive written by the real Alembic library (cached under
 //! target/bench-data), read into a marker track by fdls. Prints MB/s.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
+
 use std::time::Instant;
 
-fn python() -> PathBuf {
-    std::env::var("FDLS_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"))
-}
+mod common;
 
 fn main() {
     let (frames, markers) = (100_000, 150);
@@ -23,7 +20,7 @@ fn main() {
             file.display()
         );
         let tmp = dir.join("points.abc.tmp");
-        let st = Command::new(python())
+        let st = Command::new(common::python())
             .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/abcref.py"))
             .args([
                 "bench-points",

@@ -3,28 +3,23 @@
 //! L-BFGS-B on the same per-frame problems, measured in the same run.
 //! `make bench` (or `cargo bench --bench finetune` with .venv set up).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
+
 use std::time::Instant;
 
 use fdls::solve::finetune::{finetune, select_names, FinetuneSpec};
 use fdls::solve::matching::MatchingSolver;
 use fdls::solve::shot::{self, ShotInputs, SolveOptions};
 
+mod common;
+
 const CHANNELS: &str = "mouthSmile_L,mouthSmile_R,mouthFrown_L,mouthFrown_R,mouthStretch_L,mouthStretch_R,mouthPucker,mouthFunnel,mouthRollLower,mouthRollUpper";
 
-fn python() -> PathBuf {
-    std::env::var("FDLS_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"))
-}
-
 fn main() {
-    let ict = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/ict-face");
-    if !ict.join("puppet.usdc").exists() {
-        eprintln!("bench finetune: ../shared/ict-face not found, nothing to measure");
+    let Some(ict) = common::ict("finetune") else {
         return;
-    }
+    };
     let inputs = ShotInputs {
         puppet: ict.join("puppet.usdc"),
         markers: ict.join("markers_neutral.usda"),
@@ -134,7 +129,7 @@ fn main() {
         serde_json::to_string(&serde_json::json!({"frames": frames, "ours": ours_x})).unwrap(),
     )
     .unwrap();
-    let out = Command::new(python())
+    let out = Command::new(common::python())
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/usdref.py"))
         .args(["scipy-lbfgsb-bench", problem.to_str().unwrap(), "3"])
         .output();

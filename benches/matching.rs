@@ -2,25 +2,20 @@
 //! per-frame problems, measured in the same run. `make bench` (or
 //! `cargo bench --bench matching` with .venv set up) prints the figures.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
+
 use std::time::Instant;
 
 use fdls::solve::matching::MatchingSolver;
 use fdls::solve::shot::{self, ShotInputs, SolveOptions};
 
-fn python() -> PathBuf {
-    std::env::var("FDLS_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"))
-}
+mod common;
 
 fn main() {
-    let ict = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/ict-face");
-    if !ict.join("puppet.usdc").exists() {
-        eprintln!("bench matching: ../shared/ict-face not found, nothing to measure");
+    let Some(ict) = common::ict("matching") else {
         return;
-    }
+    };
     let inputs = ShotInputs {
         puppet: ict.join("puppet.usdc"),
         markers: ict.join("markers_neutral.usda"),
@@ -82,7 +77,7 @@ fn main() {
         end_to_end * 1e3
     );
 
-    let out = Command::new(python())
+    let out = Command::new(common::python())
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/usdref.py"))
         .args(["scipy-bench", problem.to_str().unwrap(), "3"])
         .output();

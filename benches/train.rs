@@ -127,7 +127,10 @@ fn main() {
         neutral_frame: Some(1001.0),
         ..Default::default()
     };
-    let lo = fdls::solve::learned::LearnedOptions { model, jaw: None };
+    let lo = fdls::solve::learned::LearnedOptions {
+        model,
+        ..Default::default()
+    };
     let mut best = f64::INFINITY;
     let mut frames = 0;
     for _ in 0..5 {

@@ -1,0 +1,22 @@
+//! Shared by the benchmarks: where the reference Python and the ICT data are.
+
+use std::path::{Path, PathBuf};
+
+/// The Python with usd-core, scipy and PyAlembic (`make bench` sets up .venv).
+pub fn python() -> PathBuf {
+    std::env::var("FDLS_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"))
+}
+
+/// ../shared/ict-face, or None (with a note) when it is not there.
+#[allow(dead_code)]
+pub fn ict(bench: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/ict-face");
+    if p.join("puppet.usdc").exists() {
+        Some(p)
+    } else {
+        eprintln!("bench {bench}: ../shared/ict-face not found, nothing to measure");
+        None
+    }
+}
