@@ -138,10 +138,22 @@ pub fn suggest_anchor_frames(
     count: usize,
     gap: f64,
 ) -> Vec<f64> {
-    let mut order: Vec<usize> = (0..frames.len())
-        .filter(|&i| residual[i].is_some())
+    // Rank by the residual over ±2 frames: where it *stays* high, so one
+    // frame's tracking noise does not become an anchor (whose offsets it
+    // would then spread over every similar pose).
+    let sustained: Vec<Option<f64>> = (0..frames.len())
+        .map(|i| {
+            residual[i]?;
+            let w: Vec<f64> = (i.saturating_sub(2)..(i + 3).min(frames.len()))
+                .filter_map(|j| residual[j])
+                .collect();
+            Some(w.iter().sum::<f64>() / w.len() as f64)
+        })
         .collect();
-    order.sort_by(|&a, &b| residual[b].unwrap().total_cmp(&residual[a].unwrap()));
+    let mut order: Vec<usize> = (0..frames.len())
+        .filter(|&i| sustained[i].is_some())
+        .collect();
+    order.sort_by(|&a, &b| sustained[b].unwrap().total_cmp(&sustained[a].unwrap()));
     let mut out: Vec<f64> = Vec::new();
     for i in order {
         let f = frames[i];

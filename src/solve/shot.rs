@@ -25,7 +25,7 @@ pub struct ShotInputs {
 }
 
 /// Default kernel width of local anchors (see `solve::align`).
-pub const DEFAULT_ANCHOR_WIDTH_MM: f64 = 5.0;
+pub const DEFAULT_ANCHOR_WIDTH_MM: f64 = 4.0;
 
 #[derive(Debug, Clone, Default)]
 pub struct SolveOptions {
