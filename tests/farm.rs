@@ -528,6 +528,25 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
         ],
         &["bad.toml", "markers.usda", "1121"],
     );
+    // A folder holding someone else's job files is not written into.
+    let theirs = d.join("theirs");
+    std::fs::create_dir_all(&theirs).unwrap();
+    std::fs::write(theirs.join("parameters.json"), "{}").unwrap();
+    fdls_fails(
+        &[
+            "farm",
+            "bundle",
+            "--sequence",
+            s(&d.join("sequence.toml")),
+            "--out",
+            s(&theirs),
+        ],
+        &["parameters.json", "refusing to overwrite"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(theirs.join("parameters.json")).unwrap(),
+        "{}"
+    );
     // The matching solve needs no training: no Train step, and solves depend on nothing.
     std::fs::write(
         &seq,

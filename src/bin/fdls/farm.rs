@@ -104,6 +104,13 @@ pub fn run(cmd: FarmCommand) -> Result<()> {
             bail!("{}: exists and was not written by fdls; refusing to overwrite it. Choose another --out", p.display());
         }
     }
+    // parameters.json carries no mark of its own: it is ours only beside our template.
+    let params = out.join("parameters.json");
+    let template_is_ours =
+        std::fs::read_to_string(out.join("template.yaml")).is_ok_and(|t| t.contains(MARK));
+    if params.exists() && !template_is_ours {
+        bail!("{}: exists and was not written by fdls; refusing to overwrite it. Choose another --out", params.display());
+    }
     let bundle_json = out.join("bundle.json");
     fdls::atomic::check_overwritable_json(&bundle_json, "bundle_id")?;
     let written = match format {
