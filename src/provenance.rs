@@ -170,7 +170,8 @@ pub fn read_recorded(path: &Path) -> Result<Option<Recorded>> {
     }))
 }
 
-fn shell_quote(s: &str) -> String {
+/// POSIX shell quoting: words of safe characters as they are, others in single quotes.
+pub fn shell_quote(s: &str) -> String {
     if !s.is_empty()
         && s.chars()
             .all(|c| c.is_ascii_alphanumeric() || "-_./=:,@+".contains(c))

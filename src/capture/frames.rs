@@ -11,6 +11,17 @@ pub struct FrameRange {
     pub frames: Vec<i64>,
 }
 
+impl FrameRange {
+    /// The frames of the range that `have` (a track's or layer's frames) lacks.
+    pub fn missing_from(&self, have: &[f64]) -> Vec<i64> {
+        self.frames
+            .iter()
+            .copied()
+            .filter(|&f| !have.iter().any(|&g| (g - f as f64).abs() < 1e-6))
+            .collect()
+    }
+}
+
 impl std::str::FromStr for FrameRange {
     type Err = anyhow::Error;
     fn from_str(s: &str) -> Result<Self> {

@@ -9,24 +9,13 @@ use std::path::Path;
 use anyhow::{bail, Result};
 
 use super::plan::{Arg, JobPlan, StepKind};
+use crate::provenance::shell_quote as sh;
 
 fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
         .replace('"', "&quot;")
-}
-
-/// POSIX shell quoting for the layer's command line.
-fn sh(s: &str) -> String {
-    if !s.is_empty()
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,@+#".contains(c))
-    {
-        s.to_string()
-    } else {
-        format!("'{}'", s.replace('\'', "'\\''"))
-    }
 }
 
 /// XML NMTOKEN characters (the subset fdls allows in names).

@@ -173,12 +173,7 @@ impl Sequence {
         let t = crate::capture::read_track(&shot.markers)?;
         if let Some(r) = &shot.frames {
             let range: FrameRange = r.parse()?;
-            let missing: Vec<i64> = range
-                .frames
-                .iter()
-                .copied()
-                .filter(|&f| !t.frames.iter().any(|&g| (g - f as f64).abs() < 1e-6))
-                .collect();
+            let missing = range.missing_from(&t.frames);
             if !missing.is_empty() {
                 bail!(
                     "{}: shot {}: frames {r:?} include {} frame(s) that {} does not have (first {})",

@@ -47,6 +47,14 @@ pub fn jaw_channels(names: &[String]) -> Vec<usize> {
         .collect()
 }
 
+/// The training config a request names, or the default one.
+fn config_of(req: &TrainRequest) -> Result<TrainConfig> {
+    match &req.config {
+        Some(p) => TrainConfig::load(p),
+        None => Ok(TrainConfig::default()),
+    }
+}
+
 /// Why the model at `req.out` is not the one `req` would train (None: it is):
 /// a missing model, another fdls version, seed or config, or an input whose
 /// content changed. Used by `fdls train --skip-if-current` on the farm.
@@ -70,10 +78,7 @@ pub fn stale_reason(req: &TrainRequest) -> Result<Option<String>> {
     if m.seed != req.seed {
         return Ok(Some(format!("trained with seed {}", m.seed)));
     }
-    let cfg = match &req.config {
-        Some(p) => TrainConfig::load(p)?,
-        None => TrainConfig::default(),
-    };
+    let cfg = config_of(req)?;
     if serde_json::to_value(&cfg)? != serde_json::to_value(&m.config)? {
         return Ok(Some("the training config changed".into()));
     }
@@ -99,9 +104,9 @@ pub fn stale_reason(req: &TrainRequest) -> Result<Option<String>> {
     if have != want {
         let changed: Vec<&str> = want
             .iter()
-            .zip(have.iter().map(Some).chain(std::iter::repeat(None)))
-            .filter(|(w, h)| Some(*w) != *h)
-            .map(|(w, _)| w.0.as_str())
+            .enumerate()
+            .filter(|(i, w)| have.get(*i) != Some(*w))
+            .map(|(_, w)| w.0.as_str())
             .collect();
         return Ok(Some(format!(
             "inputs changed ({})",
@@ -119,10 +124,7 @@ pub fn train_model(req: &TrainRequest) -> Result<TrainReport> {
     let t0 = Instant::now();
     // Fail before minutes of training, not after.
     crate::atomic::check_overwritable_json(&req.out.join("manifest.json"), "rig_fingerprint")?;
-    let cfg = match &req.config {
-        Some(p) => TrainConfig::load(p)?,
-        None => TrainConfig::default(),
-    };
+    let cfg = config_of(req)?;
     let puppet = read_puppet(&req.puppet)?;
     let neutral = read_neutral_markers(&req.markers)?;
     let markers = MarkerSet::attach(&puppet, &neutral)?;

@@ -195,7 +195,7 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
         h,
         r#"<h2 id="anchors">Suggested anchor frames</h2><p>Where the residual of <b>{}</b> stays highest (at least {} frames from each other and from the anchors in use{}). Add one with <code>fdls anchor add --anchors A.usda --frame F --set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
         esc(qc.series.get(1).map(|s| s.label.as_str()).unwrap_or("")),
-        (qc.frames.len() as f64 / 20.0).max(12.0),
+        qc.suggestion_gap,
         if qc.anchor_frames.is_empty() {
             String::new()
         } else {

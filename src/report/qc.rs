@@ -12,7 +12,7 @@ use serde::Serialize;
 use crate::layers::{self, WeightAnimation};
 use crate::net::regions;
 use crate::rig::Puppet;
-use crate::solve::shot::{prepare, PreparedShot, ShotInputs, SolveOptions};
+use crate::solve::shot::{read_shot, ShotInputs, SolveOptions};
 
 #[derive(Debug, Clone, Default)]
 pub struct QcRequest {
@@ -63,6 +63,8 @@ pub struct Qc {
     pub truth: Option<Vec<Option<Vec<f64>>>>,
     pub worst_frames: Vec<WorstFrame>,
     pub suggested_anchors: Vec<f64>,
+    /// How far apart (frames) suggestions are from each other and from the anchors.
+    pub suggestion_gap: f64,
     pub anchor_frames: Vec<f64>,
     /// Against the truth: weight MAE per solve layer and per channel of the first.
     pub weight_mae: Vec<(String, f64)>,
@@ -109,15 +111,11 @@ fn rms(d: &[Option<f64>], markers: &[usize]) -> Option<f64> {
 }
 
 fn label_of(path: &std::path::Path) -> String {
-    let stage = crate::usdio::custom_layer_data(path)
+    let stage = crate::provenance::read_recorded(path)
         .ok()
         .flatten()
-        .and_then(|d| match d.get(crate::atomic::PROVENANCE_KEY) {
-            Some(openusd::sdf::Value::Dictionary(f)) => {
-                f.get("stage").and_then(crate::usdio::token)
-            }
-            _ => None,
-        });
+        .map(|r| r.provenance.stage)
+        .filter(|s| !s.is_empty());
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
@@ -168,13 +166,9 @@ pub fn suggest_anchor_frames(
 }
 
 pub fn compute(req: &QcRequest) -> Result<Qc> {
-    let aligned = prepare(&req.inputs, &req.opts, "report")?;
-    let unaligned_opts = SolveOptions {
-        neutral_frame: None,
-        anchors: None,
-        ..req.opts.clone()
-    };
-    let unaligned: PreparedShot = prepare(&req.inputs, &unaligned_opts, "report")?;
+    let mut aligned = read_shot(&req.inputs, &req.opts, "report")?;
+    let unaligned = aligned.track.clone();
+    aligned.shape_align(&req.inputs, &req.opts)?;
     let channels = aligned.puppet.channel_names();
     let frames = aligned.track.frames.clone();
     let membership = regions::infer(
@@ -224,7 +218,7 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         }
         let label = label_of(path);
         if i == 0 {
-            let (s, _) = series_of(format!("{label}, before alignment"), &w, &unaligned.track.x);
+            let (s, _) = series_of(format!("{label}, before alignment"), &w, &unaligned.x);
             series.push(s);
         }
         let (s, d) = series_of(label.clone(), &w, &aligned.track.x);
@@ -245,8 +239,14 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         (None, Some(f)) => vec![f],
         _ => Vec::new(),
     };
-    let gap = (frames.len() as f64 / 20.0).max(12.0);
-    let suggested = suggest_anchor_frames(&frames, first, &anchor_frames, req.suggestions, gap);
+    let suggestion_gap = (frames.len() as f64 / 20.0).max(12.0);
+    let suggested = suggest_anchor_frames(
+        &frames,
+        first,
+        &anchor_frames,
+        req.suggestions,
+        suggestion_gap,
+    );
     let mut worst_idx: Vec<usize> = (0..frames.len()).filter(|&i| first[i].is_some()).collect();
     worst_idx.sort_by(|&a, &b| first[b].unwrap().total_cmp(&first[a].unwrap()));
     let d = first_distances.unwrap_or_default();
@@ -321,6 +321,7 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         truth: truth_rows,
         worst_frames,
         suggested_anchors: suggested,
+        suggestion_gap,
         anchor_frames,
         weight_mae,
         channel_errors,

@@ -407,8 +407,9 @@ pub struct FinetuneRequest {
     /// Marker names/globs; default: all markers.
     pub markers: Option<String>,
     pub smoothness: f64,
-    /// The jaw's channels (frozen unless named in `channels`).
-    pub jaw_channels: Vec<String>,
+    /// The jaw's channels (frozen unless named in `channels`): a model's;
+    /// None: the puppet's by name.
+    pub jaw_channels: Option<Vec<String>>,
 }
 
 pub struct FinetuneShot {
@@ -443,9 +444,15 @@ pub fn finetune_shot(req: &FinetuneRequest) -> Result<FinetuneShot> {
         .collect::<Result<_>>()?;
     let channels = match &req.channels {
         Some(p) => select_names(p, &names, "channel")?,
-        None => (0..names.len())
-            .filter(|&i| !req.jaw_channels.contains(&names[i]))
-            .collect(),
+        None => {
+            let jaw: Vec<usize> = match &req.jaw_channels {
+                Some(j) => (0..names.len())
+                    .filter(|&i| j.contains(&names[i]))
+                    .collect(),
+                None => crate::net::develop::jaw_channels(&names),
+            };
+            (0..names.len()).filter(|i| !jaw.contains(i)).collect()
+        }
     };
     let markers = match &req.markers {
         Some(p) => select_names(p, &prep.markers.names, "marker")?,
@@ -453,11 +460,10 @@ pub fn finetune_shot(req: &FinetuneRequest) -> Result<FinetuneShot> {
     };
     let frames: Vec<f64> = match &range {
         Some(r) => {
-            let fs: Vec<f64> = r.frames.iter().map(|&f| f as f64).collect();
-            if let Some(f) = fs.iter().find(|&&f| below.frame_index(f).is_none()) {
+            if let Some(f) = r.missing_from(&below.frames).first() {
                 bail!("{sf}: no sample at frame {f} of --frames {:?}", r.text);
             }
-            fs
+            r.frames.iter().map(|&f| f as f64).collect()
         }
         None => below.frames.clone(),
     };

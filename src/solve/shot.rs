@@ -103,50 +103,16 @@ impl PreparedShot {
     }
 }
 
+/// Reads, attaches and aligns a shot, on the frames `opts` asks for.
 pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<PreparedShot> {
-    let puppet = read_puppet(&inputs.puppet)?;
-    let neutral = read_neutral_markers(&inputs.markers)?;
-    let markers = MarkerSet::attach(&puppet, &neutral)?;
-    let marker_puppet = markers.restrict(&puppet);
-    let raw = capture::read_track(&inputs.shot)?;
-    let mut track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
-    let shot_span = format!(
-        "{}-{}",
-        track.frames[0],
-        track.frames[track.frames.len() - 1]
-    );
-    if let Some(range) = &opts.frames {
-        let missing: Vec<i64> = range
-            .frames
-            .iter()
-            .copied()
-            .filter(|&f| track.frame_index(f as f64).is_none())
-            .collect();
-        if !missing.is_empty() {
-            bail!(
-                "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {shot_span}",
-                inputs.shot.display(),
-                range.text,
-                missing.len(),
-                missing[0]
-            );
-        }
-    }
-    let anchors = shot_anchors(opts, &puppet)?;
-    let width_mm = if opts.anchor_width_mm > 0.0 {
-        opts.anchor_width_mm
-    } else {
-        DEFAULT_ANCHOR_WIDTH_MM
-    };
-    if !anchors.is_empty() {
-        let width = width_mm / (puppet.units.meters_per_unit * 1000.0);
-        track = align::align(&track, &marker_puppet, &anchors, &markers.names, width)
-            .with_context(|| format!("{}: shape alignment", inputs.shot.display()))?;
-    }
+    let mut prep = read_shot(inputs, opts, stage)?;
+    prep.shape_align(inputs, opts)?;
     if let Some(range) = &opts.frames {
         let want: Vec<f64> = range.frames.iter().map(|&f| f as f64).collect();
-        track = track.select(&want);
+        prep.track = prep.track.select(&want);
+        prep.provenance = prep.provenance.clone().setting("frames", &range.text);
     }
+    let track = &prep.track;
     let empty: Vec<f64> = track
         .frames
         .iter()
@@ -161,21 +127,39 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
             empty[0]
         );
     }
-    let mut provenance = Provenance::new(stage)
+    Ok(prep)
+}
+
+/// Reads the puppet, neutral markers and track and attaches them: every
+/// frame of the shot, before shape alignment. `opts.frames` is only checked.
+pub fn read_shot(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<PreparedShot> {
+    let puppet = read_puppet(&inputs.puppet)?;
+    let neutral = read_neutral_markers(&inputs.markers)?;
+    let markers = MarkerSet::attach(&puppet, &neutral)?;
+    let marker_puppet = markers.restrict(&puppet);
+    let raw = capture::read_track(&inputs.shot)?;
+    let track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
+    let shot_span = format!(
+        "{}-{}",
+        track.frames[0],
+        track.frames[track.frames.len() - 1]
+    );
+    if let Some(range) = &opts.frames {
+        let missing = range.missing_from(&track.frames);
+        if !missing.is_empty() {
+            bail!(
+                "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {shot_span}",
+                inputs.shot.display(),
+                range.text,
+                missing.len(),
+                missing[0]
+            );
+        }
+    }
+    let provenance = Provenance::new(stage)
         .input("puppet", &inputs.puppet, &puppet.content_hash)
         .input("markers", &inputs.markers, &neutral.content_hash)
         .input("shot", &inputs.shot, &raw.content_hash);
-    if let Some(f) = opts.neutral_frame {
-        provenance = provenance.setting("neutralFrame", f);
-    }
-    if let Some(a) = &opts.anchors {
-        provenance = provenance
-            .input("anchors", a, &crate::provenance::file_hash(a)?)
-            .setting("anchorWidthMm", width_mm);
-    }
-    if let Some(r) = &opts.frames {
-        provenance = provenance.setting("frames", &r.text);
-    }
     let meta = LayerMeta {
         time_codes_per_second: raw.time_codes_per_second,
         units: puppet.units,
@@ -188,6 +172,41 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
         meta,
         provenance,
     })
+}
+
+impl PreparedShot {
+    /// Shape alignment (Eq. 5) with the anchors `opts` names, on every frame
+    /// of the track, recorded in the provenance.
+    pub fn shape_align(&mut self, inputs: &ShotInputs, opts: &SolveOptions) -> Result<()> {
+        let anchors = shot_anchors(opts, &self.puppet)?;
+        let width_mm = if opts.anchor_width_mm > 0.0 {
+            opts.anchor_width_mm
+        } else {
+            DEFAULT_ANCHOR_WIDTH_MM
+        };
+        if !anchors.is_empty() {
+            let width = width_mm / (self.puppet.units.meters_per_unit * 1000.0);
+            self.track = align::align(
+                &self.track,
+                &self.marker_puppet,
+                &anchors,
+                &self.markers.names,
+                width,
+            )
+            .with_context(|| format!("{}: shape alignment", inputs.shot.display()))?;
+        }
+        let mut provenance = self.provenance.clone();
+        if let Some(f) = opts.neutral_frame {
+            provenance = provenance.setting("neutralFrame", f);
+        }
+        if let Some(a) = &opts.anchors {
+            provenance = provenance
+                .input("anchors", a, &crate::provenance::file_hash(a)?)
+                .setting("anchorWidthMm", width_mm);
+        }
+        self.provenance = provenance;
+        Ok(())
+    }
 }
 
 /// The alignment a solve layer recorded (its anchor layer or neutral frame,

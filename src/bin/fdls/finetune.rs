@@ -59,17 +59,7 @@ pub fn run(a: FinetuneArgs) -> Result<()> {
         );
     }
     let (model, puppet, markers) = a.rig.load()?;
-    let jaw_channels = match &model {
-        Some(m) => m.manifest.jaw_channels.clone(),
-        None => {
-            let p = fdls::rig::read::read_puppet(&puppet)?;
-            let names = p.channel_names();
-            fdls::net::develop::jaw_channels(&names)
-                .into_iter()
-                .map(|i| names[i].clone())
-                .collect()
-        }
-    };
+    let jaw_channels = model.map(|m| m.manifest.jaw_channels);
     let stack = fdls::usdio::layer_stack(&a.solve)?;
     let req = FinetuneRequest {
         inputs: ShotInputs {

@@ -78,24 +78,12 @@ enum Command {
         /// Frames to solve: `1001-1100`, `1001-1100:2`, `1001,1005,1010-1020`. Default: all.
         #[arg(long)]
         frames: Option<FrameRange>,
-        /// Align the shot on this (neutral) frame before solving (shorthand for
-        /// an anchor layer holding one neutral anchor).
-        #[arg(long, conflicts_with = "anchors")]
-        neutral_frame: Option<f64>,
-        /// Align the shot on the anchor poses of this layer (`fdls anchor add`).
-        #[arg(long)]
-        anchors: Option<PathBuf>,
-        /// Kernel width of the local (second and later) anchors: RMS marker
-        /// distance, in mm, at which an anchor's offsets fall to 61%.
-        #[arg(long, default_value_t = shot::DEFAULT_ANCHOR_WIDTH_MM)]
-        anchor_width_mm: f64,
+        #[command(flatten)]
+        align: shot_args::AlignArgs,
         /// With --model: the jaw pass. Write only the jaw network's channels
         /// (all others 0) for the artist to check and edit.
         #[arg(long, conflicts_with = "jaw")]
         jaw_only: bool,
-        /// Skip track markers that the neutral set does not name instead of failing.
-        #[arg(long)]
-        ignore_unknown_markers: bool,
         /// Output weight layer (.usda or .usdc).
         #[arg(long)]
         out: PathBuf,
@@ -340,11 +328,8 @@ fn run(cmd: Command) -> Result<()> {
             markers,
             shot,
             frames,
-            neutral_frame,
-            anchors,
-            anchor_width_mm,
+            align,
             jaw_only,
-            ignore_unknown_markers,
             out,
             stage,
             export_problem,
@@ -364,9 +349,6 @@ fn run(cmd: Command) -> Result<()> {
             if (jaw.is_some() || jaw_only) && method != Method::Learned {
                 bail!("--jaw and --jaw-only need the learned solve (--model)");
             }
-            if !(anchor_width_mm.is_finite() && anchor_width_mm > 0.0) {
-                bail!("--anchor-width-mm must be a positive number of millimetres");
-            }
             let (puppet, markers) = rig_inputs(trained.as_ref(), puppet, markers)?;
             let inputs = ShotInputs {
                 puppet: puppet.clone(),
@@ -375,12 +357,9 @@ fn run(cmd: Command) -> Result<()> {
             };
             let opts = SolveOptions {
                 frames,
-                neutral_frame,
-                anchors,
-                anchor_width_mm,
-                ignore_unknown_markers,
                 progress: bars(),
                 export_problem,
+                ..align.options()?
             };
             fdls::progress::status(&format!(
                 "solving {}{}",

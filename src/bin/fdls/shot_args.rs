@@ -37,16 +37,18 @@ impl RigArgs {
 /// Shape alignment of the shot: the same flags as `fdls solve`.
 #[derive(Args)]
 pub struct AlignArgs {
-    /// Align on this neutral frame (one neutral anchor).
+    /// Align the shot on this (neutral) frame (shorthand for an anchor layer
+    /// holding one neutral anchor).
     #[arg(long, conflicts_with = "anchors")]
     pub neutral_frame: Option<f64>,
-    /// Align on the anchor poses of this layer.
+    /// Align the shot on the anchor poses of this layer (`fdls anchor add`).
     #[arg(long)]
     pub anchors: Option<PathBuf>,
-    /// Kernel width of local anchors, mm of RMS marker distance.
+    /// Kernel width of the local (second and later) anchors: RMS marker
+    /// distance, in mm, at which an anchor's offsets fall to 61%.
     #[arg(long, default_value_t = DEFAULT_ANCHOR_WIDTH_MM)]
     pub anchor_width_mm: f64,
-    /// Skip track markers the neutral set does not name.
+    /// Skip track markers that the neutral set does not name instead of failing.
     #[arg(long)]
     pub ignore_unknown_markers: bool,
 }
