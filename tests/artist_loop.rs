@@ -34,22 +34,35 @@ fn row(w: &serde_json::Value, f: u32) -> Vec<f64> {
         .collect()
 }
 
-fn train(d: &Path) -> PathBuf {
-    let m = d.join("model");
-    fdls_ok(&[
-        "train",
-        "--puppet",
-        s(&d.join("puppet.usda")),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--rom",
-        s(&d.join("rom.usda")),
-        "--seed",
-        "3",
+/// `fdls finetune` of the mouth channels on the lip markers over 1020-1060;
+/// asserts success and returns stderr.
+fn lip_finetune(m: &Path, shot: &Path, solve: &Path, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "finetune",
+        "--model",
+        s(m),
+        "--shot",
+        s(shot),
+        "--solve",
+        s(solve),
+        "--channels",
+        "mouth*",
+        "--marker-set",
+        "lip*",
+        "--frames",
+        "1020-1060",
         "--out",
-        s(&m),
-    ]);
-    m
+        s(out),
+    ];
+    args.extend_from_slice(extra);
+    let o = fdls(&args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "finetune failed:\n{err}");
+    err
+}
+
+fn train(d: &Path) -> PathBuf {
+    train_sample_seeded(d, "model", "3")
 }
 
 #[test]
@@ -317,26 +330,7 @@ fn jaw_pass_finetune_and_artist_edit_compose_as_a_stack() {
     }
     // 4. Fine-tune the mouth on the lip markers over 1020-1060.
     let ft = d.join("finetune.usda");
-    let out = fdls_ok(&[
-        "finetune",
-        "--model",
-        s(&m),
-        "--shot",
-        s(&shot),
-        "--neutral-frame",
-        "1001",
-        "--solve",
-        s(&solve),
-        "--channels",
-        "mouth*",
-        "--marker-set",
-        "lip*",
-        "--frames",
-        "1020-1060",
-        "--out",
-        s(&ft),
-    ]);
-    let _ = out;
+    lip_finetune(&m, &shot, &solve, &ft, &["--neutral-frame", "1001"]);
     let (fnames, fw) = composed(&ft, &all);
     assert_eq!(
         fnames, sn,
@@ -406,27 +400,13 @@ fn jaw_pass_finetune_and_artist_edit_compose_as_a_stack() {
     );
     // The smoothness term trades a little fit for steadier curves.
     let smooth = d.join("smooth.usda");
-    fdls_ok(&[
-        "finetune",
-        "--model",
-        s(&m),
-        "--shot",
-        s(&shot),
-        "--neutral-frame",
-        "1001",
-        "--solve",
-        s(&solve),
-        "--channels",
-        "mouth*",
-        "--marker-set",
-        "lip*",
-        "--frames",
-        "1020-1060",
-        "--smoothness",
-        "20",
-        "--out",
-        s(&smooth),
-    ]);
+    lip_finetune(
+        &m,
+        &shot,
+        &solve,
+        &smooth,
+        &["--neutral-frame", "1001", "--smoothness", "20"],
+    );
     let range = frames_csv(1020, 1060);
     let jitter = |p: &Path| {
         let (_, w) = composed(p, &range);
@@ -447,27 +427,7 @@ fn jaw_pass_finetune_and_artist_edit_compose_as_a_stack() {
     );
     // Without alignment flags, fine-tuning aligns the shot as the solve recorded.
     let ft2 = d.join("finetune2.usda");
-    let err = String::from_utf8_lossy(
-        &fdls(&[
-            "finetune",
-            "--model",
-            s(&m),
-            "--shot",
-            s(&shot),
-            "--solve",
-            s(&solve),
-            "--channels",
-            "mouth*",
-            "--marker-set",
-            "lip*",
-            "--frames",
-            "1020-1060",
-            "--out",
-            s(&ft2),
-        ])
-        .stderr,
-    )
-    .to_string();
+    let err = lip_finetune(&m, &shot, &solve, &ft2, &[]);
     assert!(
         err.contains("aligning as") && err.contains("neutral frame 1001"),
         "{err}"

@@ -32,6 +32,33 @@ fn weights(layer: &Path, fr: &str) -> serde_json::Value {
     json(&usdref(&["read-composed", s(layer), ANIM, fr]))
 }
 
+/// `fdls farm bundle` of a sequence, optionally `--since` a previous bundle.
+fn bundle(seq: &Path, out: &Path, since: Option<&Path>) -> std::process::Output {
+    let mut args = vec!["farm", "bundle", "--sequence", s(seq), "--out", s(out)];
+    if let Some(p) = since {
+        args.extend(["--since", s(p)]);
+    }
+    fdls(&args)
+}
+
+/// Like [`bundle`], asserting success; returns stderr.
+fn bundle_ok(seq: &Path, out: &Path, since: Option<&Path>) -> String {
+    let o = bundle(seq, out, since);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "farm bundle failed:\n{err}");
+    err
+}
+
+/// Step names of a bundle as PyYAML reads them.
+fn step_names(b: &serde_json::Value) -> Vec<String> {
+    b["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["name"].as_str().unwrap().to_string())
+        .collect()
+}
+
 fn run_bundle(job: &Path) -> String {
     let params = format!("file://{}", job.join("parameters.json").display());
     let (ok, log) = openjd(&["run", s(&job.join("template.yaml")), "-p", &params]);
@@ -45,14 +72,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     let d = dir.path().join("seq");
     sample(&d);
     let job = dir.path().join("job");
-    fdls_ok(&[
-        "farm",
-        "bundle",
-        "--sequence",
-        s(&d.join("sequence.toml")),
-        "--out",
-        s(&job),
-    ]);
+    bundle_ok(&d.join("sequence.toml"), &job, None);
     let (ok, log) = openjd(&[
         "check",
         "--extensions",
@@ -64,12 +84,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     let b = farmref(&["bundle", s(&job)]);
     assert_eq!(b["spec"], "jobtemplate-2023-09");
     assert_eq!(b["extensions"], serde_json::json!(["TASK_CHUNKING"]));
-    let names: Vec<&str> = b["steps"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s["name"].as_str().unwrap())
-        .collect();
+    let names = step_names(&b);
     assert_eq!(
         names,
         [
@@ -222,20 +237,8 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
 
     // Nightly: nothing changed -> no job; one shot's anchors changed -> only that shot.
     let night = dir.path().join("night");
-    let err = String::from_utf8_lossy(
-        &fdls(&[
-            "farm",
-            "bundle",
-            "--sequence",
-            s(&d.join("sequence.toml")),
-            "--out",
-            s(&night),
-            "--since",
-            s(&job),
-        ])
-        .stderr,
-    )
-    .to_string();
+    let err = String::from_utf8_lossy(&bundle(&d.join("sequence.toml"), &night, Some(&job)).stderr)
+        .to_string();
     assert!(err.contains("nothing changed"), "{err}");
     assert!(!night.join("template.yaml").exists());
     fdls_ok(&[
@@ -248,23 +251,9 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         "--set",
         "jawOpen=0.3",
     ]);
-    fdls_ok(&[
-        "farm",
-        "bundle",
-        "--sequence",
-        s(&d.join("sequence.toml")),
-        "--out",
-        s(&night),
-        "--since",
-        s(&job),
-    ]);
+    bundle_ok(&d.join("sequence.toml"), &night, Some(&job));
     let nb = farmref(&["bundle", s(&night)]);
-    let nnames: Vec<&str> = nb["steps"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s["name"].as_str().unwrap())
-        .collect();
+    let nnames = step_names(&nb);
     assert_eq!(
         nnames,
         ["Train", "Solve-sh020", "Merge-sh020", "Report-sh020"]
@@ -282,20 +271,9 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     );
     // The re-solve used the new anchors, and the next night has nothing to do again.
     let again = dir.path().join("again");
-    let err = String::from_utf8_lossy(
-        &fdls(&[
-            "farm",
-            "bundle",
-            "--sequence",
-            s(&d.join("sequence.toml")),
-            "--out",
-            s(&again),
-            "--since",
-            s(&night),
-        ])
-        .stderr,
-    )
-    .to_string();
+    let err =
+        String::from_utf8_lossy(&bundle(&d.join("sequence.toml"), &again, Some(&night)).stderr)
+            .to_string();
     assert!(err.contains("sh020: unchanged"), "{err}");
     // A puppet change re-solves every shot (the model is retrained first).
     let edited = d.join("puppet_edit.usda");
@@ -307,16 +285,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         "1.1",
     ]);
     std::fs::rename(&edited, d.join("puppet.usda")).unwrap();
-    fdls_ok(&[
-        "farm",
-        "bundle",
-        "--sequence",
-        s(&d.join("sequence.toml")),
-        "--out",
-        s(&again),
-        "--since",
-        s(&night),
-    ]);
+    bundle_ok(&d.join("sequence.toml"), &again, Some(&night));
     let ab = farmref(&["bundle", s(&again)]);
     assert_eq!(ab["steps"].as_array().unwrap().len(), 7);
 }

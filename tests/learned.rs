@@ -8,24 +8,6 @@ fn train_sample(d: &Path, out: &str) -> std::path::PathBuf {
     train_sample_seeded(d, out, "7")
 }
 
-fn train_sample_seeded(d: &Path, out: &str, seed: &str) -> std::path::PathBuf {
-    let m = d.join(out);
-    fdls_ok(&[
-        "train",
-        "--puppet",
-        s(&d.join("puppet.usda")),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--rom",
-        s(&d.join("rom.usda")),
-        "--seed",
-        seed,
-        "--out",
-        s(&m),
-    ]);
-    m
-}
-
 fn weights(layer: &Path, frames: &str) -> (Vec<String>, serde_json::Value) {
     let r = json(&usdref(&[
         "read-composed",

@@ -139,6 +139,25 @@ pub fn compare(solve: &Path, truth: &Path) -> serde_json::Value {
 
 /// The matching solve of an ICT shot (`shots/SHOT/FILE`) aligned on `frame`;
 /// asserts success and returns stderr (which reports the marker RMSE).
+/// Trains a model on the sample in `d` (written by [`sample`]) into `d/out`.
+pub fn train_sample_seeded(d: &Path, out: &str, seed: &str) -> std::path::PathBuf {
+    let m = d.join(out);
+    fdls_ok(&[
+        "train",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        "--markers",
+        s(&d.join("markers_neutral.usda")),
+        "--rom",
+        s(&d.join("rom.usda")),
+        "--seed",
+        seed,
+        "--out",
+        s(&m),
+    ]);
+    m
+}
+
 /// The matching solve of the sample in `d` (written by [`sample`]) with
 /// `align` (e.g. `["--neutral-frame", "1001"]`); returns stderr.
 pub fn sample_qp_solve(d: &Path, align: &[&str], out: &Path) -> String {
