@@ -4,7 +4,7 @@ CARGO_FLAGS := --release --ignore-rust-version
 PYTHON ?= python3
 VENV := .venv
 
-.PHONY: demo test bench build venv browser clean fuzz
+.PHONY: demo test lint bench build venv browser clean fuzz
 
 build:
 	cargo build $(CARGO_FLAGS)
@@ -32,6 +32,11 @@ test: venv browser
 	cargo bench --ignore-rust-version --no-run
 	cargo build $(CARGO_FLAGS) --examples
 	FDLS_PYTHON=$(abspath $(VENV))/bin/python cargo test $(CARGO_FLAGS)
+
+# Every lint, warnings as errors (CI runs this after the tests).
+lint:
+	cargo clippy --ignore-rust-version --all-targets -- -D warnings
+	cargo fmt --check
 
 # Benchmarks print fdls's figures next to the reference implementations
 # measured in the same run: scipy (matching solve), PyTorch CPU (training; a

@@ -21,7 +21,7 @@ fn main() {
         );
         let tmp = dir.join("points.abc.tmp");
         let st = Command::new(common::python())
-            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/abcref.py"))
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/abcref.py"))
             .args([
                 "bench-points",
                 tmp.to_str().unwrap(),

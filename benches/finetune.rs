@@ -8,9 +8,11 @@ use std::process::Command;
 
 use std::time::Instant;
 
-use fdls::solve::finetune::{finetune, select_names, FinetuneSpec};
+use fdls::base::names::NamePatterns;
+use fdls::provenance::Stage;
+use fdls::solve::finetune::{finetune, FinetuneSpec};
 use fdls::solve::matching::MatchingSolver;
-use fdls::solve::shot::{self, ShotInputs, SolveOptions};
+use fdls::solve::shot::{self, ShotInputs, ShotOptions};
 
 mod common;
 
@@ -25,14 +27,18 @@ fn main() {
         markers: ict.join("markers_neutral.usda"),
         shot: ict.join("shots/sh050/markers.usda"),
     };
-    let opts = SolveOptions {
+    let opts = ShotOptions {
         neutral_frame: Some(1224.0),
         ..Default::default()
     };
-    let prep = shot::prepare(&inputs, &opts, "bench").unwrap();
+    let prep = shot::prepare(&inputs, &opts, Stage::Read).unwrap();
     let names = prep.puppet.channel_names();
-    let channels = select_names(CHANNELS, &names, "channel").unwrap();
-    let markers = select_names("lip*", &prep.markers.names, "marker").unwrap();
+    let channels = NamePatterns::parse(CHANNELS)
+        .select(&names, "channel")
+        .unwrap();
+    let markers = NamePatterns::parse("lip*")
+        .select(&prep.markers.names, "marker")
+        .unwrap();
     // The start: the matching solve with the chosen channels knocked off by up
     // to ±0.15, as a network's raw solve would be.
     let solver = MatchingSolver::new(&prep.marker_puppet);
@@ -55,7 +61,7 @@ fn main() {
         smoothness: 0.0,
         max_iters: 100,
     };
-    let mm = prep.puppet.units.meters_per_unit * 1000.0;
+    let mm = prep.mm_per_unit();
     let n = start.len();
     let mut best = f64::INFINITY;
     let mut outcome = None;
@@ -130,7 +136,7 @@ fn main() {
     )
     .unwrap();
     let out = Command::new(common::python())
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/usdref.py"))
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
         .args(["scipy-lbfgsb-bench", problem.to_str().unwrap(), "3"])
         .output();
     match out {

@@ -7,8 +7,10 @@ use std::process::Command;
 
 use std::time::Instant;
 
+use fdls::pipeline::solve::{solve_shot, SolveMethod, SolveRequest};
+use fdls::provenance::Stage;
 use fdls::solve::matching::MatchingSolver;
-use fdls::solve::shot::{self, ShotInputs, SolveOptions};
+use fdls::solve::shot::{self, ShotInputs, ShotOptions};
 
 mod common;
 
@@ -23,36 +25,30 @@ fn main() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let problem = tmp.path().join("problem.json");
-    let opts = SolveOptions {
+    let opts = ShotOptions {
         neutral_frame: Some(1001.0),
         ..Default::default()
+    };
+    let mut req = SolveRequest {
+        inputs: inputs.clone(),
+        opts: opts.clone(),
+        method: SolveMethod::Qp,
+        out: tmp.path().join("unused.usda"),
+        stage: None,
+        export_problem: None,
     };
 
     // End to end: read puppet, markers, shot; attach; align; solve.
     let t = Instant::now();
-    let solved = shot::solve_matching(&inputs, &opts).unwrap();
+    let solved = solve_shot(&req).unwrap();
     let end_to_end = t.elapsed().as_secs_f64();
     let n = solved.frames.len();
     // The same problems, exported for scipy.
-    shot::solve_matching(
-        &inputs,
-        &SolveOptions {
-            export_problem: Some(problem.clone()),
-            ..opts.clone()
-        },
-    )
-    .unwrap();
+    req.export_problem = Some(problem.clone());
+    solve_shot(&req).unwrap();
 
     // Solve only, best of several runs over the prepared shot.
-    let prep = shot::prepare(
-        &inputs,
-        &SolveOptions {
-            neutral_frame: Some(1001.0),
-            ..Default::default()
-        },
-        "bench",
-    )
-    .unwrap();
+    let prep = shot::prepare(&inputs, &opts, Stage::Read).unwrap();
     let solver = MatchingSolver::new(&prep.marker_puppet);
     let mut best = f64::INFINITY;
     for _ in 0..20 {
@@ -78,7 +74,7 @@ fn main() {
     );
 
     let out = Command::new(common::python())
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/usdref.py"))
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
         .args(["scipy-bench", problem.to_str().unwrap(), "3"])
         .output();
     match out {

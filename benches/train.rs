@@ -105,7 +105,7 @@ fn main() {
     }
     let tmp = tempfile::tempdir().unwrap();
     let model = tmp.path().join("model");
-    let req = fdls::net::develop::TrainRequest {
+    let req = fdls::pipeline::train::TrainRequest {
         puppet: ict.join("puppet.usdc"),
         markers: ict.join("markers_neutral.usda"),
         roms: vec![ict.join("rom/rom.usda")],
@@ -113,28 +113,33 @@ fn main() {
         out: model.clone(),
         ..Default::default()
     };
-    let r = fdls::net::develop::train_model(&req).unwrap();
+    let (trained, total, salient, seconds) = fdls::pipeline::train::train_model(&req).unwrap();
     println!(
-        "ICT: all seven region networks (FACS one-hot + ROM, {} samples, {} salient)  {:.1} s",
-        r.samples_total, r.samples_salient, r.seconds
+        "ICT: all seven region networks (FACS one-hot + ROM, {total} samples, {salient} salient)  {seconds:.1} s"
     );
-    let inputs = fdls::solve::shot::ShotInputs {
-        puppet: req.puppet.clone(),
-        markers: req.markers.clone(),
-        shot: ict.join("shots/sh010/markers.usda"),
-    };
-    let opts = fdls::solve::shot::SolveOptions {
-        neutral_frame: Some(1001.0),
-        ..Default::default()
-    };
-    let lo = fdls::solve::learned::LearnedOptions {
-        model,
-        ..Default::default()
+    let solve = fdls::pipeline::solve::SolveRequest {
+        inputs: fdls::solve::shot::ShotInputs {
+            puppet: req.puppet.clone(),
+            markers: req.markers.clone(),
+            shot: ict.join("shots/sh010/markers.usda"),
+        },
+        opts: fdls::solve::shot::ShotOptions {
+            neutral_frame: Some(1001.0),
+            ..Default::default()
+        },
+        method: fdls::pipeline::solve::SolveMethod::Learned {
+            model,
+            jaw: None,
+            jaw_only: false,
+        },
+        out: tmp.path().join("unused.usda"),
+        stage: None,
+        export_problem: None,
     };
     let mut best = f64::INFINITY;
     let mut frames = 0;
     for _ in 0..5 {
-        let s = fdls::solve::learned::solve_learned(&inputs, &opts, &r.model, &lo).unwrap();
+        let s = fdls::pipeline::solve::solve_learned(&solve, &trained).unwrap();
         best = best.min(s.solve_time.as_secs_f64());
         frames = s.frames.len();
     }

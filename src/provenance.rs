@@ -1,16 +1,31 @@
 //! Provenance every output layer records in `customLayerData["fdls"]`: the
-//! fdls version, the command line, and a content hash of every input. Farm
-//! re-solves compare these to decide what changed; `atomic::check_overwritable`
-//! uses their presence to recognise layers fdls may replace.
+//! fdls version, the stage that wrote it, the command line, a content hash of
+//! every input (by [`Role`]) and the [`Settings`] it was made with. Farm
+//! re-solves compare these to decide what changed, merges to refuse stale
+//! chunks, and later stages to align a shot as it was solved.
+//!
+//! It is also how fdls recognises its own files: [`check_overwritable`]
+//! refuses to replace a layer without fdls provenance, so an artist's file is
+//! never overwritten.
+//!
+//! Everything is typed here and serialised in one place (`to_custom_layer_data`
+//! and `read_recorded`), so no other module spells a role or setting key.
 
+use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use openusd::sdf::Value;
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::usdio::dict;
+use crate::base::error::NotOurs;
+use crate::base::frames::same_frame;
+use crate::usdio::{self, dict};
+
+/// The key under `customLayerData` that marks a layer as written by fdls.
+pub const PROVENANCE_KEY: &str = "fdls";
 
 /// sha256 of a file's bytes, hex.
 pub fn file_hash(path: &Path) -> Result<String> {
@@ -30,56 +45,354 @@ pub fn file_hash(path: &Path) -> Result<String> {
     Ok(format!("{:x}", h.finalize()))
 }
 
-#[derive(Debug, Clone)]
+/// What an input is to the output that records it.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Role {
+    /// The UsdSkel puppet.
+    Puppet,
+    /// The neutral marker set.
+    Markers,
+    /// The shot's marker track.
+    Shot,
+    /// The shot's anchor layer.
+    Anchors,
+    /// A jaw edit layer the jaw-conditioned solve used.
+    Jaw,
+    /// A model's manifest.
+    Model,
+    /// A model's weights.
+    ModelWeights,
+    /// The solve layer a fine-tune or retarget started from.
+    Solve,
+    /// A retarget channel map.
+    Map,
+    /// The character puppet a retarget wrote onto.
+    Character,
+    /// A ROM animation a model was trained on.
+    Rom,
+    /// The marker track of a baked training pair.
+    BakedMarkers,
+    /// The weights layer of a baked training pair.
+    BakedWeights,
+    /// A layer of a shot stage, strongest first.
+    Layer(usize),
+    /// A chunk of a merged shot layer.
+    Chunk(usize),
+    /// A role this fdls does not know (written by a newer one).
+    Other(String),
+}
+
+impl Role {
+    /// The key the role is written under.
+    pub fn key(&self) -> String {
+        match self {
+            Role::Puppet => "puppet".into(),
+            Role::Markers => "markers".into(),
+            Role::Shot => "shot".into(),
+            Role::Anchors => "anchors".into(),
+            Role::Jaw => "jaw".into(),
+            Role::Model => "model".into(),
+            Role::ModelWeights => "model-weights".into(),
+            Role::Solve => "solve".into(),
+            Role::Map => "map".into(),
+            Role::Character => "character".into(),
+            Role::Rom => "rom".into(),
+            Role::BakedMarkers => "baked-markers".into(),
+            Role::BakedWeights => "baked-weights".into(),
+            Role::Layer(i) => format!("layer{i}"),
+            Role::Chunk(i) => format!("chunk{i:04}"),
+            Role::Other(s) => s.clone(),
+        }
+    }
+
+    /// The role a key names.
+    pub fn from_key(key: &str) -> Role {
+        let fixed = [
+            Role::Puppet,
+            Role::Markers,
+            Role::Shot,
+            Role::Anchors,
+            Role::Jaw,
+            Role::Model,
+            Role::ModelWeights,
+            Role::Solve,
+            Role::Map,
+            Role::Character,
+            Role::Rom,
+            Role::BakedMarkers,
+            Role::BakedWeights,
+        ];
+        if let Some(r) = fixed.into_iter().find(|r| r.key() == key) {
+            return r;
+        }
+        let numbered = |prefix: &str| key.strip_prefix(prefix).and_then(|n| n.parse().ok());
+        if let Some(i) = numbered("layer") {
+            return Role::Layer(i);
+        }
+        if let Some(i) = numbered("chunk") {
+            return Role::Chunk(i);
+        }
+        Role::Other(key.to_string())
+    }
+}
+
+impl Serialize for Role {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(&self.key())
+    }
+}
+
+impl<'de> Deserialize<'de> for Role {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Role, D::Error> {
+        Ok(Role::from_key(&String::deserialize(d)?))
+    }
+}
+
+/// The fdls stage that wrote a layer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Stage {
+    /// `fdls solve` (one shot, or one farm chunk of it).
+    Solve,
+    /// `fdls finetune`.
+    Finetune,
+    /// `fdls merge` of farm chunks.
+    Merge,
+    /// A shot stage (`fdls stage`, `solve --stage`).
+    ShotStage,
+    /// An anchor layer (`fdls anchor`).
+    Anchors,
+    /// `fdls retarget`.
+    Retarget,
+    /// The procedural sample's puppet and markers.
+    Sample,
+    /// The procedural sample's ROM.
+    SampleRom,
+    /// The procedural sample's truth weights.
+    SampleTruth,
+    /// Reading inputs for a command that writes no layer (noise, reports).
+    Read,
+    /// A stage this fdls does not know.
+    Other(String),
+}
+
+impl Stage {
+    /// The name written into the layer.
+    pub fn name(&self) -> &str {
+        match self {
+            Stage::Solve => "solve",
+            Stage::Finetune => "finetune",
+            Stage::Merge => "merge",
+            Stage::ShotStage => "stage",
+            Stage::Anchors => "anchors",
+            Stage::Retarget => "retarget",
+            Stage::Sample => "sample",
+            Stage::SampleRom => "sample-rom",
+            Stage::SampleTruth => "sample-truth",
+            Stage::Read => "read",
+            Stage::Other(s) => s,
+        }
+    }
+
+    fn from_name(s: &str) -> Stage {
+        [
+            Stage::Solve,
+            Stage::Finetune,
+            Stage::Merge,
+            Stage::ShotStage,
+            Stage::Anchors,
+            Stage::Retarget,
+            Stage::Sample,
+            Stage::SampleRom,
+            Stage::SampleTruth,
+            Stage::Read,
+        ]
+        .into_iter()
+        .find(|k| k.name() == s)
+        .unwrap_or_else(|| Stage::Other(s.to_string()))
+    }
+}
+
+/// How a solve layer's weights were computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The matching solve (per-frame bounded least squares, paper Eq. 2).
+    Qp,
+    /// The learned solve: region networks, then refinement.
+    Learned,
+    /// The jaw pass: only the jaw network.
+    LearnedJawOnly,
+}
+
+impl Method {
+    /// The name written into the layer.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Qp => "qp",
+            Method::Learned => "learned",
+            Method::LearnedJawOnly => "learned-jaw-only",
+        }
+    }
+
+    fn from_name(s: &str) -> Option<Method> {
+        [Method::Qp, Method::Learned, Method::LearnedJawOnly]
+            .into_iter()
+            .find(|m| m.name() == s)
+    }
+}
+
+/// The settings a layer was made with. Only those that apply are set.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Settings {
+    /// How the weights were solved.
+    pub method: Option<Method>,
+    /// The frames solved (an OpenJD range expression).
+    pub frames: Option<String>,
+    /// The neutral frame the shot was aligned on.
+    pub neutral_frame: Option<f64>,
+    /// Kernel width of local anchors, mm (with an anchor layer).
+    pub anchor_width_mm: Option<f64>,
+    /// Channels a fine-tune moved.
+    pub channels: Option<Vec<String>>,
+    /// Markers a fine-tune matched on.
+    pub markers: Option<Vec<String>>,
+    /// Temporal smoothness of a fine-tune.
+    pub smoothness: Option<f64>,
+    /// How many chunks a merge joined.
+    pub chunks: Option<usize>,
+    /// Settings this fdls does not know, as text.
+    pub other: BTreeMap<String, String>,
+}
+
+impl Settings {
+    /// Key and text of every setting that is set, as written.
+    fn entries(&self) -> Vec<(String, String)> {
+        let mut v: Vec<(String, String)> = Vec::new();
+        let mut put = |k: &str, val: Option<String>| {
+            if let Some(val) = val {
+                v.push((k.to_string(), val));
+            }
+        };
+        put("method", self.method.map(|m| m.name().to_string()));
+        put("frames", self.frames.clone());
+        put("neutralFrame", self.neutral_frame.map(|f| f.to_string()));
+        put("anchorWidthMm", self.anchor_width_mm.map(|f| f.to_string()));
+        put("channels", self.channels.as_ref().map(|c| c.join(",")));
+        put("markers", self.markers.as_ref().map(|c| c.join(",")));
+        put("smoothness", self.smoothness.map(|f| f.to_string()));
+        put("chunks", self.chunks.map(|n| n.to_string()));
+        v.extend(self.other.iter().map(|(k, s)| (k.clone(), s.clone())));
+        v
+    }
+
+    /// The settings of written key/text pairs.
+    fn from_entries(entries: impl IntoIterator<Item = (String, String)>) -> Settings {
+        let mut s = Settings::default();
+        let list = |t: &str| t.split(',').map(str::to_string).collect::<Vec<_>>();
+        for (k, t) in entries {
+            let num = t.parse::<f64>().ok();
+            match k.as_str() {
+                "method" if Method::from_name(&t).is_some() => s.method = Method::from_name(&t),
+                "frames" => s.frames = Some(t),
+                "neutralFrame" if num.is_some() => s.neutral_frame = num,
+                "anchorWidthMm" if num.is_some() => s.anchor_width_mm = num,
+                "channels" => s.channels = Some(list(&t)),
+                "markers" => s.markers = Some(list(&t)),
+                "smoothness" if num.is_some() => s.smoothness = num,
+                "chunks" if t.parse::<usize>().is_ok() => s.chunks = t.parse().ok(),
+                _ => {
+                    s.other.insert(k, t);
+                }
+            }
+        }
+        s
+    }
+
+    /// Whether two layers were made with the same settings, frames aside
+    /// (what chunks of one shot must share). Numbers compare as values.
+    pub fn same_except_frames(&self, other: &Settings) -> bool {
+        let close = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => same_frame(a, b),
+            (a, b) => a.is_none() && b.is_none(),
+        };
+        self.method == other.method
+            && close(self.neutral_frame, other.neutral_frame)
+            && close(self.anchor_width_mm, other.anchor_width_mm)
+            && self.channels == other.channels
+            && self.markers == other.markers
+            && close(self.smoothness, other.smoothness)
+            && self.other == other.other
+    }
+}
+
+/// One input file of an output, with its content hash.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Input {
-    pub role: String,
+    /// What the file is to the output.
+    pub role: Role,
+    /// The path as given.
     pub path: PathBuf,
+    /// sha256 of its bytes (for tracks: of the decoded samples).
     pub sha256: String,
 }
 
-#[derive(Debug, Clone, Default)]
+/// What an output records about how it was made.
+#[derive(Debug, Clone)]
 pub struct Provenance {
-    pub stage: String,
+    /// The stage that wrote it.
+    pub stage: Stage,
+    /// The command line, shell-quoted.
     pub command: String,
+    /// Its inputs, in the order they were read.
     pub inputs: Vec<Input>,
-    pub settings: Vec<(String, String)>,
+    /// The settings it was made with.
+    pub settings: Settings,
 }
 
 impl Provenance {
-    pub fn new(stage: &str) -> Self {
+    /// A new record for `stage`, with this process's command line.
+    pub fn new(stage: Stage) -> Self {
         let command = std::env::args()
             .map(|a| shell_quote(&a))
             .collect::<Vec<_>>()
             .join(" ");
         Provenance {
-            stage: stage.to_string(),
+            stage,
             command,
-            ..Default::default()
+            inputs: Vec::new(),
+            settings: Settings::default(),
         }
     }
 
-    pub fn input(mut self, role: &str, path: &Path, sha256: &str) -> Self {
+    /// Adds an input.
+    pub fn input(mut self, role: Role, path: &Path, sha256: &str) -> Self {
         self.inputs.push(Input {
-            role: role.to_string(),
+            role,
             path: path.to_path_buf(),
             sha256: sha256.to_string(),
         });
         self
     }
 
-    pub fn setting(mut self, key: &str, value: impl ToString) -> Self {
-        self.settings.push((key.to_string(), value.to_string()));
+    /// Changes the settings.
+    pub fn with(mut self, change: impl FnOnce(&mut Settings)) -> Self {
+        change(&mut self.settings);
         self
+    }
+
+    /// The input of a role, if recorded.
+    pub fn input_of(&self, role: &Role) -> Option<&Input> {
+        self.inputs.iter().find(|i| &i.role == role)
     }
 
     /// The `customLayerData` dictionary: `{ fdls = { ... } }`.
     pub fn to_custom_layer_data(&self) -> Value {
-        let inputs = self
+        let inputs: Vec<(String, Value)> = self
             .inputs
             .iter()
             .map(|i| {
                 (
-                    i.role.as_str(),
+                    i.role.key(),
                     dict(vec![
                         ("path", Value::String(i.path.display().to_string())),
                         ("sha256", Value::String(i.sha256.clone())),
@@ -87,87 +400,137 @@ impl Provenance {
                 )
             })
             .collect();
-        let settings = self
+        let settings: Vec<(String, Value)> = self
             .settings
-            .iter()
-            .map(|(k, v)| (k.as_str(), Value::String(v.clone())))
+            .entries()
+            .into_iter()
+            .map(|(k, v)| (k, Value::String(v)))
             .collect();
+        let owned = |v: Vec<(String, Value)>| {
+            Value::Dictionary(v.into_iter().collect::<std::collections::HashMap<_, _>>())
+        };
         dict(vec![(
-            crate::atomic::PROVENANCE_KEY,
+            PROVENANCE_KEY,
             dict(vec![
                 (
                     "version",
                     Value::String(env!("CARGO_PKG_VERSION").to_string()),
                 ),
-                ("stage", Value::String(self.stage.clone())),
+                ("stage", Value::String(self.stage.name().to_string())),
                 ("command", Value::String(self.command.clone())),
-                ("inputs", dict(inputs)),
-                ("settings", dict(settings)),
+                ("inputs", owned(inputs)),
+                ("settings", owned(settings)),
             ]),
         )])
     }
 }
 
-/// The provenance a layer recorded, with the fdls version that wrote it
-/// (None: not an fdls layer).
+/// The provenance a layer recorded, with the fdls version that wrote it.
 #[derive(Debug, Clone)]
 pub struct Recorded {
+    /// The fdls version that wrote the layer.
     pub version: String,
+    /// What it recorded.
     pub provenance: Provenance,
 }
 
 impl Recorded {
-    pub fn input(&self, role: &str) -> Option<&Input> {
-        self.provenance.inputs.iter().find(|i| i.role == role)
+    /// The input of a role, if recorded.
+    pub fn input(&self, role: &Role) -> Option<&Input> {
+        self.provenance.input_of(role)
     }
 
-    pub fn setting(&self, key: &str) -> Option<&str> {
-        self.provenance
-            .settings
-            .iter()
-            .find(|(k, _)| k == key)
-            .map(|(_, v)| v.as_str())
+    /// The settings the layer was made with.
+    pub fn settings(&self) -> &Settings {
+        &self.provenance.settings
     }
 }
 
-/// Reads the provenance of a layer fdls wrote.
+/// Reads the provenance of a layer fdls wrote (None: not an fdls layer).
 pub fn read_recorded(path: &Path) -> Result<Option<Recorded>> {
-    let Some(d) = crate::usdio::custom_layer_data(path)? else {
+    let Some(d) = usdio::custom_layer_data(path)? else {
         return Ok(None);
     };
-    let Some(Value::Dictionary(f)) = d.get(crate::atomic::PROVENANCE_KEY) else {
+    let Some(Value::Dictionary(f)) = d.get(PROVENANCE_KEY) else {
         return Ok(None);
     };
-    let text = |v: Option<&Value>| v.and_then(crate::usdio::token).unwrap_or_default();
-    let mut p = Provenance {
-        stage: text(f.get("stage")),
-        command: text(f.get("command")),
-        ..Default::default()
+    let text = |v: Option<&Value>| v.and_then(usdio::token).unwrap_or_default();
+    let sorted = |v: Option<&Value>| -> Vec<(String, Value)> {
+        let Some(Value::Dictionary(m)) = v else {
+            return Vec::new();
+        };
+        let mut e: Vec<(String, Value)> = m.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        e.sort_by(|a, b| a.0.cmp(&b.0));
+        e
     };
-    if let Some(Value::Dictionary(inputs)) = f.get("inputs") {
-        let mut roles: Vec<&String> = inputs.keys().collect();
-        roles.sort();
-        for role in roles {
-            if let Some(Value::Dictionary(i)) = inputs.get(role) {
-                p.inputs.push(Input {
-                    role: role.clone(),
-                    path: PathBuf::from(text(i.get("path"))),
-                    sha256: text(i.get("sha256")),
-                });
-            }
-        }
-    }
-    if let Some(Value::Dictionary(settings)) = f.get("settings") {
-        let mut keys: Vec<&String> = settings.keys().collect();
-        keys.sort();
-        for k in keys {
-            p.settings.push((k.clone(), text(settings.get(k))));
-        }
-    }
+    let inputs = sorted(f.get("inputs"))
+        .into_iter()
+        .filter_map(|(role, v)| match v {
+            Value::Dictionary(i) => Some(Input {
+                role: Role::from_key(&role),
+                path: PathBuf::from(text(i.get("path"))),
+                sha256: text(i.get("sha256")),
+            }),
+            _ => None,
+        })
+        .collect();
+    let settings = Settings::from_entries(
+        sorted(f.get("settings"))
+            .into_iter()
+            .map(|(k, v)| (k, text(Some(&v)))),
+    );
     Ok(Some(Recorded {
         version: text(f.get("version")),
-        provenance: p,
+        provenance: Provenance {
+            stage: Stage::from_name(&text(f.get("stage"))),
+            command: text(f.get("command")),
+            inputs,
+            settings,
+        },
     }))
+}
+
+/// Errors ([`NotOurs`]) unless `path` is absent or a USD layer that fdls
+/// wrote (it carries fdls provenance). Non-USD files fdls writes (reports,
+/// JSON) are checked with [`check_overwritable_json`] or by their callers.
+pub fn check_overwritable(path: &Path) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    if path.is_dir() {
+        anyhow::bail!("{}: is a directory, not a layer file", path.display());
+    }
+    let ours = usdio::custom_layer_data(path)
+        .map(|d| d.map(|d| d.contains_key(PROVENANCE_KEY)).unwrap_or(false))
+        .unwrap_or(false);
+    if !ours {
+        return Err(NotOurs {
+            path: path.to_path_buf(),
+            why: "no fdls provenance in its customLayerData".into(),
+        }
+        .into());
+    }
+    Ok(())
+}
+
+/// For JSON files fdls writes (model manifests, noise models, bundle
+/// records): errors unless `path` is absent or a JSON object carrying `key`.
+pub fn check_overwritable_json(path: &Path, key: &str) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let ours = std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|v| v.get(key).is_some());
+    if !ours {
+        return Err(NotOurs {
+            path: path.to_path_buf(),
+            why: format!("not a JSON file with {key:?}"),
+        }
+        .into());
+    }
+    Ok(())
 }
 
 /// POSIX shell quoting: words of safe characters as they are, others in single quotes.
@@ -179,5 +542,48 @@ pub fn shell_quote(s: &str) -> String {
         s.to_string()
     } else {
         format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn roles_and_settings_round_trip_through_their_text() {
+        for r in [
+            Role::Puppet,
+            Role::ModelWeights,
+            Role::BakedMarkers,
+            Role::Layer(3),
+            Role::Chunk(12),
+            Role::Other("calibration".into()),
+        ] {
+            assert_eq!(Role::from_key(&r.key()), r);
+        }
+        assert_eq!(Role::Chunk(7).key(), "chunk0007");
+        let s = Settings {
+            method: Some(Method::LearnedJawOnly),
+            frames: Some("1001-1010".into()),
+            neutral_frame: Some(1001.0),
+            anchor_width_mm: Some(4.0),
+            channels: Some(vec!["jawOpen".into(), "mouthClose".into()]),
+            chunks: Some(3),
+            ..Default::default()
+        };
+        let back = Settings::from_entries(s.entries());
+        assert_eq!(back, s);
+        let mut other = back.clone();
+        other.frames = Some("1011-1020".into());
+        assert!(s.same_except_frames(&other));
+        other.neutral_frame = Some(1002.0);
+        assert!(!s.same_except_frames(&other));
+    }
+
+    #[test]
+    fn shell_quoting() {
+        assert_eq!(shell_quote("a/b.usda"), "a/b.usda");
+        assert_eq!(shell_quote("it's"), "'it'\\''s'");
+        assert_eq!(shell_quote(""), "''");
     }
 }

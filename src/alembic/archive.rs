@@ -15,19 +15,33 @@ use super::ogawa::{Node, Ogawa};
 /// Plain old data types, in Alembic's numbering.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Pod {
+    /// Boolean.
     Bool,
+    /// Unsigned 8-bit integer.
     U8,
+    /// Signed 8-bit integer.
     I8,
+    /// Unsigned 16-bit integer.
     U16,
+    /// Signed 16-bit integer.
     I16,
+    /// Unsigned 32-bit integer.
     U32,
+    /// Signed 32-bit integer.
     I32,
+    /// Unsigned 64-bit integer.
     U64,
+    /// Signed 64-bit integer.
     I64,
+    /// Half-precision float.
     F16,
+    /// Single-precision float.
     F32,
+    /// Double-precision float.
     F64,
+    /// UTF-8 string.
     String,
+    /// Wide (UTF-32) string.
     WString,
 }
 
@@ -53,6 +67,7 @@ impl Pod {
         })
     }
 
+    /// Bytes per value.
     pub fn size(self) -> usize {
         use Pod::*;
         match self {
@@ -70,6 +85,7 @@ impl Pod {
 pub struct MetaData(pub Vec<(String, String)>);
 
 impl MetaData {
+    /// Parses Alembic's `key=value;key=value` metadata text.
     pub fn parse(s: &str) -> MetaData {
         MetaData(
             s.split(';')
@@ -81,6 +97,7 @@ impl MetaData {
                 .collect(),
         )
     }
+    /// The value of a key.
     pub fn get(&self, key: &str) -> Option<&str> {
         self.0
             .iter()
@@ -90,10 +107,27 @@ impl MetaData {
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// When a property's samples are: Alembic's three time-sampling kinds.
 pub enum TimeSampling {
-    Uniform { start: f64, step: f64 },
-    Cyclic { period: f64, times: Vec<f64> },
-    Acyclic { times: Vec<f64> },
+    /// Every `step` from `start`.
+    Uniform {
+        /// The first sample's time, seconds.
+        start: f64,
+        /// Seconds between samples.
+        step: f64,
+    },
+    /// `times` repeating every `period`.
+    Cyclic {
+        /// Seconds of one cycle.
+        period: f64,
+        /// The sample times within the first cycle.
+        times: Vec<f64>,
+    },
+    /// Explicit times.
+    Acyclic {
+        /// Every sample's time, seconds.
+        times: Vec<f64>,
+    },
 }
 
 impl TimeSampling {
@@ -122,22 +156,36 @@ impl TimeSampling {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What a property holds.
 pub enum PropertyKind {
+    /// A group of properties.
     Compound,
+    /// One value (or one fixed-size tuple) per sample.
     Scalar,
+    /// An array of values per sample.
     Array,
 }
 
 #[derive(Debug, Clone)]
+/// A property's header, as Alembic writes it.
 pub struct PropertyHeader {
+    /// Its name.
     pub name: String,
+    /// Compound, scalar or array.
     pub kind: PropertyKind,
+    /// Its value type.
     pub pod: Pod,
+    /// Values per element (3 for a V3f).
     pub extent: u32,
+    /// How many samples.
     pub num_samples: u32,
+    /// The first sample that differs from sample 0.
     pub first_changed: u32,
+    /// The last sample that differs from its predecessor.
     pub last_changed: u32,
+    /// Index of its time sampling in the archive.
     pub time_sampling: usize,
+    /// Its metadata (interpretation, geoScope, ...).
     pub meta: MetaData,
     /// The property's own group.
     pub group: u64,
@@ -160,22 +208,32 @@ impl PropertyHeader {
 }
 
 #[derive(Debug, Clone)]
+/// An object's header.
 pub struct ObjectHeader {
+    /// Its name.
     pub name: String,
+    /// Its full path, e.g. `/markers_grp/noseBridge`.
     pub full_name: String,
+    /// Its metadata (schema, ...).
     pub meta: MetaData,
+    /// The Ogawa group holding it.
     pub group: u64,
 }
 
 impl ObjectHeader {
+    /// The object's schema, e.g. `AbcGeom_Points_v1` (empty when it has none).
     pub fn schema(&self) -> &str {
         self.meta.get("schema").unwrap_or("")
     }
 }
 
+/// An Alembic archive opened on its Ogawa container.
 pub struct Archive {
+    /// The container.
     pub ogawa: Ogawa,
+    /// The archive's time samplings (0 is the identity sampling).
     pub time_samplings: Vec<TimeSampling>,
+    /// Archive-level metadata.
     pub meta: MetaData,
     indexed_meta: Vec<MetaData>,
 }
@@ -229,10 +287,12 @@ impl<'a> Cursor<'a> {
 }
 
 impl Archive {
+    /// Opens and checks an archive.
     pub fn open(path: &std::path::Path) -> Result<Archive> {
         Self::from_ogawa(Ogawa::open(path)?)
     }
 
+    /// The archive of an Ogawa container already read.
     pub fn from_ogawa(ogawa: Ogawa) -> Result<Archive> {
         let f = ogawa.file.display().to_string();
         let root = ogawa.root();
@@ -268,6 +328,7 @@ impl Archive {
         })
     }
 
+    /// The child objects of an object.
     pub fn children(&self, obj: &ObjectHeader) -> Result<Vec<ObjectHeader>> {
         let n = self.ogawa.num_children(obj.group)? as usize;
         if n < 2 {
@@ -326,6 +387,7 @@ impl Archive {
         self.ogawa.group_child(obj.group, 0)
     }
 
+    /// The properties of a compound property group.
     pub fn properties(&self, compound: u64) -> Result<Vec<PropertyHeader>> {
         let n = self.ogawa.num_children(compound)? as usize;
         if n == 0 {
@@ -422,6 +484,7 @@ impl Archive {
         Ok(out)
     }
 
+    /// The property of a compound group by name.
     pub fn property(&self, compound: u64, name: &str) -> Result<Option<PropertyHeader>> {
         Ok(self
             .properties(compound)?
@@ -479,9 +542,7 @@ impl Archive {
             }
             let mut n: u64 = 1;
             for d in dims.chunks(8) {
-                n = n
-                    .checked_mul(u64::from_le_bytes(d.try_into().unwrap()))
-                    .unwrap_or(u64::MAX);
+                n = n.saturating_mul(u64::from_le_bytes(d.try_into().unwrap()));
             }
             n as usize
         };
@@ -499,6 +560,7 @@ impl Archive {
         Ok((body, count))
     }
 
+    /// The time of sample `i` of a property.
     pub fn sample_time(&self, p: &PropertyHeader, i: u32) -> Result<f64> {
         self.time_samplings[p.time_sampling]
             .time(i as usize)

@@ -12,6 +12,7 @@ use super::archive::{
 /// A 4×4 matrix acting on column vectors: p' = M p.
 pub type Mat4 = [[f64; 4]; 4];
 
+/// The identity transform.
 pub const IDENTITY: Mat4 = [
     [1.0, 0.0, 0.0, 0.0],
     [0.0, 1.0, 0.0, 0.0],
@@ -19,6 +20,7 @@ pub const IDENTITY: Mat4 = [
     [0.0, 0.0, 0.0, 1.0],
 ];
 
+/// The product `a · b` of two row-major 4×4 matrices.
 pub fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
     let mut m = [[0.0; 4]; 4];
     for i in 0..4 {
@@ -70,12 +72,17 @@ fn vec3s(a: &Archive, p: &PropertyHeader, i: u32) -> Result<Vec<[f64; 3]>> {
 /// Samples of a Points object: per sample its time, positions and ids.
 #[derive(Debug, Clone)]
 pub struct PointsSamples {
+    /// Sample times, seconds.
     pub times: Vec<f64>,
+    /// Positions per sample.
     pub positions: Vec<Vec<[f64; 3]>>,
+    /// Point ids per sample, where the object has them.
     pub ids: Vec<Option<Vec<i64>>>,
+    /// The positions' time sampling.
     pub time_sampling: TimeSampling,
 }
 
+/// Every sample of a Points object.
 pub fn read_points(a: &Archive, obj: &ObjectHeader) -> Result<PointsSamples> {
     let geom = schema_compound(a, obj, ".geom")?;
     let f = a.ogawa.file.display();
@@ -85,7 +92,8 @@ pub fn read_points(a: &Archive, obj: &ObjectHeader) -> Result<PointsSamples> {
     let ids = a.property(geom, ".pointIds")?;
     use rayon::prelude::*;
     // Samples decode independently: in parallel, straight from the map.
-    let decoded: Vec<(f64, Vec<[f64; 3]>, Option<Vec<i64>>)> = (0..p.num_samples)
+    type Sample = (f64, Vec<[f64; 3]>, Option<Vec<i64>>);
+    let decoded: Vec<Sample> = (0..p.num_samples)
         .into_par_iter()
         .map(|i| -> Result<_> {
             let t = a.sample_time(&p, i)?;
@@ -167,7 +175,9 @@ pub struct XformReader {
     vals: Option<PropertyHeader>,
     inherits: Option<PropertyHeader>,
     visible: Option<PropertyHeader>,
+    /// How many transform samples.
     pub num_samples: u32,
+    /// Their time sampling.
     pub time_sampling: TimeSampling,
 }
 
@@ -182,6 +192,7 @@ fn channels_of(op: u8) -> Result<usize> {
 }
 
 impl XformReader {
+    /// The reader of an Xform object's op stack and visibility.
     pub fn new(a: &Archive, obj: &ObjectHeader) -> Result<XformReader> {
         let f = a.ogawa.file.display();
         let x = schema_compound(a, obj, ".xform")?;
@@ -365,11 +376,15 @@ fn axis_angle(axis: [f64; 3], a: f64) -> Mat4 {
 
 /// A PolyMesh at its first sample: points, face counts, face indices.
 pub struct PolyMesh {
+    /// Positions.
     pub points: Vec<[f64; 3]>,
+    /// Vertex count of every face.
     pub face_counts: Vec<i64>,
+    /// Vertex indices of every face.
     pub face_indices: Vec<i64>,
 }
 
+/// One sample of a PolyMesh object.
 pub fn read_polymesh(a: &Archive, obj: &ObjectHeader, sample: u32) -> Result<PolyMesh> {
     let geom = schema_compound(a, obj, ".geom")?;
     let f = a.ogawa.file.display();
@@ -418,6 +433,7 @@ pub struct XformChain {
 }
 
 impl XformChain {
+    /// The chain of Xforms from the archive root to an object.
     pub fn new(a: &Archive, chain: &[ObjectHeader]) -> Result<XformChain> {
         let readers = chain
             .iter()
@@ -430,6 +446,7 @@ impl XformChain {
         Ok(XformChain { readers })
     }
 
+    /// The object's world transform at time `t`.
     pub fn world_at(&self, a: &Archive, t: f64) -> Result<Mat4> {
         let mut m = IDENTITY;
         for r in &self.readers {

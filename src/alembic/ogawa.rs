@@ -21,7 +21,9 @@ const HEADER_LEN: usize = 16;
 /// A child of a group: a group or a data block, by file offset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Node {
+    /// A group, by its offset.
     Group(u64),
+    /// A data block, by its offset.
     Data(u64),
 }
 
@@ -40,13 +42,16 @@ enum Bytes {
     Owned(Vec<u8>),
 }
 
+/// An Ogawa container: a memory-mapped (or in-memory) file of groups and data blocks.
 pub struct Ogawa {
+    /// The file, for messages.
     pub file: PathBuf,
     bytes: Bytes,
     root: u64,
 }
 
 impl Ogawa {
+    /// Maps and checks a file.
     pub fn open(path: &Path) -> Result<Ogawa> {
         let f = std::fs::File::open(path)
             .with_context(|| format!("{}: cannot open", path.display()))?;
@@ -110,14 +115,17 @@ impl Ogawa {
         }
     }
 
+    /// The container's size in bytes.
     pub fn len(&self) -> u64 {
         self.buf().len() as u64
     }
 
+    /// Whether the container holds no bytes.
     pub fn is_empty(&self) -> bool {
         self.buf().is_empty()
     }
 
+    /// The root group's offset.
     pub fn root(&self) -> u64 {
         self.root
     }
@@ -160,6 +168,7 @@ impl Ogawa {
             .collect()
     }
 
+    /// Child `index` of a group.
     pub fn child(&self, group: u64, index: usize) -> Result<Node> {
         let n = self.check_group(group)?;
         if index as u64 >= n {
@@ -172,6 +181,7 @@ impl Ogawa {
             .map(Node::from_raw)
     }
 
+    /// How many children a group has.
     pub fn num_children(&self, group: u64) -> Result<u64> {
         self.check_group(group)
     }
@@ -189,6 +199,7 @@ impl Ogawa {
         }
     }
 
+    /// Child `index` of a group, which must be a group.
     pub fn group_child(&self, group: u64, index: usize) -> Result<u64> {
         match self.child(group, index)? {
             Node::Group(g) => Ok(g),
@@ -199,6 +210,7 @@ impl Ogawa {
         }
     }
 
+    /// Child `index` of a group, which must be a data block: its bytes.
     pub fn data_child(&self, group: u64, index: usize) -> Result<&[u8]> {
         match self.child(group, index)? {
             Node::Data(d) => self.data(d),

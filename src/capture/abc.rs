@@ -18,7 +18,7 @@ use anyhow::{bail, Context, Result};
 use super::MarkerTrack;
 use crate::alembic::archive::{Archive, ObjectHeader, TimeSampling};
 use crate::alembic::geom::{self, XformChain, XformReader};
-use crate::usdio::{StageUnits, UpAxis};
+use crate::base::units::{StageUnits, UpAxis};
 
 pub fn read(file: &Path) -> Result<MarkerTrack> {
     // Hash the file for provenance while decoding it.
@@ -33,78 +33,92 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
 
 /// The marker track of an opened archive (its `content_hash` left empty).
 pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
-    let file = a.ogawa.file.as_path();
-    let f = file.display();
+    let f = a.ogawa.file.display().to_string();
     let mut objects: Vec<(ObjectHeader, Vec<ObjectHeader>)> = Vec::new();
     a.walk(|o, parents| {
         objects.push((o.clone(), parents.to_vec()));
         Ok(())
     })?;
-    // Alembic has no unit metadata; trackers and Maya write centimetres, Y up.
-    let units = StageUnits {
-        meters_per_unit: archive_meters_per_unit(&a),
-        up_axis: UpAxis::Y,
-    };
-    let content_hash = String::new();
-
     if let Some((obj, _)) = objects
         .iter()
         .find(|(o, _)| o.schema().starts_with("AbcGeom_Points"))
     {
-        let names = geom::marker_names(a, obj)?
-            .with_context(|| format!("{f}: Points {} has no markerNames (user property or arbGeomParam) to name its points", obj.full_name))?;
-        let s = geom::read_points(a, obj).with_context(|| format!("{f}: {}", obj.full_name))?;
-        if s.times.is_empty() {
-            bail!(
-                "{f}: Points {} has no samples: the shot is empty",
-                obj.full_name
-            );
-        }
-        let fps =
-            frame_rate(a, &s.time_sampling).with_context(|| format!("{f}: {}", obj.full_name))?;
-        use rayon::prelude::*;
-        let positions: Vec<Vec<Option<[f64; 3]>>> = s
-            .positions
-            .par_iter()
-            .zip(&s.ids)
-            .enumerate()
-            .map(|(i, (pts, ids))| {
-                super::row_from_ids(&names, pts, ids.as_deref(), &format!("{f}: sample {i}"))
-            })
-            .collect::<Result<_>>()?;
-        let frames = s.times.iter().map(|&t| to_frame(t, fps)).collect();
-        return Ok(MarkerTrack {
-            file: file.to_path_buf(),
-            names,
-            frames,
-            positions,
-            units,
-            time_codes_per_second: fps,
-            content_hash,
-        });
+        return points_track(a, obj, &f);
     }
-
     // Locators: the Xform group whose children are leaf Xforms.
     let is_xform = |o: &ObjectHeader| o.schema().starts_with("AbcGeom_Xform");
+    let leaf = |o: &ObjectHeader| {
+        is_xform(o)
+            && a.children(o)
+                .map(|cc| cc.iter().all(|x| !is_xform(x)))
+                .unwrap_or(false)
+    };
     let group = objects.iter().find(|(o, _)| {
         is_xform(o)
             && a.children(o)
-                .map(|c| {
-                    !c.is_empty()
-                        && c.iter().all(|ch| {
-                            is_xform(ch)
-                                && a.children(ch)
-                                    .map(|cc| cc.iter().all(|x| !is_xform(x)))
-                                    .unwrap_or(false)
-                        })
-                })
+                .map(|c| !c.is_empty() && c.iter().all(leaf))
                 .unwrap_or(false)
     });
     let Some((group, parents)) = group else {
         bail!("{f}: no marker track found: expected a Points object with markerNames, or an Xform group holding one Xform (locator) per marker");
     };
+    locator_track(a, group, parents, &f)
+}
+
+/// Alembic has no unit metadata; trackers and Maya write centimetres, Y up.
+fn archive_units(a: &Archive) -> StageUnits {
+    StageUnits {
+        meters_per_unit: archive_meters_per_unit(a),
+        up_axis: UpAxis::Y,
+    }
+}
+
+/// A Points object's samples, rows named by its `markerNames` and `.pointIds`.
+fn points_track(a: &Archive, obj: &ObjectHeader, f: &str) -> Result<MarkerTrack> {
+    let names = geom::marker_names(a, obj)?.with_context(|| {
+        format!(
+            "{f}: Points {} has no markerNames (user property or arbGeomParam) to name its points",
+            obj.full_name
+        )
+    })?;
+    let s = geom::read_points(a, obj).with_context(|| format!("{f}: {}", obj.full_name))?;
+    if s.times.is_empty() {
+        bail!(
+            "{f}: Points {} has no samples: the shot is empty",
+            obj.full_name
+        );
+    }
+    let fps = frame_rate(a, &s.time_sampling).with_context(|| format!("{f}: {}", obj.full_name))?;
+    use rayon::prelude::*;
+    let positions: Vec<Vec<Option<[f64; 3]>>> = s
+        .positions
+        .par_iter()
+        .zip(&s.ids)
+        .enumerate()
+        .map(|(i, (pts, ids))| {
+            super::row_from_ids(&names, pts, ids.as_deref(), &format!("{f}: sample {i}"))
+        })
+        .collect::<Result<_>>()?;
+    Ok(MarkerTrack {
+        file: a.ogawa.file.clone(),
+        names,
+        frames: s.times.iter().map(|&t| to_frame(t, fps)).collect(),
+        positions,
+        units: archive_units(a),
+        time_codes_per_second: fps,
+        content_hash: String::new(),
+    })
+}
+
+/// One locator per marker under `group`: world positions at every sample
+/// time of any of them, composed with the group's ancestors.
+fn locator_track(
+    a: &Archive,
+    group: &ObjectHeader,
+    parents: &[ObjectHeader],
+    f: &str,
+) -> Result<MarkerTrack> {
     let markers = a.children(group)?;
-    // Each marker's transform composes with the group's and its ancestors'.
     let mut chain: Vec<ObjectHeader> = parents.iter().skip(1).cloned().collect();
     chain.push(group.clone());
     let chains: Vec<(XformChain, XformReader)> = markers
@@ -149,13 +163,13 @@ pub fn from_archive(a: &Archive) -> Result<MarkerTrack> {
         positions.push(row);
     }
     Ok(MarkerTrack {
-        file: file.to_path_buf(),
+        file: a.ogawa.file.clone(),
         names: markers.iter().map(|m| m.name.clone()).collect(),
         frames: times.iter().map(|&t| to_frame(t, fps)).collect(),
         positions,
-        units,
+        units: archive_units(a),
         time_codes_per_second: fps,
-        content_hash,
+        content_hash: String::new(),
     })
 }
 

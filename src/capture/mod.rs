@@ -1,5 +1,5 @@
-//! Marker tracks: stabilised 3D marker positions of a shot, per frame, with
-//! occlusion.
+//! A shot's inputs: its marker track (stabilised 3D marker positions per
+//! frame, with occlusion) and its anchor annotations ([`anchors`]).
 //!
 //! Reads both USD layouts (a Points prim with time-sampled `points` and
 //! `ids`, or one Xform per marker), matches markers to the neutral set by name,
@@ -7,7 +7,7 @@
 //! (`.abc`) go through fdls's own Ogawa reader (`crate::alembic`).
 
 mod abc;
-pub mod frames;
+pub mod anchors;
 mod usd;
 
 use std::collections::HashMap;
@@ -15,12 +15,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Result};
 
+use crate::base::units::{StageUnits, UnitConversion};
 use crate::rig::markers::MarkerSet;
-use crate::usdio::{StageUnits, UnitConversion};
 
 /// A marker track as read from the file: per frame, the markers seen.
 #[derive(Debug, Clone)]
 pub struct MarkerTrack {
+    /// The track file.
     pub file: PathBuf,
     /// Marker names in the file's order.
     pub names: Vec<String>,
@@ -28,8 +29,11 @@ pub struct MarkerTrack {
     pub frames: Vec<f64>,
     /// `positions[f][m]`: marker `m` at frame `f`, `None` when occluded.
     pub positions: Vec<Vec<Option<[f64; 3]>>>,
+    /// The file's units and up axis.
     pub units: StageUnits,
+    /// Its rate.
     pub time_codes_per_second: f64,
+    /// sha256 of the decoded samples (stable across re-exports of the same data).
     pub content_hash: String,
 }
 
@@ -80,6 +84,7 @@ pub fn track_from_archive(a: &crate::alembic::Archive) -> Result<MarkerTrack> {
     abc::from_archive(a)
 }
 
+/// Reads a marker track (USD or Alembic, by extension), checking every position is finite.
 pub fn read_track(file: &Path) -> Result<MarkerTrack> {
     let ext = file
         .extension()
@@ -116,15 +121,19 @@ pub fn read_track(file: &Path) -> Result<MarkerTrack> {
 /// `x[f][m]`, `None` where occluded.
 #[derive(Debug, Clone)]
 pub struct AlignedTrack {
+    /// Time codes.
     pub frames: Vec<f64>,
+    /// `x[f][m]`: marker `m` at frame `f` in puppet units, `None` where occluded.
     pub x: Vec<Vec<Option<[f64; 3]>>>,
 }
 
 impl AlignedTrack {
+    /// The index of a frame.
     pub fn frame_index(&self, frame: f64) -> Option<usize> {
         self.frames.iter().position(|&f| (f - frame).abs() < 1e-6)
     }
 
+    /// The track on `frames` only (frames it lacks are left out).
     pub fn select(&self, frames: &[f64]) -> AlignedTrack {
         let idx: Vec<usize> = frames.iter().filter_map(|&f| self.frame_index(f)).collect();
         AlignedTrack {

@@ -75,7 +75,7 @@ fn find_xform_group<'a>(
         typed(p, "Xform")
             && stage
                 .prim(p.as_str())
-                .and_then(|pr| Ok(pr.children().unwrap_or_default()))
+                .map(|pr| pr.children().unwrap_or_default())
                 .map(|c| {
                     !c.is_empty()
                         && c.iter().all(|ch| {
@@ -120,7 +120,10 @@ fn read_points(stage: &Stage, prim: &str) -> Result<Track> {
     for (t, v) in &samples {
         let pts = usdio::vec3_array(v)
             .with_context(|| format!("points at frame {t} is not a point array"))?;
-        let ids = match id_samples.iter().find(|(ti, _)| ti == t) {
+        let ids = match id_samples
+            .iter()
+            .find(|(ti, _)| crate::base::frames::same_frame(*ti, *t))
+        {
             Some((_, iv)) => Some(
                 usdio::int_array(iv)
                     .with_context(|| format!("ids at frame {t} is not an int array"))?,

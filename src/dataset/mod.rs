@@ -16,35 +16,46 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 
 use crate::capture::MarkerTrack;
-use crate::layers;
+use crate::rig::animation::{read_weight_layer, WeightAnimation};
 use crate::rig::markers::MarkerSet;
 use crate::rig::Puppet;
 
 /// Where a sample came from, for logs and the manifest.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Source {
+    /// Every channel ramped alone (§4.1's one-hot FACS animation).
     FacsOneHot,
+    /// A range-of-motion animation.
     Rom,
+    /// Dense face-like mixtures synthesised from the puppet's channel groups.
+    Dense,
+    /// Marker/weight pairs baked in the DCC.
     Baked,
 }
 
 /// Clean training samples, markers in the neutral set's order, puppet units.
 #[derive(Debug, Clone, Default)]
 pub struct TrainingSet {
+    /// Weights per sample, the puppet's channel order.
     pub weights: Vec<Vec<f32>>,
+    /// Markers per sample, the neutral set's order.
     pub markers: Vec<Vec<[f32; 3]>>,
+    /// Where each sample came from.
     pub sources: Vec<Source>,
 }
 
 impl TrainingSet {
+    /// How many samples.
     pub fn len(&self) -> usize {
         self.weights.len()
     }
 
+    /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.weights.is_empty()
     }
 
+    /// How many samples came from `s`.
     pub fn count(&self, s: Source) -> usize {
         self.sources.iter().filter(|&&x| x == s).count()
     }
@@ -74,6 +85,7 @@ impl TrainingSet {
         }
     }
 
+    /// The samples at `idx`.
     pub fn keep(&self, idx: &[usize]) -> TrainingSet {
         TrainingSet {
             weights: idx.iter().map(|&i| self.weights[i].clone()).collect(),
@@ -112,15 +124,11 @@ pub fn facs_one_hot(puppet: &Puppet, steps: usize) -> Vec<Vec<f64>> {
 /// A ROM (or any weight animation layer), mapped onto the puppet's channels
 /// by name. Channels the ROM does not name are 0; names the puppet lacks are an error.
 pub fn rom_weights(puppet: &Puppet, file: &Path) -> Result<Vec<Vec<f64>>> {
-    in_puppet_order(puppet, &layers::read_weight_layer(file)?, file)
+    in_puppet_order(puppet, &read_weight_layer(file)?, file)
 }
 
 /// A weight animation's frames as full weight vectors in the puppet's channel order.
-fn in_puppet_order(
-    puppet: &Puppet,
-    anim: &layers::WeightAnimation,
-    file: &Path,
-) -> Result<Vec<Vec<f64>>> {
+fn in_puppet_order(puppet: &Puppet, anim: &WeightAnimation, file: &Path) -> Result<Vec<Vec<f64>>> {
     let map: Vec<usize> = anim
         .channels
         .iter()
@@ -156,7 +164,7 @@ pub fn add_baked(
     track: &MarkerTrack,
     weights_file: &Path,
 ) -> Result<usize> {
-    let anim = layers::read_weight_layer(weights_file)?;
+    let anim = read_weight_layer(weights_file)?;
     let w = in_puppet_order(puppet, &anim, weights_file)?;
     let aligned = track.align_to(markers, puppet.units, false)?;
     let mut added = 0;

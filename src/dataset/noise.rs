@@ -15,12 +15,14 @@ use crate::capture::AlignedTrack;
 /// Per-marker jitter, millimetres, by marker name.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct NoiseModel {
+    /// σ per marker, mm.
     pub sigma_mm: Vec<(String, f64)>,
     /// Where it came from (a shot path, or "config").
     pub source: String,
 }
 
 impl NoiseModel {
+    /// The same σ for every marker.
     pub fn uniform(names: &[String], sigma_mm: f64) -> NoiseModel {
         NoiseModel {
             sigma_mm: names.iter().map(|n| (n.clone(), sigma_mm)).collect(),
@@ -46,6 +48,7 @@ impl NoiseModel {
             .collect()
     }
 
+    /// Reads a noise model written by `fdls noise`.
     pub fn load(path: &Path) -> Result<NoiseModel> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("{}: cannot read", path.display()))?;

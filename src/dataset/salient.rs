@@ -10,6 +10,7 @@
 use super::TrainingSet;
 
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+/// Salient selection's settings (`[salient]` in the training config).
 pub struct SalientConfig {
     /// Similarity threshold σ in (0, 1]; 1 keeps everything.
     pub sigma: f64,

@@ -9,27 +9,37 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::sequence::{Sequence, ShotEntry, SolveMethod};
-use crate::provenance::{file_hash, read_recorded};
+use crate::base::frames::same_frame;
+use crate::provenance::{file_hash, read_recorded, Method, Recorded, Role};
 
 /// What a bundle records about itself (`bundle.json`), for the next `--since`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BundleRecord {
+    /// Record format (1).
     pub format: u32,
+    /// The fdls that wrote the bundle.
     pub fdls_version: String,
+    /// The sequence manifest.
     pub sequence: String,
+    /// The job's id (names its chunk folders).
     pub bundle_id: String,
+    /// The shots in the job.
     pub shots: Vec<ShotRecord>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
+/// One shot of a bundle.
 pub struct ShotRecord {
+    /// Its name.
     pub name: String,
+    /// Its frames (OpenJD range).
     pub frames: String,
     /// The merged shot layer the job writes.
     pub layer: String,
 }
 
 impl BundleRecord {
+    /// Reads `DIR/bundle.json`.
     pub fn read(dir: &Path) -> Result<BundleRecord> {
         let p = dir.join("bundle.json");
         let text = std::fs::read_to_string(&p)
@@ -59,48 +69,63 @@ pub fn shot_change(
     if rec.version != env!("CARGO_PKG_VERSION") {
         return Ok(Some(format!("solved by fdls {}", rec.version)));
     }
+    let mut reasons = input_changes(seq, shot, &rec, model_stale)?;
+    let settings = rec.settings();
+    let method = match seq.method {
+        SolveMethod::Learned => Method::Learned,
+        SolveMethod::Qp => Method::Qp,
+    };
+    if settings.method != Some(method) {
+        reasons.push("method".into());
+    }
+    let neutral_same = match (settings.neutral_frame, shot.neutral_frame) {
+        (Some(a), Some(b)) => same_frame(a, b),
+        (a, b) => a.is_none() && b.is_none(),
+    };
+    if !neutral_same {
+        reasons.push("neutral frame".into());
+    }
+    if settings.frames.as_deref() != Some(seq.shot_frames(shot)?.text.as_str()) {
+        reasons.push("frames".into());
+    }
+    Ok((!reasons.is_empty()).then(|| format!("changed: {}", reasons.join(", "))))
+}
+
+/// The inputs of a shot whose content differs from what its layer recorded.
+fn input_changes(
+    seq: &Sequence,
+    shot: &ShotEntry,
+    rec: &Recorded,
+    model_stale: Option<&str>,
+) -> Result<Vec<String>> {
     let mut reasons = Vec::new();
-    let mut compare = |role: &str, now: Option<String>| {
-        let before = rec.input(role).map(|i| i.sha256.clone());
+    let mut compare = |role: Role, now: Option<String>| {
+        let before = rec.input(&role).map(|i| i.sha256.clone());
         if before != now {
-            reasons.push(role.to_string());
+            reasons.push(role.key());
         }
     };
-    compare("puppet", Some(file_hash(&seq.puppet)?));
-    compare("markers", Some(file_hash(&seq.markers)?));
+    compare(Role::Puppet, Some(file_hash(&seq.puppet)?));
+    compare(Role::Markers, Some(file_hash(&seq.markers)?));
     compare(
-        "shot",
+        Role::Shot,
         Some(crate::capture::read_track(&shot.markers)?.content_hash),
     );
     compare(
-        "anchors",
+        Role::Anchors,
         shot.anchors.as_deref().map(file_hash).transpose()?,
     );
-    compare("jaw", shot.jaw.as_deref().map(file_hash).transpose()?);
+    compare(Role::Jaw, shot.jaw.as_deref().map(file_hash).transpose()?);
     if seq.method == SolveMethod::Learned {
         if let Some(why) = model_stale {
             reasons.push(format!("model ({why})"));
         } else if let Some(m) = &seq.model {
-            compare("model", Some(file_hash(&m.join("manifest.json"))?));
+            compare(Role::Model, Some(file_hash(&m.join("manifest.json"))?));
             compare(
-                "model-weights",
+                Role::ModelWeights,
                 Some(file_hash(&m.join("model.safetensors"))?),
             );
         }
     }
-    let method = match seq.method {
-        SolveMethod::Learned => "learned",
-        SolveMethod::Qp => "qp",
-    };
-    if rec.setting("method") != Some(method) {
-        reasons.push("method".into());
-    }
-    if rec.setting("neutralFrame").map(str::to_string) != shot.neutral_frame.map(|f| f.to_string())
-    {
-        reasons.push("neutral frame".into());
-    }
-    if rec.setting("frames").map(str::to_string) != Some(seq.shot_frames(shot)?) {
-        reasons.push("frames".into());
-    }
-    Ok((!reasons.is_empty()).then(|| format!("changed: {}", reasons.join(", "))))
+    Ok(reasons)
 }

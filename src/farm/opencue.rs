@@ -40,11 +40,15 @@ fn cue_range(r: &str) -> String {
     r.replace(':', "x")
 }
 
+/// OpenCue job settings.
 pub struct CueOptions<'a> {
+    /// The show.
     pub show: &'a str,
+    /// The user.
     pub user: &'a str,
 }
 
+/// The job's outline XML (cjsl 1.14).
 pub fn outline(plan: &JobPlan, fdls: &Path, o: &CueOptions) -> Result<String> {
     for n in [plan.name.as_str(), o.show, o.user] {
         if !nmtoken(n) {
@@ -55,6 +59,11 @@ pub fn outline(plan: &JobPlan, fdls: &Path, o: &CueOptions) -> Result<String> {
     let mut x = String::new();
     x.push_str("<?xml version=\"1.0\"?>\n");
     x.push_str("<!DOCTYPE spec PUBLIC \"SPI Cue  Specification Language\" \"http://localhost:8080/spcue/dtd/cjsl-1.14.dtd\">\n");
+    let _ = writeln!(
+        x,
+        "<!-- {}. Submit with cueadmin/pycuerun. -->",
+        super::MARK
+    );
     let _ = writeln!(x, "<spec>\n  <facility>local</facility>\n  <show>{}</show>\n  <shot>{}</shot>\n  <user>{}</user>", esc(o.show), esc(job), esc(o.user));
     let _ = writeln!(x, "  <job name=\"{}\">\n    <paused>False</paused>\n    <maxretries>2</maxretries>\n    <autoeat>False</autoeat>\n    <layers>", esc(job));
     for st in &plan.steps {

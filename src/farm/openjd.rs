@@ -32,12 +32,15 @@ fn render(arg: &Arg) -> String {
     }
 }
 
+/// An OpenJD job bundle.
 pub struct Bundle {
+    /// The job template (`jobtemplate-2023-09`).
     pub template: Value,
     /// name → default value.
     pub parameters: Vec<(String, Value)>,
 }
 
+/// The bundle of a job plan.
 pub fn bundle(plan: &JobPlan, fdls: &Path) -> Result<Bundle> {
     let mut params = vec![
         json!({
@@ -137,7 +140,7 @@ pub fn bundle(plan: &JobPlan, fdls: &Path) -> Result<Bundle> {
 
 /// Writes the bundle's three files into `dir` (atomically each).
 pub fn write(dir: &Path, b: &Bundle) -> Result<Vec<PathBuf>> {
-    let header = "# Written by fdls farm bundle. Submit: deadline bundle submit DIR\n# Run locally: openjd run DIR/template.yaml -p file://DIR/parameters.json\n";
+    let header = format!("# {}. Submit: deadline bundle submit DIR\n# Run locally: openjd run DIR/template.yaml -p file://DIR/parameters.json\n", super::MARK);
     let template = dir.join("template.yaml");
     crate::atomic::write_file(
         &template,

@@ -12,11 +12,14 @@ use super::sequence::{Sequence, ShotEntry, SolveMethod};
 /// format fills in (a job parameter or the task's frame chunk).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Arg {
+    /// Literal text.
     Text(String),
     /// The frames of this task (OpenJD `{{Task.Param.Frame}}`, OpenCue
     /// `#FRAME_START#-#FRAME_END#`), optionally inside surrounding text.
     Chunk {
+        /// Text before the chunk's frames.
         before: String,
+        /// Text after them.
         after: String,
     },
     /// A shot's whole frame range (a job parameter in OpenJD).
@@ -32,21 +35,28 @@ fn p(path: &Path) -> Arg {
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// What a step does.
 pub enum StepKind {
+    /// Train the model (skipped when current).
     Train,
     /// Chunked over the shot's frames.
     Solve,
+    /// Merge a shot's chunks.
     Merge,
+    /// Write a shot's QC report.
     Report,
 }
 
 #[derive(Debug, Clone)]
+/// One step of a job.
 pub struct Step {
+    /// What it does.
     pub kind: StepKind,
     /// The shot, for per-shot steps.
     pub shot: Option<String>,
     /// fdls arguments (after the executable and `--progress ...`).
     pub args: Vec<Arg>,
+    /// Steps it waits for (indices).
     pub depends_on: Vec<usize>,
 }
 
@@ -64,19 +74,28 @@ impl Step {
 }
 
 #[derive(Debug, Clone)]
+/// One shot of a job.
 pub struct ShotPlan {
+    /// Its name.
     pub name: String,
     /// OpenJD range expression of the shot's frames.
     pub frames: String,
+    /// Where its chunk layers go.
     pub chunk_dir: PathBuf,
+    /// Its merged layer.
     pub layer: PathBuf,
 }
 
 #[derive(Debug, Clone)]
+/// A job: steps and shots.
 pub struct JobPlan {
+    /// The sequence's name.
     pub name: String,
+    /// Its steps, in order.
     pub steps: Vec<Step>,
+    /// Its shots.
     pub shots: Vec<ShotPlan>,
+    /// Frames per solve task.
     pub chunk_size: u32,
 }
 
@@ -98,6 +117,68 @@ fn shot_inputs(seq: &Sequence, shot: &ShotEntry) -> Vec<Arg> {
     v
 }
 
+/// The Train step's arguments, for a learned sequence.
+fn train_args(seq: &Sequence, model: &Path) -> Vec<Arg> {
+    let mut args = vec![
+        t("train"),
+        t("--puppet"),
+        p(&seq.puppet),
+        t("--markers"),
+        p(&seq.markers),
+    ];
+    for r in &seq.roms {
+        args.extend([t("--rom"), p(r)]);
+    }
+    if let Some(c) = &seq.config {
+        args.extend([t("--config"), p(c)]);
+    }
+    args.extend([
+        t("--seed"),
+        t(seq.seed.to_string()),
+        t("--skip-if-current"),
+        t("--out"),
+        p(model),
+    ]);
+    args
+}
+
+/// A shot's Solve step's arguments: one chunk of frames into one chunk layer.
+fn solve_args(seq: &Sequence, shot: &ShotEntry, chunk_dir: &Path) -> Vec<Arg> {
+    let mut solve = vec![t("solve")];
+    match (seq.method, &seq.model) {
+        (SolveMethod::Learned, Some(m)) => solve.extend([t("--model"), p(m)]),
+        _ => solve.extend([t("--method"), t("qp")]),
+    }
+    solve.extend(shot_inputs(seq, shot));
+    if let Some(j) = &shot.jaw {
+        solve.extend([t("--jaw"), p(j)]);
+    }
+    solve.extend([
+        t("--frames"),
+        Arg::Chunk {
+            before: String::new(),
+            after: String::new(),
+        },
+        t("--out"),
+        Arg::Chunk {
+            before: format!("{}/{}.", chunk_dir.display(), shot.name),
+            after: ".usda".into(),
+        },
+    ]);
+    solve
+}
+
+/// A shot's Report step's arguments.
+fn report_args(seq: &Sequence, shot: &ShotEntry, layer: &Path, dir: &Path) -> Vec<Arg> {
+    let mut report = vec![t("report")];
+    if let (SolveMethod::Learned, Some(m)) = (seq.method, &seq.model) {
+        report.extend([t("--model"), p(m)]);
+    }
+    report.extend(shot_inputs(seq, shot));
+    report.extend([t("--solve"), p(layer), t("--out"), p(&dir.join("qc"))]);
+    report
+}
+
 /// The job for `shots` of the sequence (all of them, or the changed ones of a
 /// nightly re-solve). `bundle_id` names this job's chunk folder, so chunks of
 /// different jobs never mix.
@@ -108,30 +189,10 @@ pub fn plan(seq: &Sequence, shots: &[&ShotEntry], bundle_id: &str) -> Result<Job
     let mut steps = Vec::new();
     let train = match (seq.method, &seq.model) {
         (SolveMethod::Learned, Some(model)) => {
-            let mut args = vec![
-                t("train"),
-                t("--puppet"),
-                p(&seq.puppet),
-                t("--markers"),
-                p(&seq.markers),
-            ];
-            for r in &seq.roms {
-                args.extend([t("--rom"), p(r)]);
-            }
-            if let Some(c) = &seq.config {
-                args.extend([t("--config"), p(c)]);
-            }
-            args.extend([
-                t("--seed"),
-                t(seq.seed.to_string()),
-                t("--skip-if-current"),
-                t("--out"),
-                p(model),
-            ]);
             steps.push(Step {
                 kind: StepKind::Train,
                 shot: None,
-                args,
+                args: train_args(seq, model),
                 depends_on: Vec::new(),
             });
             Some(0)
@@ -140,63 +201,36 @@ pub fn plan(seq: &Sequence, shots: &[&ShotEntry], bundle_id: &str) -> Result<Job
     };
     let mut shot_plans = Vec::new();
     for shot in shots {
-        let frames = seq.shot_frames(shot)?;
+        let frames = seq.shot_frames(shot)?.text;
         let dir = seq.shot_dir(shot);
         let chunk_dir = dir.join("chunks").join(bundle_id);
         let layer = seq.shot_layer(shot);
-        let mut solve = vec![t("solve")];
-        match (seq.method, &seq.model) {
-            (SolveMethod::Learned, Some(m)) => solve.extend([t("--model"), p(m)]),
-            _ => solve.extend([t("--method"), t("qp")]),
-        }
-        solve.extend(shot_inputs(seq, shot));
-        if let Some(j) = &shot.jaw {
-            solve.extend([t("--jaw"), p(j)]);
-        }
-        solve.extend([
-            t("--frames"),
-            Arg::Chunk {
-                before: String::new(),
-                after: String::new(),
-            },
-            t("--out"),
-            Arg::Chunk {
-                before: format!("{}/{}.", chunk_dir.display(), shot.name),
-                after: ".usda".into(),
-            },
-        ]);
         let si = steps.len();
-        steps.push(Step {
-            kind: StepKind::Solve,
+        let step = |kind, args, depends_on| Step {
+            kind,
             shot: Some(shot.name.clone()),
-            args: solve,
-            depends_on: train.into_iter().collect(),
-        });
-        steps.push(Step {
-            kind: StepKind::Merge,
-            shot: Some(shot.name.clone()),
-            args: vec![
-                t("merge"),
-                t("--frames"),
-                Arg::ShotFrames(shot.name.clone()),
-                t("--out"),
-                p(&layer),
-                p(&chunk_dir),
-            ],
-            depends_on: vec![si],
-        });
-        let mut report = vec![t("report")];
-        if let (SolveMethod::Learned, Some(m)) = (seq.method, &seq.model) {
-            report.extend([t("--model"), p(m)]);
-        }
-        report.extend(shot_inputs(seq, shot));
-        report.extend([t("--solve"), p(&layer), t("--out"), p(&dir.join("qc"))]);
-        steps.push(Step {
-            kind: StepKind::Report,
-            shot: Some(shot.name.clone()),
-            args: report,
-            depends_on: vec![si + 1],
-        });
+            args,
+            depends_on,
+        };
+        steps.push(step(
+            StepKind::Solve,
+            solve_args(seq, shot, &chunk_dir),
+            train.into_iter().collect(),
+        ));
+        let merge = vec![
+            t("merge"),
+            t("--frames"),
+            Arg::ShotFrames(shot.name.clone()),
+            t("--out"),
+            p(&layer),
+            p(&chunk_dir),
+        ];
+        steps.push(step(StepKind::Merge, merge, vec![si]));
+        steps.push(step(
+            StepKind::Report,
+            report_args(seq, shot, &layer, &dir),
+            vec![si + 1],
+        ));
         shot_plans.push(ShotPlan {
             name: shot.name.clone(),
             frames,

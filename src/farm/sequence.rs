@@ -8,17 +8,21 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
-use crate::capture::frames::FrameRange;
+use crate::base::frames::FrameRange;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
+/// How a sequence is solved.
 pub enum SolveMethod {
+    /// The learned solve (a Train step first).
     Learned,
+    /// The matching solve.
     Qp,
 }
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// One shot of a sequence.
 pub struct ShotEntry {
     /// Letters, digits, `_`, `-`, `.`: a file name, an OpenCue NMTOKEN and
     /// (sanitised) an OpenJD identifier.
@@ -26,7 +30,9 @@ pub struct ShotEntry {
     /// The marker track (USD or Alembic).
     pub markers: PathBuf,
     /// Frames to solve (OpenJD range expression); default: every frame of the track.
-    pub frames: Option<String>,
+    #[serde(default, deserialize_with = "frame_range")]
+    pub frames: Option<FrameRange>,
+    /// The frame to align on (or `anchors`).
     pub neutral_frame: Option<f64>,
     /// An anchor layer (`fdls anchor add`).
     pub anchors: Option<PathBuf>,
@@ -36,31 +42,49 @@ pub struct ShotEntry {
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// A sequence manifest, paths made absolute.
 pub struct Sequence {
+    /// Manifest format version.
     pub version: u32,
+    /// The sequence's name (letters, digits, `_ - .`).
     pub name: String,
+    /// The puppet.
     pub puppet: PathBuf,
     /// Neutral markers.
     pub markers: PathBuf,
     #[serde(default)]
+    /// ROMs to train on.
     pub roms: Vec<PathBuf>,
     /// Training config (TOML); default config when absent.
     pub config: Option<PathBuf>,
     #[serde(default = "default_seed")]
+    /// The training seed.
     pub seed: u64,
     /// The model directory the Train step writes and the solves read.
     pub model: Option<PathBuf>,
     #[serde(default = "default_method")]
+    /// Learned or matching.
     pub method: SolveMethod,
     /// Output root: `<output>/<shot>/<shot>.usda` and its chunks and report.
     pub output: PathBuf,
     #[serde(default = "default_chunk")]
+    /// Frames per solve task (1-150).
     pub chunk_size: u32,
     #[serde(rename = "shot")]
+    /// The shots.
     pub shots: Vec<ShotEntry>,
     /// The manifest file itself (set by `read`).
     #[serde(skip)]
     pub file: PathBuf,
+}
+
+fn frame_range<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<FrameRange>, D::Error> {
+    let text = Option::<String>::deserialize(d)?;
+    text.map(|t| {
+        t.parse::<FrameRange>()
+            .map_err(|e| serde::de::Error::custom(format!("frames {t:?}: {e}")))
+    })
+    .transpose()
 }
 
 fn default_seed() -> u64 {
@@ -73,6 +97,7 @@ fn default_chunk() -> u32 {
     24
 }
 
+/// The manifest format this fdls reads.
 pub const FORMAT_VERSION: u32 = 1;
 
 /// Whether `name` is usable as a shot name (see [`ShotEntry::name`]).
@@ -85,6 +110,7 @@ pub fn valid_shot_name(name: &str) -> bool {
 }
 
 impl Sequence {
+    /// Reads and checks a manifest; relative paths are taken from its folder.
     pub fn read(path: &Path) -> Result<Sequence> {
         let f = path.display();
         let text = std::fs::read_to_string(path).with_context(|| format!("{f}: cannot read"))?;
@@ -155,10 +181,6 @@ impl Sequence {
             if shot.jaw.is_some() && s.method != SolveMethod::Learned {
                 bail!("{f}: shot {}: jaw needs method = \"learned\"", shot.name);
             }
-            if let Some(r) = &shot.frames {
-                r.parse::<FrameRange>()
-                    .map_err(|e| anyhow::anyhow!("{f}: shot {}: frames {r:?}: {e}", shot.name))?;
-            }
             shot.markers = abs(&shot.markers);
             shot.anchors = shot.anchors.as_deref().map(abs);
             shot.jaw = shot.jaw.as_deref().map(abs);
@@ -169,22 +191,22 @@ impl Sequence {
 
     /// The frames a shot solves: its `frames`, or every frame of its track.
     /// Frames the track lacks are an error here, at submission, not on the farm.
-    pub fn shot_frames(&self, shot: &ShotEntry) -> Result<String> {
+    pub fn shot_frames(&self, shot: &ShotEntry) -> Result<FrameRange> {
         let t = crate::capture::read_track(&shot.markers)?;
-        if let Some(r) = &shot.frames {
-            let range: FrameRange = r.parse()?;
+        if let Some(range) = &shot.frames {
             let missing = range.missing_from(&t.frames);
             if !missing.is_empty() {
                 bail!(
-                    "{}: shot {}: frames {r:?} include {} frame(s) that {} does not have (first {})",
+                    "{}: shot {}: frames {:?} include {} frame(s) that {} does not have (first {})",
                     self.file.display(),
                     shot.name,
+                    range.text,
                     missing.len(),
                     shot.markers.display(),
                     missing[0]
                 );
             }
-            return Ok(r.clone());
+            return Ok(range.clone());
         }
         let (a, b) = (t.frames[0], t.frames[t.frames.len() - 1]);
         if t.frames.iter().any(|f| f.fract() != 0.0) {
@@ -194,7 +216,7 @@ impl Sequence {
                 self.file.display()
             );
         }
-        Ok(format!("{a}-{b}"))
+        format!("{a}-{b}").parse()
     }
 
     /// Where a shot's outputs go.

@@ -4,6 +4,7 @@
 
 use serde_json::Value;
 
+/// A JSON value as block-style YAML.
 pub fn to_yaml(v: &Value) -> String {
     let mut out = String::new();
     write_value(v, 0, &mut out, false);

@@ -12,19 +12,23 @@ use serde::{Deserialize, Serialize};
 /// Which markers a region sees, as indices into the neutral marker set.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct FeatureSpec {
+    /// Marker indices, ascending.
     pub markers: Vec<usize>,
 }
 
 impl FeatureSpec {
+    /// Unordered marker pairs.
     pub fn pairs(&self) -> usize {
         let n = self.markers.len();
         n * (n - 1) / 2
     }
 
+    /// Feature-vector length.
     pub fn len(&self) -> usize {
         4 * self.pairs() + 3 * self.markers.len()
     }
 
+    /// Whether the region sees no markers.
     pub fn is_empty(&self) -> bool {
         self.markers.is_empty()
     }
@@ -71,11 +75,14 @@ impl FeatureSpec {
 /// Per-feature mean and standard deviation of the training features.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Normalizer {
+    /// Per-feature mean.
     pub mean: Vec<f32>,
+    /// Per-feature 1/std.
     pub inv_std: Vec<f32>,
 }
 
 impl Normalizer {
+    /// Fits mean and spread of `rows` (each `width` features).
     pub fn fit(rows: &[f32], width: usize) -> Normalizer {
         let n = (rows.len() / width).max(1) as f64;
         let mut mean = vec![0.0f64; width];
@@ -103,17 +110,19 @@ impl Normalizer {
         }
     }
 
+    /// Normalises rows in place.
     pub fn apply(&self, rows: &mut [f32]) {
         let w = self.mean.len();
         for r in rows.chunks_exact_mut(w) {
-            for k in 0..w {
-                r[k] = (r[k] - self.mean[k]) * self.inv_std[k];
+            for ((x, m), s) in r.iter_mut().zip(&self.mean).zip(&self.inv_std) {
+                *x = (*x - m) * s;
             }
         }
     }
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // exact by construction
 mod tests {
     use super::*;
 

@@ -3,19 +3,25 @@
 //! whole-shot solve. Gaps, overlaps, stray frames and chunks solved from
 //! different inputs are errors, not papered over.
 
-use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-use super::{read_weight_layer, LayerMeta, WeightAnimation};
-use crate::capture::frames::FrameRange;
-use crate::provenance::{file_hash, read_recorded, Provenance};
+use crate::base::frames::{ranges_text, FrameRange};
+use crate::provenance::{file_hash, read_recorded, Provenance, Role, Stage};
+use crate::rig::animation::{read_weight_layer, WeightAnimation};
+use crate::usdio::LayerMeta;
 
+/// A shot layer merged from its chunks.
 pub struct Merged {
+    /// Every frame of every chunk.
     pub animation: WeightAnimation,
+    /// The chunks' rate and units.
     pub meta: LayerMeta,
+    /// The chunks' shared inputs and settings, and the chunks themselves.
     pub provenance: Provenance,
+    /// The chunk files, in order.
     pub chunks: Vec<PathBuf>,
 }
 
@@ -46,99 +52,129 @@ pub fn chunk_files(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
-/// Compact text of sorted integer frames, e.g. `1001-1010,1020`.
-fn ranges(frames: &[i64]) -> String {
-    let mut parts = Vec::new();
-    let mut i = 0;
-    while i < frames.len() {
-        let mut j = i;
-        while j + 1 < frames.len() && frames[j + 1] == frames[j] + 1 {
-            j += 1;
-        }
-        parts.push(if i == j {
-            frames[i].to_string()
-        } else {
-            format!("{}-{}", frames[i], frames[j])
-        });
-        i = j + 1;
-    }
-    parts.join(",")
+/// One chunk read: its weights, what it recorded, and the fdls version.
+struct Chunk {
+    anim: WeightAnimation,
+    provenance: Provenance,
+    version: String,
 }
 
+fn read_chunk(path: &Path) -> Result<Chunk> {
+    let f = path.display();
+    let rec = read_recorded(path)?
+        .with_context(|| format!("{f}: not written by fdls: not a chunk layer"))?;
+    if rec.provenance.stage != Stage::Solve {
+        bail!(
+            "{f}: an fdls {:?} layer, not a solve chunk",
+            rec.provenance.stage.name()
+        );
+    }
+    Ok(Chunk {
+        anim: read_weight_layer(path)?,
+        provenance: rec.provenance,
+        version: rec.version,
+    })
+}
+
+/// Inputs as (role, content hash), what chunks of one shot must share.
+fn input_key(p: &Provenance) -> Vec<(Role, String)> {
+    p.inputs
+        .iter()
+        .map(|i| (i.role.clone(), i.sha256.clone()))
+        .collect()
+}
+
+/// Errors unless `c` was solved like `first`: same animation, channels,
+/// inputs, settings (frames aside) and fdls version.
+fn check_same_solve(c: &Chunk, first: &Chunk, path: &Path, first_path: &Path) -> Result<()> {
+    if c.anim.anim_path != first.anim.anim_path || c.anim.channels != first.anim.channels {
+        bail!(
+            "{}: animates {} with other channels than {}",
+            path.display(),
+            c.anim.anim_path,
+            first_path.display()
+        );
+    }
+    if input_key(&c.provenance) != input_key(&first.provenance)
+        || !c
+            .provenance
+            .settings
+            .same_except_frames(&first.provenance.settings)
+        || c.version != first.version
+    {
+        bail!(
+            "{}: solved from other inputs or settings than {} (a stale chunk from an earlier run?)",
+            path.display(),
+            first_path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The merged frames checked against the frames expected: no gap, no stray.
+/// Returns the merged layer's frames setting.
+fn check_coverage(have: &[i64], expect: Option<&FrameRange>) -> Result<String> {
+    let Some(r) = expect else {
+        let gaps: Vec<i64> = (have[0]..=have[have.len() - 1])
+            .filter(|f| have.binary_search(f).is_err())
+            .collect();
+        if !gaps.is_empty() {
+            bail!(
+                "the chunks leave a gap: frame(s) {} are in no chunk (give --frames if the shot is sparse)",
+                ranges_text(&gaps)
+            );
+        }
+        return Ok(ranges_text(have));
+    };
+    let want: BTreeSet<i64> = r.frames.iter().copied().collect();
+    let missing: Vec<i64> = want
+        .iter()
+        .copied()
+        .filter(|f| have.binary_search(f).is_err())
+        .collect();
+    let stray: Vec<i64> = have.iter().copied().filter(|f| !want.contains(f)).collect();
+    if !missing.is_empty() {
+        bail!(
+            "the chunks leave a gap: frame(s) {} of {:?} are in no chunk",
+            ranges_text(&missing),
+            r.text
+        );
+    }
+    if !stray.is_empty() {
+        bail!(
+            "the chunks hold frame(s) {} outside {:?}",
+            ranges_text(&stray),
+            r.text
+        );
+    }
+    Ok(r.text.clone())
+}
+
+/// Merges the chunk layers of one shot; `expect` is the frames they must cover exactly.
 pub fn merge_chunks(chunks: &[PathBuf], expect: Option<&FrameRange>) -> Result<Merged> {
     let mut by_frame: BTreeMap<i64, (usize, Vec<f64>)> = BTreeMap::new();
-    let mut first: Option<(WeightAnimation, Provenance, String)> = None;
     let mut overlaps: BTreeMap<(usize, usize), Vec<i64>> = BTreeMap::new();
-    let mut provenance = Provenance::new("merge");
+    let mut first: Option<Chunk> = None;
+    let mut hashes = Vec::new();
     for (ci, path) in chunks.iter().enumerate() {
-        let f = path.display();
-        let rec = read_recorded(path)?
-            .with_context(|| format!("{f}: not written by fdls: not a chunk layer"))?;
-        if rec.provenance.stage != "solve" {
-            bail!(
-                "{f}: an fdls {:?} layer, not a solve chunk",
-                rec.provenance.stage
-            );
+        let c = read_chunk(path)?;
+        if let Some(f0) = &first {
+            check_same_solve(&c, f0, path, &chunks[0])?;
         }
-        let a = read_weight_layer(path)?;
-        // What must agree between chunks: inputs and settings other than the frames.
-        let key = |p: &Provenance| -> String {
-            let mut k: Vec<String> = p
-                .inputs
-                .iter()
-                .map(|i| format!("{}={}", i.role, i.sha256))
-                .collect();
-            k.extend(
-                p.settings
-                    .iter()
-                    .filter(|(k, _)| k != "frames")
-                    .map(|(k, v)| format!("{k}={v}")),
-            );
-            k.join(";")
-        };
-        match &first {
-            None => {
-                for i in &rec.provenance.inputs {
-                    provenance = provenance.input(&i.role, &i.path, &i.sha256);
-                }
-                for (k, v) in rec
-                    .provenance
-                    .settings
-                    .iter()
-                    .filter(|(k, _)| k != "frames")
-                {
-                    provenance = provenance.setting(k, v);
-                }
-                first = Some((a.clone(), rec.provenance.clone(), rec.version.clone()));
-            }
-            Some((a0, p0, v0)) => {
-                if a.anim_path != a0.anim_path || a.channels != a0.channels {
-                    bail!(
-                        "{f}: animates {} with other channels than {}",
-                        a.anim_path,
-                        chunks[0].display()
-                    );
-                }
-                if key(&rec.provenance) != key(p0) || rec.version != *v0 {
-                    bail!(
-                        "{f}: solved from other inputs or settings than {} (a stale chunk from an earlier run?)",
-                        chunks[0].display()
-                    );
-                }
-            }
-        }
-        for (fi, &frame) in a.frames.iter().enumerate() {
+        for (fi, &frame) in c.anim.frames.iter().enumerate() {
             if frame.fract() != 0.0 {
-                bail!("{f}: frame {frame} is not an integer frame");
+                bail!("{}: frame {frame} is not an integer frame", path.display());
             }
             let k = frame as i64;
-            if let Some((other, _)) = by_frame.get(&k) {
-                overlaps.entry((*other, ci)).or_default().push(k);
-                continue;
+            match by_frame.get(&k) {
+                Some((other, _)) => overlaps.entry((*other, ci)).or_default().push(k),
+                None => {
+                    by_frame.insert(k, (ci, c.anim.weights[fi].clone()));
+                }
             }
-            by_frame.insert(k, (ci, a.weights[fi].clone()));
         }
-        provenance = provenance.input(&format!("chunk{ci:04}"), path, &file_hash(path)?);
+        hashes.push(file_hash(path)?);
+        first.get_or_insert(c);
     }
     if !overlaps.is_empty() {
         let text: Vec<String> = overlaps
@@ -146,7 +182,7 @@ pub fn merge_chunks(chunks: &[PathBuf], expect: Option<&FrameRange>) -> Result<M
             .map(|((a, b), fs)| {
                 format!(
                     "{} in both {} and {}",
-                    ranges(fs),
+                    ranges_text(fs),
                     chunks[*a].display(),
                     chunks[*b].display()
                 )
@@ -155,63 +191,30 @@ pub fn merge_chunks(chunks: &[PathBuf], expect: Option<&FrameRange>) -> Result<M
         bail!("chunks overlap: frame(s) {}", text.join("; "));
     }
     let have: Vec<i64> = by_frame.keys().copied().collect();
-    if let Some(r) = expect {
-        let want: std::collections::BTreeSet<i64> = r.frames.iter().copied().collect();
-        let missing: Vec<i64> = want
-            .iter()
-            .copied()
-            .filter(|f| !by_frame.contains_key(f))
-            .collect();
-        let stray: Vec<i64> = have.iter().copied().filter(|f| !want.contains(f)).collect();
-        if !missing.is_empty() {
-            bail!(
-                "the chunks leave a gap: frame(s) {} of {:?} are in no chunk",
-                ranges(&missing),
-                r.text
-            );
-        }
-        if !stray.is_empty() {
-            bail!(
-                "the chunks hold frame(s) {} outside {:?}",
-                ranges(&stray),
-                r.text
-            );
-        }
-        provenance = provenance.setting("frames", &r.text);
-    } else {
-        let gaps: Vec<i64> = (have[0]..=have[have.len() - 1])
-            .filter(|f| !by_frame.contains_key(f))
-            .collect();
-        if !gaps.is_empty() {
-            bail!(
-                "the chunks leave a gap: frame(s) {} are in no chunk (give --frames if the shot is sparse)",
-                ranges(&gaps)
-            );
-        }
-        provenance = provenance.setting("frames", ranges(&have));
+    let frames_setting = check_coverage(&have, expect)?;
+    let first = first.context("no chunk layers given")?;
+    let mut provenance = Provenance::new(Stage::Merge);
+    for i in &first.provenance.inputs {
+        provenance = provenance.input(i.role.clone(), &i.path, &i.sha256);
     }
-    let (a0, _, _) = first.expect("at least one chunk");
-    let stage = crate::usdio::open_stage(&chunks[0])?;
-    let rate = stage
-        .stage_metadata("timeCodesPerSecond")
-        .ok()
-        .flatten()
-        .and_then(|v| crate::usdio::scalar_f64(&v))
-        .unwrap_or(24.0);
-    let meta = LayerMeta {
-        time_codes_per_second: rate,
-        units: crate::usdio::stage_units(&stage, &chunks[0])?,
-    };
+    provenance.settings = first.provenance.settings.clone();
+    for (ci, (path, h)) in chunks.iter().zip(&hashes).enumerate() {
+        provenance = provenance.input(Role::Chunk(ci), path, h);
+    }
+    let provenance = provenance.with(|s| {
+        s.frames = Some(frames_setting);
+        s.chunks = Some(chunks.len());
+    });
     let animation = WeightAnimation {
-        anim_path: a0.anim_path,
-        channels: a0.channels,
+        anim_path: first.anim.anim_path,
+        channels: first.anim.channels,
         frames: have.iter().map(|&f| f as f64).collect(),
         weights: by_frame.into_values().map(|(_, w)| w).collect(),
     };
     Ok(Merged {
         animation,
-        meta,
-        provenance: provenance.setting("chunks", chunks.len()),
+        meta: crate::usdio::layer_meta(&chunks[0])?,
+        provenance,
         chunks: chunks.to_vec(),
     })
 }

@@ -11,62 +11,18 @@
 //! A shot stage is a layer whose sublayers are, strongest first, any edit
 //! layers, the solve, and the puppet: it opens animated in any USD-aware DCC.
 
-pub mod anchors;
 pub mod merge;
 pub mod retarget;
 
 use std::path::{Component, Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use openusd::sdf::{Specifier, Value};
-use openusd::usd::PrimPredicate;
 
-use crate::atomic;
-use crate::provenance::Provenance;
-use crate::usdio::{self, LayerBuilder, StageUnits};
-
-/// Animated weights for the channels of one SkelAnimation.
-#[derive(Debug, Clone, PartialEq)]
-pub struct WeightAnimation {
-    pub anim_path: String,
-    pub channels: Vec<String>,
-    pub frames: Vec<f64>,
-    /// `weights[f][c]`.
-    pub weights: Vec<Vec<f64>>,
-}
-
-/// Layer-level timing and units.
-#[derive(Debug, Clone, Copy)]
-pub struct LayerMeta {
-    pub time_codes_per_second: f64,
-    pub units: StageUnits,
-}
-
-impl WeightAnimation {
-    pub fn channel_index(&self, name: &str) -> Option<usize> {
-        self.channels.iter().position(|c| c == name)
-    }
-
-    pub fn frame_index(&self, frame: f64) -> Option<usize> {
-        self.frames.iter().position(|&f| (f - frame).abs() < 1e-6)
-    }
-}
-
-fn set_time_meta(b: &mut LayerBuilder, frames: &[f64], meta: LayerMeta) {
-    let start = frames.iter().copied().fold(f64::INFINITY, f64::min);
-    let end = frames.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if start.is_finite() {
-        b.layer_meta("startTimeCode", Value::Double(start));
-        b.layer_meta("endTimeCode", Value::Double(end));
-    }
-    b.layer_meta(
-        "timeCodesPerSecond",
-        Value::Double(meta.time_codes_per_second),
-    );
-    b.layer_meta("framesPerSecond", Value::Double(meta.time_codes_per_second));
-    b.layer_meta("upAxis", Value::Token(meta.units.up_axis.token().into()));
-    b.layer_meta("metersPerUnit", Value::Double(meta.units.meters_per_unit));
-}
+use crate::base::frames::Frame;
+use crate::provenance::{check_overwritable, Provenance};
+use crate::rig::animation::WeightAnimation;
+use crate::usdio::{self, tokens, AttrSpec, LayerBuilder, LayerMeta};
 
 /// Writes the weight layer atomically, refusing to replace a file fdls did not write.
 pub fn write_weight_layer(
@@ -75,7 +31,7 @@ pub fn write_weight_layer(
     meta: LayerMeta,
     prov: &Provenance,
 ) -> Result<()> {
-    atomic::check_overwritable(path)?;
+    check_overwritable(path)?;
     if anim.frames.is_empty() {
         bail!(
             "{}: nothing to write: no frames were solved",
@@ -83,15 +39,12 @@ pub fn write_weight_layer(
         );
     }
     let mut b = LayerBuilder::new();
-    set_time_meta(&mut b, &anim.frames, meta);
-    b.layer_meta("customLayerData", prov.to_custom_layer_data());
+    b.time_and_units(&anim.frames, meta);
+    b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data());
     b.prim(&anim.anim_path, Specifier::Over, None)?;
     b.attr(
         &anim.anim_path,
-        "blendShapes",
-        "token[]",
-        true,
-        false,
+        AttrSpec::new(tokens::BLEND_SHAPES, "token[]").uniform(),
         usdio::tokens(&anim.channels),
     )?;
     let samples = anim
@@ -100,75 +53,13 @@ pub fn write_weight_layer(
         .zip(&anim.weights)
         .map(|(&f, w)| (f, usdio::float_vec(w)))
         .collect();
-    b.attr_samples(&anim.anim_path, "blendShapeWeights", "float[]", samples)?;
+    b.attr_samples(
+        &anim.anim_path,
+        tokens::BLEND_SHAPE_WEIGHTS,
+        "float[]",
+        samples,
+    )?;
     b.write(path)
-}
-
-/// Reads the animated weights from a layer (a solve, an edit or a truth
-/// layer): the prim holding time-sampled `blendShapeWeights`.
-pub fn read_weight_layer(path: &Path) -> Result<WeightAnimation> {
-    read_weight_layer_with(path, None)
-}
-
-/// As [`read_weight_layer`], for layers that may carry only weights (an
-/// artist's edit made over the solve in a DCC): without `blendShapes` of its
-/// own, the arrays are in the order of `channels`, the composed animation's.
-pub fn read_weight_layer_with(path: &Path, channels: Option<&[String]>) -> Result<WeightAnimation> {
-    let stage = usdio::open_stage(path)?;
-    let mut prims = Vec::new();
-    stage.traverse(PrimPredicate::ALL, |p| prims.push(p.as_str().to_string()))?;
-    let f = path.display();
-    let anim_path = prims
-        .into_iter()
-        .find(|p| {
-            stage
-                .prim(p.as_str())
-                .map(|pr| {
-                    pr.attribute("blendShapeWeights")
-                        .has_authored_value()
-                        .unwrap_or(false)
-                })
-                .unwrap_or(false)
-        })
-        .with_context(|| format!("{f}: no prim with blendShapeWeights: not a weight layer"))?;
-    let prim = stage.prim(anim_path.as_str())?;
-    let own = prim
-        .attribute("blendShapes")
-        .get::<Value>()?
-        .and_then(|v| usdio::token_array(&v));
-    let channels = match (own, channels) {
-        (Some(c), _) => c,
-        (None, Some(c)) => c.to_vec(),
-        (None, None) => bail!("{f}: {anim_path} has no blendShapes"),
-    };
-    let samples = prim
-        .attribute("blendShapeWeights")
-        .time_samples()?
-        .unwrap_or_default();
-    if samples.is_empty() {
-        bail!("{f}: {anim_path}.blendShapeWeights has no time samples");
-    }
-    let mut frames = Vec::new();
-    let mut weights = Vec::new();
-    for (t, v) in samples {
-        let w = usdio::float_array(&v)
-            .with_context(|| format!("{f}: blendShapeWeights at {t} is not a float[]"))?;
-        if w.len() != channels.len() {
-            bail!(
-                "{f}: blendShapeWeights at {t} has {} values for {} blendShapes",
-                w.len(),
-                channels.len()
-            );
-        }
-        frames.push(t);
-        weights.push(w);
-    }
-    Ok(WeightAnimation {
-        anim_path,
-        channels,
-        frames,
-        weights,
-    })
 }
 
 /// Path of `target` relative to the directory `from_dir` (both made absolute).
@@ -211,11 +102,11 @@ pub fn write_shot_stage(
     layers: &[&Path],
     puppet: &Path,
     default_prim: &str,
-    frames: &[f64],
+    frames: &[Frame],
     meta: LayerMeta,
     prov: &Provenance,
 ) -> Result<()> {
-    atomic::check_overwritable(path)?;
+    check_overwritable(path)?;
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -226,12 +117,97 @@ pub fn write_shot_stage(
         .collect();
     subs.push(relative_path(puppet, dir).display().to_string());
     let mut b = LayerBuilder::new();
-    set_time_meta(&mut b, frames, meta);
+    b.time_and_units(frames, meta);
     b.layer_meta(
-        "defaultPrim",
+        tokens::DEFAULT_PRIM,
         Value::Token(default_prim.trim_start_matches('/').into()),
     );
-    b.layer_meta("customLayerData", prov.to_custom_layer_data());
-    b.layer_meta("subLayers", Value::StringVec(subs));
+    b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data());
+    b.layer_meta(tokens::SUB_LAYERS, Value::StringVec(subs));
     b.write(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::base::units::{StageUnits, UpAxis};
+    use crate::provenance::Stage;
+    use crate::rig::animation::read_weight_layer;
+
+    fn meta() -> LayerMeta {
+        LayerMeta {
+            time_codes_per_second: 24.0,
+            units: StageUnits {
+                meters_per_unit: 0.01,
+                up_axis: UpAxis::Y,
+            },
+        }
+    }
+
+    #[test]
+    fn a_weight_layer_round_trips_and_is_replaced_only_when_ours() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("w.usdc");
+        let anim = WeightAnimation {
+            anim_path: "/Face/Skel/Anim".into(),
+            channels: vec!["a".into(), "b".into()],
+            frames: vec![1001.0, 1002.0],
+            weights: vec![vec![0.0, 0.5], vec![1.0, 0.25]],
+        };
+        write_weight_layer(&path, &anim, meta(), &Provenance::new(Stage::Solve)).unwrap();
+        assert_eq!(read_weight_layer(&path).unwrap(), anim);
+        // Ours: replaced.
+        write_weight_layer(&path, &anim, meta(), &Provenance::new(Stage::Solve)).unwrap();
+        // An artist's layer: refused.
+        let theirs = dir.path().join("theirs.usda");
+        std::fs::write(&theirs, "#usda 1.0\n").unwrap();
+        let e =
+            write_weight_layer(&theirs, &anim, meta(), &Provenance::new(Stage::Solve)).unwrap_err();
+        assert!(format!("{e}").contains("not written by fdls"), "{e}");
+        assert_eq!(std::fs::read_to_string(&theirs).unwrap(), "#usda 1.0\n");
+        let empty = WeightAnimation {
+            frames: Vec::new(),
+            weights: Vec::new(),
+            ..anim
+        };
+        let e = write_weight_layer(
+            &dir.path().join("e.usda"),
+            &empty,
+            meta(),
+            &Provenance::new(Stage::Solve),
+        );
+        assert!(e.is_err());
+    }
+
+    #[test]
+    fn relative_paths() {
+        let r = |t: &str, d: &str| relative_path(Path::new(t), Path::new(d));
+        assert_eq!(r("/a/b/c.usda", "/a/b"), PathBuf::from("c.usda"));
+        assert_eq!(r("/a/x/c.usda", "/a/b"), PathBuf::from("../x/c.usda"));
+        assert_eq!(r("/a/b/./c.usda", "/a/b/d/.."), PathBuf::from("c.usda"));
+    }
+
+    #[test]
+    fn a_stage_names_its_layers_relative_to_itself() {
+        let dir = tempfile::tempdir().unwrap();
+        let stage = dir.path().join("shots/s.usda");
+        let solve = dir.path().join("shots/solve/x.usda");
+        let puppet = dir.path().join("assets/p.usda");
+        write_shot_stage(
+            &stage,
+            &[&solve],
+            &puppet,
+            "/Face",
+            &[1001.0, 1010.0],
+            meta(),
+            &Provenance::new(Stage::ShotStage),
+        )
+        .unwrap();
+        let text = std::fs::read_to_string(&stage).unwrap();
+        assert!(
+            text.contains("solve/x.usda") && text.contains("../assets/p.usda"),
+            "{text}"
+        );
+        assert!(text.contains("defaultPrim = \"Face\""), "{text}");
+    }
 }

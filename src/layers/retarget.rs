@@ -14,23 +14,31 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
-use super::WeightAnimation;
+use crate::rig::animation::WeightAnimation;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(untagged)]
+/// One target channel or several.
 pub enum Targets {
+    /// One target.
     One(String),
+    /// Several targets.
     Many(Vec<String>),
 }
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// One `[[map]]` entry.
 pub struct MapEntry {
+    /// The source channel.
     pub from: String,
+    /// The target channel(s).
     pub to: Targets,
     #[serde(default = "one")]
+    /// Scale (default 1).
     pub multiplier: f64,
     #[serde(default)]
+    /// Offset added after scaling (default 0).
     pub offset: f64,
     /// `[lo, hi]`; default `[0, 1]`.
     pub clamp: Option<[f64; 2]>,
@@ -42,10 +50,13 @@ fn one() -> f64 {
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// A retarget channel map (`MAP.toml`).
 pub struct ChannelMap {
     #[serde(default)]
+    /// Copy unmapped source channels to same-named targets.
     pub passthrough: bool,
     #[serde(default)]
+    /// The entries.
     pub map: Vec<MapEntry>,
 }
 
@@ -59,6 +70,7 @@ struct Route {
 }
 
 impl ChannelMap {
+    /// Reads and checks a map file.
     pub fn read(path: &Path) -> Result<ChannelMap> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("{}: cannot read", path.display()))?;
@@ -114,6 +126,7 @@ impl ChannelMap {
                 let ti = tindex(t)?;
                 let c = e.clamp.unwrap_or([0.0, 1.0]);
                 if let Some(prev) = clamps.insert(ti, c) {
+                    #[allow(clippy::float_cmp)] // the same numbers typed twice, or not
                     if prev != c {
                         bail!("{f}: target {t:?} is given two different clamps");
                     }
@@ -169,6 +182,7 @@ impl ChannelMap {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // exact by construction
 mod tests {
     use super::*;
 

@@ -9,11 +9,17 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, InplaceOp2, Layout, Tensor};
 
 #[derive(Debug, Clone, Copy)]
+/// AdamW's hyper-parameters.
 pub struct AdamWConfig {
+    /// Learning rate.
     pub lr: f64,
+    /// First-moment decay.
     pub beta1: f64,
+    /// Second-moment decay.
     pub beta2: f64,
+    /// Denominator guard.
     pub eps: f64,
+    /// Decoupled weight decay.
     pub weight_decay: f64,
 }
 
@@ -29,7 +35,9 @@ impl Default for AdamWConfig {
     }
 }
 
+/// The optimiser: its settings and per-parameter moments.
 pub struct AdamW {
+    /// Its settings.
     pub cfg: AdamWConfig,
     step: u64,
     moments: Vec<Mutex<(Vec<f32>, Vec<f32>)>>,
@@ -85,6 +93,7 @@ impl InplaceOp2 for Update<'_> {
 }
 
 impl AdamW {
+    /// An optimiser for parameters of the given element counts.
     pub fn new(cfg: AdamWConfig, sizes: &[usize]) -> AdamW {
         AdamW {
             cfg,

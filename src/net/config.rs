@@ -12,6 +12,7 @@ use crate::dataset::salient::SalientConfig;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
+/// The training config (see the module doc and the README).
 pub struct TrainConfig {
     /// Hidden width of every region network.
     pub hidden: usize,
@@ -21,8 +22,11 @@ pub struct TrainConfig {
     pub max_epochs: usize,
     /// Epochs without a better validation loss before stopping.
     pub patience: usize,
+    /// Samples per minibatch.
     pub batch_size: usize,
+    /// AdamW's peak learning rate (cosine-decayed).
     pub learning_rate: f64,
+    /// AdamW's weight decay.
     pub weight_decay: f64,
     /// Share of the (salient) samples held out for validation.
     pub validation_fraction: f64,
@@ -42,7 +46,9 @@ pub struct TrainConfig {
     pub facs_steps: usize,
     /// Most markers a region's features see (pairwise features grow as n²).
     pub max_markers_per_region: usize,
+    /// Salient sample selection.
     pub salient: SalientConfig,
+    /// Region membership overrides.
     pub regions: RegionOverrides,
 }
 
@@ -71,6 +77,7 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// Reads and checks a config file.
     pub fn load(path: &Path) -> Result<TrainConfig> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("{}: cannot read", path.display()))?;
@@ -81,6 +88,7 @@ impl TrainConfig {
         Ok(cfg)
     }
 
+    /// Checks every setting's range.
     pub fn validate(&self) -> Result<()> {
         if self.hidden == 0 || self.batch_size == 0 || self.max_epochs == 0 || self.oversample == 0
         {

@@ -17,16 +17,22 @@ use candle_core::{DType, Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// Candle's result type.
 pub type Result<T> = candle_core::Result<T>;
 
 /// One named parameter.
 pub struct Param {
+    /// Its name, e.g. `block0.fc1.weight`.
     pub name: String,
+    /// Its value.
     pub value: Tensor,
 }
 
+/// A fully connected layer, weights stored (in × out).
 pub struct Linear {
+    /// Weights (in × out).
     pub w: Tensor,
+    /// Bias (1 × out).
     pub b: Tensor,
 }
 
@@ -49,19 +55,31 @@ impl Linear {
 }
 
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq)]
+/// A region network's sizes.
 pub struct MlpShape {
+    /// Feature inputs.
     pub inputs: usize,
+    /// Hidden width.
     pub hidden: usize,
+    /// Residual blocks.
     pub blocks: usize,
+    /// Jaw weights entering after the blocks (0: not jaw-conditioned).
     pub jaw_inputs: usize,
+    /// Output channels.
     pub outputs: usize,
 }
 
+/// A residual MLP (paper Fig. 4).
 pub struct ResidualMlp {
+    /// Its sizes.
     pub shape: MlpShape,
+    /// Features to hidden.
     pub input: Linear,
+    /// The residual blocks.
     pub blocks: Vec<(Linear, Linear)>,
+    /// The head (after the jaw nodes join).
     pub head: Linear,
+    /// Head to outputs.
     pub out: Linear,
 }
 
@@ -96,6 +114,7 @@ fn col_sum(d: &Tensor) -> Result<Tensor> {
 }
 
 impl ResidualMlp {
+    /// A freshly initialised network (He-uniform, seeded).
     pub fn new(shape: MlpShape, seed: u64) -> Result<ResidualMlp> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let h = shape.hidden;
@@ -139,6 +158,7 @@ impl ResidualMlp {
         v
     }
 
+    /// Every parameter, mutable, in `params` order.
     pub fn params_mut(&mut self) -> Vec<&mut Tensor> {
         let mut v: Vec<&mut Tensor> = vec![&mut self.input.w, &mut self.input.b];
         for (a, b) in self.blocks.iter_mut() {
@@ -190,10 +210,12 @@ impl ResidualMlp {
         Ok(net)
     }
 
+    /// The forward pass (`jaw`: the jaw weights, for jaw-conditioned networks).
     pub fn forward(&self, x: &Tensor, jaw: Option<&Tensor>) -> Result<Tensor> {
         Ok(self.forward_cached(x, jaw)?.0)
     }
 
+    /// The forward pass keeping what the backward pass needs.
     pub fn forward_cached(&self, x: &Tensor, jaw: Option<&Tensor>) -> Result<(Tensor, Cache)> {
         let a0 = self.input.forward(x)?;
         let mut h = a0.relu()?;
@@ -319,8 +341,8 @@ mod tests {
         let dy = ((&y - &t).unwrap() * 2.0).unwrap();
         let grads = net.backward(&cache, &dy).unwrap();
         let n_params = net.params().len();
-        for p in 0..n_params {
-            let g = grads[p].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (p, grad) in grads.iter().enumerate().take(n_params) {
+            let g = grad.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let orig = net.params()[p].1.clone();
             let vals = orig.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             for i in [0, vals.len() / 2, vals.len() - 1] {

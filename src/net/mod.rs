@@ -28,68 +28,146 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::features::{FeatureSpec, Normalizer};
+use crate::provenance::{Input, Role};
 use crate::rig::Puppet;
 use mlp::{MlpShape, ResidualMlp};
 use regions::Region;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+/// Losses of one epoch.
 pub struct EpochStats {
+    /// The epoch.
     pub epoch: usize,
+    /// Mean training MSE.
     pub train_loss: f64,
+    /// Validation MSE (on clamped outputs).
     pub val_loss: f64,
 }
 
+/// One trained region network.
 pub struct RegionModel {
+    /// The region.
     pub region: Region,
+    /// The markers its features see.
     pub spec: FeatureSpec,
+    /// Its channels (puppet indices).
     pub channels: Vec<usize>,
+    /// Feature normalisation.
     pub norm: Normalizer,
+    /// The network.
     pub net: ResidualMlp,
+    /// Its training curve.
     pub curve: Vec<EpochStats>,
+    /// The epoch it was kept from.
     pub best_epoch: usize,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
+/// A region as the manifest records it.
 pub struct RegionManifest {
+    /// The region.
     pub region: Region,
+    /// Its markers, by name.
     pub markers: Vec<String>,
+    /// Its channels, by name.
     pub channels: Vec<String>,
+    /// Its network's sizes.
     pub shape: MlpShape,
+    /// The epoch kept.
     pub best_epoch: usize,
+    /// Its training curve.
     pub curve: Vec<EpochStats>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
+/// A model's `manifest.json`.
 pub struct Manifest {
+    /// The fdls that trained it.
     pub fdls_version: String,
+    /// The model format.
     pub format: u32,
     /// Ties the model to the puppet and markers it was trained for.
     pub rig_fingerprint: String,
+    /// The puppet's channels.
     pub channels: Vec<String>,
+    /// The neutral markers' names.
     pub markers: Vec<String>,
+    /// The jaw channels.
     pub jaw_channels: Vec<String>,
+    /// Metres per puppet unit.
     pub meters_per_unit: f64,
-    pub inputs: Vec<(String, String, String)>,
+    #[serde(deserialize_with = "inputs_any_format")]
+    /// The input files and their content hashes.
+    pub inputs: Vec<Input>,
+    /// The training seed.
     pub seed: u64,
+    /// The training config.
     pub config: config::TrainConfig,
+    /// How the training samples were made and how many were kept.
     pub samples: serde_json::Value,
+    /// The region networks.
     pub regions: Vec<RegionManifest>,
 }
 
-pub const MODEL_FORMAT: u32 = 1;
+/// The model format this fdls writes (2: inputs as objects).
+pub const MODEL_FORMAT: u32 = 2;
+
+/// Inputs as format 2 writes them (`{role, path, sha256}`), or as format 1
+/// did (`[role, path, sha256]`).
+fn inputs_any_format<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<Vec<Input>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Either {
+        Object(Input),
+        Triple(Role, std::path::PathBuf, String),
+    }
+    Ok(Vec::<Either>::deserialize(d)?
+        .into_iter()
+        .map(|e| match e {
+            Either::Object(i) => i,
+            Either::Triple(role, path, sha256) => Input { role, path, sha256 },
+        })
+        .collect())
+}
 
 impl Manifest {
-    /// The path an input of this role (`puppet`, `markers`, ...) was trained from.
-    pub fn input_path(&self, role: &str) -> Option<std::path::PathBuf> {
+    /// The path an input of this role was trained from.
+    pub fn input_path(&self, role: &Role) -> Option<std::path::PathBuf> {
         self.inputs
             .iter()
-            .find(|(r, _, _)| r == role)
-            .map(|(_, p, _)| std::path::PathBuf::from(p))
+            .find(|i| &i.role == role)
+            .map(|i| i.path.clone())
+    }
+
+    /// Reads a model directory's manifest alone (cheap: no weights).
+    pub fn read(dir: &Path) -> Result<Manifest> {
+        let mpath = dir.join("manifest.json");
+        let text = std::fs::read_to_string(&mpath).with_context(|| {
+            format!(
+                "{}: not an fdls model directory (no manifest.json)",
+                dir.display()
+            )
+        })?;
+        let manifest: Manifest = serde_json::from_str(&text)
+            .with_context(|| format!("{}: unreadable manifest", mpath.display()))?;
+        if manifest.format > MODEL_FORMAT {
+            bail!(
+                "{}: model format {} is newer than this fdls understands ({MODEL_FORMAT})",
+                mpath.display(),
+                manifest.format
+            );
+        }
+        Ok(manifest)
     }
 }
 
+/// A trained model: manifest and networks.
 pub struct Model {
+    /// Its manifest.
     pub manifest: Manifest,
+    /// Its region networks.
     pub regions: Vec<RegionModel>,
 }
 
@@ -102,28 +180,27 @@ pub fn rig_fingerprint(marker_puppet: &Puppet, marker_names: &[String]) -> Strin
         h.update(n.as_bytes());
         h.update([0]);
     }
-    let mut put = |p: &[f64; 3]| {
+    fn put(h: &mut Sha256, p: &[f64; 3]) {
         for c in p {
             h.update((*c as f32).to_le_bytes());
         }
-    };
+    }
     for p in &marker_puppet.rest {
-        put(p);
+        put(&mut h, p);
     }
     for c in &marker_puppet.channels {
         for part in &c.parts {
-            part.offsets.iter().for_each(&mut put);
+            part.offsets.iter().for_each(|p| put(&mut h, p));
             for ib in &part.inbetweens {
-                ib.offsets.iter().for_each(&mut put);
+                ib.offsets.iter().for_each(|p| put(&mut h, p));
             }
         }
     }
     for c in &marker_puppet.correctives {
         for part in &c.parts {
-            part.offsets.iter().for_each(&mut put);
+            part.offsets.iter().for_each(|p| put(&mut h, p));
         }
     }
-    drop(put);
     for c in &marker_puppet.channels {
         h.update(c.name.as_bytes());
         h.update([0]);
@@ -132,6 +209,7 @@ pub fn rig_fingerprint(marker_puppet: &Puppet, marker_names: &[String]) -> Strin
 }
 
 impl Model {
+    /// The network of a region, if trained.
     pub fn region(&self, r: Region) -> Option<&RegionModel> {
         self.regions.iter().find(|m| m.region == r)
     }
@@ -164,23 +242,10 @@ impl Model {
         crate::atomic::write_file(&dir.join("manifest.json"), json.as_bytes())
     }
 
+    /// Loads a model directory.
     pub fn load(dir: &Path) -> Result<Model> {
         let mpath = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&mpath).with_context(|| {
-            format!(
-                "{}: not an fdls model directory (no manifest.json)",
-                dir.display()
-            )
-        })?;
-        let manifest: Manifest = serde_json::from_str(&text)
-            .with_context(|| format!("{}: unreadable manifest", mpath.display()))?;
-        if manifest.format > MODEL_FORMAT {
-            bail!(
-                "{}: model format {} is newer than this fdls understands ({MODEL_FORMAT})",
-                mpath.display(),
-                manifest.format
-            );
-        }
+        let manifest = Manifest::read(dir)?;
         let wpath = dir.join("model.safetensors");
         let bytes =
             std::fs::read(&wpath).with_context(|| format!("{}: cannot read", wpath.display()))?;

@@ -17,16 +17,25 @@ use crate::rig::Puppet;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
+/// One of the seven face regions (paper §4.4).
 pub enum Region {
+    /// jawOpen, jawForward, jawLeft/Right: solved first.
     Jaw,
+    /// Brows and forehead.
     UpperFace,
+    /// Mouth corners and the rest of the lower face (jaw-conditioned).
     LowerFace,
+    /// The lips themselves (jaw-conditioned).
     Lips,
+    /// Cheeks and nose (jaw-conditioned).
     Cheek,
+    /// Blinks, squints, wide eyes.
     EyeLids,
+    /// Gaze.
     Eyeballs,
 }
 
+/// Every region, the jaw first.
 pub const ALL: [Region; 7] = [
     Region::Jaw,
     Region::UpperFace,
@@ -38,6 +47,7 @@ pub const ALL: [Region; 7] = [
 ];
 
 impl Region {
+    /// The region's name in configs and manifests.
     pub fn name(self) -> &'static str {
         match self {
             Region::Jaw => "jaw",
@@ -50,6 +60,7 @@ impl Region {
         }
     }
 
+    /// The region of a name.
     pub fn from_name(s: &str) -> Option<Region> {
         ALL.iter().copied().find(|r| r.name() == s)
     }
@@ -97,10 +108,19 @@ pub fn region_by_name(name: &str) -> Option<Region> {
     })
 }
 
+/// The puppet's jaw channels (by the naming conventions above).
+pub fn jaw_channels(names: &[String]) -> Vec<usize> {
+    (0..names.len())
+        .filter(|&i| region_by_name(&names[i]) == Some(Region::Jaw))
+        .collect()
+}
+
 /// What each region owns, as indices into the puppet's channels and the neutral markers.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Membership {
+    /// Channel indices per region.
     pub channels: BTreeMap<Region, Vec<usize>>,
+    /// Marker indices per region.
     pub markers: BTreeMap<Region, Vec<usize>>,
 }
 
@@ -108,21 +128,17 @@ pub struct Membership {
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct RegionOverrides {
     #[serde(default)]
+    /// Channels to move into a region, by region name.
     pub channels: BTreeMap<String, Vec<String>>,
     #[serde(default)]
+    /// Markers a region sees instead of the inferred ones.
     pub markers: BTreeMap<String, Vec<String>>,
 }
 
-/// Infers membership from the marker-restricted puppet.
-pub fn infer(
-    marker_puppet: &Puppet,
-    marker_names: &[String],
-    overrides: &RegionOverrides,
-    max_markers: usize,
-) -> Result<Membership> {
+/// Displacement of every marker under every channel at full weight: `[channel][marker]`.
+pub fn channel_displacements(marker_puppet: &Puppet) -> Vec<Vec<f64>> {
     let d = marker_puppet.channels.len();
     let m = marker_puppet.rest.len();
-    // Displacement of every marker under every channel at full weight.
     let mut disp = vec![vec![0.0f64; m]; d];
     for (c, row) in disp.iter_mut().enumerate() {
         let mut w = vec![0.0; d];
@@ -135,6 +151,14 @@ pub fn infer(
                 .sqrt();
         }
     }
+    disp
+}
+
+/// Each channel's region by name, with the config's overrides.
+fn named_regions(
+    marker_puppet: &Puppet,
+    overrides: &RegionOverrides,
+) -> Result<Vec<Option<Region>>> {
     let mut channel_region: Vec<Option<Region>> = marker_puppet
         .channels
         .iter()
@@ -154,31 +178,42 @@ pub fn infer(
             channel_region[i] = Some(r);
         }
     }
-    // Markers moved by at least a tenth of a channel's largest motion; past
-    // `max_markers`, the most-moved ones (pairwise features grow as n²).
-    let markers_of = |chs: &[usize]| -> Vec<usize> {
-        let mut score = vec![0.0f64; m];
-        let mut keep = vec![false; m];
-        for &c in chs {
-            let max = disp[c].iter().cloned().fold(0.0, f64::max);
-            for k in 0..m {
-                if max > 0.0 {
-                    score[k] += disp[c][k] / max;
-                    if disp[c][k] >= 0.1 * max {
-                        keep[k] = true;
-                    }
+    Ok(channel_region)
+}
+
+/// The markers channels `chs` move by at least a tenth of their largest
+/// motion; past `max_markers`, the most-moved ones (pairwise features grow as n²).
+fn markers_of(disp: &[Vec<f64>], chs: &[usize], max_markers: usize) -> Vec<usize> {
+    let m = disp.first().map(|r| r.len()).unwrap_or(0);
+    let mut score = vec![0.0f64; m];
+    let mut keep = vec![false; m];
+    for &c in chs {
+        let max = disp[c].iter().cloned().fold(0.0, f64::max);
+        for k in 0..m {
+            if max > 0.0 {
+                score[k] += disp[c][k] / max;
+                if disp[c][k] >= 0.1 * max {
+                    keep[k] = true;
                 }
             }
         }
-        let mut idx: Vec<usize> = (0..m).filter(|&k| keep[k]).collect();
-        if idx.len() > max_markers {
-            idx.sort_by(|&a, &b| score[b].total_cmp(&score[a]).then(a.cmp(&b)));
-            idx.truncate(max_markers);
-            idx.sort_unstable();
-        }
-        idx
-    };
-    // Named channels first, then unnamed ones go where their motion is.
+    }
+    let mut idx: Vec<usize> = (0..m).filter(|&k| keep[k]).collect();
+    if idx.len() > max_markers {
+        idx.sort_by(|&a, &b| score[b].total_cmp(&score[a]).then(a.cmp(&b)));
+        idx.truncate(max_markers);
+        idx.sort_unstable();
+    }
+    idx
+}
+
+/// Channels per region: named channels first, then unnamed ones where their motion is.
+fn region_channels(
+    marker_puppet: &Puppet,
+    channel_region: &[Option<Region>],
+    disp: &[Vec<f64>],
+    max_markers: usize,
+) -> BTreeMap<Region, Vec<usize>> {
     let mut channels: BTreeMap<Region, Vec<usize>> = ALL.iter().map(|&r| (r, Vec::new())).collect();
     for (c, r) in channel_region.iter().enumerate() {
         if let Some(r) = r {
@@ -187,16 +222,14 @@ pub fn infer(
     }
     let named_markers: BTreeMap<Region, Vec<usize>> = channels
         .iter()
-        .map(|(&r, chs)| (r, markers_of(chs)))
+        .map(|(&r, chs)| (r, markers_of(disp, chs, max_markers)))
         .collect();
     for (c, r) in channel_region.iter().enumerate() {
         if r.is_none() {
+            let s = |r: &Region| named_markers[r].iter().map(|&k| disp[c][k]).sum::<f64>();
             let best = ALL
                 .iter()
-                .max_by(|a, b| {
-                    let s = |r: &Region| named_markers[r].iter().map(|&k| disp[c][k]).sum::<f64>();
-                    s(a).total_cmp(&s(b))
-                })
+                .max_by(|a, b| s(a).total_cmp(&s(b)))
                 .copied()
                 .unwrap();
             log::info!(
@@ -207,12 +240,25 @@ pub fn infer(
             channels.get_mut(&best).unwrap().push(c);
         }
     }
+    channels
+}
+
+/// Infers membership from the marker-restricted puppet.
+pub fn infer(
+    marker_puppet: &Puppet,
+    marker_names: &[String],
+    overrides: &RegionOverrides,
+    max_markers: usize,
+) -> Result<Membership> {
+    let disp = channel_displacements(marker_puppet);
+    let channel_region = named_regions(marker_puppet, overrides)?;
+    let channels = region_channels(marker_puppet, &channel_region, &disp, max_markers);
     let nose = marker_names
         .iter()
         .position(|n| n.to_ascii_lowercase().contains("nosebridge"));
     let mut markers: BTreeMap<Region, Vec<usize>> = BTreeMap::new();
     for (&r, chs) in &channels {
-        let mut mk = markers_of(chs);
+        let mut mk = markers_of(&disp, chs, max_markers);
         if let Some(nb) = nose {
             if !mk.contains(&nb) {
                 mk.push(nb);

@@ -29,14 +29,21 @@ use crate::rig::Puppet;
 
 /// Inputs of one training run.
 pub struct TrainInputs<'a> {
+    /// The puppet at the markers, when augmentation may re-evaluate it.
     pub marker_puppet: Option<&'a Puppet>,
+    /// The neutral markers (f32).
     pub neutral: Vec<[f32; 3]>,
+    /// Training samples.
     pub train: TrainingSet,
+    /// Validation samples.
     pub validation: TrainingSet,
+    /// Which channels and markers each region owns.
     pub membership: Membership,
     /// Per-marker jitter σ, puppet units.
     pub sigmas: Vec<f64>,
+    /// Millimetres per puppet unit.
     pub mm_per_unit: f64,
+    /// The jaw channels (puppet indices).
     pub jaw_channels: Vec<usize>,
 }
 
@@ -143,6 +150,201 @@ pub fn train_step(
     Ok(loss)
 }
 
+/// A region's network, optimiser and validation data, before training.
+fn region_state(
+    inp: &TrainInputs,
+    cfg: &TrainConfig,
+    seed: u64,
+    (ri, region): (usize, Region),
+    norm_x: &[Vec<[f32; 3]>],
+    (val_x, val_w): (&[Vec<[f32; 3]>], &[Vec<f32>]),
+) -> Result<RegionState> {
+    let jaw_n = inp.jaw_channels.len();
+    let spec = FeatureSpec {
+        markers: inp.membership.markers[&region].clone(),
+    };
+    let channels = inp.membership.channels[&region].clone();
+    let norm = Normalizer::fit(&spec.compute_batch(norm_x, &inp.neutral), spec.len());
+    let jaw_inputs = if region.jaw_conditioned() { jaw_n } else { 0 };
+    let shape = MlpShape {
+        inputs: spec.len(),
+        hidden: cfg.hidden,
+        blocks: cfg.blocks,
+        jaw_inputs,
+        outputs: channels.len(),
+    };
+    let net = ResidualMlp::new(shape, seed.wrapping_add(1000 + ri as u64))?;
+    let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
+    let opt = AdamW::new(
+        AdamWConfig {
+            lr: cfg.learning_rate,
+            weight_decay: cfg.weight_decay,
+            ..Default::default()
+        },
+        &sizes,
+    );
+    let mut vx = spec.compute_batch(val_x, &inp.neutral);
+    norm.apply(&mut vx);
+    let nv = val_x.len();
+    let val_x_t = to_tensor(vx, nv, spec.len())?;
+    let val_y = to_tensor(pick(val_w, &channels), nv, channels.len())?;
+    let val_z = if jaw_inputs > 0 {
+        Some(to_tensor(pick(val_w, &inp.jaw_channels), nv, jaw_n)?)
+    } else {
+        None
+    };
+    Ok(RegionState {
+        region,
+        spec,
+        channels,
+        norm,
+        net,
+        opt,
+        best: None,
+        best_loss: f64::INFINITY,
+        best_epoch: 0,
+        since_best: 0,
+        curve: Vec::new(),
+        done: false,
+        val_x: val_x_t,
+        val_y,
+        val_z,
+    })
+}
+
+/// One progress bar per region (hidden without `progress`).
+fn region_bars(
+    states: &[RegionState],
+    cfg: &TrainConfig,
+    progress: bool,
+) -> (indicatif::MultiProgress, Vec<indicatif::ProgressBar>) {
+    let multi = indicatif::MultiProgress::new();
+    if !progress {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let bars = states
+        .iter()
+        .map(|s| {
+            let b = multi.add(crate::base::progress::bar(
+                cfg.max_epochs as u64,
+                s.region.name(),
+            ));
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{msg:>34} [{bar:30}] epoch {pos}/{len}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                    .progress_chars("=> "),
+            );
+            b
+        })
+        .collect();
+    (multi, bars)
+}
+
+/// This epoch's noisy poses and their weights.
+struct EpochData<'a> {
+    xs: &'a [Vec<[f32; 3]>],
+    ws: &'a [Vec<f32>],
+    order: &'a [usize],
+    lr: f64,
+    epoch: usize,
+}
+
+/// One epoch of one region: minibatches of AdamW, then the validation loss,
+/// keeping the best parameters and stopping after `patience` epochs without one.
+fn region_epoch(
+    s: &mut RegionState,
+    inp: &TrainInputs,
+    cfg: &TrainConfig,
+    e: &EpochData,
+) -> Result<()> {
+    let f = s.spec.len();
+    let jaw_n = inp.jaw_channels.len();
+    let mut feats = s.spec.compute_batch(e.xs, &inp.neutral);
+    s.norm.apply(&mut feats);
+    let mut train_loss = 0.0;
+    let mut batches = 0;
+    for chunk in e.order.chunks(cfg.batch_size) {
+        crate::base::cancel::check_interrupted()?;
+        let b = chunk.len();
+        let mut xb = Vec::with_capacity(b * f);
+        for &i in chunk {
+            xb.extend_from_slice(&feats[i * f..(i + 1) * f]);
+        }
+        let x = to_tensor(xb, b, f)?;
+        let rows = |cols: &[usize]| -> Vec<f32> {
+            chunk
+                .iter()
+                .flat_map(|&i| cols.iter().map(move |&c| e.ws[i][c]))
+                .collect()
+        };
+        let y = to_tensor(rows(&s.channels), b, s.channels.len())?;
+        let z = if s.net.shape.jaw_inputs > 0 {
+            Some(to_tensor(rows(&inp.jaw_channels), b, jaw_n)?)
+        } else {
+            None
+        };
+        train_loss += train_step(&s.net, &mut s.opt, &x, &y, z.as_ref(), e.lr)?;
+        batches += 1;
+    }
+    let vp = s.net.forward(&s.val_x, s.val_z.as_ref())?;
+    // Validation on what a solve returns: clamped to the channel bounds.
+    let val_loss = (vp.clamp(0f32, 1f32)? - &s.val_y)?
+        .sqr()?
+        .mean_all()?
+        .to_scalar::<f32>()? as f64;
+    s.curve.push(EpochStats {
+        epoch: e.epoch,
+        train_loss: train_loss / batches.max(1) as f64,
+        val_loss,
+    });
+    if val_loss < s.best_loss {
+        s.best_loss = val_loss;
+        s.best_epoch = e.epoch;
+        s.since_best = 0;
+        s.best = Some(
+            s.net
+                .params()
+                .iter()
+                .map(|(_, t)| t.copy())
+                .collect::<candle_core::Result<_>>()?,
+        );
+    } else {
+        s.since_best += 1;
+        if s.since_best >= cfg.patience {
+            s.done = true;
+        }
+    }
+    Ok(())
+}
+
+/// The trained region: its best epoch's parameters.
+fn finish(mut s: RegionState) -> RegionModel {
+    if let Some(best) = s.best.take() {
+        for (p, b) in s.net.params_mut().into_iter().zip(best) {
+            *p = b;
+        }
+    }
+    log::info!(
+        "{:<10} {:>2} markers {:>5} features {:>2} channels: best validation MSE {:.5} at epoch {}",
+        s.region.name(),
+        s.spec.markers.len(),
+        s.spec.len(),
+        s.channels.len(),
+        s.best_loss,
+        s.best_epoch
+    );
+    RegionModel {
+        region: s.region,
+        spec: s.spec,
+        channels: s.channels,
+        norm: s.norm,
+        net: s.net,
+        curve: s.curve,
+        best_epoch: s.best_epoch,
+    }
+}
+
+/// Trains every region network with channels (in parallel, one epoch at a time).
 pub fn train(
     inp: &TrainInputs,
     cfg: &TrainConfig,
@@ -156,92 +358,24 @@ pub fn train(
         .filter(|(_, c)| !c.is_empty())
         .map(|(r, _)| *r)
         .collect();
-    let jaw_n = inp.jaw_channels.len();
-    let (val_x, val_w) = augment(inp, &inp.validation, 1, cfg, seed ^ 0x5eed_0f_7a11);
+    let (val_x, val_w) = augment(inp, &inp.validation, 1, cfg, seed ^ 0x5eed0f7a11);
     // Normalisation statistics from one noisy copy of the training poses: what
     // the networks see. (On clean poses, a pair of markers no channel moves
     // apart has a near-zero spread, and noise would then blow up its feature.)
-    let (norm_x, _) = augment(inp, &inp.train, 1, cfg, seed ^ 0x0a11_ce);
+    let (norm_x, _) = augment(inp, &inp.train, 1, cfg, seed ^ 0x0a11ce);
     let mut states: Vec<RegionState> = regions
         .iter()
+        .copied()
         .enumerate()
-        .map(|(ri, &region)| -> Result<RegionState> {
-            let spec = FeatureSpec {
-                markers: inp.membership.markers[&region].clone(),
-            };
-            let channels = inp.membership.channels[&region].clone();
-            let norm = Normalizer::fit(&spec.compute_batch(&norm_x, &inp.neutral), spec.len());
-            let jaw_inputs = if region.jaw_conditioned() { jaw_n } else { 0 };
-            let shape = MlpShape {
-                inputs: spec.len(),
-                hidden: cfg.hidden,
-                blocks: cfg.blocks,
-                jaw_inputs,
-                outputs: channels.len(),
-            };
-            let net = ResidualMlp::new(shape, seed.wrapping_add(1000 + ri as u64))?;
-            let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
-            let opt = AdamW::new(
-                AdamWConfig {
-                    lr: cfg.learning_rate,
-                    weight_decay: cfg.weight_decay,
-                    ..Default::default()
-                },
-                &sizes,
-            );
-            let mut vx = spec.compute_batch(&val_x, &inp.neutral);
-            norm.apply(&mut vx);
-            let nv = val_x.len();
-            let val_x_t = to_tensor(vx, nv, spec.len())?;
-            let val_y = to_tensor(pick(&val_w, &channels), nv, channels.len())?;
-            let val_z = if jaw_inputs > 0 {
-                Some(to_tensor(pick(&val_w, &inp.jaw_channels), nv, jaw_n)?)
-            } else {
-                None
-            };
-            Ok(RegionState {
-                region,
-                spec,
-                channels,
-                norm,
-                net,
-                opt,
-                best: None,
-                best_loss: f64::INFINITY,
-                best_epoch: 0,
-                since_best: 0,
-                curve: Vec::new(),
-                done: false,
-                val_x: val_x_t,
-                val_y,
-                val_z,
-            })
-        })
+        .map(|r| region_state(inp, cfg, seed, r, &norm_x, (&val_x, &val_w)))
         .collect::<Result<_>>()?;
-
-    let multi = indicatif::MultiProgress::new();
-    if !progress {
-        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let bars: Vec<indicatif::ProgressBar> = states
-        .iter()
-        .map(|s| {
-            let b = multi.add(crate::progress::bar(cfg.max_epochs as u64, s.region.name()));
-            b.set_style(
-                indicatif::ProgressStyle::with_template("{msg:>34} [{bar:30}] epoch {pos}/{len}")
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-                    .progress_chars("=> "),
-            );
-            b
-        })
-        .collect();
-
+    let (_multi, bars) = region_bars(&states, cfg, progress);
     for epoch in 0..cfg.max_epochs {
         if states.iter().all(|s| s.done) {
             break;
         }
-        crate::progress::check_interrupted()?;
-        crate::progress::fraction(epoch as f64 / cfg.max_epochs as f64);
+        crate::base::cancel::check_interrupted()?;
+        crate::base::progress::fraction(epoch as f64 / cfg.max_epochs as f64);
         let (xs, ws) = augment(
             inp,
             &inp.train,
@@ -249,117 +383,33 @@ pub fn train(
             cfg,
             seed.wrapping_add(epoch as u64 * 7919),
         );
-        let n = xs.len();
-        let wsr = &ws;
-        let mut order: Vec<usize> = (0..n).collect();
+        let mut order: Vec<usize> = (0..xs.len()).collect();
         order.shuffle(&mut ChaCha8Rng::seed_from_u64(
             seed ^ (epoch as u64).wrapping_mul(31337),
         ));
-        let lr = cfg.learning_rate
-            * 0.5
-            * (1.0 + (std::f64::consts::PI * epoch as f64 / cfg.max_epochs as f64).cos());
+        let data = EpochData {
+            xs: &xs,
+            ws: &ws,
+            order: &order,
+            lr: cfg.learning_rate
+                * 0.5
+                * (1.0 + (std::f64::consts::PI * epoch as f64 / cfg.max_epochs as f64).cos()),
+            epoch,
+        };
         states
             .par_iter_mut()
             .zip(&bars)
             .filter(|(s, _)| !s.done)
             .try_for_each(|(s, bar)| -> Result<()> {
-                let f = s.spec.len();
-                let mut feats = s.spec.compute_batch(&xs, &inp.neutral);
-                s.norm.apply(&mut feats);
-                let mut train_loss = 0.0;
-                let mut batches = 0;
-                for chunk in order.chunks(cfg.batch_size) {
-                    crate::progress::check_interrupted()?;
-                    let b = chunk.len();
-                    let mut xb = Vec::with_capacity(b * f);
-                    for &i in chunk {
-                        xb.extend_from_slice(&feats[i * f..(i + 1) * f]);
-                    }
-                    let x = to_tensor(xb, b, f)?;
-                    let y = to_tensor(
-                        chunk
-                            .iter()
-                            .flat_map(|&i| s.channels.iter().map(move |&c| wsr[i][c]))
-                            .collect(),
-                        b,
-                        s.channels.len(),
-                    )?;
-                    let z = if s.net.shape.jaw_inputs > 0 {
-                        Some(to_tensor(
-                            chunk
-                                .iter()
-                                .flat_map(|&i| inp.jaw_channels.iter().map(move |&c| wsr[i][c]))
-                                .collect(),
-                            b,
-                            jaw_n,
-                        )?)
-                    } else {
-                        None
-                    };
-                    train_loss += train_step(&s.net, &mut s.opt, &x, &y, z.as_ref(), lr)?;
-                    batches += 1;
-                }
-                let vp = s.net.forward(&s.val_x, s.val_z.as_ref())?;
-                // Validation on what a solve returns: clamped to the channel bounds.
-                let val_loss = (vp.clamp(0f32, 1f32)? - &s.val_y)?
-                    .sqr()?
-                    .mean_all()?
-                    .to_scalar::<f32>()? as f64;
-                s.curve.push(EpochStats {
-                    epoch,
-                    train_loss: train_loss / batches.max(1) as f64,
-                    val_loss,
-                });
-                if val_loss < s.best_loss {
-                    s.best_loss = val_loss;
-                    s.best_epoch = epoch;
-                    s.since_best = 0;
-                    s.best = Some(
-                        s.net
-                            .params()
-                            .iter()
-                            .map(|(_, t)| t.copy())
-                            .collect::<candle_core::Result<_>>()?,
-                    );
-                } else {
-                    s.since_best += 1;
-                    if s.since_best >= cfg.patience {
-                        s.done = true;
-                    }
-                }
+                region_epoch(s, inp, cfg, &data)?;
                 bar.set_position(epoch as u64 + 1);
-                bar.set_message(format!("{} val {:.5}", s.region.name(), val_loss));
+                let val = s.curve.last().map(|c| c.val_loss).unwrap_or_default();
+                bar.set_message(format!("{} val {val:.5}", s.region.name()));
                 Ok(())
             })?;
     }
     for b in &bars {
         b.finish_and_clear();
     }
-    let mut out = Vec::new();
-    for mut s in states {
-        if let Some(best) = s.best.take() {
-            for (p, b) in s.net.params_mut().into_iter().zip(best) {
-                *p = b;
-            }
-        }
-        log::info!(
-            "{:<10} {:>2} markers {:>5} features {:>2} channels: best validation MSE {:.5} at epoch {}",
-            s.region.name(),
-            s.spec.markers.len(),
-            s.spec.len(),
-            s.channels.len(),
-            s.best_loss,
-            s.best_epoch
-        );
-        out.push(RegionModel {
-            region: s.region,
-            spec: s.spec,
-            channels: s.channels,
-            norm: s.norm,
-            net: s.net,
-            curve: s.curve,
-            best_epoch: s.best_epoch,
-        });
-    }
-    Ok(out)
+    Ok(states.into_iter().map(finish).collect())
 }

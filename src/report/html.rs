@@ -22,17 +22,26 @@ fn esc(s: &str) -> String {
 
 /// A line chart. `lines` are (label, colour, dashed, y per x); None breaks a line.
 pub struct Chart<'a> {
+    /// Title above the plot.
     pub title: String,
+    /// Label of the y axis.
     pub y_label: &'a str,
+    /// Frames (the x axis).
     pub x: &'a [f64],
+    /// Lines: label, colour, dashed, values per frame.
     pub lines: Vec<(String, &'a str, bool, Vec<Option<f64>>)>,
+    /// Frames marked by dotted verticals (anchors).
     pub marks: &'a [f64],
+    /// Width, px.
     pub width: f64,
+    /// Height, px.
     pub height: f64,
+    /// Fixed y range; None: fitted to the data.
     pub y_range: Option<(f64, f64)>,
 }
 
 impl Chart<'_> {
+    /// The chart as inline SVG.
     pub fn svg(&self) -> String {
         let (w, h) = (self.width, self.height);
         let (l, r, t, b) = (48.0, 10.0, 22.0, 28.0);
@@ -151,11 +160,10 @@ fn legend(items: &[(String, &str, bool)]) -> String {
     s
 }
 
-/// Writes `dir/index.html` (and `dir/qc.json` with the same numbers).
-pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
-    let mut h = String::new();
+/// The page head and title.
+fn page_head(h: &mut String, qc: &Qc) {
     let _ = write!(
-        h,
+        *h,
         r#"<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>fdls QC: {shot}</title>
 <style>body{{font-family:sans-serif;margin:24px;color:#222}} h2{{margin-top:32px}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}} th{{background:#f3f3f3}} .grid{{display:flex;flex-wrap:wrap;gap:6px}} .legend span{{margin-right:14px}} .note{{color:#555}}</style></head><body>
 <h1>fdls QC report</h1><p>Shot <code>{shot}</code>, {n} frames ({f0}–{f1}); fdls {ver}.</p>"#,
@@ -165,7 +173,10 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
         f1 = qc.frames.last().unwrap_or(&0.0),
         ver = env!("CARGO_PKG_VERSION"),
     );
-    // Summary.
+}
+
+/// Mean marker RMSE (and weight MAE) per curve.
+fn summary(h: &mut String, qc: &Qc) {
     h.push_str(r#"<h2 id="summary">Summary</h2><table><tr><th style="text-align:left">curve</th><th>marker RMSE (mm), all markers, mean over frames</th>"#);
     if !qc.weight_mae.is_empty() {
         h.push_str("<th>weight MAE vs truth</th>");
@@ -182,7 +193,7 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
         if !qc.weight_mae.is_empty() {
             match qc.weight_mae.iter().find(|(l, _)| *l == s.label) {
                 Some((_, m)) => {
-                    let _ = write!(h, "<td>{m:.4}</td>");
+                    let _ = write!(*h, "<td>{m:.4}</td>");
                 }
                 None => h.push_str("<td>–</td>"),
             }
@@ -190,9 +201,12 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
         h.push_str("</tr>");
     }
     h.push_str("</table>");
-    // Anchors.
+}
+
+/// The suggested anchor frames.
+fn anchor_suggestions(h: &mut String, qc: &Qc) {
     let _ = write!(
-        h,
+        *h,
         r#"<h2 id="anchors">Suggested anchor frames</h2><p>Where the residual of <b>{}</b> stays highest (at least {} frames from each other and from the anchors in use{}). Add one with <code>fdls anchor add --anchors A.usda --frame F --set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
         esc(qc.series.get(1).map(|s| s.label.as_str()).unwrap_or("")),
         qc.suggestion_gap,
@@ -211,7 +225,7 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
     );
     let first_all = &qc.series[1].per_region["all"];
     for f in &qc.suggested_anchors {
-        let i = qc.frames.iter().position(|x| x == f).unwrap_or(0);
+        let i = crate::base::frames::frame_index(&qc.frames, *f).unwrap_or(0);
         let _ = write!(
             h,
             "<li>frame <b>{f}</b>: {:.3} mm</li>",
@@ -219,7 +233,10 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
         );
     }
     h.push_str("</ol>");
-    // Residual per region.
+}
+
+/// Marker RMSE per frame for every region.
+fn residuals(h: &mut String, qc: &Qc) {
     h.push_str(r#"<h2 id="residuals">Marker RMSE per region</h2><p class="note">Per frame, puppet g(w) against the shot's markers; dotted verticals mark anchor frames.</p>"#);
     let items: Vec<(String, &str, bool)> = qc
         .series
@@ -255,7 +272,10 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
         h.push_str(&chart.svg());
     }
     h.push_str("</div>");
-    // Weight error per frame.
+}
+
+/// Weight error against the truth, per frame and per channel.
+fn weight_error(h: &mut String, qc: &Qc) {
     if !qc.frame_mae.is_empty() {
         h.push_str(r#"<h2 id="weight-error">Weight error against the truth</h2>"#);
         let chart = Chart {
@@ -292,7 +312,10 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
         }
         h.push_str("</table>");
     }
-    // Worst frames.
+}
+
+/// The frames with the highest residual.
+fn worst_frames(h: &mut String, qc: &Qc) {
     h.push_str(r#"<h2 id="worst">Worst frames</h2><table><tr><th>frame</th><th>RMSE mm</th><th style="text-align:left">largest residuals (mm)</th></tr>"#);
     for w in &qc.worst_frames {
         let ms: Vec<String> = w
@@ -309,7 +332,10 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
         );
     }
     h.push_str("</table>");
-    // Channel curves.
+}
+
+/// Every channel's curve per solve (and the truth).
+fn channel_curves(h: &mut String, qc: &Qc) {
     h.push_str(r#"<h2 id="curves">Channel curves</h2>"#);
     let mut items: Vec<(String, &str, bool)> = qc
         .curves
@@ -355,6 +381,22 @@ pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
             y_range: Some((0.0, 1.0)),
         };
         h.push_str(&chart.svg());
+    }
+}
+
+/// Writes `dir/index.html` (and `dir/qc.json` with the same numbers).
+pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
+    let mut h = String::new();
+    for section in [
+        page_head,
+        summary,
+        anchor_suggestions,
+        residuals,
+        weight_error,
+        worst_frames,
+        channel_curves,
+    ] {
+        section(&mut h, qc);
     }
     h.push_str("</div></body></html>\n");
     std::fs::create_dir_all(dir)?;

@@ -7,15 +7,19 @@ pub mod qc;
 
 use anyhow::{bail, Result};
 
-use crate::layers::WeightAnimation;
+use crate::rig::animation::WeightAnimation;
 use crate::solve::FrameSolve;
 
 #[derive(Debug, Clone, Copy)]
+/// A solve's weight error against a truth layer.
 pub struct WeightError {
     /// Mean absolute weight error over the common frames and channels.
     pub mae: f64,
+    /// Largest absolute error.
     pub max_abs: f64,
+    /// Frames compared.
     pub frames: usize,
+    /// Channels compared.
     pub channels: usize,
 }
 
@@ -63,8 +67,8 @@ pub fn jitter(anim: &WeightAnimation) -> f64 {
     }
     let (mut s, mut n) = (0.0, 0usize);
     for f in 1..w.len() - 1 {
-        for c in 0..w[f].len() {
-            s += (w[f + 1][c] - 2.0 * w[f][c] + w[f - 1][c]).abs();
+        for ((a, b), c) in w[f - 1].iter().zip(&w[f]).zip(&w[f + 1]) {
+            s += (c - 2.0 * b + a).abs();
             n += 1;
         }
     }

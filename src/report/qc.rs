@@ -9,65 +9,90 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use crate::layers::{self, WeightAnimation};
+use crate::base::names::NamePatterns;
+use crate::capture::anchors::AnchorSet;
 use crate::net::regions;
+use crate::provenance::Stage;
+use crate::rig::animation::{self, WeightAnimation};
 use crate::rig::Puppet;
-use crate::solve::shot::{read_shot, ShotInputs, SolveOptions};
+use crate::solve::shot::{read_shot, PreparedShot, ShotInputs, ShotOptions};
 
 #[derive(Debug, Clone, Default)]
+/// What `fdls report` measures.
 pub struct QcRequest {
+    /// Puppet, neutral markers and track.
     pub inputs: ShotInputs,
     /// The alignment the solves were made with (anchors or neutral frame).
-    pub opts: SolveOptions,
+    pub opts: ShotOptions,
     /// Solve layers, e.g. the raw solve then its fine-tune; the first is the
     /// one anchors are suggested for.
     pub solves: Vec<PathBuf>,
+    /// A truth layer, for weight errors.
     pub truth: Option<PathBuf>,
     /// How many anchor frames to suggest.
     pub suggestions: usize,
     /// Extra marker groups to plot, names/globs (e.g. the markers a fine-tune matched).
-    pub marker_sets: Vec<String>,
+    pub marker_sets: Vec<NamePatterns>,
 }
 
 /// One curve: marker RMSE (mm) per frame for every region; None where the
 /// region has no visible marker or the layer no sample.
 #[derive(Debug, Clone, Serialize)]
 pub struct ResidualSeries {
+    /// The curve's label.
     pub label: String,
+    /// RMSE (mm) per frame, per marker group.
     pub per_region: BTreeMap<String, Vec<Option<f64>>>,
 }
 
 #[derive(Debug, Clone, Serialize)]
+/// A frame with a high residual.
 pub struct WorstFrame {
+    /// The frame.
     pub frame: f64,
+    /// Its marker RMSE, mm.
     pub rmse_mm: f64,
     /// The markers with the largest residual there, with their distance in mm.
     pub markers: Vec<(String, f64)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
+/// A channel's error against the truth.
 pub struct ChannelError {
+    /// The channel.
     pub channel: String,
+    /// Its mean absolute error.
     pub mae: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
+/// The QC numbers (written as `qc.json`).
 pub struct Qc {
+    /// The shot's track.
     pub shot: String,
+    /// Its frames.
     pub frames: Vec<f64>,
+    /// The marker groups plotted.
     pub regions: Vec<String>,
+    /// Residual curves: the first solve before alignment, then each solve.
     pub series: Vec<ResidualSeries>,
+    /// The puppet's channels.
     pub channels: Vec<String>,
     /// Per solve layer: label and weights per frame (puppet channel order).
     pub curves: Vec<(String, Vec<Option<Vec<f64>>>)>,
+    /// The truth's weights per frame, with `--truth`.
     pub truth: Option<Vec<Option<Vec<f64>>>>,
+    /// The frames with the highest residual.
     pub worst_frames: Vec<WorstFrame>,
+    /// Suggested anchor frames, best first.
     pub suggested_anchors: Vec<f64>,
     /// How far apart (frames) suggestions are from each other and from the anchors.
     pub suggestion_gap: f64,
+    /// The anchor frames in use.
     pub anchor_frames: Vec<f64>,
     /// Against the truth: weight MAE per solve layer and per channel of the first.
     pub weight_mae: Vec<(String, f64)>,
+    /// Per channel of the first solve, its error against the truth.
     pub channel_errors: Vec<ChannelError>,
     /// Per-frame weight MAE of each solve layer against the truth.
     pub frame_mae: Vec<(String, Vec<Option<f64>>)>,
@@ -114,7 +139,7 @@ fn label_of(path: &std::path::Path) -> String {
     let stage = crate::provenance::read_recorded(path)
         .ok()
         .flatten()
-        .map(|r| r.provenance.stage)
+        .map(|r| r.provenance.stage.name().to_string())
         .filter(|s| !s.is_empty());
     let name = path
         .file_name()
@@ -165,93 +190,80 @@ pub fn suggest_anchor_frames(
     out
 }
 
-pub fn compute(req: &QcRequest) -> Result<Qc> {
-    let mut aligned = read_shot(&req.inputs, &req.opts, "report")?;
-    let unaligned = aligned.track.clone();
-    aligned.shape_align(&req.inputs, &req.opts)?;
-    let channels = aligned.puppet.channel_names();
-    let frames = aligned.track.frames.clone();
+/// Marker groups to plot: all markers, each region's, and the requested sets.
+fn marker_groups(prep: &PreparedShot, sets: &[NamePatterns]) -> Result<Vec<(String, Vec<usize>)>> {
     let membership = regions::infer(
-        &aligned.marker_puppet,
-        &aligned.markers.names,
+        &prep.marker_puppet,
+        &prep.markers.names,
         &Default::default(),
         usize::MAX,
     )?;
     let mut groups: Vec<(String, Vec<usize>)> =
-        vec![("all".into(), (0..aligned.markers.names.len()).collect())];
+        vec![("all".into(), (0..prep.markers.names.len()).collect())];
     for (r, ms) in &membership.markers {
         if !ms.is_empty() {
             groups.push((r.name().to_string(), ms.clone()));
         }
     }
-    for set in &req.marker_sets {
-        let ms = crate::solve::finetune::select_names(set, &aligned.markers.names, "marker")?;
-        groups.push((set.clone(), ms));
+    for set in sets {
+        groups.push((set.to_string(), set.select(&prep.markers.names, "marker")?));
     }
-    let mut series = Vec::new();
-    let mut curves = Vec::new();
-    let series_of = |label: String, w: &[Option<Vec<f64>>], x: &[Vec<Option<[f64; 3]>>]| {
-        let mm = aligned.puppet.units.meters_per_unit * 1000.0;
-        let d: Vec<Option<Vec<Option<f64>>>> = w
-            .iter()
-            .zip(x)
-            .map(|(w, x)| w.as_ref().map(|w| distances(&aligned.marker_puppet, w, x)))
-            .collect();
-        let per_region = groups
-            .iter()
-            .map(|(name, ms)| {
-                let v = d
-                    .iter()
-                    .map(|d| d.as_ref().and_then(|d| rms(d, ms)).map(|r| r * mm))
-                    .collect();
-                (name.clone(), v)
-            })
-            .collect();
-        (ResidualSeries { label, per_region }, d)
-    };
-    let mut first_distances = None;
-    for (i, path) in req.solves.iter().enumerate() {
-        let a = layers::read_weight_layer_with(path, Some(&channels))?;
-        let w = on_frames(&a, &channels, &frames, path)?;
-        if w.iter().all(|r| r.is_none()) {
-            anyhow::bail!("{}: no sample on any frame of the shot", path.display());
-        }
-        let label = label_of(path);
-        if i == 0 {
-            let (s, _) = series_of(format!("{label}, before alignment"), &w, &unaligned.x);
-            series.push(s);
-        }
-        let (s, d) = series_of(label.clone(), &w, &aligned.track.x);
-        series.push(s);
-        if i == 0 {
-            first_distances = Some(d);
-        }
-        curves.push((label, w));
-    }
-    let mm = aligned.puppet.units.meters_per_unit * 1000.0;
-    let first = &series[1].per_region["all"];
-    let anchor_frames: Vec<f64> = match (&req.opts.anchors, req.opts.neutral_frame) {
-        (Some(a), _) => layers::anchors::AnchorSet::read(a)?
+    Ok(groups)
+}
+
+type Distances = Vec<Option<Vec<Option<f64>>>>;
+
+/// One layer's residual series over the marker groups, and its per-marker distances.
+fn series_of(
+    prep: &PreparedShot,
+    groups: &[(String, Vec<usize>)],
+    label: String,
+    w: &[Option<Vec<f64>>],
+    x: &[Vec<Option<[f64; 3]>>],
+) -> (ResidualSeries, Distances) {
+    let mm = prep.mm_per_unit();
+    let d: Distances = w
+        .iter()
+        .zip(x)
+        .map(|(w, x)| w.as_ref().map(|w| distances(&prep.marker_puppet, w, x)))
+        .collect();
+    let per_region = groups
+        .iter()
+        .map(|(name, ms)| {
+            let v = d
+                .iter()
+                .map(|d| d.as_ref().and_then(|d| rms(d, ms)).map(|r| r * mm))
+                .collect();
+            (name.clone(), v)
+        })
+        .collect();
+    (ResidualSeries { label, per_region }, d)
+}
+
+/// The anchor frames in use.
+fn anchor_frames(opts: &ShotOptions) -> Result<Vec<f64>> {
+    Ok(match (&opts.anchors, opts.neutral_frame) {
+        (Some(a), _) => AnchorSet::read(a)?
             .anchors
             .iter()
             .map(|a| a.frame)
             .collect(),
         (None, Some(f)) => vec![f],
         _ => Vec::new(),
-    };
-    let suggestion_gap = (frames.len() as f64 / 20.0).max(12.0);
-    let suggested = suggest_anchor_frames(
-        &frames,
-        first,
-        &anchor_frames,
-        req.suggestions,
-        suggestion_gap,
-    );
-    let mut worst_idx: Vec<usize> = (0..frames.len()).filter(|&i| first[i].is_some()).collect();
-    worst_idx.sort_by(|&a, &b| first[b].unwrap().total_cmp(&first[a].unwrap()));
-    let d = first_distances.unwrap_or_default();
-    let worst_frames = worst_idx
-        .iter()
+    })
+}
+
+/// The ten frames with the highest residual of the first solve, with their worst markers.
+fn worst_frames(
+    prep: &PreparedShot,
+    frames: &[f64],
+    first: &[Option<f64>],
+    d: &Distances,
+) -> Vec<WorstFrame> {
+    let mm = prep.mm_per_unit();
+    let mut idx: Vec<usize> = (0..frames.len()).filter(|&i| first[i].is_some()).collect();
+    idx.sort_by(|&a, &b| first[b].unwrap().total_cmp(&first[a].unwrap()));
+    idx.iter()
         .take(10)
         .map(|&i| {
             let mut ms: Vec<(String, f64)> = d[i]
@@ -259,7 +271,7 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
                 .map(|d| {
                     d.iter()
                         .enumerate()
-                        .filter_map(|(m, v)| v.map(|v| (aligned.markers.names[m].clone(), v * mm)))
+                        .filter_map(|(m, v)| v.map(|v| (prep.markers.names[m].clone(), v * mm)))
                         .collect()
                 })
                 .unwrap_or_default();
@@ -271,46 +283,114 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
                 markers: ms,
             }
         })
-        .collect();
-    let (mut truth_rows, mut weight_mae, mut channel_errors, mut frame_mae) =
-        (None, Vec::new(), Vec::new(), Vec::new());
-    if let Some(t) = &req.truth {
-        let ta = layers::read_weight_layer(t)?;
-        let tr = on_frames(&ta, &channels, &frames, t)?;
-        for (ci, (label, w)) in curves.iter().enumerate() {
-            let per_frame: Vec<Option<f64>> = w
-                .iter()
-                .zip(&tr)
-                .map(|(w, t)| match (w, t) {
-                    (Some(w), Some(t)) => Some(
-                        w.iter().zip(t).map(|(a, b)| (a - b).abs()).sum::<f64>() / w.len() as f64,
-                    ),
-                    _ => None,
-                })
-                .collect();
-            let v: Vec<f64> = per_frame.iter().flatten().copied().collect();
-            if v.is_empty() {
-                anyhow::bail!("{}: the truth shares no frame with {label}", t.display());
-            }
-            weight_mae.push((label.clone(), v.iter().sum::<f64>() / v.len() as f64));
-            frame_mae.push((label.clone(), per_frame));
-            if ci == 0 {
-                for (c, name) in channels.iter().enumerate() {
-                    let e: Vec<f64> = w
-                        .iter()
-                        .zip(&tr)
-                        .filter_map(|(w, t)| Some((w.as_ref()?[c] - t.as_ref()?[c]).abs()))
-                        .collect();
-                    channel_errors.push(ChannelError {
-                        channel: name.clone(),
-                        mae: e.iter().sum::<f64>() / e.len().max(1) as f64,
-                    });
+        .collect()
+}
+
+/// Errors against the truth: per solve, weight MAE and MAE per frame; per
+/// channel of the first solve.
+struct TruthErrors {
+    rows: Vec<Option<Vec<f64>>>,
+    weight_mae: Vec<(String, f64)>,
+    frame_mae: Vec<(String, Vec<Option<f64>>)>,
+    channel_errors: Vec<ChannelError>,
+}
+
+fn truth_errors(
+    t: &std::path::Path,
+    channels: &[String],
+    frames: &[f64],
+    curves: &[(String, Vec<Option<Vec<f64>>>)],
+) -> Result<TruthErrors> {
+    let ta = animation::read_weight_layer(t)?;
+    let tr = on_frames(&ta, channels, frames, t)?;
+    let (mut weight_mae, mut frame_mae, mut channel_errors) = (Vec::new(), Vec::new(), Vec::new());
+    for (ci, (label, w)) in curves.iter().enumerate() {
+        let per_frame: Vec<Option<f64>> = w
+            .iter()
+            .zip(&tr)
+            .map(|(w, t)| match (w, t) {
+                (Some(w), Some(t)) => {
+                    Some(w.iter().zip(t).map(|(a, b)| (a - b).abs()).sum::<f64>() / w.len() as f64)
                 }
-                channel_errors.sort_by(|a, b| b.mae.total_cmp(&a.mae));
-            }
+                _ => None,
+            })
+            .collect();
+        let v: Vec<f64> = per_frame.iter().flatten().copied().collect();
+        if v.is_empty() {
+            anyhow::bail!("{}: the truth shares no frame with {label}", t.display());
         }
-        truth_rows = Some(tr);
+        weight_mae.push((label.clone(), v.iter().sum::<f64>() / v.len() as f64));
+        frame_mae.push((label.clone(), per_frame));
+        if ci == 0 {
+            for (c, name) in channels.iter().enumerate() {
+                let e: Vec<f64> = w
+                    .iter()
+                    .zip(&tr)
+                    .filter_map(|(w, t)| Some((w.as_ref()?[c] - t.as_ref()?[c]).abs()))
+                    .collect();
+                channel_errors.push(ChannelError {
+                    channel: name.clone(),
+                    mae: e.iter().sum::<f64>() / e.len().max(1) as f64,
+                });
+            }
+            channel_errors.sort_by(|a, b| b.mae.total_cmp(&a.mae));
+        }
     }
+    Ok(TruthErrors {
+        rows: tr,
+        weight_mae,
+        frame_mae,
+        channel_errors,
+    })
+}
+
+/// The QC numbers of a shot's solves.
+pub fn compute(req: &QcRequest) -> Result<Qc> {
+    let mut aligned = read_shot(&req.inputs, &req.opts, Stage::Read)?;
+    let unaligned = aligned.track.clone();
+    aligned.shape_align(&req.inputs, &req.opts)?;
+    let channels = aligned.puppet.channel_names();
+    let frames = aligned.track.frames.clone();
+    let groups = marker_groups(&aligned, &req.marker_sets)?;
+    let (mut series, mut curves, mut first_distances) = (Vec::new(), Vec::new(), None);
+    for (i, path) in req.solves.iter().enumerate() {
+        let a = animation::read_weight_layer_with(path, Some(&channels))?;
+        let w = on_frames(&a, &channels, &frames, path)?;
+        if w.iter().all(|r| r.is_none()) {
+            anyhow::bail!("{}: no sample on any frame of the shot", path.display());
+        }
+        let label = label_of(path);
+        if i == 0 {
+            let before = format!("{label}, before alignment");
+            series.push(series_of(&aligned, &groups, before, &w, &unaligned.x).0);
+        }
+        let (s, d) = series_of(&aligned, &groups, label.clone(), &w, &aligned.track.x);
+        series.push(s);
+        if i == 0 {
+            first_distances = Some(d);
+        }
+        curves.push((label, w));
+    }
+    let first = series[1].per_region["all"].clone();
+    let anchor_frames = anchor_frames(&req.opts)?;
+    let suggestion_gap = (frames.len() as f64 / 20.0).max(12.0);
+    let suggested = suggest_anchor_frames(
+        &frames,
+        &first,
+        &anchor_frames,
+        req.suggestions,
+        suggestion_gap,
+    );
+    let worst = worst_frames(
+        &aligned,
+        &frames,
+        &first,
+        &first_distances.unwrap_or_default(),
+    );
+    let truth = match &req.truth {
+        Some(t) => Some(truth_errors(t, &channels, &frames, &curves)?),
+        None => None,
+    };
     Ok(Qc {
         shot: req.inputs.shot.display().to_string(),
         frames,
@@ -318,13 +398,19 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         series,
         channels,
         curves,
-        truth: truth_rows,
-        worst_frames,
+        worst_frames: worst,
         suggested_anchors: suggested,
         suggestion_gap,
         anchor_frames,
-        weight_mae,
-        channel_errors,
-        frame_mae,
+        truth: truth.as_ref().map(|t| t.rows.clone()),
+        weight_mae: truth
+            .as_ref()
+            .map(|t| t.weight_mae.clone())
+            .unwrap_or_default(),
+        channel_errors: truth
+            .as_ref()
+            .map(|t| t.channel_errors.clone())
+            .unwrap_or_default(),
+        frame_mae: truth.map(|t| t.frame_mae).unwrap_or_default(),
     })
 }

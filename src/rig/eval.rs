@@ -13,7 +13,7 @@ use nalgebra::DMatrix;
 use super::{Puppet, Shape};
 
 /// Knot `k` of a shape: `None` is the rest (zero offsets).
-fn knot<'a>(shape: &'a Shape, k: usize) -> (f64, Option<&'a [[f64; 3]]>) {
+fn knot(shape: &Shape, k: usize) -> (f64, Option<&[[f64; 3]]>) {
     // Knots in weight order: in-betweens below 0, rest at 0, in-betweens in
     // (0, 1) and above, with the primary inserted at 1.
     let below = shape

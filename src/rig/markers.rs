@@ -16,23 +16,32 @@ use openusd::sdf::Value;
 use openusd::usd::PrimPredicate;
 
 use super::{Channel, Corrective, Puppet, Shape};
-use crate::usdio::{self, UnitConversion};
+use crate::base::units::{StageUnits, UnitConversion};
+use crate::usdio;
 
 /// Neutral marker positions, in the puppet's units after [`MarkerSet::attach`].
 #[derive(Debug, Clone)]
 pub struct NeutralMarkers {
+    /// The file.
     pub file: PathBuf,
+    /// The Points prim.
     pub prim: String,
+    /// Marker names.
     pub names: Vec<String>,
+    /// Neutral positions, the file's units.
     pub positions: Vec<[f64; 3]>,
-    pub units: usdio::StageUnits,
+    /// The file's units.
+    pub units: StageUnits,
+    /// sha256 of the file.
     pub content_hash: String,
 }
 
 /// Where a marker sits on the puppet.
 #[derive(Debug, Clone, Copy)]
 pub struct Attachment {
+    /// The triangle of the puppet's surface the marker sits on.
     pub triangle: [u32; 3],
+    /// Its barycentric coordinates there.
     pub barycentric: [f64; 3],
     /// Distance from the neutral marker to the surface, puppet units.
     pub distance: f64,
@@ -41,11 +50,15 @@ pub struct Attachment {
 /// The markers attached to a puppet.
 #[derive(Debug, Clone)]
 pub struct MarkerSet {
+    /// Marker names.
     pub names: Vec<String>,
+    /// Where each sits on the puppet.
     pub attachments: Vec<Attachment>,
+    /// Index of each name.
     pub index: HashMap<String, usize>,
 }
 
+/// Reads neutral markers: a Points prim with `markerNames`.
 pub fn read_neutral_markers(file: &Path) -> Result<NeutralMarkers> {
     let stage = usdio::open_stage(file)?;
     let units = usdio::stage_units(&stage, file)?;
@@ -167,10 +180,12 @@ impl MarkerSet {
         })
     }
 
+    /// How many markers.
     pub fn len(&self) -> usize {
         self.names.len()
     }
 
+    /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.names.is_empty()
     }
@@ -345,6 +360,7 @@ pub fn closest_on_triangle(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // exact by construction
 mod tests {
     use super::*;
     #[test]

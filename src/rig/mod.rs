@@ -12,13 +12,14 @@
 //! Reading the rig is kept apart from evaluating it, as UsdSkel separates
 //! schema prims from its queries.
 
+pub mod animation;
 pub mod eval;
 pub mod markers;
 pub mod read;
 
 use std::path::PathBuf;
 
-use crate::usdio::StageUnits;
+use crate::base::units::StageUnits;
 
 /// Offsets of one blend-shape target on one mesh, in UsdSkel's layout.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,9 +33,13 @@ pub struct Shape {
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// An in-between shape of a blend shape.
 pub struct Inbetween {
+    /// Its name (`inbetweens:NAME`).
     pub name: String,
+    /// The weight at which it applies fully.
     pub weight: f64,
+    /// Its offsets, parallel to the primary's.
     pub offsets: Vec<[f64; 3]>,
 }
 
@@ -42,7 +47,9 @@ pub struct Inbetween {
 /// targets it drives, one per mesh binding that lists it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Channel {
+    /// The channel's name.
     pub name: String,
+    /// Its targets, one per mesh binding that lists it.
     pub parts: Vec<Shape>,
 }
 
@@ -50,19 +57,26 @@ pub struct Channel {
 /// by the product of its driver channels' weights.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Corrective {
+    /// The corrective's name.
     pub name: String,
+    /// Its driver channels.
     pub drivers: Vec<usize>,
+    /// Its shapes, one per mesh.
     pub parts: Vec<Shape>,
 }
 
 /// Where the puppet came from and where its animation goes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PuppetPaths {
+    /// The puppet file.
     pub file: PathBuf,
+    /// The SkelRoot.
     pub skel_root: String,
+    /// The Skeleton.
     pub skeleton: Option<String>,
     /// `skel:animationSource` of the skeleton: where solved weights are written.
     pub animation: Option<String>,
+    /// The bound meshes.
     pub meshes: Vec<String>,
 }
 
@@ -71,22 +85,29 @@ pub struct PuppetPaths {
 /// marker positions (see [`markers::MarkerSet::restrict`]).
 #[derive(Debug, Clone)]
 pub struct Puppet {
+    /// Where it came from.
     pub paths: PuppetPaths,
+    /// Its units and up axis.
     pub units: StageUnits,
+    /// Rest points of all bound meshes, concatenated.
     pub rest: Vec<[f64; 3]>,
     /// Triangles of the concatenated meshes (fan-triangulated polygons).
     pub triangles: Vec<[u32; 3]>,
+    /// The channels, in the SkelAnimation's `blendShapes` order.
     pub channels: Vec<Channel>,
+    /// The correctives.
     pub correctives: Vec<Corrective>,
     /// sha256 of the puppet file's bytes.
     pub content_hash: String,
 }
 
 impl Puppet {
+    /// The channels' names.
     pub fn channel_names(&self) -> Vec<String> {
         self.channels.iter().map(|c| c.name.clone()).collect()
     }
 
+    /// The index of a channel by name.
     pub fn channel_index(&self, name: &str) -> Option<usize> {
         self.channels.iter().position(|c| c.name == name)
     }

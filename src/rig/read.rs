@@ -16,46 +16,84 @@ use openusd::sdf::Value;
 use openusd::usd::{PrimPredicate, Stage};
 
 use super::{Channel, Corrective, Inbetween, Puppet, PuppetPaths, Shape};
-use crate::usdio;
+use crate::usdio::{self, tokens};
 
 /// The fdls corrective schema version this reader understands.
 pub const CORRECTIVE_SCHEMA_VERSION: i64 = 1;
 
+/// Reads a UsdSkel puppet (see the module doc for what is read).
 pub fn read_puppet(file: &Path) -> Result<Puppet> {
     let stage = usdio::open_stage(file)?;
     let units = usdio::stage_units(&stage, file)?;
-    let f = file.display();
-
+    let f = file.display().to_string();
     let skel_root = find_skel_root(&stage)
         .with_context(|| format!("{f}: no SkelRoot prim: not a UsdSkel puppet"))?;
+    let bound = bound_meshes(&stage, &skel_root, &f)?;
+    let mut acc = MeshData::default();
+    for mesh_path in &bound {
+        read_mesh(&stage, mesh_path, &f, &mut acc)?;
+    }
+    let animation = match &acc.skeleton {
+        Some(s) => stage
+            .prim(s.as_str())?
+            .relationship(tokens::SKEL_ANIMATION_SOURCE)
+            .targets()?
+            .first()
+            .map(|p| p.as_str().to_string()),
+        None => None,
+    };
+    let channels = ordered_channels(&stage, animation.as_deref(), acc.channel_parts)?;
+    let correctives = resolve_correctives(&channels, acc.correctives_raw, &f)?;
+    Ok(Puppet {
+        paths: PuppetPaths {
+            file: file.to_path_buf(),
+            skel_root,
+            skeleton: acc.skeleton,
+            animation,
+            meshes: bound,
+        },
+        units,
+        rest: acc.rest,
+        triangles: acc.triangles,
+        channels,
+        correctives,
+        content_hash: crate::provenance::file_hash(file)?,
+    })
+}
+
+/// Whether `prim` is `root` or below it (`/Face` holds `/Face/Head`, not `/FaceOld`).
+fn is_under(prim: &str, root: &str) -> bool {
+    prim == root || prim.strip_prefix(root).is_some_and(|r| r.starts_with('/'))
+}
+
+/// The meshes under the SkelRoot that have blend shapes bound.
+fn bound_meshes(stage: &Stage, skel_root: &str, f: &str) -> Result<Vec<String>> {
     let mut meshes = Vec::new();
     stage.traverse(PrimPredicate::DEFAULT, |p| {
-        if p.as_str().starts_with(&skel_root) {
+        if is_under(p.as_str(), skel_root) {
             meshes.push(p.as_str().to_string());
         }
     })?;
+    let prim_is = |m: &str, check: &dyn Fn(&openusd::usd::Prim) -> bool| {
+        stage.prim(m).map(|p| check(&p)).unwrap_or(false)
+    };
     meshes.retain(|m| {
-        let prim = stage.prim(m.as_str()).ok();
-        prim.map(|p| {
+        prim_is(m, &|p| {
             p.type_name()
                 .ok()
                 .flatten()
-                .map(|t| t.as_str() == "Mesh")
-                .unwrap_or(false)
+                .map(|t| t.as_str() == tokens::MESH)
+                == Some(true)
         })
-        .unwrap_or(false)
     });
     let bound: Vec<String> = meshes
         .iter()
         .filter(|m| {
-            stage
-                .prim(m.as_str())
-                .map(|p| {
-                    p.attribute("skel:blendShapes")
-                        .has_authored_value()
-                        .unwrap_or(false)
-                })
-                .unwrap_or(false)
+            prim_is(m, &|p| {
+                p.attribute(tokens::SKEL_BLEND_SHAPES)
+                    .has_authored_value()
+                    .unwrap_or(false)
+            })
         })
         .cloned()
         .collect();
@@ -65,138 +103,163 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
         }
         bail!("{f}: no mesh under {skel_root} has blend shapes (skel:blendShapes is not authored on {})", meshes.join(", "));
     }
+    Ok(bound)
+}
 
-    let mut rest = Vec::new();
-    let mut triangles = Vec::new();
-    // channel name -> parts; order of first appearance, later reordered by the animation.
-    let mut channel_parts: Vec<(String, Vec<Shape>)> = Vec::new();
-    let mut correctives_raw: Vec<(String, Vec<String>, Shape)> = Vec::new();
-    let mut skeleton: Option<String> = None;
+/// What the bound meshes hold, concatenated.
+#[derive(Default)]
+struct MeshData {
+    rest: Vec<[f64; 3]>,
+    triangles: Vec<[u32; 3]>,
+    /// Channel name -> parts, in order of first appearance.
+    channel_parts: Vec<(String, Vec<Shape>)>,
+    correctives_raw: Vec<(String, Vec<String>, Shape)>,
+    skeleton: Option<String>,
+}
 
-    for mesh_path in &bound {
-        let mesh = stage.prim(mesh_path.as_str())?;
-        let ctx = |what: &str| format!("{f}: {mesh_path}: {what}");
-        if mesh
-            .attribute("primvars:skel:jointIndices")
-            .has_authored_value()
-            .unwrap_or(false)
-        {
-            bail!(
-                "{}",
-                ctx("has joint influences (primvars:skel:jointIndices); fdls evaluates blend-shape puppets only: \
-                     bake joint skinning into blend shapes, or export baked training pairs")
-            );
-        }
-        if mesh
-            .attribute("xformOpOrder")
-            .has_authored_value()
-            .unwrap_or(false)
-        {
-            bail!("{}", ctx("has its own xformOps; fdls expects the bound meshes in SkelRoot space (freeze transforms)"));
-        }
-        let pts = get(&stage, mesh_path, "points")?
-            .and_then(|v| usdio::vec3_array(&v))
-            .with_context(|| ctx("no points"))?;
-        check_finite(&pts).with_context(|| ctx("points"))?;
-        let base = rest.len() as u32;
-        let n = pts.len();
-        rest.extend(pts);
-        let counts = get(&stage, mesh_path, "faceVertexCounts")?
+/// Refuses what fdls does not evaluate: joint skinning and mesh transforms.
+fn check_mesh_is_blend_shapes_only(
+    mesh: &openusd::usd::Prim,
+    ctx: &dyn Fn(&str) -> String,
+) -> Result<()> {
+    let authored = |a: &str| mesh.attribute(a).has_authored_value().unwrap_or(false);
+    if authored("primvars:skel:jointIndices") {
+        bail!(
+            "{}",
+            ctx("has joint influences (primvars:skel:jointIndices); fdls evaluates blend-shape puppets only: \
+                 bake joint skinning into blend shapes, or export baked training pairs")
+        );
+    }
+    if authored("xformOpOrder") {
+        bail!("{}", ctx("has its own xformOps; fdls expects the bound meshes in SkelRoot space (freeze transforms)"));
+    }
+    Ok(())
+}
+
+/// Reads one bound mesh: points, topology, blend shapes and correctives.
+fn read_mesh(stage: &Stage, mesh_path: &str, f: &str, acc: &mut MeshData) -> Result<()> {
+    let mesh = stage.prim(mesh_path)?;
+    let ctx = |what: &str| format!("{f}: {mesh_path}: {what}");
+    check_mesh_is_blend_shapes_only(&mesh, &ctx)?;
+    let pts = get(stage, mesh_path, tokens::POINTS)?
+        .and_then(|v| usdio::vec3_array(&v))
+        .with_context(|| ctx("no points"))?;
+    check_finite(&pts).with_context(|| ctx("points"))?;
+    let base = acc.rest.len() as u32;
+    let n = pts.len();
+    acc.rest.extend(pts);
+    let ints = |a: &str| -> Result<Vec<i64>> {
+        Ok(get(stage, mesh_path, a)?
             .and_then(|v| usdio::int_array(&v))
-            .unwrap_or_default();
-        let indices = get(&stage, mesh_path, "faceVertexIndices")?
-            .and_then(|v| usdio::int_array(&v))
-            .unwrap_or_default();
-        triangulate(&counts, &indices, n, base, &mut triangles)
-            .with_context(|| ctx("bad topology"))?;
-
-        let names = get(&stage, mesh_path, "skel:blendShapes")?
-            .and_then(|v| usdio::token_array(&v))
-            .with_context(|| ctx("skel:blendShapes is not a token[]"))?;
-        let targets = mesh.relationship("skel:blendShapeTargets").targets()?;
-        if names.is_empty() {
-            bail!(
-                "{}",
-                ctx("skel:blendShapes is empty: the mesh has no blend shapes")
-            );
-        }
-        if names.len() != targets.len() {
-            bail!(
-                "{}",
-                ctx(&format!(
-                    "skel:blendShapes lists {} channels but skel:blendShapeTargets has {} targets",
-                    names.len(),
-                    targets.len()
-                ))
-            );
-        }
-        for (name, target) in names.iter().zip(&targets) {
-            let shape = read_shape(&stage, target.as_str(), n, base)
-                .with_context(|| format!("{f}: blend shape {target}"))?;
-            match channel_parts.iter_mut().find(|(c, _)| c == name) {
-                Some((_, parts)) => parts.push(shape),
-                None => channel_parts.push((name.clone(), vec![shape])),
-            }
-        }
-        for target in mesh.relationship("fdls:correctiveTargets").targets()? {
-            let t = target.as_str();
-            let drivers = get(&stage, t, "fdls:drivers")?
-                .and_then(|v| usdio::token_array(&v))
-                .with_context(|| {
-                    format!("{f}: corrective {t}: fdls:drivers (token[]) is missing")
-                })?;
-            if drivers.is_empty() {
-                bail!("{f}: corrective {t}: fdls:drivers is empty");
-            }
-            if let Some(v) =
-                get(&stage, t, "fdls:schemaVersion")?.and_then(|v| usdio::scalar_f64(&v))
-            {
-                if v as i64 > CORRECTIVE_SCHEMA_VERSION {
-                    bail!("{f}: corrective {t}: fdls:schemaVersion {v} is newer than this fdls ({CORRECTIVE_SCHEMA_VERSION})");
-                }
-            }
-            let shape =
-                read_shape(&stage, t, n, base).with_context(|| format!("{f}: corrective {t}"))?;
-            let name = t.rsplit('/').next().unwrap_or(t).to_string();
-            correctives_raw.push((name, drivers, shape));
-        }
-        if skeleton.is_none() {
-            skeleton = inherited_target(&stage, mesh_path, "skel:skeleton")?;
+            .unwrap_or_default())
+    };
+    let (counts, indices) = (
+        ints(tokens::FACE_VERTEX_COUNTS)?,
+        ints(tokens::FACE_VERTEX_INDICES)?,
+    );
+    triangulate(&counts, &indices, n, base, &mut acc.triangles)
+        .with_context(|| ctx("bad topology"))?;
+    let names = get(stage, mesh_path, tokens::SKEL_BLEND_SHAPES)?
+        .and_then(|v| usdio::token_array(&v))
+        .with_context(|| ctx("skel:blendShapes is not a token[]"))?;
+    let targets = mesh
+        .relationship(tokens::SKEL_BLEND_SHAPE_TARGETS)
+        .targets()?;
+    if names.is_empty() {
+        bail!(
+            "{}",
+            ctx("skel:blendShapes is empty: the mesh has no blend shapes")
+        );
+    }
+    if names.len() != targets.len() {
+        bail!(
+            "{}",
+            ctx(&format!(
+                "skel:blendShapes lists {} channels but skel:blendShapeTargets has {} targets",
+                names.len(),
+                targets.len()
+            ))
+        );
+    }
+    for (name, target) in names.iter().zip(&targets) {
+        let shape = read_shape(stage, target.as_str(), n, base)
+            .with_context(|| format!("{f}: blend shape {target}"))?;
+        match acc.channel_parts.iter_mut().find(|(c, _)| c == name) {
+            Some((_, parts)) => parts.push(shape),
+            None => acc.channel_parts.push((name.clone(), vec![shape])),
         }
     }
+    for target in mesh.relationship("fdls:correctiveTargets").targets()? {
+        acc.correctives_raw
+            .push(read_corrective(stage, target.as_str(), n, base, f)?);
+    }
+    if acc.skeleton.is_none() {
+        acc.skeleton = inherited_target(stage, mesh_path, tokens::SKEL_SKELETON)?;
+    }
+    Ok(())
+}
 
-    let animation = match &skeleton {
-        Some(s) => stage
-            .prim(s.as_str())?
-            .relationship("skel:animationSource")
-            .targets()?
-            .first()
-            .map(|p| p.as_str().to_string()),
-        None => None,
-    };
-    // Channel order follows the animation's `blendShapes` where it lists them.
-    if let Some(anim) = &animation {
-        if let Some(order) = get(&stage, anim, "blendShapes")?.and_then(|v| usdio::token_array(&v))
+/// One fdls corrective (`schemas/fdls-corrective.md`): name, driver names, shape.
+fn read_corrective(
+    stage: &Stage,
+    t: &str,
+    n: usize,
+    base: u32,
+    f: &str,
+) -> Result<(String, Vec<String>, Shape)> {
+    let drivers = get(stage, t, "fdls:drivers")?
+        .and_then(|v| usdio::token_array(&v))
+        .with_context(|| format!("{f}: corrective {t}: fdls:drivers (token[]) is missing"))?;
+    if drivers.is_empty() {
+        bail!("{f}: corrective {t}: fdls:drivers is empty");
+    }
+    if let Some(v) = get(stage, t, "fdls:schemaVersion")?.and_then(|v| usdio::scalar_f64(&v)) {
+        if v as i64 > CORRECTIVE_SCHEMA_VERSION {
+            bail!("{f}: corrective {t}: fdls:schemaVersion {v} is newer than this fdls ({CORRECTIVE_SCHEMA_VERSION})");
+        }
+    }
+    let shape = read_shape(stage, t, n, base).with_context(|| format!("{f}: corrective {t}"))?;
+    let name = t.rsplit('/').next().unwrap_or(t).to_string();
+    Ok((name, drivers, shape))
+}
+
+/// The channels in the animation's `blendShapes` order where it lists them.
+fn ordered_channels(
+    stage: &Stage,
+    animation: Option<&str>,
+    mut parts: Vec<(String, Vec<Shape>)>,
+) -> Result<Vec<Channel>> {
+    if let Some(anim) = animation {
+        if let Some(order) =
+            get(stage, anim, tokens::BLEND_SHAPES)?.and_then(|v| usdio::token_array(&v))
         {
             let pos: HashMap<&str, usize> = order
                 .iter()
                 .enumerate()
                 .map(|(i, n)| (n.as_str(), i))
                 .collect();
-            channel_parts.sort_by_key(|(n, _)| pos.get(n.as_str()).copied().unwrap_or(usize::MAX));
+            parts.sort_by_key(|(n, _)| pos.get(n.as_str()).copied().unwrap_or(usize::MAX));
         }
     }
-    let channels: Vec<Channel> = channel_parts
+    Ok(parts
         .into_iter()
         .map(|(name, parts)| Channel { name, parts })
-        .collect();
+        .collect())
+}
+
+/// Correctives with their drivers as channel indices; parts on several meshes joined.
+fn resolve_correctives(
+    channels: &[Channel],
+    raw: Vec<(String, Vec<String>, Shape)>,
+    f: &str,
+) -> Result<Vec<Corrective>> {
     let index: HashMap<&str, usize> = channels
         .iter()
         .enumerate()
         .map(|(i, c)| (c.name.as_str(), i))
         .collect();
-    let mut correctives = Vec::new();
-    for (name, drivers, shape) in correctives_raw {
+    let mut correctives: Vec<Corrective> = Vec::new();
+    for (name, drivers, shape) in raw {
         let d = drivers
             .iter()
             .map(|d| {
@@ -207,7 +270,7 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
             .collect::<Result<Vec<_>>>()?;
         match correctives
             .iter_mut()
-            .find(|c: &&mut Corrective| c.name == name && c.drivers == d)
+            .find(|c| c.name == name && c.drivers == d)
         {
             Some(c) => c.parts.push(shape),
             None => correctives.push(Corrective {
@@ -217,22 +280,7 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
             }),
         }
     }
-
-    Ok(Puppet {
-        paths: PuppetPaths {
-            file: file.to_path_buf(),
-            skel_root,
-            skeleton,
-            animation,
-            meshes: bound,
-        },
-        units,
-        rest,
-        triangles,
-        channels,
-        correctives,
-        content_hash: crate::provenance::file_hash(file)?,
-    })
+    Ok(correctives)
 }
 
 fn get(stage: &Stage, prim: &str, attr: &str) -> Result<Option<Value>> {
@@ -359,6 +407,7 @@ fn read_shape(stage: &Stage, path: &str, n_points: usize, base: u32) -> Result<S
             );
         }
         check_finite(&ib).with_context(|| format!("inbetween {rest}"))?;
+        #[allow(clippy::float_cmp)] // exactly the rest (0) or the primary (1)
         if !weight.is_finite() || weight == 0.0 || weight == 1.0 {
             bail!(
                 "inbetween {rest} has weight {weight}; UsdSkel needs a weight other than 0 and 1"
@@ -411,4 +460,17 @@ fn triangulate(
         at += c;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_skel_root_scope_is_a_path_prefix_not_a_string_prefix() {
+        assert!(is_under("/Face", "/Face"));
+        assert!(is_under("/Face/Head", "/Face"));
+        assert!(!is_under("/FaceOld/Head", "/Face"));
+        assert!(!is_under("/Fac", "/Face"));
+    }
 }

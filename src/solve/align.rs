@@ -7,24 +7,9 @@
 
 use anyhow::{bail, Result};
 
+use crate::capture::anchors::Anchor;
 use crate::capture::AlignedTrack;
 use crate::rig::Puppet;
-
-#[derive(Debug, Clone)]
-pub struct Anchor {
-    pub frame: f64,
-    /// One weight per channel of the puppet.
-    pub weights: Vec<f64>,
-}
-
-impl Anchor {
-    pub fn neutral(frame: f64, channels: usize) -> Anchor {
-        Anchor {
-            frame,
-            weights: vec![0.0; channels],
-        }
-    }
-}
 
 /// Per-marker offsets of an anchor, `d_a = x_a − g(w_a)`. Markers occluded at
 /// the anchor frame take the mean offset of their nearest visible neighbours

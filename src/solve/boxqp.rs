@@ -21,9 +21,122 @@ enum State {
     Upper,
 }
 
+/// A box QP's solution.
 pub struct BoxQpResult {
+    /// The optimum.
     pub w: DVector<f64>,
+    /// Active-set iterations taken.
     pub iterations: usize,
+}
+
+/// Solves the equality-constrained problem on the free variables: the
+/// subspace optimum z (bound variables stay where they are).
+fn subspace_optimum(
+    h: &DMatrix<f64>,
+    g: &DVector<f64>,
+    w: &DVector<f64>,
+    state: &[State],
+    free: &[usize],
+    ridge: f64,
+) -> DVector<f64> {
+    let mut z = w.clone();
+    if free.is_empty() {
+        return z;
+    }
+    let n = g.len();
+    let k = free.len();
+    let mut hff = DMatrix::zeros(k, k);
+    let mut rhs = DVector::zeros(k);
+    for (a, &i) in free.iter().enumerate() {
+        let mut r = g[i];
+        for j in 0..n {
+            if state[j] != State::Free {
+                r -= h[(i, j)] * w[j];
+            }
+        }
+        rhs[a] = r;
+        for (b, &j) in free.iter().enumerate() {
+            hff[(a, b)] = h[(i, j)];
+        }
+        hff[(a, a)] += ridge;
+    }
+    let sol = match hff.clone().cholesky() {
+        Some(c) => c.solve(&rhs),
+        // Numerically indefinite after all: fall back to an LU solve.
+        None => hff.lu().solve(&rhs).unwrap_or_else(|| DVector::zeros(k)),
+    };
+    for (a, &i) in free.iter().enumerate() {
+        z[i] = sol[a];
+    }
+    z
+}
+
+/// Steps the free variables from w towards z, stopping at the first bound
+/// crossed; returns whether a bound blocked the step (then it is active).
+fn step_towards(
+    w: &mut DVector<f64>,
+    z: &DVector<f64>,
+    state: &mut [State],
+    free: &[usize],
+    lo: &[f64],
+    hi: &[f64],
+) -> bool {
+    let mut alpha = 1.0;
+    let mut blocking = None;
+    for &i in free {
+        let d = z[i] - w[i];
+        let (bound, s) = if z[i] < lo[i] && d < 0.0 {
+            (lo[i], State::Lower)
+        } else if z[i] > hi[i] && d > 0.0 {
+            (hi[i], State::Upper)
+        } else {
+            continue;
+        };
+        let a = (bound - w[i]) / d;
+        if a < alpha {
+            alpha = a;
+            blocking = Some((i, s));
+        }
+    }
+    for &i in free {
+        w[i] += alpha * (z[i] - w[i]);
+    }
+    let Some((i, s)) = blocking else {
+        return false;
+    };
+    state[i] = s;
+    w[i] = if s == State::Lower { lo[i] } else { hi[i] };
+    // Any other variable that landed on a bound joins it too.
+    for &j in free {
+        if state[j] == State::Free {
+            if w[j] <= lo[j] {
+                state[j] = State::Lower;
+                w[j] = lo[j];
+            } else if w[j] >= hi[j] {
+                state[j] = State::Upper;
+                w[j] = hi[j];
+            }
+        }
+    }
+    true
+}
+
+/// The bound variable whose multiplier has the wrong sign most (beyond `tol`).
+fn worst_multiplier(grad: &DVector<f64>, state: &[State], tol: f64) -> Option<usize> {
+    let mut worst = None;
+    let mut worst_v = tol;
+    for (i, st) in state.iter().enumerate() {
+        let v = match st {
+            State::Lower => -grad[i], // increasing w_i would lower the cost
+            State::Upper => grad[i],
+            State::Free => 0.0,
+        };
+        if v > worst_v {
+            worst_v = v;
+            worst = Some(i);
+        }
+    }
+    worst
 }
 
 /// Solves the box QP from the warm start `w0` (clamped into the box).
@@ -56,88 +169,12 @@ pub fn solve(
     while iterations < max_iter {
         iterations += 1;
         let free: Vec<usize> = (0..n).filter(|&i| state[i] == State::Free).collect();
-        let mut z = w.clone();
-        if !free.is_empty() {
-            let k = free.len();
-            let mut hff = DMatrix::zeros(k, k);
-            let mut rhs = DVector::zeros(k);
-            for (a, &i) in free.iter().enumerate() {
-                let mut r = g[i];
-                for j in 0..n {
-                    if state[j] != State::Free {
-                        r -= h[(i, j)] * w[j];
-                    }
-                }
-                rhs[a] = r;
-                for (b, &j) in free.iter().enumerate() {
-                    hff[(a, b)] = h[(i, j)];
-                }
-                hff[(a, a)] += ridge;
-            }
-            let sol = match hff.clone().cholesky() {
-                Some(c) => c.solve(&rhs),
-                // Numerically indefinite after all: fall back to an LU solve.
-                None => hff.lu().solve(&rhs).unwrap_or_else(|| DVector::zeros(k)),
-            };
-            for (a, &i) in free.iter().enumerate() {
-                z[i] = sol[a];
-            }
-        }
-        // Step towards z, stopping at the first bound crossed.
-        let mut alpha = 1.0;
-        let mut blocking = None;
-        for &i in &free {
-            let d = z[i] - w[i];
-            if z[i] < lo[i] && d < 0.0 {
-                let a = (lo[i] - w[i]) / d;
-                if a < alpha {
-                    alpha = a;
-                    blocking = Some((i, State::Lower));
-                }
-            } else if z[i] > hi[i] && d > 0.0 {
-                let a = (hi[i] - w[i]) / d;
-                if a < alpha {
-                    alpha = a;
-                    blocking = Some((i, State::Upper));
-                }
-            }
-        }
-        for &i in &free {
-            w[i] += alpha * (z[i] - w[i]);
-        }
-        if let Some((i, s)) = blocking {
-            state[i] = s;
-            w[i] = if s == State::Lower { lo[i] } else { hi[i] };
-            // Any other variable that landed on a bound joins it too.
-            for &j in &free {
-                if state[j] == State::Free {
-                    if w[j] <= lo[j] {
-                        state[j] = State::Lower;
-                        w[j] = lo[j];
-                    } else if w[j] >= hi[j] {
-                        state[j] = State::Upper;
-                        w[j] = hi[j];
-                    }
-                }
-            }
+        let z = subspace_optimum(h, g, &w, &state, &free, ridge);
+        if step_towards(&mut w, &z, &mut state, &free, lo, hi) {
             continue;
         }
         // Subspace optimum reached: check the multipliers of bound variables.
-        let grad = h * &w - g;
-        let mut worst = None;
-        let mut worst_v = tol;
-        for i in 0..n {
-            let v = match state[i] {
-                State::Lower => -grad[i], // increasing w_i would lower the cost
-                State::Upper => grad[i],
-                State::Free => 0.0,
-            };
-            if v > worst_v {
-                worst_v = v;
-                worst = Some(i);
-            }
-        }
-        match worst {
+        match worst_multiplier(&(h * &w - g), &state, tol) {
             Some(i) => state[i] = State::Free,
             None => break,
         }

@@ -20,14 +20,6 @@ use argmin::solver::quasinewton::LBFGS;
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
-use std::path::PathBuf;
-use std::time::{Duration, Instant};
-
-use anyhow::Context;
-
-use super::shot::{prepare, ShotInputs, SolveOptions};
-use crate::layers::{self, LayerMeta, WeightAnimation};
-use crate::provenance::{file_hash, Provenance};
 use crate::rig::Puppet;
 
 /// What to fine-tune.
@@ -45,10 +37,14 @@ pub struct FinetuneSpec {
 
 /// Per-frame fit on the chosen markers before and after, mm RMS (None: no chosen marker visible).
 #[derive(Debug, Clone)]
-pub struct FinetuneOutcome {
+pub struct Finetuned {
+    /// Full weight rows, one per frame.
     pub weights: Vec<Vec<f64>>,
+    /// Chosen-marker RMSE per frame before.
     pub rmse_before_mm: Vec<Option<f64>>,
+    /// Chosen-marker RMSE per frame after.
     pub rmse_after_mm: Vec<Option<f64>>,
+    /// L-BFGS iterations over all blocks.
     pub iterations: u64,
 }
 
@@ -305,7 +301,7 @@ pub fn finetune(
     start: &[Vec<f64>],
     spec: &FinetuneSpec,
     mm: f64,
-) -> Result<FinetuneOutcome> {
+) -> Result<Finetuned> {
     if rows.len() != start.len() {
         bail!(
             "fine-tuning: {} frames of markers but {} of weights",
@@ -386,218 +382,10 @@ pub fn finetune(
             .map(|(r, w)| chosen_rmse_mm(puppet, &spec.markers, r, w, mm))
             .collect()
     };
-    Ok(FinetuneOutcome {
+    Ok(Finetuned {
         rmse_before_mm: rmse(start),
         rmse_after_mm: rmse(&weights),
         weights,
         iterations,
     })
-}
-
-/// A fine-tune of a shot's solve.
-#[derive(Debug, Clone, Default)]
-pub struct FinetuneRequest {
-    pub inputs: ShotInputs,
-    /// Alignment (anchors / neutral frame) and the frames to fine-tune.
-    pub opts: SolveOptions,
-    /// The solve to start from: a weight layer, or a stage composing several.
-    pub solve: PathBuf,
-    /// Channel names/globs; default: every channel but the jaw's.
-    pub channels: Option<String>,
-    /// Marker names/globs; default: all markers.
-    pub markers: Option<String>,
-    pub smoothness: f64,
-    /// The jaw's channels (frozen unless named in `channels`): a model's;
-    /// None: the puppet's by name.
-    pub jaw_channels: Option<Vec<String>>,
-}
-
-pub struct FinetuneShot {
-    /// Complete arrays on every frame of the input solve: the fine-tuned
-    /// frames changed in the chosen channels, everything else copied.
-    pub animation: WeightAnimation,
-    pub meta: LayerMeta,
-    pub provenance: Provenance,
-    pub frames: Vec<f64>,
-    pub channels: Vec<String>,
-    pub markers: Vec<String>,
-    pub outcome: FinetuneOutcome,
-    pub seconds: Duration,
-}
-
-/// Fine-tunes a solve layer on a shot (the `fdls finetune` command).
-pub fn finetune_shot(req: &FinetuneRequest) -> Result<FinetuneShot> {
-    let mut opts = req.opts.clone();
-    let range = opts.frames.take();
-    let prep = prepare(&req.inputs, &opts, "finetune")?;
-    let names = prep.puppet.channel_names();
-    let below = layers::read_weight_layer_with(&req.solve, Some(&names))?;
-    let sf = req.solve.display();
-    // Channels of the layer in puppet order (the layer may order them otherwise).
-    let to_layer: Vec<usize> = names
-        .iter()
-        .map(|c| {
-            below
-                .channel_index(c)
-                .with_context(|| format!("{sf}: the solve has no channel {c:?} of the puppet"))
-        })
-        .collect::<Result<_>>()?;
-    let channels = match &req.channels {
-        Some(p) => select_names(p, &names, "channel")?,
-        None => {
-            let jaw: Vec<usize> = match &req.jaw_channels {
-                Some(j) => (0..names.len())
-                    .filter(|&i| j.contains(&names[i]))
-                    .collect(),
-                None => crate::net::develop::jaw_channels(&names),
-            };
-            (0..names.len()).filter(|i| !jaw.contains(i)).collect()
-        }
-    };
-    let markers = match &req.markers {
-        Some(p) => select_names(p, &prep.markers.names, "marker")?,
-        None => (0..prep.markers.names.len()).collect(),
-    };
-    let frames: Vec<f64> = match &range {
-        Some(r) => {
-            if let Some(f) = r.missing_from(&below.frames).first() {
-                bail!("{sf}: no sample at frame {f} of --frames {:?}", r.text);
-            }
-            r.frames.iter().map(|&f| f as f64).collect()
-        }
-        None => below.frames.clone(),
-    };
-    let track = prep.track.select(&frames);
-    if track.frames.len() != frames.len() {
-        let f = frames
-            .iter()
-            .find(|&&f| track.frame_index(f).is_none())
-            .unwrap();
-        bail!(
-            "{}: the shot has no frame {f}, which the solve has",
-            req.inputs.shot.display()
-        );
-    }
-    let start: Vec<Vec<f64>> = frames
-        .iter()
-        .map(|&f| {
-            let row = &below.weights[below.frame_index(f).unwrap()];
-            to_layer.iter().map(|&j| row[j]).collect()
-        })
-        .collect();
-    let spec = FinetuneSpec {
-        channels: channels.clone(),
-        markers: markers.clone(),
-        smoothness: req.smoothness,
-        max_iters: 100,
-    };
-    let mm = prep.puppet.units.meters_per_unit * 1000.0;
-    let t = Instant::now();
-    let outcome = finetune(&prep.marker_puppet, &track.x, &start, &spec, mm)?;
-    let seconds = t.elapsed();
-    let mut animation = below.clone();
-    for (f, w) in frames.iter().zip(&outcome.weights) {
-        let row = &mut animation.weights[below.frame_index(*f).unwrap()];
-        for &c in &channels {
-            row[to_layer[c]] = w[c];
-        }
-    }
-    let mut provenance = prep
-        .provenance
-        .clone()
-        .input("solve", &req.solve, &file_hash(&req.solve)?)
-        .setting(
-            "channels",
-            channels
-                .iter()
-                .map(|&c| names[c].as_str())
-                .collect::<Vec<_>>()
-                .join(","),
-        )
-        .setting(
-            "markers",
-            markers
-                .iter()
-                .map(|&m| prep.markers.names[m].as_str())
-                .collect::<Vec<_>>()
-                .join(","),
-        )
-        .setting("smoothness", req.smoothness);
-    if let Some(r) = &range {
-        provenance = provenance.setting("frames", &r.text);
-    }
-    Ok(FinetuneShot {
-        animation,
-        meta: prep.meta,
-        provenance,
-        frames,
-        channels: channels.iter().map(|&c| names[c].clone()).collect(),
-        markers: markers
-            .iter()
-            .map(|&m| prep.markers.names[m].clone())
-            .collect(),
-        outcome,
-        seconds,
-    })
-}
-
-/// Names matching a comma-separated list of names and `*`/`?` globs, in
-/// `names`' order. A pattern that matches nothing is an error: a typo must
-/// not silently fine-tune less than the artist asked for.
-pub fn select_names(patterns: &str, names: &[String], what: &str) -> Result<Vec<usize>> {
-    let mut chosen = vec![false; names.len()];
-    for pat in patterns.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let mut any = false;
-        for (i, n) in names.iter().enumerate() {
-            if glob_match(pat.as_bytes(), n.as_bytes()) {
-                chosen[i] = true;
-                any = true;
-            }
-        }
-        if !any {
-            bail!("{what} {pat:?} matches none of: {}", names.join(", "));
-        }
-    }
-    let out: Vec<usize> = (0..names.len()).filter(|&i| chosen[i]).collect();
-    if out.is_empty() {
-        bail!("no {what} chosen");
-    }
-    Ok(out)
-}
-
-fn glob_match(p: &[u8], s: &[u8]) -> bool {
-    match (p.first(), s.first()) {
-        (None, None) => true,
-        (Some(b'*'), _) => glob_match(&p[1..], s) || (!s.is_empty() && glob_match(p, &s[1..])),
-        (Some(b'?'), Some(_)) => glob_match(&p[1..], &s[1..]),
-        (Some(a), Some(b)) if a == b => glob_match(&p[1..], &s[1..]),
-        _ => false,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn globs_select_in_order_and_reject_typos() {
-        let names: Vec<String> = [
-            "jawOpen",
-            "mouthSmileLeft",
-            "mouthSmileRight",
-            "eyeBlinkLeft",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        assert_eq!(
-            select_names("mouthSmile*", &names, "channel").unwrap(),
-            vec![1, 2]
-        );
-        assert_eq!(
-            select_names("eye?linkLeft,jawOpen", &names, "channel").unwrap(),
-            vec![0, 3]
-        );
-        assert!(select_names("mouthSmle*", &names, "channel").is_err());
-    }
 }

@@ -7,17 +7,16 @@
 //! neighbours. The networks then always see a complete, plausible face, so an
 //! occlusion costs accuracy near the hole rather than wrecking the frame.
 
-use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 
 use super::matching::{residual_rmse, MatchingSolver};
-use super::shot::{prepare, ShotInputs, ShotSolve, SolveOptions};
+use super::shot::PreparedShot;
 use super::FrameSolve;
-use crate::layers;
+use crate::base::frames::Frame;
 use crate::net::Model;
-use crate::rig::Puppet;
+use crate::rig::{animation, Puppet};
 
 /// Fills occluded markers of every frame; returns complete poses and how many were filled.
 pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[f64; 3]>>, usize) {
@@ -55,62 +54,35 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
     (poses, filled)
 }
 
-#[derive(Debug, Clone, Default)]
-pub struct LearnedOptions {
-    /// The model's directory (recorded in the provenance).
-    pub model: PathBuf,
-    /// A layer whose jaw channels replace the predicted jaw (an artist's jaw pass).
-    pub jaw: Option<PathBuf>,
-    /// The jaw pass: write only the jaw network's channels (others 0).
-    pub jaw_only: bool,
-}
-
-pub fn solve_learned(
-    inputs: &ShotInputs,
-    opts: &SolveOptions,
+/// The raw learned solve of a prepared shot (paper §4.4): occluded markers
+/// imputed, then the region networks, jaw first. `jaw_rows` (from
+/// [`jaw_override`]) replace the predicted jaw where given; `jaw_only` is the
+/// jaw pass (every other channel 0).
+pub fn predict_shot(
+    prep: &PreparedShot,
     model: &Model,
-    learned: &LearnedOptions,
-) -> Result<ShotSolve> {
-    let prep = prepare(inputs, opts, "solve")?;
-    model.check_rig(&prep.marker_puppet, &prep.markers.names, &learned.model)?;
-    let anim_path = prep.animation_path()?;
-    let t = Instant::now();
+    jaw_rows: Option<&[Option<Vec<f32>>]>,
+    jaw_only: bool,
+) -> Result<Vec<FrameSolve>> {
     let (poses, filled) = impute(&prep.marker_puppet, &prep.track.x);
     if filled > 0 {
         log::info!(
             "imputed {filled} occluded marker position(s) from the puppet before the forward pass"
         );
     }
-    let poses32: Vec<Vec<[f32; 3]>> = poses
-        .iter()
-        .map(|r| {
-            r.iter()
-                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
-                .collect()
-        })
-        .collect();
-    let neutral: Vec<[f32; 3]> = prep
-        .marker_puppet
-        .rest
-        .iter()
-        .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
-        .collect();
-    let jaw_rows = match &learned.jaw {
-        Some(path) => Some(jaw_override(
-            path,
-            model,
-            &prep.track.frames,
-            &prep.puppet.channel_names(),
-        )?),
-        None => None,
+    let to32 = |r: &[[f64; 3]]| -> Vec<[f32; 3]> {
+        r.iter()
+            .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+            .collect()
     };
-    let weights = if learned.jaw_only {
+    let poses32: Vec<Vec<[f32; 3]>> = poses.iter().map(|r| to32(r)).collect();
+    let neutral = to32(&prep.marker_puppet.rest);
+    let weights = if jaw_only {
         model.predict_jaw(&poses32, &neutral)?
     } else {
-        model.predict(&poses32, &neutral, jaw_rows.as_deref())?
+        model.predict(&poses32, &neutral, jaw_rows)?
     };
-    let solve_time: Duration = t.elapsed();
-    let frames: Vec<FrameSolve> = prep
+    Ok(prep
         .track
         .frames
         .iter()
@@ -122,42 +94,17 @@ pub fn solve_learned(
             weights: w,
             markers_used: x.iter().filter(|p| p.is_some()).count(),
         })
-        .collect();
-    let mut provenance = prep
-        .provenance
-        .clone()
-        .setting(
-            "method",
-            if learned.jaw_only {
-                "learned-jaw-only"
-            } else {
-                "learned"
-            },
-        )
-        .input(
-            "model",
-            &learned.model.join("manifest.json"),
-            &crate::provenance::file_hash(&learned.model.join("manifest.json"))?,
-        )
-        .input(
-            "model-weights",
-            &learned.model.join("model.safetensors"),
-            &crate::provenance::file_hash(&learned.model.join("model.safetensors"))?,
-        );
-    if let Some(j) = &learned.jaw {
-        provenance = provenance.input("jaw", j, &crate::provenance::file_hash(j)?);
-    }
-    Ok(prep.into_solve(anim_path, frames, solve_time, provenance))
+        .collect())
 }
 
 /// The jaw channels of a layer, per shot frame (None where the layer has no sample).
-fn jaw_override(
+pub fn jaw_override(
     path: &Path,
     model: &Model,
-    frames: &[f64],
+    frames: &[Frame],
     channels: &[String],
 ) -> Result<Vec<Option<Vec<f32>>>> {
-    let a = layers::read_weight_layer_with(path, Some(channels))?;
+    let a = animation::read_weight_layer_with(path, Some(channels))?;
     log::info!(
         "jaw from {}",
         crate::usdio::layer_stack(path)?

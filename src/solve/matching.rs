@@ -16,6 +16,7 @@ use super::FrameSolve;
 use crate::capture::AlignedTrack;
 use crate::rig::Puppet;
 
+/// The matching solve of one puppet's markers: H and the basis built once.
 pub struct MatchingSolver<'a> {
     markers: &'a Puppet,
     basis: DMatrix<f64>,
@@ -64,6 +65,7 @@ impl<'a> MatchingSolver<'a> {
         self
     }
 
+    /// Solves every frame of a track (in parallel runs, warm-started).
     pub fn solve_track(
         &self,
         track: &AlignedTrack,
@@ -90,6 +92,7 @@ impl<'a> MatchingSolver<'a> {
             .collect()
     }
 
+    /// Solves one frame.
     pub fn solve_frame(&self, frame: f64, x: &[Option<[f64; 3]>], warm: &[f64]) -> FrameSolve {
         let d = self.lo.len();
         let mut h = self.h_full.clone();
@@ -104,9 +107,9 @@ impl<'a> MatchingSolver<'a> {
                         p[1] - self.rest[m][1],
                         p[2] - self.rest[m][2],
                     ];
-                    for k in 0..3 {
+                    for (k, rk) in r.iter().enumerate() {
                         let row = self.basis.row(3 * m + k);
-                        g.axpy(r[k], &row.transpose(), 1.0);
+                        g.axpy(*rk, &row.transpose(), 1.0);
                     }
                 }
                 None => h -= &self.h_marker[m],
@@ -149,8 +152,9 @@ impl<'a> MatchingSolver<'a> {
             for &m in &present {
                 let rows = jac.rows(3 * m, 3);
                 h += rows.transpose() * rows;
-                for k in 0..3 {
-                    rhs.axpy(x[m].unwrap()[k] - g[m][k], &rows.row(k).transpose(), 1.0);
+                let xm = x[m].expect("present");
+                for (k, (xk, gk)) in xm.iter().zip(&g[m]).enumerate() {
+                    rhs.axpy(xk - gk, &rows.row(k).transpose(), 1.0);
                 }
             }
             let lo: Vec<f64> = (0..d).map(|i| self.lo[i] - w[i]).collect();

@@ -16,10 +16,13 @@ pub mod shot;
 /// The result of solving one frame.
 #[derive(Debug, Clone)]
 pub struct FrameSolve {
+    /// The frame.
     pub frame: f64,
+    /// One weight per channel.
     pub weights: Vec<f64>,
     /// Root-mean-square marker residual over the markers present, puppet units.
     pub rmse: f64,
+    /// How many markers were visible.
     pub markers_used: usize,
 }
 

@@ -1,69 +1,82 @@
-//! A whole shot through the matching pipeline: read the puppet, neutral
-//! markers and track, attach, align, solve, and hand back everything a layer
-//! writer or a report needs. The CLI and the demo both call this.
+//! A shot made ready to solve: the puppet, its neutral markers attached to
+//! it, and the shot's track matched to them by name, in the puppet's units,
+//! shape-aligned with the anchor poses (paper §4.4.2), on the frames asked
+//! for. Every stage after it (the solves, fine-tuning, the QC report, the
+//! noise estimate) starts from a [`PreparedShot`].
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 
-use super::align::{self, Anchor};
-use super::matching::MatchingSolver;
-use super::FrameSolve;
-use crate::capture::frames::FrameRange;
+use super::align;
+use crate::base::frames::FrameRange;
+use crate::capture::anchors::{Anchor, AnchorSet};
 use crate::capture::{self, AlignedTrack};
-use crate::layers::{LayerMeta, WeightAnimation};
-use crate::provenance::Provenance;
+use crate::provenance::{self, Provenance, Role, Stage};
 use crate::rig::markers::{read_neutral_markers, MarkerSet};
 use crate::rig::{read::read_puppet, Puppet};
+use crate::usdio::LayerMeta;
 
+/// The files of a shot.
 #[derive(Debug, Clone, Default)]
 pub struct ShotInputs {
+    /// The UsdSkel puppet.
     pub puppet: PathBuf,
+    /// The neutral markers (a Points prim with `markerNames`).
     pub markers: PathBuf,
+    /// The shot's marker track (USD or Alembic).
     pub shot: PathBuf,
 }
 
 /// Default kernel width of local anchors (see `solve::align`).
 pub const DEFAULT_ANCHOR_WIDTH_MM: f64 = 4.0;
 
+/// Which frames of a shot, and how it is aligned.
 #[derive(Debug, Clone, Default)]
-pub struct SolveOptions {
+pub struct ShotOptions {
+    /// The frames to solve; None: all.
     pub frames: Option<FrameRange>,
     /// Shorthand for one neutral anchor at this frame.
     pub neutral_frame: Option<f64>,
     /// An anchor layer (`fdls anchor add`); exclusive with `neutral_frame`.
     pub anchors: Option<PathBuf>,
     /// Width of the pose-similarity kernel of local anchors, millimetres of
-    /// RMS marker distance; 0 means [`DEFAULT_ANCHOR_WIDTH_MM`].
-    pub anchor_width_mm: f64,
+    /// RMS marker distance; None: [`DEFAULT_ANCHOR_WIDTH_MM`].
+    pub anchor_width_mm: Option<f64>,
+    /// Skip track markers the neutral set does not name instead of failing.
     pub ignore_unknown_markers: bool,
-    pub progress: bool,
-    /// Write the per-frame problems (basis, rest, aligned markers) and the
-    /// solution as JSON, for checking against a reference solver.
-    pub export_problem: Option<PathBuf>,
+}
+
+impl ShotOptions {
+    /// The anchor kernel width in millimetres.
+    pub fn anchor_width_mm(&self) -> f64 {
+        self.anchor_width_mm.unwrap_or(DEFAULT_ANCHOR_WIDTH_MM)
+    }
+
+    /// The alignment in words, for logs.
+    pub fn describe_alignment(&self) -> String {
+        match (&self.anchors, self.neutral_frame) {
+            (Some(a), _) => format!("anchors {}", a.display()),
+            (None, Some(f)) => format!("neutral frame {f}"),
+            _ => "no alignment".into(),
+        }
+    }
 }
 
 /// Everything read and prepared for solving one shot.
 pub struct PreparedShot {
+    /// The whole puppet.
     pub puppet: Puppet,
+    /// The puppet restricted to the neutral markers: g(w) at the markers.
     pub marker_puppet: Puppet,
+    /// The neutral markers and their attachment.
     pub markers: MarkerSet,
+    /// The track in the neutral set's order, aligned, on the chosen frames.
     pub track: AlignedTrack,
+    /// Rate and units for the layers written from it.
     pub meta: LayerMeta,
+    /// Inputs and alignment read so far.
     pub provenance: Provenance,
-}
-
-pub struct ShotSolve {
-    pub animation: WeightAnimation,
-    /// The puppet's SkelRoot, the default prim of a shot stage.
-    pub skel_root: String,
-    pub frames: Vec<FrameSolve>,
-    pub meta: LayerMeta,
-    pub provenance: Provenance,
-    pub solve_time: Duration,
-    /// Metres per puppet unit, to report residuals in millimetres.
-    pub meters_per_unit: f64,
 }
 
 impl PreparedShot {
@@ -77,42 +90,27 @@ impl PreparedShot {
         })
     }
 
-    /// The solve of this shot from its per-frame results.
-    pub fn into_solve(
-        self,
-        anim_path: String,
-        frames: Vec<FrameSolve>,
-        solve_time: Duration,
-        provenance: Provenance,
-    ) -> ShotSolve {
-        let animation = WeightAnimation {
-            anim_path,
-            channels: self.puppet.channel_names(),
-            frames: frames.iter().map(|f| f.frame).collect(),
-            weights: frames.iter().map(|f| f.weights.clone()).collect(),
-        };
-        ShotSolve {
-            animation,
-            skel_root: self.puppet.paths.skel_root.clone(),
-            frames,
-            meta: self.meta,
-            provenance,
-            solve_time,
-            meters_per_unit: self.puppet.units.meters_per_unit,
-        }
+    /// Millimetres per puppet unit.
+    pub fn mm_per_unit(&self) -> f64 {
+        self.puppet.units.mm_per_unit()
     }
 }
 
 /// Reads, attaches and aligns a shot, on the frames `opts` asks for.
-pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<PreparedShot> {
+pub fn prepare(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<PreparedShot> {
     let mut prep = read_shot(inputs, opts, stage)?;
     prep.shape_align(inputs, opts)?;
     if let Some(range) = &opts.frames {
-        let want: Vec<f64> = range.frames.iter().map(|&f| f as f64).collect();
-        prep.track = prep.track.select(&want);
-        prep.provenance = prep.provenance.clone().setting("frames", &range.text);
+        prep.track = prep.track.select(&range.time_codes());
+        prep.provenance = prep
+            .provenance
+            .with(|s| s.frames = Some(range.text.clone()));
     }
-    let track = &prep.track;
+    warn_on_empty_frames(&prep.track);
+    Ok(prep)
+}
+
+fn warn_on_empty_frames(track: &AlignedTrack) {
     let empty: Vec<f64> = track
         .frames
         .iter()
@@ -127,39 +125,35 @@ pub fn prepare(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<
             empty[0]
         );
     }
-    Ok(prep)
 }
 
 /// Reads the puppet, neutral markers and track and attaches them: every
 /// frame of the shot, before shape alignment. `opts.frames` is only checked.
-pub fn read_shot(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Result<PreparedShot> {
+pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<PreparedShot> {
     let puppet = read_puppet(&inputs.puppet)?;
     let neutral = read_neutral_markers(&inputs.markers)?;
     let markers = MarkerSet::attach(&puppet, &neutral)?;
     let marker_puppet = markers.restrict(&puppet);
     let raw = capture::read_track(&inputs.shot)?;
     let track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
-    let shot_span = format!(
-        "{}-{}",
-        track.frames[0],
-        track.frames[track.frames.len() - 1]
-    );
     if let Some(range) = &opts.frames {
         let missing = range.missing_from(&track.frames);
         if !missing.is_empty() {
             bail!(
-                "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {shot_span}",
+                "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {}-{}",
                 inputs.shot.display(),
                 range.text,
                 missing.len(),
-                missing[0]
+                missing[0],
+                track.frames[0],
+                track.frames[track.frames.len() - 1]
             );
         }
     }
     let provenance = Provenance::new(stage)
-        .input("puppet", &inputs.puppet, &puppet.content_hash)
-        .input("markers", &inputs.markers, &neutral.content_hash)
-        .input("shot", &inputs.shot, &raw.content_hash);
+        .input(Role::Puppet, &inputs.puppet, &puppet.content_hash)
+        .input(Role::Markers, &inputs.markers, &neutral.content_hash)
+        .input(Role::Shot, &inputs.shot, &raw.content_hash);
     let meta = LayerMeta {
         time_codes_per_second: raw.time_codes_per_second,
         units: puppet.units,
@@ -177,15 +171,11 @@ pub fn read_shot(inputs: &ShotInputs, opts: &SolveOptions, stage: &str) -> Resul
 impl PreparedShot {
     /// Shape alignment (Eq. 5) with the anchors `opts` names, on every frame
     /// of the track, recorded in the provenance.
-    pub fn shape_align(&mut self, inputs: &ShotInputs, opts: &SolveOptions) -> Result<()> {
+    pub fn shape_align(&mut self, inputs: &ShotInputs, opts: &ShotOptions) -> Result<()> {
         let anchors = shot_anchors(opts, &self.puppet)?;
-        let width_mm = if opts.anchor_width_mm > 0.0 {
-            opts.anchor_width_mm
-        } else {
-            DEFAULT_ANCHOR_WIDTH_MM
-        };
+        let width_mm = opts.anchor_width_mm();
         if !anchors.is_empty() {
-            let width = width_mm / (self.puppet.units.meters_per_unit * 1000.0);
+            let width = width_mm / self.mm_per_unit();
             self.track = align::align(
                 &self.track,
                 &self.marker_puppet,
@@ -197,12 +187,12 @@ impl PreparedShot {
         }
         let mut provenance = self.provenance.clone();
         if let Some(f) = opts.neutral_frame {
-            provenance = provenance.setting("neutralFrame", f);
+            provenance = provenance.with(|s| s.neutral_frame = Some(f));
         }
         if let Some(a) = &opts.anchors {
             provenance = provenance
-                .input("anchors", a, &crate::provenance::file_hash(a)?)
-                .setting("anchorWidthMm", width_mm);
+                .input(Role::Anchors, a, &provenance::file_hash(a)?)
+                .with(|s| s.anchor_width_mm = Some(width_mm));
         }
         self.provenance = provenance;
         Ok(())
@@ -212,15 +202,12 @@ impl PreparedShot {
 /// The alignment a solve layer recorded (its anchor layer or neutral frame,
 /// and the anchor width), for a later stage that must align the shot the same
 /// way (fine-tuning, reports). None when the layer recorded no alignment.
-pub fn recorded_alignment(layer: &Path) -> Result<Option<SolveOptions>> {
-    let Some(rec) = crate::provenance::read_recorded(layer)? else {
+pub fn recorded_alignment(layer: &Path) -> Result<Option<ShotOptions>> {
+    let Some(rec) = provenance::read_recorded(layer)? else {
         return Ok(None);
     };
-    let width = rec
-        .setting("anchorWidthMm")
-        .and_then(|w| w.parse().ok())
-        .unwrap_or(0.0);
-    if let Some(a) = rec.input("anchors") {
+    let settings = rec.settings();
+    if let Some(a) = rec.input(&Role::Anchors) {
         if !a.path.exists() {
             bail!(
                 "{}: solved with anchors {}, which no longer exists; give --anchors or --neutral-frame",
@@ -228,37 +215,34 @@ pub fn recorded_alignment(layer: &Path) -> Result<Option<SolveOptions>> {
                 a.path.display()
             );
         }
-        if crate::provenance::file_hash(&a.path)? != a.sha256 {
+        if provenance::file_hash(&a.path)? != a.sha256 {
             log::warn!(
                 "{}: its anchor layer {} changed since it was solved; aligning with the anchors as they are now",
                 layer.display(),
                 a.path.display()
             );
         }
-        return Ok(Some(SolveOptions {
+        return Ok(Some(ShotOptions {
             anchors: Some(a.path.clone()),
-            anchor_width_mm: width,
+            anchor_width_mm: settings.anchor_width_mm,
             ..Default::default()
         }));
     }
-    Ok(rec
-        .setting("neutralFrame")
-        .and_then(|f| f.parse().ok())
-        .map(|f| SolveOptions {
-            neutral_frame: Some(f),
-            ..Default::default()
-        }))
+    Ok(settings.neutral_frame.map(|f| ShotOptions {
+        neutral_frame: Some(f),
+        ..Default::default()
+    }))
 }
 
 /// The anchors a solve aligns on: the neutral-frame shorthand or an anchor layer.
-fn shot_anchors(opts: &SolveOptions, puppet: &Puppet) -> Result<Vec<Anchor>> {
+fn shot_anchors(opts: &ShotOptions, puppet: &Puppet) -> Result<Vec<Anchor>> {
     match (&opts.anchors, opts.neutral_frame) {
         (Some(a), Some(_)) => bail!(
             "--neutral-frame and --anchors {} both given: put the neutral frame into the anchor layer (`fdls anchor add --neutral`) instead",
             a.display()
         ),
         (Some(a), None) => {
-            let set = crate::layers::anchors::AnchorSet::read(a)?;
+            let set = AnchorSet::read(a)?;
             if set.anchors.is_empty() {
                 bail!("{}: the anchor layer has no anchors", a.display());
             }
@@ -267,59 +251,4 @@ fn shot_anchors(opts: &SolveOptions, puppet: &Puppet) -> Result<Vec<Anchor>> {
         (None, Some(f)) => Ok(vec![Anchor::neutral(f, puppet.channels.len())]),
         (None, None) => Ok(Vec::new()),
     }
-}
-
-/// The matching solve (Eq. 2) of a shot.
-pub fn solve_matching(inputs: &ShotInputs, opts: &SolveOptions) -> Result<ShotSolve> {
-    let prep = prepare(inputs, opts, "solve")?;
-    let anim_path = prep.animation_path()?;
-    let solver = MatchingSolver::new(&prep.marker_puppet);
-    let bar = opts
-        .progress
-        .then(|| crate::progress::bar(prep.track.frames.len() as u64, "matching solve"));
-    let t = Instant::now();
-    let frames = solver.solve_track(&prep.track, bar.as_ref());
-    let solve_time = t.elapsed();
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    if let Some(path) = &opts.export_problem {
-        export_problem(path, &prep, &solver, &frames)?;
-    }
-    let provenance = prep.provenance.clone().setting("method", "qp");
-    Ok(prep.into_solve(anim_path, frames, solve_time, provenance))
-}
-
-fn export_problem(
-    path: &std::path::Path,
-    prep: &PreparedShot,
-    solver: &MatchingSolver,
-    frames: &[FrameSolve],
-) -> Result<()> {
-    let basis = solver.basis();
-    let rows: Vec<Vec<f64>> = (0..basis.nrows())
-        .map(|r| basis.row(r).iter().copied().collect())
-        .collect();
-    let rest: Vec<f64> = prep
-        .marker_puppet
-        .rest
-        .iter()
-        .flat_map(|p| p.iter().copied())
-        .collect();
-    let per_frame: Vec<serde_json::Value> = prep
-        .track
-        .x
-        .iter()
-        .zip(frames)
-        .map(|(x, s)| serde_json::json!({"frame": s.frame, "x": x, "w": s.weights}))
-        .collect();
-    let doc = serde_json::json!({
-        "channels": prep.puppet.channel_names(),
-        "markers": prep.markers.names,
-        "basis": rows,
-        "rest": rest,
-        "linear": prep.marker_puppet.is_linear(),
-        "frames": per_frame,
-    });
-    crate::atomic::write_file(path, serde_json::to_string(&doc)?.as_bytes())
 }

@@ -1,0 +1,81 @@
+//! Kinds of failure the binary turns into exit codes. Most errors are plain
+//! `anyhow` errors naming the file and the problem (exit 1); these marker
+//! types, somewhere in an error's chain, choose another code.
+
+use std::path::PathBuf;
+
+/// A run stopped by SIGTERM/SIGINT (a farm's cancel, Ctrl-C) before finishing.
+#[derive(Debug, Clone, Copy)]
+pub struct Stopped;
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("stopped by a signal (SIGTERM/SIGINT) before finishing; nothing was written")
+    }
+}
+
+impl std::error::Error for Stopped {}
+
+/// An output path holds a file fdls did not write: fdls refuses to replace it.
+#[derive(Debug, Clone)]
+pub struct NotOurs {
+    /// The file that would have been replaced.
+    pub path: PathBuf,
+    /// Why fdls does not take it for one of its own.
+    pub why: String,
+}
+
+impl std::fmt::Display for NotOurs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: exists and was not written by fdls ({}); refusing to overwrite it. \
+             Choose another output or move the file away",
+            self.path.display(),
+            self.why
+        )
+    }
+}
+
+impl std::error::Error for NotOurs {}
+
+/// Exit code of a stopped run: 128 + SIGTERM, what farm runtimes expect.
+pub const EXIT_STOPPED: u8 = 143;
+/// Exit code of a refusal to overwrite a file fdls did not write.
+pub const EXIT_NOT_OURS: u8 = 3;
+/// Exit code of every other failure (bad input, unreadable file, ...).
+pub const EXIT_FAILED: u8 = 1;
+
+/// The exit code for an error: by the first marker type in its chain.
+pub fn exit_code(e: &anyhow::Error) -> u8 {
+    for cause in e.chain() {
+        if cause.downcast_ref::<Stopped>().is_some() {
+            return EXIT_STOPPED;
+        }
+        if cause.downcast_ref::<NotOurs>().is_some() {
+            return EXIT_NOT_OURS;
+        }
+    }
+    EXIT_FAILED
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anyhow::Context;
+
+    #[test]
+    fn exit_codes_follow_the_chain() {
+        let stopped = Err::<(), _>(Stopped)
+            .context("x.usda: not written")
+            .unwrap_err();
+        assert_eq!(exit_code(&stopped), EXIT_STOPPED);
+        let ours = anyhow::Error::new(NotOurs {
+            path: "a.usda".into(),
+            why: "no provenance".into(),
+        });
+        assert_eq!(exit_code(&ours), EXIT_NOT_OURS);
+        assert!(ours.to_string().contains("a.usda"));
+        assert_eq!(exit_code(&anyhow::anyhow!("bad")), EXIT_FAILED);
+    }
+}

@@ -1,0 +1,480 @@
+//! The flags of every command and their conversion into typed `pipeline`
+//! requests: paths, frame ranges and name patterns parsed, defaults taken
+//! from the model, conflicts refused.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use fdls::base::frames::FrameRange;
+use fdls::base::names::NamePatterns;
+use fdls::net::Manifest;
+use fdls::pipeline::{
+    self, anchor, bundle, compare, finetune, merge, noise, qc, retarget, solve, stage, train,
+};
+use fdls::report::qc::QcRequest;
+use fdls::solve::shot::{ShotInputs, ShotOptions, DEFAULT_ANCHOR_WIDTH_MM};
+
+#[derive(Parser)]
+#[command(
+    name = "fdls",
+    version,
+    about = "Facial performance solver: marker tracks + blendshape puppet -> USD weight layers"
+)]
+pub struct Cli {
+    /// More log output.
+    #[arg(long, short, global = true)]
+    pub verbose: bool,
+    /// Errors only.
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    /// Progress display: bars on a terminal, or `openjd` status/progress lines
+    /// on stdout for Open Job Description runtimes (Deadline Cloud, openjd run).
+    #[arg(long, global = true, value_enum, default_value_t = ProgressMode::Bar)]
+    pub progress: ProgressMode,
+    /// Print the command's outcome as JSON on stdout (for scripts and farm tools).
+    #[arg(long, global = true)]
+    pub json: bool,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Clone, Copy, PartialEq, ValueEnum)]
+pub enum ProgressMode {
+    Bar,
+    Openjd,
+    None,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Solve a shot's marker track into animated weights, written as a USD over layer.
+    Solve(SolveArgs),
+    /// Edit a shot's anchor poses (shape alignment, paper §4.4.2).
+    Anchor {
+        #[command(subcommand)]
+        command: AnchorCommand,
+    },
+    /// Farm jobs for whole sequences (Open Job Description, OpenCue).
+    Farm {
+        #[command(subcommand)]
+        command: FarmCommand,
+    },
+    /// Merge a shot's chunk layers (from chunked farm solves) into one shot layer.
+    Merge(merge::MergeRequest),
+    /// Fine-tune a solve with L-BFGS on chosen channels, markers and frames.
+    Finetune(FinetuneArgs),
+    /// Write solved weights onto another puppet through a channel map.
+    Retarget(retarget::RetargetRequest),
+    /// Write a QC report (HTML + SVG plots, qc.json) of a shot's solves.
+    Report(ReportArgs),
+    /// Train the seven region networks on the puppet's own markers (FACS one-hot + ROMs).
+    Train(TrainArgs),
+    /// Estimate per-marker tracking jitter from a shot, for training augmentation.
+    Noise(noise::NoiseRequest),
+    /// Assemble a shot stage: the given layers (strongest first) over the puppet.
+    Stage(stage::StageRequest),
+    /// Accuracy of a solve layer against a truth layer.
+    Compare(compare::CompareRequest),
+    /// Write the built-in sample: procedural puppet, neutral markers, a shot and its truth.
+    Sample {
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write the sample, solve it, and report accuracy against its truth.
+    Demo {
+        #[arg(long, default_value = "fdls-demo")]
+        out: PathBuf,
+    },
+    /// Inspect a marker track (USD or Alembic) as fdls reads it.
+    Track {
+        #[command(subcommand)]
+        command: TrackCommand,
+    },
+    /// Inspect an Alembic archive.
+    Abc {
+        #[command(subcommand)]
+        command: AbcCommand,
+    },
+    /// Inspect or evaluate a puppet.
+    Rig {
+        #[command(subcommand)]
+        command: RigCommand,
+    },
+}
+
+/// The rig: a model directory (whose training puppet and markers are the
+/// defaults), or a puppet and its neutral markers.
+#[derive(Args)]
+pub struct RigArgs {
+    /// A model directory from `fdls train`.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// UsdSkel puppet (.usda/.usdc/.usdz); with --model, defaults to the one it was trained on.
+    #[arg(long)]
+    pub puppet: Option<PathBuf>,
+    /// Neutral markers (a Points prim with `markerNames`); with --model, defaults to the training ones.
+    #[arg(long)]
+    pub markers: Option<PathBuf>,
+}
+
+impl RigArgs {
+    fn inputs(&self, shot: PathBuf) -> Result<(ShotInputs, Option<Manifest>)> {
+        pipeline::shot_inputs(
+            self.model.as_deref(),
+            self.puppet.clone(),
+            self.markers.clone(),
+            shot,
+        )
+    }
+}
+
+/// Shape alignment of the shot: the same flags for every command.
+#[derive(Args)]
+pub struct AlignArgs {
+    /// Align the shot on this (neutral) frame (shorthand for an anchor layer holding one neutral anchor).
+    #[arg(long, conflicts_with = "anchors")]
+    pub neutral_frame: Option<f64>,
+    /// Align the shot on the anchor poses of this layer (`fdls anchor add`).
+    #[arg(long)]
+    pub anchors: Option<PathBuf>,
+    /// Kernel width of the local (second and later) anchors: RMS marker
+    /// distance, in mm, at which an anchor's offsets fall to 61%.
+    #[arg(long, default_value_t = DEFAULT_ANCHOR_WIDTH_MM)]
+    pub anchor_width_mm: f64,
+    /// Skip track markers that the neutral set does not name instead of failing.
+    #[arg(long)]
+    pub ignore_unknown_markers: bool,
+}
+
+impl AlignArgs {
+    fn options(&self, frames: Option<FrameRange>) -> ShotOptions {
+        ShotOptions {
+            frames,
+            neutral_frame: self.neutral_frame,
+            anchors: self.anchors.clone(),
+            anchor_width_mm: Some(self.anchor_width_mm),
+            ignore_unknown_markers: self.ignore_unknown_markers,
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, ValueEnum)]
+pub enum Method {
+    /// Per-frame bounded least squares on the puppet (paper Eq. 2).
+    Qp,
+    /// The trained region networks (needs --model).
+    Learned,
+}
+
+#[derive(Args)]
+pub struct SolveArgs {
+    /// qp, or learned (the default when --model is given).
+    #[arg(long, value_enum)]
+    method: Option<Method>,
+    #[command(flatten)]
+    rig: RigArgs,
+    /// With --model: a layer whose jaw channels replace the predicted jaw (the jaw pass).
+    #[arg(long)]
+    jaw: Option<PathBuf>,
+    /// The shot's marker track (USD Points or per-marker Xforms, or Alembic).
+    #[arg(long)]
+    shot: PathBuf,
+    /// Frames to solve: `1001-1100`, `1001-1100:2`, `1001,1005,1010-1020`. Default: all.
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    #[command(flatten)]
+    align: AlignArgs,
+    /// With --model: the jaw pass. Write only the jaw network's channels (all others 0).
+    #[arg(long, conflicts_with = "jaw")]
+    jaw_only: bool,
+    /// Output weight layer (.usda or .usdc).
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write a shot stage: sublayers [solve, puppet].
+    #[arg(long)]
+    stage: Option<PathBuf>,
+    /// Write the per-frame least-squares problems and solutions as JSON.
+    #[arg(long, hide = true)]
+    export_problem: Option<PathBuf>,
+}
+
+impl SolveArgs {
+    pub fn request(self) -> Result<solve::SolveRequest> {
+        let qp = self.method.map(|m| m == Method::Qp);
+        let (inputs, _) = self.rig.inputs(self.shot.clone())?;
+        let opts = self.align.options(self.frames.clone());
+        pipeline::check_alignment(&opts)?;
+        Ok(solve::SolveRequest {
+            inputs,
+            opts,
+            method: solve::SolveMethod::choose(qp, self.rig.model, self.jaw, self.jaw_only)?,
+            out: self.out,
+            stage: self.stage,
+            export_problem: self.export_problem,
+        })
+    }
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    #[arg(long)]
+    puppet: PathBuf,
+    #[arg(long)]
+    markers: PathBuf,
+    /// ROM animation layers (SkelAnimation blendShapeWeights time samples); repeatable.
+    #[arg(long)]
+    rom: Vec<PathBuf>,
+    /// Baked training pairs from the DCC, TRACK=WEIGHTS (a marker track and the weights
+    /// layer that drove it); repeatable. fdls then never evaluates the puppet for them.
+    #[arg(long)]
+    baked: Vec<String>,
+    /// Leave out the FACS one-hot animation.
+    #[arg(long)]
+    no_facs: bool,
+    /// Training config (TOML); see README.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Do nothing when the model directory already holds a model trained on these
+    /// inputs (content hashes), config, seed and fdls version.
+    #[arg(long)]
+    skip_if_current: bool,
+    /// Model directory to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl TrainArgs {
+    pub fn request(self) -> Result<train::TrainRequest> {
+        Ok(train::TrainRequest {
+            puppet: self.puppet,
+            markers: self.markers,
+            roms: self.rom,
+            baked: train::parse_baked(&self.baked)?,
+            no_facs: self.no_facs,
+            config: self.config,
+            seed: self.seed,
+            out: self.out,
+            skip_if_current: self.skip_if_current,
+        }
+        .absolute())
+    }
+}
+
+#[derive(Args)]
+pub struct FinetuneArgs {
+    /// With --model, its jaw channels stay frozen unless named in --channels.
+    #[command(flatten)]
+    rig: RigArgs,
+    #[arg(long)]
+    shot: PathBuf,
+    /// The solve to start from: a weight layer, or a stage of layers (composed).
+    #[arg(long)]
+    solve: PathBuf,
+    /// Channels to fine-tune: names and globs, e.g. `mouth*,jawOpen`. Default: all but the jaw's.
+    #[arg(long)]
+    channels: Option<NamePatterns>,
+    /// Markers to match on: names and globs, e.g. `lip*`. Default: all.
+    #[arg(long)]
+    marker_set: Option<NamePatterns>,
+    /// Frames to fine-tune (OpenJD range syntax). Default: every solved frame.
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    #[command(flatten)]
+    align: AlignArgs,
+    /// λ of the temporal smoothness term (mm² per squared weight step); 0 = off.
+    #[arg(long, default_value_t = 0.0)]
+    smoothness: f64,
+    /// The fine-tuned layer: complete arrays on every frame of --solve.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl FinetuneArgs {
+    pub fn request(self) -> Result<finetune::FinetuneRequest> {
+        if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
+            bail!("--smoothness must be a number >= 0");
+        }
+        let (inputs, manifest) = self.rig.inputs(self.shot.clone())?;
+        Ok(finetune::FinetuneRequest {
+            inputs,
+            opts: pipeline::alignment_like(self.align.options(self.frames.clone()), &self.solve)?,
+            solve: self.solve,
+            channels: self.channels,
+            markers: self.marker_set,
+            smoothness: self.smoothness,
+            jaw_channels: manifest.map(|m| m.jaw_channels),
+            out: self.out,
+        })
+    }
+}
+
+#[derive(Args)]
+pub struct ReportArgs {
+    #[command(flatten)]
+    rig: RigArgs,
+    #[arg(long)]
+    shot: PathBuf,
+    /// Solve layers, repeatable: e.g. the raw solve, then its fine-tune. Anchors are suggested for the first.
+    #[arg(long, required = true)]
+    solve: Vec<PathBuf>,
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    #[command(flatten)]
+    align: AlignArgs,
+    /// Also plot this marker group (names/globs, e.g. `lip*`); repeatable.
+    #[arg(long)]
+    marker_set: Vec<NamePatterns>,
+    /// How many anchor frames to suggest.
+    #[arg(long, default_value_t = 3)]
+    suggest: usize,
+    /// Folder for index.html and qc.json.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl ReportArgs {
+    pub fn request(self) -> Result<qc::ReportRequest> {
+        let (inputs, _) = self.rig.inputs(self.shot.clone())?;
+        Ok(qc::ReportRequest {
+            qc: QcRequest {
+                inputs,
+                opts: pipeline::alignment_like(self.align.options(None), &self.solve[0])?,
+                solves: self.solve,
+                truth: self.truth,
+                suggestions: self.suggest,
+                marker_sets: self.marker_set,
+            },
+            out: self.out,
+        })
+    }
+}
+
+#[derive(Subcommand)]
+pub enum AnchorCommand {
+    /// Add an anchor pose (or replace the one at that frame). The first anchor
+    /// of a layer is global; later ones are local to similar poses.
+    Add {
+        /// The anchor layer (created if absent).
+        #[arg(long)]
+        anchors: PathBuf,
+        /// The shot frame the anchor pose is at.
+        #[arg(long)]
+        frame: f64,
+        /// The frame shows the neutral face (w_a = 0).
+        #[arg(long, group = "pose")]
+        neutral: bool,
+        /// Copy w_a from this weight layer (a solve, an edit, a truth layer).
+        #[arg(long, group = "pose")]
+        weights: Option<PathBuf>,
+        /// With --weights: the layer's frame to copy (default: --frame).
+        #[arg(long, requires = "weights")]
+        at: Option<f64>,
+        /// Type w_a in: `jawOpen=0.4,mouthSmileLeft=0.2` (others 0).
+        #[arg(long, group = "pose")]
+        set: Option<String>,
+        /// Check the channel names against this puppet.
+        #[arg(long)]
+        puppet: Option<PathBuf>,
+    },
+    /// List the anchors in application order.
+    List {
+        #[arg(long)]
+        anchors: PathBuf,
+    },
+    /// Remove the anchor at a frame.
+    Remove {
+        #[arg(long)]
+        anchors: PathBuf,
+        #[arg(long)]
+        frame: f64,
+    },
+}
+
+impl AnchorCommand {
+    pub fn request(self) -> Result<anchor::AnchorRequest> {
+        Ok(match self {
+            AnchorCommand::Add {
+                anchors,
+                frame,
+                neutral,
+                weights,
+                at,
+                set,
+                puppet,
+            } => {
+                let weights = match (neutral, weights, set) {
+                    (true, _, _) => anchor::AnchorWeights::Neutral,
+                    (_, Some(path), _) => anchor::AnchorWeights::Layer { path, at },
+                    (_, _, Some(set)) => anchor::AnchorWeights::Typed(set),
+                    _ => bail!("say what the anchor frame shows: --neutral, --weights LAYER [--at F] or --set name=value,..."),
+                };
+                anchor::AnchorRequest::Add {
+                    anchors,
+                    frame,
+                    weights,
+                    puppet,
+                }
+            }
+            AnchorCommand::List { anchors } => anchor::AnchorRequest::List { anchors },
+            AnchorCommand::Remove { anchors, frame } => {
+                anchor::AnchorRequest::Remove { anchors, frame }
+            }
+        })
+    }
+}
+
+#[derive(Subcommand)]
+pub enum FarmCommand {
+    /// Write the job for a sequence: train once, solve every shot in chunks, merge, report.
+    Bundle(bundle::BundleRequest),
+}
+
+#[derive(Subcommand)]
+pub enum TrackCommand {
+    /// Frames, marker names and positions (null where occluded) as JSON.
+    Dump {
+        #[arg(long)]
+        shot: PathBuf,
+    },
+    /// Frame range, rate, units and occlusions, in words.
+    Info {
+        #[arg(long)]
+        shot: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+pub enum AbcCommand {
+    /// List objects, schemas, properties and time samplings.
+    Ls { file: PathBuf },
+    /// Print what fdls decodes for one object (Points, PolyMesh, Xform) as JSON.
+    Dump {
+        file: PathBuf,
+        /// Full object path, e.g. /markers_grp/noseBridge.
+        #[arg(long)]
+        object: String,
+    },
+}
+
+#[derive(Subcommand)]
+pub enum RigCommand {
+    /// Channels, meshes, in-betweens and correctives of a puppet.
+    Info {
+        #[arg(long)]
+        puppet: PathBuf,
+    },
+    /// Evaluate g(w): write the deformed mesh points as JSON.
+    Eval {
+        #[arg(long)]
+        puppet: PathBuf,
+        /// JSON object {channel: weight}; channels not named are 0.
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}

@@ -1,0 +1,248 @@
+//! `fdls anchor add/list/remove`: edit a shot's anchor layer (paper §4.4.2).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+
+use crate::base::frames::Frame;
+use crate::capture::anchors::{parse_weight_list, AnchorPose, AnchorSet, AnchorSource};
+use crate::provenance::{check_overwritable, Provenance, Stage};
+use crate::rig::animation::read_weight_layer;
+
+/// What the anchor frame shows.
+#[derive(Debug, Clone)]
+pub enum AnchorWeights {
+    /// The neutral face (w_a = 0).
+    Neutral,
+    /// Copied from a weight layer at a frame (default: the anchor's own).
+    Layer {
+        /// The layer (a solve, an edit, a truth layer).
+        path: PathBuf,
+        /// Its frame to copy.
+        at: Option<Frame>,
+    },
+    /// Typed in: `jawOpen=0.4,mouthSmile_L=0.2` (others 0).
+    Typed(String),
+}
+
+/// An edit of an anchor layer.
+#[derive(Debug, Clone)]
+pub enum AnchorRequest {
+    /// Add an anchor, or replace the one at its frame.
+    Add {
+        /// The anchor layer (created if absent).
+        anchors: PathBuf,
+        /// The shot frame.
+        frame: Frame,
+        /// What it shows.
+        weights: AnchorWeights,
+        /// Check the channel names against this puppet.
+        puppet: Option<PathBuf>,
+    },
+    /// List the anchors in application order.
+    List {
+        /// The anchor layer.
+        anchors: PathBuf,
+    },
+    /// Remove the anchor at a frame.
+    Remove {
+        /// The anchor layer.
+        anchors: PathBuf,
+        /// The frame.
+        frame: Frame,
+    },
+}
+
+/// One anchor as listed.
+#[derive(Debug, Clone, Serialize)]
+pub struct AnchorEntry {
+    /// The shot frame.
+    pub frame: Frame,
+    /// Whether it applies to every frame (the first) or to similar poses.
+    pub global: bool,
+    /// Where its weights came from, in words.
+    pub source: String,
+    /// Its non-zero weights.
+    pub weights: Vec<(String, f64)>,
+}
+
+/// The layer after the edit (or as listed).
+#[derive(Debug, Clone, Serialize)]
+pub struct AnchorOutcome {
+    /// The anchor layer.
+    pub layer: PathBuf,
+    /// What was done: `added`, `replaced`, `removed` or `listed`.
+    pub action: &'static str,
+    /// The frame edited.
+    pub frame: Option<Frame>,
+    /// The anchors now in the layer.
+    pub anchors: Vec<AnchorEntry>,
+}
+
+impl std::fmt::Display for AnchorOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.anchors.len();
+        let frame = self.frame.unwrap_or_default();
+        let l = self.layer.display();
+        match self.action {
+            "added" => write!(
+                f,
+                "fdls: added an anchor at frame {frame}; {n} anchor(s) -> {l}"
+            ),
+            "replaced" => write!(
+                f,
+                "fdls: replaced the anchor at frame {frame}; {n} anchor(s) -> {l}"
+            ),
+            "removed" => write!(
+                f,
+                "fdls: removed the anchor at frame {frame}; {n} left -> {l}"
+            ),
+            _ => write!(f, "fdls: {n} anchor(s) in {l}"),
+        }
+    }
+}
+
+impl super::Outcome for AnchorOutcome {
+    fn data(&self) -> Option<String> {
+        (self.action == "listed").then(|| {
+            let lines: Vec<String> = self
+                .anchors
+                .iter()
+                .map(|a| {
+                    let w: Vec<String> = a
+                        .weights
+                        .iter()
+                        .map(|(c, w)| format!("{c}={w:.3}"))
+                        .collect();
+                    format!(
+                        "{:>8}  {:<6}  {:<40}  {}",
+                        a.frame,
+                        if a.global { "global" } else { "local" },
+                        a.source,
+                        if w.is_empty() {
+                            "(all channels 0)".to_string()
+                        } else {
+                            w.join(" ")
+                        }
+                    )
+                })
+                .collect();
+            lines.join("\n")
+        })
+    }
+}
+
+fn entries(set: &AnchorSet) -> Vec<AnchorEntry> {
+    set.anchors
+        .iter()
+        .enumerate()
+        .map(|(i, a)| AnchorEntry {
+            frame: a.frame,
+            global: i == 0,
+            source: a.source.describe(),
+            weights: a
+                .weights
+                .iter()
+                .filter(|(_, &w)| w != 0.0)
+                .map(|(c, &w)| (c.clone(), w))
+                .collect(),
+        })
+        .collect()
+}
+
+/// The anchor pose a request describes.
+fn pose(frame: Frame, weights: &AnchorWeights) -> Result<AnchorPose> {
+    Ok(match weights {
+        AnchorWeights::Neutral => AnchorPose {
+            frame,
+            weights: Default::default(),
+            source: AnchorSource::Neutral,
+        },
+        AnchorWeights::Layer { path, at } => {
+            let a = read_weight_layer(path)?;
+            let f2 = at.unwrap_or(frame);
+            let i = a.frame_index(f2).with_context(|| {
+                format!(
+                    "{}: no sample at frame {f2} (the layer has frames {}-{})",
+                    path.display(),
+                    a.frames.first().unwrap_or(&0.0),
+                    a.frames.last().unwrap_or(&0.0)
+                )
+            })?;
+            AnchorPose {
+                frame,
+                weights: a
+                    .channels
+                    .iter()
+                    .cloned()
+                    .zip(a.weights[i].clone())
+                    .collect(),
+                source: AnchorSource::Layer {
+                    path: path.display().to_string(),
+                    frame: f2,
+                },
+            }
+        }
+        AnchorWeights::Typed(text) => AnchorPose {
+            frame,
+            weights: parse_weight_list(text)?,
+            source: AnchorSource::Typed,
+        },
+    })
+}
+
+/// Edits or lists an anchor layer.
+pub fn run(req: &AnchorRequest) -> Result<AnchorOutcome> {
+    match req {
+        AnchorRequest::Add {
+            anchors,
+            frame,
+            weights,
+            puppet,
+        } => {
+            let mut layer = if anchors.exists() {
+                check_overwritable(anchors)?;
+                AnchorSet::read(anchors)?
+            } else {
+                AnchorSet::default()
+            };
+            let p = pose(*frame, weights)?;
+            if let Some(pp) = puppet {
+                let rig = crate::rig::read::read_puppet(pp)?;
+                AnchorSet {
+                    anchors: vec![p.clone()],
+                }
+                .resolve(&rig.channel_names(), pp)?;
+            }
+            let replaced = layer.has_frame(*frame);
+            layer.upsert(p);
+            layer.write(anchors, &Provenance::new(Stage::Anchors))?;
+            Ok(AnchorOutcome {
+                layer: anchors.clone(),
+                action: if replaced { "replaced" } else { "added" },
+                frame: Some(*frame),
+                anchors: entries(&layer),
+            })
+        }
+        AnchorRequest::List { anchors } => Ok(AnchorOutcome {
+            layer: anchors.clone(),
+            action: "listed",
+            frame: None,
+            anchors: entries(&AnchorSet::read(anchors)?),
+        }),
+        AnchorRequest::Remove { anchors, frame } => {
+            let mut layer = AnchorSet::read(anchors)?;
+            if !layer.remove(*frame) {
+                bail!("{}: no anchor at frame {frame}", anchors.display());
+            }
+            layer.write(anchors, &Provenance::new(Stage::Anchors))?;
+            Ok(AnchorOutcome {
+                layer: anchors.clone(),
+                action: "removed",
+                frame: Some(*frame),
+                anchors: entries(&layer),
+            })
+        }
+    }
+}

@@ -1,0 +1,126 @@
+//! The commands' work, one module each, for the binary and for any other
+//! tool that drives fdls as a library: `run(&Request) -> Result<Outcome>`.
+//! A request holds typed, validated arguments; an outcome says what was done
+//! and what was measured. Every outcome implements `Display` (the summary
+//! the command prints) and `Serialize` (the `--json` summary scripts and
+//! farm tools read instead of parsing text).
+//!
+//! The modules follow the paper's stages:
+//! - development: [`train`] (and [`noise`], the augmentation's jitter model);
+//! - operation: [`solve`] (raw solve, alignment, matching), [`finetune`];
+//! - output: [`stage`], [`merge`], [`retarget`], [`anchor`];
+//! - checking: [`qc`], [`compare`], [`inspect`];
+//! - the farm: [`bundle`]; the sample: [`demo`].
+
+pub mod anchor;
+pub mod bundle;
+pub mod compare;
+pub mod demo;
+pub mod finetune;
+pub mod inspect;
+pub mod merge;
+pub mod noise;
+pub mod qc;
+pub mod retarget;
+pub mod solve;
+pub mod stage;
+pub mod train;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+
+use crate::net::Manifest;
+use crate::provenance::Role;
+use crate::solve::shot::{recorded_alignment, ShotInputs, ShotOptions};
+
+/// What every command hands back: a summary for people (`Display`, printed
+/// on stderr) and the same as JSON (`--json`, on stdout). `data` is what the
+/// command prints on stdout without `--json` (file lists, suggested frames).
+pub trait Outcome: std::fmt::Display + serde::Serialize {
+    /// Lines for stdout, where a script reads them; none by default.
+    fn data(&self) -> Option<String> {
+        None
+    }
+
+    /// Whether the `Display` summary is printed on stderr (false where
+    /// `data` already says it all).
+    fn log_summary(&self) -> bool {
+        true
+    }
+}
+
+impl Outcome for finetune::FinetuneOutcome {}
+
+/// A shot's inputs: the puppet and neutral markers as given, or else those
+/// the model (if any) was trained on; with the model's manifest.
+pub fn shot_inputs(
+    model: Option<&Path>,
+    puppet: Option<PathBuf>,
+    markers: Option<PathBuf>,
+    shot: PathBuf,
+) -> Result<(ShotInputs, Option<Manifest>)> {
+    let manifest = model.map(Manifest::read).transpose()?;
+    let from = |role: Role| manifest.as_ref().and_then(|m| m.input_path(&role));
+    let inputs = ShotInputs {
+        puppet: puppet
+            .or_else(|| from(Role::Puppet))
+            .context("--puppet (or --model) is required")?,
+        markers: markers
+            .or_else(|| from(Role::Markers))
+            .context("--markers (or --model) is required")?,
+        shot,
+    };
+    Ok((inputs, manifest))
+}
+
+/// Checks the alignment options a user gave.
+pub fn check_alignment(opts: &ShotOptions) -> Result<()> {
+    if let Some(w) = opts.anchor_width_mm {
+        if !(w.is_finite() && w > 0.0) {
+            bail!("--anchor-width-mm must be a positive number of millimetres");
+        }
+    }
+    Ok(())
+}
+
+/// The alignment for a later stage on `solve_layer` (fine-tuning, reports):
+/// `opts` when it names anchors or a neutral frame, else the alignment the
+/// layer recorded, so the later stage sees the markers the solve saw.
+pub fn alignment_like(opts: ShotOptions, solve_layer: &Path) -> Result<ShotOptions> {
+    check_alignment(&opts)?;
+    if opts.anchors.is_some() || opts.neutral_frame.is_some() {
+        return Ok(opts);
+    }
+    let Some(rec) = recorded_alignment(solve_layer)? else {
+        return Ok(opts);
+    };
+    log::info!(
+        "aligning as {} was solved: {}",
+        solve_layer.display(),
+        rec.describe_alignment()
+    );
+    Ok(ShotOptions {
+        frames: opts.frames,
+        ignore_unknown_markers: opts.ignore_unknown_markers,
+        ..rec
+    })
+}
+
+/// Whether two paths name the same existing file (links resolved).
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}
+
+/// The mean of some numbers (0 for none).
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    if n == 0 {
+        0.0
+    } else {
+        s / n as f64
+    }
+}

@@ -1,0 +1,146 @@
+//! A self-contained sample: a procedural face puppet (UsdSkel, 16 channels,
+//! a true in-between on `jawOpen`, one fdls corrective), its painted neutral
+//! markers, a ROM, and a shot with known truth, all written by fdls itself.
+//!
+//! The shot behaves like a capture, not like the puppet: the paint mask sits
+//! slightly off the puppet's markers, every marker jitters, and one lip marker
+//! is occluded for a few frames. `fdls demo` solves it.
+//!
+//! One module per file: [`face`] (the procedural geometry), `puppet`,
+//! `markers`, `shot` (the track, truth and ROM) and `sequence`.
+
+mod face;
+mod markers;
+mod puppet;
+mod sequence;
+mod shot;
+
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use openusd::sdf::{Specifier, Value};
+
+use crate::base::units::{StageUnits, UpAxis};
+use crate::usdio::{self, tokens, AttrSpec, LayerBuilder};
+
+/// The sample shot's first frame.
+pub const FIRST_FRAME: f64 = 1001.0;
+/// The sample shot's length.
+pub const FRAMES: usize = 120;
+/// The sample shot's rate.
+pub const FPS: f64 = 24.0;
+/// The sample puppet's SkelAnimation.
+pub const ANIM_PATH: &str = "/Face/Skel/Anim";
+
+/// The files `write_sample` produces.
+#[derive(Debug, Clone)]
+pub struct SampleFiles {
+    /// The UsdSkel puppet.
+    pub puppet: PathBuf,
+    /// A ROM animation of it.
+    pub rom: PathBuf,
+    /// Its neutral markers.
+    pub markers: PathBuf,
+    /// The shot's marker track.
+    pub shot: PathBuf,
+    /// The weights the shot was performed with.
+    pub truth: PathBuf,
+    /// A two-shot sequence manifest of the sample (`fdls farm bundle`).
+    pub sequence: PathBuf,
+}
+
+impl SampleFiles {
+    /// Where the sample's files go in `dir`.
+    pub fn in_dir(dir: &Path) -> SampleFiles {
+        SampleFiles {
+            puppet: dir.join("puppet.usda"),
+            rom: dir.join("rom.usda"),
+            markers: dir.join("markers_neutral.usda"),
+            shot: dir.join("shot").join("markers.usda"),
+            truth: dir.join("shot").join("truth_weights.usda"),
+            sequence: dir.join("sequence.toml"),
+        }
+    }
+
+    /// Every file the sample writes (the anchor layers included).
+    pub fn all(&self, dir: &Path) -> Vec<PathBuf> {
+        let mut v = vec![
+            self.puppet.clone(),
+            self.rom.clone(),
+            self.markers.clone(),
+            self.shot.clone(),
+            self.truth.clone(),
+            self.sequence.clone(),
+        ];
+        v.extend(sequence::anchor_layers(dir));
+        v
+    }
+}
+
+const UNITS: StageUnits = StageUnits {
+    meters_per_unit: 0.01,
+    up_axis: UpAxis::Y,
+};
+
+/// Writes the sample into `dir`: puppet, neutral markers, ROM, shot, truth,
+/// anchor layers and the sequence manifest.
+pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
+    let files = SampleFiles::in_dir(dir);
+    let face = face::Face::new();
+    let names: Vec<String> = face::channels()
+        .iter()
+        .map(|(n, _)| n.to_string())
+        .collect();
+    puppet::write_puppet(&files.puppet, &face, &names)?;
+    let marker_vertex = markers::write_neutral_markers(&files.markers, &face)?;
+    shot::write_shot(&files, &names, &marker_vertex)?;
+    shot::write_rom_and_truth(&files, &names)?;
+    sequence::write_sequence(dir, &files)?;
+    Ok(files)
+}
+
+/// A layer with the sample's stage metadata (centimetres, Y up).
+fn sample_layer(default_prim: &str) -> LayerBuilder {
+    let mut b = LayerBuilder::new();
+    b.layer_meta(tokens::DEFAULT_PRIM, Value::Token(default_prim.into()));
+    b.layer_meta(
+        tokens::METERS_PER_UNIT,
+        Value::Double(UNITS.meters_per_unit),
+    );
+    b.layer_meta(tokens::UP_AXIS, Value::Token(UNITS.up_axis.token().into()));
+    b
+}
+
+/// A Points prim (under a typeless root) carrying the marker names.
+fn marker_points(b: &mut LayerBuilder, path: &str, names: &[String]) -> Result<()> {
+    let root = &path[..path[1..].find('/').map(|i| i + 1).unwrap_or(path.len())];
+    b.prim(root, Specifier::Def, None)?;
+    b.prim(path, Specifier::Def, Some(tokens::POINTS_TYPE))?;
+    b.attr(
+        path,
+        AttrSpec::new(tokens::MARKER_NAMES, "token[]")
+            .uniform()
+            .custom(),
+        usdio::tokens(names),
+    )?;
+    Ok(())
+}
+
+/// Deterministic pseudo-random numbers, so the sample is byte-identical everywhere.
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+    }
+
+    fn normal(&mut self) -> f64 {
+        let (a, b) = (self.next().max(1e-12), self.next());
+        (-2.0 * a.ln()).sqrt() * (2.0 * PI * b).cos()
+    }
+}

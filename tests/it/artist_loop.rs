@@ -1,0 +1,780 @@
+//! The artist loop on the built-in sample: anchor layers, the jaw pass,
+//! fine-tuning, the layer stack (checked with usd-core), retargeting and the
+//! QC report (checked in headless Chromium).
+
+use crate::util::*;
+
+use std::path::{Path, PathBuf};
+
+const ANIM: &str = "/Face/Skel/Anim";
+
+fn frames_csv(a: u32, b: u32) -> String {
+    (a..=b).map(|f| f.to_string()).collect::<Vec<_>>().join(",")
+}
+
+/// Composed weights per frame as read by usd-core.
+fn composed(layer: &Path, frames: &str) -> (Vec<String>, serde_json::Value) {
+    let v = json(&usdref(&["read-composed", s(layer), ANIM, frames]));
+    let names = v["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap().to_string())
+        .collect();
+    (names, v["weights"].clone())
+}
+
+fn row(w: &serde_json::Value, f: u32) -> Vec<f64> {
+    w[f.to_string()]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
+/// `fdls finetune` of the mouth channels on the lip markers over 1020-1060;
+/// asserts success and returns stderr.
+fn lip_finetune(m: &Path, shot: &Path, solve: &Path, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "finetune",
+        "--model",
+        s(m),
+        "--shot",
+        s(shot),
+        "--solve",
+        s(solve),
+        "--channels",
+        "mouth*",
+        "--marker-set",
+        "lip*",
+        "--frames",
+        "1020-1060",
+        "--out",
+        s(out),
+    ];
+    args.extend_from_slice(extra);
+    let o = fdls(&args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "finetune failed:\n{err}");
+    err
+}
+
+fn train(d: &Path) -> PathBuf {
+    train_sample_seeded(d, "model", "3")
+}
+
+#[test]
+fn anchor_layers_edit_and_drive_both_solves() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let a = d.join("anchors.usda");
+    let puppet = d.join("puppet.usda");
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        "1001",
+        "--neutral",
+    ]);
+    // The layer is plain USD: usd-core reads the schema's attributes.
+    let f = json(&usdref(&["anchor-dump", s(&a)]));
+    assert_eq!(f["version"], 1);
+    assert_eq!(f["anchors"][0]["frame"], 1001.0);
+    assert_eq!(f["anchors"][0]["source"], "neutral");
+    // A neutral anchor layer is the same alignment as --neutral-frame, for both methods.
+    let m = train(d);
+    let shot = d.join("shot/markers.usda");
+    let neutral = d.join("markers_neutral.usda");
+    for method in ["qp", "learned"] {
+        let by_flag = d.join(format!("{method}_flag.usda"));
+        let by_layer = d.join(format!("{method}_layer.usda"));
+        for (out, extra) in [
+            (&by_flag, ["--neutral-frame", "1001"]),
+            (&by_layer, ["--anchors", s(&a)]),
+        ] {
+            let mut args = vec![
+                "solve",
+                "--method",
+                method,
+                "--shot",
+                s(&shot),
+                "--out",
+                s(out),
+            ];
+            if method == "qp" {
+                args.extend(["--puppet", s(&puppet), "--markers", s(&neutral)]);
+            } else {
+                args.extend(["--model", s(&m)]);
+            }
+            args.extend(extra);
+            fdls_ok(&args);
+        }
+        let all = frames_csv(1001, 1120);
+        assert_eq!(
+            composed(&by_flag, &all),
+            composed(&by_layer, &all),
+            "{method}"
+        );
+    }
+    // Typed, copied and replaced anchors; list shows them in order.
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        "1060",
+        "--set",
+        "jawOpen=0.6,mouthSmile_L=0.2",
+        "--puppet",
+        s(&puppet),
+    ]);
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        "1090",
+        "--weights",
+        s(&d.join("shot/truth_weights.usda")),
+        "--at",
+        "1091",
+    ]);
+    let list = fdls_ok(&["anchor", "list", "--anchors", s(&a)]);
+    let lines: Vec<&str> = list.lines().collect();
+    assert_eq!(lines.len(), 3, "{list}");
+    assert!(
+        lines[0].contains("1001") && lines[0].contains("global"),
+        "{list}"
+    );
+    assert!(
+        lines[1].contains("1060") && lines[1].contains("jawOpen=0.600"),
+        "{list}"
+    );
+    assert!(
+        lines[2].contains("1090") && lines[2].contains("at frame 1091"),
+        "{list}"
+    );
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        "1060",
+        "--set",
+        "jawOpen=0.5",
+    ]);
+    let list = fdls_ok(&["anchor", "list", "--anchors", s(&a)]);
+    assert!(
+        list.contains("jawOpen=0.500") && !list.contains("0.600"),
+        "{list}"
+    );
+    // Three anchors change the solve; removing two gives the neutral solve back.
+    let three = d.join("three.usda");
+    sample_qp_solve(d, &["--anchors", s(&a)], &three);
+    let all = frames_csv(1001, 1120);
+    assert_ne!(
+        composed(&three, &all),
+        composed(&d.join("qp_flag.usda"), &all)
+    );
+    fdls_ok(&["anchor", "remove", "--anchors", s(&a), "--frame", "1060"]);
+    fdls_ok(&["anchor", "remove", "--anchors", s(&a), "--frame", "1090"]);
+    let back = d.join("back.usda");
+    sample_qp_solve(d, &["--anchors", s(&a)], &back);
+    assert_eq!(
+        composed(&back, &all),
+        composed(&d.join("qp_flag.usda"), &all)
+    );
+    // Bad anchors are refused with the file named.
+    fdls_fails(
+        &[
+            "anchor",
+            "add",
+            "--anchors",
+            s(&a),
+            "--frame",
+            "1010",
+            "--set",
+            "jawOpn=0.5",
+            "--puppet",
+            s(&puppet),
+        ],
+        &["jawOpn", "not a channel"],
+    );
+    fdls_fails(
+        &["anchor", "remove", "--anchors", s(&a), "--frame", "1234"],
+        &["anchors.usda", "no anchor at frame 1234"],
+    );
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        "5000",
+        "--neutral",
+    ]);
+    fdls_fails(
+        &[
+            "solve",
+            "--puppet",
+            s(&puppet),
+            "--markers",
+            s(&d.join("markers_neutral.usda")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--anchors",
+            s(&a),
+            "--out",
+            s(&d.join("x.usda")),
+        ],
+        &["anchor frame 5000 is not in the shot", "markers.usda"],
+    );
+    fdls_fails(
+        &["anchor", "list", "--anchors", s(&puppet)],
+        &["puppet.usda", "not an fdls anchor layer"],
+    );
+    // An artist's file is never replaced by an anchor layer.
+    let theirs = d.join("theirs.usda");
+    std::fs::write(&theirs, "#usda 1.0\n").unwrap();
+    fdls_fails(
+        &[
+            "anchor",
+            "add",
+            "--anchors",
+            s(&theirs),
+            "--frame",
+            "1001",
+            "--neutral",
+        ],
+        &["theirs.usda", "refusing to overwrite"],
+    );
+    assert_eq!(std::fs::read_to_string(&theirs).unwrap(), "#usda 1.0\n");
+}
+
+#[test]
+fn jaw_pass_finetune_and_artist_edit_compose_as_a_stack() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let m = train(d);
+    let shot = d.join("shot/markers.usda");
+    let all = frames_csv(1001, 1120);
+    // 1. The jaw pass: only the jaw's channels are non-zero.
+    let jaw = d.join("jaw.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--jaw-only",
+        "--out",
+        s(&jaw),
+    ]);
+    let (names, w) = composed(&jaw, &all);
+    let is_jaw = |n: &str| n.starts_with("jaw");
+    let mut jaw_moves = false;
+    for f in 1001..=1120 {
+        for (c, v) in row(&w, f).iter().enumerate() {
+            if is_jaw(&names[c]) {
+                jaw_moves |= *v > 0.05;
+            } else {
+                assert_eq!(*v, 0.0, "frame {f}: {} in the jaw pass", names[c]);
+            }
+        }
+    }
+    assert!(jaw_moves, "the jaw pass has no jaw motion");
+    // 2. The artist sets jawOpen to 0.35 everywhere in a DCC edit layer.
+    let jaw_edit = d.join("jaw_edit.usda");
+    usdref(&[
+        "author-edit",
+        s(&jaw_edit),
+        s(&jaw),
+        ANIM,
+        "jawOpen",
+        "0.35",
+        &all,
+    ]);
+    // 3. The jaw-conditioned solve on the edited jaw.
+    let solve = d.join("solve.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--jaw",
+        s(&jaw_edit),
+        "--out",
+        s(&solve),
+    ]);
+    let (sn, sw) = composed(&solve, &all);
+    let k = sn.iter().position(|n| n == "jawOpen").unwrap();
+    for f in 1001..=1120 {
+        assert!(
+            (row(&sw, f)[k] - 0.35).abs() < 1e-6,
+            "frame {f}: the edited jaw was not used"
+        );
+    }
+    // 4. Fine-tune the mouth on the lip markers over 1020-1060.
+    let ft = d.join("finetune.usda");
+    lip_finetune(&m, &shot, &solve, &ft, &["--neutral-frame", "1001"]);
+    let (fnames, fw) = composed(&ft, &all);
+    assert_eq!(
+        fnames, sn,
+        "the fine-tune carries the complete channel list"
+    );
+    let mut changed = 0;
+    for f in 1001..=1120 {
+        let (a, b) = (row(&sw, f), row(&fw, f));
+        for c in 0..a.len() {
+            if (1020..=1060).contains(&f) && sn[c].starts_with("mouth") {
+                assert!((0.0..=1.0).contains(&b[c]));
+                changed += (a[c] != b[c]) as usize;
+            } else {
+                assert_eq!(
+                    a[c].to_bits(),
+                    b[c].to_bits(),
+                    "frame {f} {}: not bit-identical",
+                    sn[c]
+                );
+            }
+        }
+    }
+    assert!(changed > 20, "fine-tuning changed only {changed} values");
+    // The lip-marker fit never got worse on any fine-tuned frame (the report measures it).
+    let rep = d.join("report");
+    fdls_ok(&[
+        "report",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--solve",
+        s(&solve),
+        "--solve",
+        s(&ft),
+        "--marker-set",
+        "lip*",
+        "--truth",
+        s(&d.join("shot/truth_weights.usda")),
+        "--out",
+        s(&rep),
+    ]);
+    let qc = json(&std::fs::read_to_string(rep.join("qc.json")).unwrap());
+    let frames: Vec<f64> = qc["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let before = qc["series"][1]["per_region"]["lip*"].as_array().unwrap();
+    let after = qc["series"][2]["per_region"]["lip*"].as_array().unwrap();
+    let mut lowered = 0;
+    for (i, f) in frames.iter().enumerate() {
+        let (b, a) = (before[i].as_f64().unwrap(), after[i].as_f64().unwrap());
+        if (1020.0..=1060.0).contains(f) {
+            assert!(a <= b + 1e-9, "frame {f}: lip RMSE rose {b} -> {a}");
+            lowered += (a < b - 1e-6) as usize;
+        } else {
+            assert_eq!(a, b, "frame {f} outside the range changed");
+        }
+    }
+    assert!(
+        lowered >= 35,
+        "lip RMSE lowered on only {lowered} of 41 frames"
+    );
+    // The smoothness term trades a little fit for steadier curves.
+    let smooth = d.join("smooth.usda");
+    lip_finetune(
+        &m,
+        &shot,
+        &solve,
+        &smooth,
+        &["--neutral-frame", "1001", "--smoothness", "20"],
+    );
+    let range = frames_csv(1020, 1060);
+    let jitter = |p: &Path| {
+        let (_, w) = composed(p, &range);
+        let mut j = 0.0;
+        for f in 1021..1060 {
+            let (a, b, c) = (row(&w, f - 1), row(&w, f), row(&w, f + 1));
+            j += (0..a.len())
+                .map(|i| (a[i] - 2.0 * b[i] + c[i]).abs())
+                .sum::<f64>();
+        }
+        j
+    };
+    assert!(
+        jitter(&smooth) < 0.8 * jitter(&ft),
+        "smoothness did not smooth: {} vs {}",
+        jitter(&smooth),
+        jitter(&ft)
+    );
+    // Without alignment flags, fine-tuning aligns the shot as the solve recorded.
+    let ft2 = d.join("finetune2.usda");
+    let err = lip_finetune(&m, &shot, &solve, &ft2, &[]);
+    assert!(
+        err.contains("aligning as") && err.contains("neutral frame 1001"),
+        "{err}"
+    );
+    assert_eq!(composed(&ft2, &all), composed(&ft, &all));
+    // 5. An artist edit over the fine-tune: complete arrays, one value set on 1050-1052.
+    let edit = d.join("edit.usda");
+    usdref(&[
+        "author-edit",
+        s(&edit),
+        s(&ft),
+        ANIM,
+        "browDown_L",
+        "0.8",
+        &all,
+        "1050,1051,1052",
+    ]);
+    // 6. The stack: puppet <- jaw <- jaw edit <- solve <- fine-tune <- artist edit.
+    let stage = d.join("shot.usda");
+    let err = fdls_ok(&[
+        "stage",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        s(&edit),
+        s(&ft),
+        s(&solve),
+        s(&jaw_edit),
+        s(&jaw),
+        "--out",
+        s(&stage),
+    ]);
+    let _ = err;
+    let (cn, cw) = composed(&stage, &all);
+    assert_eq!(cn, sn);
+    let b = sn.iter().position(|n| n == "browDown_L").unwrap();
+    for f in 1001..=1120 {
+        let mut expect = row(&fw, f);
+        if (1050..=1052).contains(&f) {
+            expect[b] = 0.8f32 as f64;
+        }
+        assert_eq!(
+            row(&cw, f),
+            expect,
+            "frame {f}: the stage does not compose as specified"
+        );
+        assert!(
+            (row(&cw, f)[k] - 0.35).abs() < 1e-6,
+            "frame {f}: the jaw edit is lost"
+        );
+    }
+    // fdls never writes into a layer it did not create, nor over its input.
+    fdls_fails(
+        &[
+            "finetune",
+            "--model",
+            s(&m),
+            "--shot",
+            s(&shot),
+            "--neutral-frame",
+            "1001",
+            "--solve",
+            s(&ft),
+            "--out",
+            s(&edit),
+        ],
+        &["edit.usda", "refusing to overwrite"],
+    );
+    fdls_fails(
+        &[
+            "finetune",
+            "--model",
+            s(&m),
+            "--shot",
+            s(&shot),
+            "--neutral-frame",
+            "1001",
+            "--solve",
+            s(&ft),
+            "--out",
+            s(&ft),
+        ],
+        &["finetune.usda", "--out is the --solve layer"],
+    );
+    fdls_fails(
+        &[
+            "finetune",
+            "--model",
+            s(&m),
+            "--shot",
+            s(&shot),
+            "--neutral-frame",
+            "1001",
+            "--solve",
+            s(&ft),
+            "--channels",
+            "mouthSmle*",
+            "--out",
+            s(&d.join("f2.usda")),
+        ],
+        &["mouthSmle*", "matches none"],
+    );
+}
+
+#[test]
+fn an_edit_layer_with_sparse_samples_is_warned_about() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let solve = d.join("solve.usda");
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
+    let edit = d.join("edit.usda");
+    usdref(&[
+        "author-edit",
+        s(&edit),
+        s(&solve),
+        ANIM,
+        "jawOpen",
+        "0.9",
+        "1050,1051,1052",
+    ]);
+    let out = fdls(&[
+        "stage",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        s(&edit),
+        s(&solve),
+        "--out",
+        s(&d.join("shot.usda")),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("edit.usda") && err.contains("holds its samples"),
+        "{err}"
+    );
+}
+
+#[test]
+fn retarget_maps_channels_onto_another_puppet() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let solve = d.join("solve.usda");
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
+    // The character: the sample puppet with renamed channels and its own SkelAnimation path.
+    let character = d.join("character.usda");
+    usdref(&["rename-puppet", s(&d.join("puppet.usda")), s(&character)]);
+    let map = d.join("map.toml");
+    std::fs::write(
+        &map,
+        r#"
+passthrough = true
+[[map]]
+from = "jawOpen"
+to = "JAW_open"
+multiplier = 1.5
+clamp = [0.0, 1.0]
+[[map]]
+from = "mouthSmile_L"
+to = ["SMILE_l", "SMILE_both"]
+multiplier = 0.5
+[[map]]
+from = "mouthSmile_R"
+to = "SMILE_both"
+multiplier = 0.5
+offset = 0.05
+"#,
+    )
+    .unwrap();
+    let out = d.join("character_weights.usda");
+    fdls_ok(&[
+        "retarget",
+        "--solve",
+        s(&solve),
+        "--map",
+        s(&map),
+        "--to",
+        s(&character),
+        "--out",
+        s(&out),
+    ]);
+    // usd-core composes the layer over the character and reads the mapped weights.
+    let stage = d.join("character_shot.usda");
+    fdls_ok(&[
+        "stage",
+        "--puppet",
+        s(&character),
+        s(&out),
+        "--out",
+        s(&stage),
+    ]);
+    let v = json(&usdref(&[
+        "read-composed",
+        s(&stage),
+        "/Character/Skel/Anim",
+        "1010,1060",
+    ]));
+    let cn: Vec<String> = v["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap().to_string())
+        .collect();
+    let (sn, sw) = composed(&solve, "1010,1060");
+    for f in [1010u32, 1060] {
+        let src = row(&sw, f);
+        let get = |n: &str| src[sn.iter().position(|c| c == n).unwrap()];
+        let dst: Vec<f64> = v["weights"][f.to_string()]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let put = |n: &str| dst[cn.iter().position(|c| c == n).unwrap()];
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+        assert!(
+            close(put("JAW_open"), (1.5 * get("jawOpen")).min(1.0)),
+            "frame {f}"
+        );
+        assert!(
+            close(put("SMILE_l"), 0.5 * get("mouthSmile_L")),
+            "frame {f}"
+        );
+        assert!(
+            close(
+                put("SMILE_both"),
+                (0.5 * get("mouthSmile_L") + 0.5 * get("mouthSmile_R") + 0.05).min(1.0)
+            ),
+            "frame {f}"
+        );
+        assert!(
+            close(put("browDown_L"), get("browDown_L")),
+            "frame {f}: passthrough"
+        );
+    }
+    // A map naming a channel the character lacks is refused, naming the map.
+    std::fs::write(&map, "[[map]]\nfrom = \"jawOpen\"\nto = \"jaw_open\"\n").unwrap();
+    fdls_fails(
+        &[
+            "retarget",
+            "--solve",
+            s(&solve),
+            "--map",
+            s(&map),
+            "--to",
+            s(&character),
+            "--out",
+            s(&d.join("r2.usda")),
+        ],
+        &["map.toml", "jaw_open", "not a channel of the target"],
+    );
+}
+
+/// Headless Chromium, which `make test` installs; without it (outside CI) the check is skipped.
+fn chromium() -> Option<PathBuf> {
+    let p = PathBuf::from("/usr/bin/chromium");
+    if p.exists() {
+        return Some(p);
+    }
+    if std::env::var_os("CI").is_some() {
+        panic!("chromium is not installed: `make test` installs it (apt-get install chromium)");
+    }
+    eprintln!("skipping the browser check: /usr/bin/chromium is not installed");
+    None
+}
+
+#[test]
+fn the_qc_report_renders_in_headless_chromium() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let solve = d.join("solve.usda");
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
+    let rep = d.join("qc");
+    let out = fdls_ok(&[
+        "report",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        "--markers",
+        s(&d.join("markers_neutral.usda")),
+        "--shot",
+        s(&d.join("shot/markers.usda")),
+        "--neutral-frame",
+        "1001",
+        "--solve",
+        s(&solve),
+        "--truth",
+        s(&d.join("shot/truth_weights.usda")),
+        "--out",
+        s(&rep),
+    ]);
+    assert!(out.contains("suggested anchor frames:"), "{out}");
+    let qc = json(&std::fs::read_to_string(rep.join("qc.json")).unwrap());
+    let suggested = qc["suggested_anchors"].as_array().unwrap();
+    assert_eq!(suggested.len(), 3);
+    // Suggestions are the highest-residual frames, apart from each other and the anchor.
+    let fs: Vec<f64> = suggested.iter().map(|v| v.as_f64().unwrap()).collect();
+    for (i, a) in fs.iter().enumerate() {
+        assert!((a - 1001.0).abs() >= 12.0);
+        for b in &fs[i + 1..] {
+            assert!((a - b).abs() >= 12.0);
+        }
+    }
+    let Some(chrome) = chromium() else { return };
+    let profile = d.join("chrome-profile");
+    let url = format!("file://{}", rep.join("index.html").display());
+    let flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+    ];
+    let run = |extra: &[&str]| {
+        let mut c = std::process::Command::new(&chrome);
+        c.args(flags)
+            .arg(format!("--user-data-dir={}", profile.display()))
+            .args(extra)
+            .arg(&url);
+        c.output().expect("chromium runs")
+    };
+    let dom = run(&["--dump-dom"]);
+    let dom = String::from_utf8_lossy(&dom.stdout).to_string();
+    // The browser parsed the page and its SVG: every channel has a curve plus the truth.
+    let curves = dom.matches("class=\"curve\"").count();
+    assert!(curves >= 16 * 2, "only {curves} curves in the rendered DOM");
+    assert!(
+        dom.contains("Suggested anchor frames") && dom.contains("<svg"),
+        "page did not render"
+    );
+    for f in &fs {
+        assert!(
+            dom.contains(&format!("frame <b>{f}</b>")),
+            "suggestion {f} not shown"
+        );
+    }
+    let png = d.join("report.png");
+    run(&[
+        "--window-size=1200,2000",
+        &format!("--screenshot={}", png.display()),
+    ]);
+    let bytes = std::fs::read(&png).expect("a screenshot");
+    assert!(
+        bytes.starts_with(b"\x89PNG") && bytes.len() > 50_000,
+        "screenshot is {} bytes",
+        bytes.len()
+    );
+}

@@ -1,0 +1,251 @@
+//! Bad input gets a clear error naming the file and the problem, never a panic.
+
+use crate::util::*;
+use std::path::Path;
+
+fn solve_args<'a>(
+    puppet: &'a Path,
+    markers: &'a Path,
+    shot: &'a Path,
+    out: &'a Path,
+) -> Vec<&'a str> {
+    vec![
+        "solve",
+        "--puppet",
+        s(puppet),
+        "--markers",
+        s(markers),
+        "--shot",
+        s(shot),
+        "--out",
+        s(out),
+    ]
+}
+
+#[test]
+fn puppet_problems() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (m, sh, out) = (
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+        d.join("o.usda"),
+    );
+    // Not a puppet at all: no SkelRoot.
+    let noroot = d.join("noroot.usda");
+    usdref(&["bad-puppet", s(&noroot), "noroot"]);
+    fdls_fails(
+        &solve_args(&noroot, &m, &sh, &out),
+        &["noroot.usda", "no SkelRoot"],
+    );
+    // A mesh with no blend shapes.
+    let noshapes = d.join("noshapes.usda");
+    usdref(&["bad-puppet", s(&noshapes), "noshapes"]);
+    fdls_fails(
+        &solve_args(&noshapes, &m, &sh, &out),
+        &["noshapes.usda", "no mesh under /Face has blend shapes"],
+    );
+    // Missing file.
+    fdls_fails(
+        &solve_args(&d.join("nope.usda"), &m, &sh, &out),
+        &["nope.usda", "no such file"],
+    );
+    // A truncated binary layer (the sample's puppet, written as usdc by usd-core).
+    let usdc = d.join("puppet.usdc");
+    usdref(&["to-usdc", s(&d.join("puppet.usda")), s(&usdc)]);
+    let bytes = std::fs::read(&usdc).unwrap();
+    for cut in [bytes.len() / 2, 100, 20] {
+        let t = d.join("truncated.usdc");
+        std::fs::write(&t, &bytes[..cut]).unwrap();
+        fdls_fails(&solve_args(&t, &m, &sh, &out), &["truncated.usdc"]);
+    }
+    let empty = d.join("empty.usdc");
+    std::fs::write(&empty, b"").unwrap();
+    fdls_fails(&solve_args(&empty, &m, &sh, &out), &["empty.usdc", "empty"]);
+    assert!(!out.exists(), "no output may be written on failure");
+}
+
+#[test]
+fn shot_problems() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (p, m, out) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("o.usda"),
+    );
+    let src = d.join("shot/markers.usda");
+    let renamed = d.join("renamed.usda");
+    usdref(&["transform-shot", s(&src), s(&renamed), "rename"]);
+    fdls_fails(
+        &solve_args(&p, &m, &renamed, &out),
+        &[
+            "renamed.usda",
+            "notAMarker",
+            "not in the neutral marker set",
+        ],
+    );
+    // ... unless the user asks to skip them.
+    let mut a = solve_args(&p, &m, &renamed, &out);
+    a.push("--ignore-unknown-markers");
+    fdls_ok(&a);
+    std::fs::remove_file(&out).unwrap();
+    let nan = d.join("nan.usda");
+    usdref(&["transform-shot", s(&src), s(&nan), "nan"]);
+    fdls_fails(&solve_args(&p, &m, &nan, &out), &["nan.usda", "non-finite"]);
+    let empty = d.join("emptyshot.usda");
+    usdref(&["transform-shot", s(&src), s(&empty), "empty"]);
+    fdls_fails(
+        &solve_args(&p, &m, &empty, &out),
+        &["emptyshot.usda", "empty"],
+    );
+    let mut a = solve_args(&p, &m, &src, &out);
+    a.extend(["--frames", "1100-1300"]);
+    fdls_fails(&a, &["markers.usda", "1100-1300", "1001-1120"]);
+    let mut a = solve_args(&p, &m, &src, &out);
+    a.extend(["--frames", "10-5"]);
+    fdls_fails(&a, &["runs backwards"]);
+    let mut a = solve_args(&p, &m, &src, &out);
+    a.extend(["--neutral-frame", "5000"]);
+    fdls_fails(&a, &["anchor frame 5000 is not in the shot"]);
+    // Markers from another puppet entirely (the shot passed as neutral markers).
+    fdls_fails(
+        &solve_args(&p, &src, &src, &out),
+        &["markers.usda", "no (static) points"],
+    );
+    assert!(!out.exists(), "no output may be written on failure");
+}
+
+#[test]
+fn output_problems() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (p, m, sh) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
+    // An artist's file at --out is never replaced.
+    let theirs = d.join("artist.usda");
+    std::fs::write(&theirs, "#usda 1.0\nover \"Face\" {}\n").unwrap();
+    fdls_fails(
+        &solve_args(&p, &m, &sh, &theirs),
+        &["artist.usda", "not written by fdls"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(&theirs).unwrap(),
+        "#usda 1.0\nover \"Face\" {}\n"
+    );
+    // An fdls layer is replaced (a re-solve), atomically: no temp files remain.
+    let ours = d.join("ours.usda");
+    fdls_ok(&solve_args(&p, &m, &sh, &ours));
+    fdls_ok(&solve_args(&p, &m, &sh, &ours));
+    let leftovers: Vec<_> = std::fs::read_dir(d)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty());
+    fdls_fails(
+        &solve_args(&p, &m, &sh, &d.join("o.txt")),
+        &["o.txt", ".usda"],
+    );
+}
+
+#[test]
+fn artist_loop_commands_refuse_bad_input_naming_the_file() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (p, m, sh) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
+    let solve = d.join("solve.usda");
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
+    let rig = ["--puppet", s(&p), "--markers", s(&m), "--shot", s(&sh)];
+    let (qc, theirs, ft_out, anchors) = (
+        d.join("qc"),
+        d.join("theirs"),
+        d.join("ft.usda"),
+        d.join("a.usda"),
+    );
+    let (r_out, m_out, empty) = (d.join("r.usda"), d.join("m.usda"), d.join("empty"));
+    // A puppet is not a weight layer.
+    let report = [&["report"][..], &rig, &["--solve", s(&p), "--out", s(&qc)]].concat();
+    fdls_fails(&report, &["puppet.usda", "has no time samples"]);
+    // A report folder holding someone else's index.html is not overwritten.
+    std::fs::create_dir_all(d.join("theirs")).unwrap();
+    std::fs::write(d.join("theirs/index.html"), "<p>mine</p>").unwrap();
+    let report = [
+        &["report"][..],
+        &rig,
+        &["--solve", s(&solve), "--out", s(&theirs)],
+    ]
+    .concat();
+    fdls_fails(&report, &["index.html", "refusing to overwrite"]);
+    // Fine-tuning: bad smoothness, frames the solve lacks.
+    let ft_base: Vec<&str> = [
+        &["finetune"][..],
+        &rig,
+        &["--solve", s(&solve), "--out", s(&ft_out)],
+    ]
+    .concat();
+    let ft = |extra: &[&'static str]| -> Vec<&str> {
+        let mut v = ft_base.clone();
+        v.extend_from_slice(extra);
+        v
+    };
+    fdls_fails(&ft(&["--smoothness=-1"]), &["--smoothness must be"]);
+    fdls_fails(
+        &ft(&["--frames", "1100-1130"]),
+        &["solve.usda", "no sample at frame 1121"],
+    );
+    fdls_fails(&ft(&["--marker-set", "lip_*"]), &["lip_*", "matches none"]);
+    // Anchors: a malformed weight list.
+    fdls_fails(
+        &[
+            "anchor",
+            "add",
+            "--anchors",
+            s(&anchors),
+            "--frame",
+            "1001",
+            "--set",
+            "jawOpen=abc",
+        ],
+        &["jawOpen=abc", "not a number"],
+    );
+    assert!(!d.join("a.usda").exists());
+    // Retargeting: a map that is not TOML, or has an unknown key.
+    let map = d.join("map.toml");
+    std::fs::write(&map, "[[map]\nfrom = 1").unwrap();
+    let rt = [
+        "retarget",
+        "--solve",
+        s(&solve),
+        "--map",
+        s(&map),
+        "--to",
+        s(&p),
+        "--out",
+        s(&r_out),
+    ];
+    fdls_fails(&rt, &["map.toml", "not a channel map"]);
+    std::fs::write(
+        &map,
+        "[[map]]\nfrom = \"jawOpen\"\nto = \"jawOpen\"\nscale = 2\n",
+    )
+    .unwrap();
+    fdls_fails(&rt, &["map.toml", "scale"]);
+    // Merging nothing.
+    std::fs::create_dir_all(d.join("empty")).unwrap();
+    fdls_fails(
+        &["merge", "--out", s(&m_out), s(&empty)],
+        &["no chunk layers"],
+    );
+}

@@ -1,0 +1,549 @@
+//! Farm jobs for whole sequences, run for real: the sample's two-shot
+//! sequence as an Open Job Description bundle, checked and run by
+//! `openjd-cli` (PyPI), merged, re-bundled for a nightly re-solve; a task
+//! stopped by SIGTERM; an OpenCue outline.
+
+use crate::util::*;
+
+use std::path::Path;
+use std::process::Command;
+
+const ANIM: &str = "/Face/Skel/Anim";
+
+fn openjd(args: &[&str]) -> (bool, String) {
+    let out = Command::new(venv_tool("openjd"))
+        .args(args)
+        .output()
+        .expect("run openjd");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+fn frames(a: u32, b: u32) -> String {
+    (a..=b).map(|f| f.to_string()).collect::<Vec<_>>().join(",")
+}
+
+fn weights(layer: &Path, fr: &str) -> serde_json::Value {
+    json(&usdref(&["read-composed", s(layer), ANIM, fr]))
+}
+
+/// `fdls farm bundle` of a sequence, optionally `--since` a previous bundle.
+fn bundle(seq: &Path, out: &Path, since: Option<&Path>) -> std::process::Output {
+    let mut args = vec!["farm", "bundle", "--sequence", s(seq), "--out", s(out)];
+    if let Some(p) = since {
+        args.extend(["--since", s(p)]);
+    }
+    fdls(&args)
+}
+
+/// Like [`bundle`], asserting success; returns stderr.
+fn bundle_ok(seq: &Path, out: &Path, since: Option<&Path>) -> String {
+    let o = bundle(seq, out, since);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "farm bundle failed:\n{err}");
+    err
+}
+
+/// Step names of a bundle as PyYAML reads them.
+fn step_names(b: &serde_json::Value) -> Vec<String> {
+    b["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["name"].as_str().unwrap().to_string())
+        .collect()
+}
+
+fn run_bundle(job: &Path) -> String {
+    let params = format!("file://{}", job.join("parameters.json").display());
+    let (ok, log) = openjd(&["run", s(&job.join("template.yaml")), "-p", &params]);
+    assert!(ok, "openjd run failed:\n{log}");
+    log
+}
+
+#[test]
+fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
+    let dir = tmp();
+    let d = dir.path().join("seq");
+    sample(&d);
+    let job = dir.path().join("job");
+    bundle_ok(&d.join("sequence.toml"), &job, None);
+    let (ok, log) = openjd(&[
+        "check",
+        "--extensions",
+        "TASK_CHUNKING",
+        s(&job.join("template.yaml")),
+    ]);
+    assert!(ok && log.contains("passes validation"), "{log}");
+    // The bundle, read back with PyYAML.
+    let b = farmref(&["bundle", s(&job)]);
+    assert_eq!(b["spec"], "jobtemplate-2023-09");
+    assert_eq!(b["extensions"], serde_json::json!(["TASK_CHUNKING"]));
+    let names = step_names(&b);
+    assert_eq!(
+        names,
+        [
+            "Train",
+            "Solve-sh010",
+            "Merge-sh010",
+            "Report-sh010",
+            "Solve-sh020",
+            "Merge-sh020",
+            "Report-sh020"
+        ]
+    );
+    let step = |n: &str| {
+        b["steps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == n)
+            .unwrap()
+            .clone()
+    };
+    assert_eq!(step("Solve-sh010")["depends"], serde_json::json!(["Train"]));
+    assert_eq!(
+        step("Merge-sh020")["depends"],
+        serde_json::json!(["Solve-sh020"])
+    );
+    assert_eq!(
+        step("Report-sh010")["depends"],
+        serde_json::json!(["Merge-sh010"])
+    );
+    let chunk = &step("Solve-sh010")["chunk"];
+    assert_eq!(chunk["type"], "CHUNK[INT]");
+    assert_eq!(chunk["chunks"]["rangeConstraint"], "CONTIGUOUS");
+    assert_eq!(chunk["chunks"]["defaultTaskCount"], "{{Param.ChunkSize}}");
+    assert_eq!(
+        step("Train")["cancelation"]["mode"],
+        "NOTIFY_THEN_TERMINATE"
+    );
+    assert_eq!(
+        b["values"], b["flat"],
+        "parameter_values.yaml and parameters.json disagree"
+    );
+    assert_eq!(b["flat"]["Frames_sh010"], "1001-1060");
+    assert_eq!(b["flat"]["ChunkSize"], 24);
+
+    // Run the whole job locally.
+    let log = run_bundle(&job);
+    assert!(
+        log.contains("openjd_progress: 100.0") && log.contains("openjd_status:"),
+        "{log}"
+    );
+    for step in names {
+        assert!(
+            log.contains(&format!("Running step '{step}'")),
+            "step {step} did not run:\n{log}"
+        );
+    }
+    let out = d.join("farm");
+    for shot in ["sh010", "sh020"] {
+        assert!(out.join(shot).join(format!("{shot}.usda")).exists());
+        assert!(out.join(shot).join("qc/index.html").exists());
+    }
+    // The merged layers equal single whole-shot solves.
+    for (shot, a, b) in [("sh010", 1001, 1060), ("sh020", 1061, 1120)] {
+        let single = dir.path().join(format!("{shot}_single.usda"));
+        let range = format!("{a}-{b}");
+        fdls_ok(&[
+            "solve",
+            "--model",
+            s(&d.join("model")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--anchors",
+            s(&d.join(format!("shot/anchors_{shot}.usda"))),
+            "--frames",
+            &range,
+            "--out",
+            s(&single),
+        ]);
+        let merged = out.join(shot).join(format!("{shot}.usda"));
+        assert_eq!(
+            weights(&merged, &frames(a, b)),
+            weights(&single, &frames(a, b)),
+            "{shot}"
+        );
+    }
+    // A retried task redoes its chunk: same content, and the merge still holds.
+    let chunk_dir = std::fs::read_dir(out.join("sh010/chunks"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let first = chunk_dir.join("sh010.1001-1020.usda");
+    let before = weights(&first, &frames(1001, 1020));
+    let params = format!("file://{}", job.join("parameters.json").display());
+    let (ok, log) = openjd(&[
+        "run",
+        s(&job.join("template.yaml")),
+        "-p",
+        &params,
+        "--step",
+        "Solve-sh010",
+        "--task-param",
+        "Frame=1001-1020",
+        "--no-run-dependencies",
+    ]);
+    assert!(ok, "{log}");
+    assert_eq!(weights(&first, &frames(1001, 1020)), before);
+    // Gaps, overlaps and stray frames are reported, not papered over.
+    let mid = chunk_dir.join("sh010.1021-1040.usda");
+    let last = chunk_dir.join("sh010.1041-1060.usda");
+    let m = dir.path().join("m.usda");
+    fdls_fails(
+        &[
+            "merge",
+            "--frames",
+            "1001-1060",
+            "--out",
+            s(&m),
+            s(&first),
+            s(&last),
+        ],
+        &["gap", "1021-1040"],
+    );
+    fdls_fails(
+        &["merge", "--out", s(&m), s(&first), s(&mid), s(&first)],
+        &["overlap", "1001-1020"],
+    );
+    fdls_fails(
+        &[
+            "merge",
+            "--frames",
+            "1001-1040",
+            "--out",
+            s(&m),
+            s(&chunk_dir),
+        ],
+        &["outside", "1041-1060"],
+    );
+    fdls_fails(
+        &[
+            "merge",
+            "--out",
+            s(&m),
+            s(&d.join("shot/truth_weights.usda")),
+        ],
+        &["truth_weights.usda", "not a solve chunk"],
+    );
+
+    // Nightly: nothing changed -> no job; one shot's anchors changed -> only that shot.
+    let night = dir.path().join("night");
+    let err = String::from_utf8_lossy(&bundle(&d.join("sequence.toml"), &night, Some(&job)).stderr)
+        .to_string();
+    assert!(err.contains("nothing changed"), "{err}");
+    assert!(!night.join("template.yaml").exists());
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&d.join("shot/anchors_sh020.usda")),
+        "--frame",
+        "1090",
+        "--set",
+        "jawOpen=0.3",
+    ]);
+    bundle_ok(&d.join("sequence.toml"), &night, Some(&job));
+    let nb = farmref(&["bundle", s(&night)]);
+    let nnames = step_names(&nb);
+    assert_eq!(
+        nnames,
+        ["Train", "Solve-sh020", "Merge-sh020", "Report-sh020"]
+    );
+    let before_sh010 = std::fs::read(out.join("sh010/sh010.usda")).unwrap();
+    let log = run_bundle(&night);
+    assert!(
+        log.contains("is current"),
+        "the Train step retrained an unchanged model:\n{log}"
+    );
+    assert_eq!(
+        std::fs::read(out.join("sh010/sh010.usda")).unwrap(),
+        before_sh010,
+        "sh010 was touched"
+    );
+    // The re-solve used the new anchors, and the next night has nothing to do again.
+    let again = dir.path().join("again");
+    let err =
+        String::from_utf8_lossy(&bundle(&d.join("sequence.toml"), &again, Some(&night)).stderr)
+            .to_string();
+    assert!(err.contains("sh020: unchanged"), "{err}");
+    // A puppet change re-solves every shot (the model is retrained first).
+    let edited = d.join("puppet_edit.usda");
+    usdref(&[
+        "edit-puppet",
+        s(&d.join("puppet.usda")),
+        s(&edited),
+        "mouthPucker",
+        "1.1",
+    ]);
+    std::fs::rename(&edited, d.join("puppet.usda")).unwrap();
+    bundle_ok(&d.join("sequence.toml"), &again, Some(&night));
+    let ab = farmref(&["bundle", s(&again)]);
+    assert_eq!(ab["steps"].as_array().unwrap().len(), 7);
+}
+
+#[test]
+fn sigterm_stops_a_task_cleanly_and_its_rerun_completes() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let model = d.join("model");
+    let (puppet, neutral, rom) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("rom.usda"),
+    );
+    let args = [
+        "--progress",
+        "openjd",
+        "train",
+        "--puppet",
+        s(&puppet),
+        "--markers",
+        s(&neutral),
+        "--rom",
+        s(&rom),
+        "--out",
+        s(&model),
+    ];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fdls"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until training is under way (its first progress line), then cancel as a farm does.
+    use std::io::BufRead;
+    let stdout = child.stdout.take().unwrap();
+    let mut lines = std::io::BufReader::new(stdout).lines();
+    loop {
+        let l = lines.next().expect("training printed no progress").unwrap();
+        if l.starts_with("openjd_progress:") {
+            break;
+        }
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let t = std::time::Instant::now();
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let status = child.wait().unwrap();
+    let stopped = t.elapsed().as_secs_f64();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(
+        status.code(),
+        Some(143),
+        "a cancelled task exits 143 (128 + SIGTERM)"
+    );
+    assert!(
+        stopped < 10.0,
+        "took {stopped:.1} s to stop (notify period 30 s)"
+    );
+    assert!(err.contains("stopped by a signal"), "{err}");
+    // Nothing half-written: no model files, no temporary files.
+    let left: Vec<String> = std::fs::read_dir(&model)
+        .map(|r| {
+            r.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().to_string())
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(left.is_empty(), "left behind: {left:?}");
+    // The retried task completes; a second retry finds the model current.
+    fdls_ok(&args);
+    assert!(model.join("manifest.json").exists() && model.join("model.safetensors").exists());
+    let out = fdls_ok(&[&args[..], &["--skip-if-current"]].concat());
+    let _ = out;
+    let again = fdls(&[&args[..], &["--skip-if-current"]].concat());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("is current"));
+}
+
+#[test]
+fn an_opencue_outline_has_layers_ranges_and_layer_dependencies() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let job = d.join("cue");
+    fdls_ok(&[
+        "farm",
+        "bundle",
+        "--format",
+        "opencue",
+        "--sequence",
+        s(&d.join("sequence.toml")),
+        "--out",
+        s(&job),
+        "--user",
+        "wrangler",
+    ]);
+    let c = farmref(&["cue", s(&job.join("job.xml"))]);
+    assert_eq!(c["job"], "fdls_sample");
+    let layers = c["layers"].as_array().unwrap();
+    let names: Vec<&str> = layers.iter().map(|l| l["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "train",
+            "solve_sh010",
+            "merge_sh010",
+            "report_sh010",
+            "solve_sh020",
+            "merge_sh020",
+            "report_sh020"
+        ]
+    );
+    let solve = &layers[1];
+    assert_eq!(solve["range"], "1001-1060");
+    assert_eq!(solve["chunk"], "24");
+    let cmd = solve["cmd"].as_str().unwrap();
+    assert!(
+        cmd.contains("--frames #FRAME_START#-#FRAME_END#")
+            && cmd.contains("sh010.#FRAME_START#-#FRAME_END#.usda"),
+        "{cmd}"
+    );
+    let deps: Vec<(String, String)> = c["depends"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| {
+            assert_eq!(d["type"], "LAYER_ON_LAYER");
+            (
+                d["layer"].as_str().unwrap().to_string(),
+                d["on"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    assert!(deps.contains(&("solve_sh020".into(), "train".into())));
+    assert!(deps.contains(&("merge_sh010".into(), "solve_sh010".into())));
+    assert!(deps.contains(&("report_sh020".into(), "merge_sh020".into())));
+}
+
+#[test]
+fn bad_sequence_manifests_are_refused_with_the_file_named() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let good = std::fs::read_to_string(d.join("sequence.toml")).unwrap();
+    let seq = d.join("bad.toml");
+    let cases = [
+        (
+            good.replace("name = \"sh020\"", "name = \"sh 020\""),
+            "shot name",
+        ),
+        (
+            good.replace("name = \"sh020\"", "name = \"sh010\""),
+            "listed twice",
+        ),
+        (
+            good.replace("chunk_size = 24", "chunk_size = 500"),
+            "chunk_size",
+        ),
+        (good.replace("version = 1", "version = 7"), "version 7"),
+        (
+            good.replace("frames = \"1061-1120\"", "frames = \"1120-1061\""),
+            "frames",
+        ),
+        (
+            good.replace("seed = 1", "seed = 1\nsede = 2"),
+            "unknown field",
+        ),
+    ];
+    for (text, needle) in cases {
+        std::fs::write(&seq, text).unwrap();
+        fdls_fails(
+            &[
+                "farm",
+                "bundle",
+                "--sequence",
+                s(&seq),
+                "--out",
+                s(&d.join("job")),
+            ],
+            &["bad.toml", needle],
+        );
+    }
+    fdls_fails(
+        &[
+            "farm",
+            "bundle",
+            "--sequence",
+            s(&d.join("nope.toml")),
+            "--out",
+            s(&d.join("job")),
+        ],
+        &["nope.toml", "cannot read"],
+    );
+    // A frame range outside the shot fails the bundle, not a task on the farm.
+    std::fs::write(
+        &seq,
+        good.replace("frames = \"1061-1120\"", "frames = \"1061-1300\""),
+    )
+    .unwrap();
+    fdls_fails(
+        &[
+            "farm",
+            "bundle",
+            "--sequence",
+            s(&seq),
+            "--out",
+            s(&d.join("job")),
+        ],
+        &["bad.toml", "markers.usda", "1121"],
+    );
+    // A folder holding someone else's job files is not written into.
+    let theirs = d.join("theirs");
+    std::fs::create_dir_all(&theirs).unwrap();
+    std::fs::write(theirs.join("parameters.json"), "{}").unwrap();
+    fdls_fails(
+        &[
+            "farm",
+            "bundle",
+            "--sequence",
+            s(&d.join("sequence.toml")),
+            "--out",
+            s(&theirs),
+        ],
+        &["parameters.json", "refusing to overwrite"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(theirs.join("parameters.json")).unwrap(),
+        "{}"
+    );
+    // The matching solve needs no training: no Train step, and solves depend on nothing.
+    std::fs::write(
+        &seq,
+        good.replace("method = \"learned\"", "method = \"qp\""),
+    )
+    .unwrap();
+    let job = d.join("qpjob");
+    fdls_ok(&["farm", "bundle", "--sequence", s(&seq), "--out", s(&job)]);
+    let b = farmref(&["bundle", s(&job)]);
+    let steps = b["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 6);
+    assert_eq!(steps[0]["name"], "Solve-sh010");
+    assert_eq!(steps[0]["depends"], serde_json::json!([]));
+    let args: Vec<&str> = steps[0]["args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap())
+        .collect();
+    assert!(args.windows(2).any(|w| w == ["--method", "qp"]), "{args:?}");
+    let (ok, log) = openjd(&[
+        "check",
+        "--extensions",
+        "TASK_CHUNKING",
+        s(&job.join("template.yaml")),
+    ]);
+    assert!(ok, "{log}");
+}

@@ -1,0 +1,567 @@
+//! The learned solver end to end through the `fdls` binary.
+
+use crate::util::*;
+use std::path::Path;
+
+fn train_sample(d: &Path, out: &str) -> std::path::PathBuf {
+    train_sample_seeded(d, out, "7")
+}
+
+fn weights(layer: &Path, frames: &str) -> (Vec<String>, serde_json::Value) {
+    let r = json(&usdref(&[
+        "read-composed",
+        s(layer),
+        "/Face/Skel/Anim",
+        frames,
+    ]));
+    (
+        r["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_str().unwrap().to_string())
+            .collect(),
+        r["weights"].clone(),
+    )
+}
+
+#[test]
+fn training_is_deterministic_for_a_seed() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let a = train_sample(d, "a");
+    let b = train_sample(d, "b");
+    for f in ["model.safetensors", "manifest.json"] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between identical runs"
+        );
+    }
+    let m = json(&std::fs::read_to_string(a.join("manifest.json")).unwrap());
+    assert_eq!(
+        m["regions"].as_array().unwrap().len(),
+        6,
+        "the sample has no eyeball channels: six regions"
+    );
+    let jaw = m["regions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["region"] == "jaw")
+        .unwrap();
+    assert!(jaw["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|c| c == "jawOpen"));
+    for r in m["regions"].as_array().unwrap() {
+        assert!(
+            r["markers"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|x| x == "noseBridge"),
+            "every region sees the nose bridge"
+        );
+        assert!(!r["curve"].as_array().unwrap().is_empty());
+    }
+    assert!(m["samples"]["salient"].as_u64().unwrap() < m["samples"]["total"].as_u64().unwrap());
+    // Another seed gives another model.
+    let c = train_sample_seeded(d, "c", "8");
+    assert_ne!(
+        std::fs::read(a.join("model.safetensors")).unwrap(),
+        std::fs::read(c.join("model.safetensors")).unwrap()
+    );
+}
+
+#[test]
+fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let m = train_sample(d, "m");
+    let shot = d.join("shot/markers.usda");
+    let raw = d.join("raw.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--out",
+        s(&raw),
+    ]);
+    let frames: Vec<String> = (1001..=1120).map(|f| f.to_string()).collect();
+    let frames = frames.join(",");
+    let jaw = d.join("jaw_edit.usda");
+    usdref(&[
+        "author-edit",
+        s(&jaw),
+        s(&raw),
+        "/Face/Skel/Anim",
+        "jawOpen",
+        "0.9",
+        &frames,
+    ]);
+    let edited = d.join("edited.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--jaw",
+        s(&jaw),
+        "--out",
+        s(&edited),
+    ]);
+    let (names, a) = weights(&raw, &frames);
+    let (_, b) = weights(&edited, &frames);
+    let idx = |n: &str| names.iter().position(|x| x == n).unwrap();
+    let mut changed = std::collections::BTreeMap::new();
+    for f in frames.split(',') {
+        let (wa, wb) = (a[f].as_array().unwrap(), b[f].as_array().unwrap());
+        assert!(
+            (wb[idx("jawOpen")].as_f64().unwrap() - 0.9).abs() < 1e-6,
+            "frame {f}: the jaw layer's value is used"
+        );
+        for (c, n) in names.iter().enumerate() {
+            if wa[c] != wb[c] {
+                *changed.entry(n.clone()).or_insert(0) += 1;
+            }
+        }
+    }
+    // Upper face and eyelids do not see the jaw: bit-identical.
+    for n in [
+        "browDown_L",
+        "browDown_R",
+        "browInnerUp_L",
+        "browInnerUp_R",
+        "eyeBlink_L",
+        "eyeBlink_R",
+    ] {
+        assert!(
+            !changed.contains_key(n),
+            "{n} changed with the jaw: {changed:?}"
+        );
+    }
+    // Lower face, lips and cheek are conditioned on it.
+    for n in [
+        "mouthSmile_L",
+        "mouthSmile_R",
+        "mouthFunnel",
+        "mouthPucker",
+        "cheekPuff_L",
+        "cheekPuff_R",
+    ] {
+        assert!(
+            changed.get(n).copied().unwrap_or(0) > 60,
+            "{n} ignores the jaw: {changed:?}"
+        );
+    }
+    // The other jaw channels come from the layer too (it copied the raw solve's).
+    assert!(!changed.contains_key("jawLeft"));
+}
+
+#[test]
+fn a_model_is_refused_for_another_puppet() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let m = train_sample(d, "m");
+    let edited = d.join("puppet_edit.usda");
+    usdref(&[
+        "edit-puppet",
+        s(&d.join("puppet.usda")),
+        s(&edited),
+        "mouthSmile_L",
+        "1.2",
+    ]);
+    fdls_fails(
+        &[
+            "solve",
+            "--model",
+            s(&m),
+            "--puppet",
+            s(&edited),
+            "--markers",
+            s(&d.join("markers_neutral.usda")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--out",
+            s(&d.join("o.usda")),
+        ],
+        &["fingerprint", "retrain"],
+    );
+    fdls_fails(
+        &[
+            "solve",
+            "--model",
+            s(&d.join("nomodel")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--out",
+            s(&d.join("o.usda")),
+        ],
+        &["nomodel", "manifest.json"],
+    );
+    assert!(!d.join("o.usda").exists());
+}
+
+#[test]
+#[cfg_attr(not(ict_data), ignore = "needs ../shared/ict-face")]
+fn ict_learned_solve_beats_the_matching_solve() {
+    let ict = ict();
+    let dir = tmp();
+    let m = dir.path().join("model");
+    let t = std::time::Instant::now();
+    fdls_ok(&[
+        "train",
+        "--puppet",
+        s(&ict.join("puppet.usdc")),
+        "--markers",
+        s(&ict.join("markers_neutral.usda")),
+        "--rom",
+        s(&ict.join("rom/rom.usda")),
+        "--out",
+        s(&m),
+    ]);
+    eprintln!("ICT training took {:.0} s", t.elapsed().as_secs_f64());
+    // (shot, file, anchor frame, matching-solve MAE and jitter (scipy reference / fdls qp), bound)
+    for (shot, file, frame, qp_mae, qp_jitter, bound) in [
+        ("sh010", "markers.usda", "1001", 0.052, 0.063, 0.04),
+        ("sh040", "markers.usda", "1023", 0.071, 0.108, 0.04),
+        ("sh050", "markers.usda", "1224", 0.079, 0.091, 0.04),
+        ("sh020", "markers.abc", "1001", 0.049, 0.082, 0.049),
+        ("sh030", "markers.abc", "1001", 0.069, 0.068, 0.045),
+    ] {
+        let out = dir.path().join(format!("{shot}.usda"));
+        fdls_ok(&[
+            "solve",
+            "--model",
+            s(&m),
+            "--shot",
+            s(&ict.join(format!("shots/{shot}/{file}"))),
+            "--neutral-frame",
+            frame,
+            "--out",
+            s(&out),
+        ]);
+        let truth = ict.join(format!("shots/{shot}/truth_weights.usda"));
+        let e = compare(&out, &truth);
+        let (mae, jitter) = (e["mae"].as_f64().unwrap(), e["jitter"].as_f64().unwrap());
+        eprintln!("{shot}: learned MAE {mae:.4} jitter {jitter:.4}");
+        assert!(
+            mae < qp_mae,
+            "{shot}: learned MAE {mae} not below the matching solve's {qp_mae}"
+        );
+        assert!(mae < bound, "{shot}: learned MAE {mae} above {bound}");
+        assert!(
+            jitter < qp_jitter,
+            "{shot}: learned jitter {jitter} not below the matching solve's {qp_jitter}"
+        );
+        if shot == "sh010" {
+            // lipL_03 is occluded on 1100-1120: those frames stay accurate.
+            let occ = dir.path().join("occ.usda");
+            fdls_ok(&[
+                "solve",
+                "--model",
+                s(&m),
+                "--shot",
+                s(&ict.join("shots/sh010/markers.usda")),
+                "--neutral-frame",
+                "1001",
+                "--frames",
+                "1100-1120",
+                "--out",
+                s(&occ),
+            ]);
+            let eo = compare(&occ, &truth);
+            assert!(
+                eo["mae"].as_f64().unwrap() < 1.5 * mae + 0.005,
+                "occluded frames: {eo} vs {mae}"
+            );
+        }
+    }
+    ict_artist_loop(&ict, &m, dir.path());
+}
+
+/// sh050 (the mask landed elsewhere that day): a second anchor at the frame
+/// the report suggests, with that frame's truth weights, lowers the learned
+/// solve's MAE; fine-tuning the mouth on the lip markers lowers the lip RMSE
+/// on every frame and leaves every other channel bit-identical.
+fn ict_artist_loop(ict: &std::path::Path, m: &std::path::Path, d: &std::path::Path) {
+    let shot = ict.join("shots/sh050/markers.usda");
+    let truth = ict.join("shots/sh050/truth_weights.usda");
+    let a = d.join("sh050_anchors.usda");
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        "1224",
+        "--neutral",
+    ]);
+    let raw = d.join("sh050_raw.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--out",
+        s(&raw),
+    ]);
+    let one = compare(&raw, &truth)["mae"].as_f64().unwrap();
+    let rep = d.join("sh050_report");
+    let out = fdls_json(&[
+        "report",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--solve",
+        s(&raw),
+        "--truth",
+        s(&truth),
+        "--out",
+        s(&rep),
+    ]);
+    let frame = out["suggested_anchors"][0]
+        .as_f64()
+        .expect("a suggested frame")
+        .to_string();
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        &frame,
+        "--weights",
+        s(&truth),
+    ]);
+    let two_layer = d.join("sh050_two.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--out",
+        s(&two_layer),
+    ]);
+    let two = compare(&two_layer, &truth)["mae"].as_f64().unwrap();
+    eprintln!("sh050: learned MAE {one:.4} with the neutral anchor, {two:.4} with a second anchor at {frame}");
+    assert!(
+        two < one - 0.002,
+        "a second anchor at {frame}: MAE {two} not below {one}"
+    );
+    // Fine-tune the mouth channels on the lip markers.
+    let ft = d.join("sh050_ft.usda");
+    fdls_ok(&[
+        "finetune",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--solve",
+        s(&two_layer),
+        "--channels",
+        "mouth*",
+        "--marker-set",
+        "lip*",
+        "--out",
+        s(&ft),
+    ]);
+    let rep2 = d.join("sh050_report2");
+    fdls_ok(&[
+        "report",
+        "--model",
+        s(m),
+        "--shot",
+        s(&shot),
+        "--anchors",
+        s(&a),
+        "--solve",
+        s(&two_layer),
+        "--solve",
+        s(&ft),
+        "--marker-set",
+        "lip*",
+        "--out",
+        s(&rep2),
+    ]);
+    let qc = json(&std::fs::read_to_string(rep2.join("qc.json")).unwrap());
+    let before = qc["series"][1]["per_region"]["lip*"].as_array().unwrap();
+    let after = qc["series"][2]["per_region"]["lip*"].as_array().unwrap();
+    for (i, (b, a)) in before.iter().zip(after).enumerate() {
+        let (b, a) = (b.as_f64().unwrap(), a.as_f64().unwrap());
+        assert!(a < b, "frame index {i}: lip RMSE {b} -> {a} not lowered");
+    }
+    let v = |p: &std::path::Path| {
+        json(&usdref(&[
+            "read-composed",
+            s(p),
+            "/Face/Skel/Anim",
+            "1001,1100,1240",
+        ]))
+    };
+    let (sv, fv) = (v(&two_layer), v(&ft));
+    let names = sv["channels"].as_array().unwrap();
+    for f in ["1001", "1100", "1240"] {
+        for (c, n) in names.iter().enumerate() {
+            if !n.as_str().unwrap().starts_with("mouth") {
+                assert_eq!(
+                    sv["weights"][f][c], fv["weights"][f][c],
+                    "frame {f} {n} changed"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn noise_model_from_a_shot_and_baked_pairs_train() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (p, mk, shot) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
+    // The sample's markers jitter by 0.15 mm (0.015 cm) on every axis.
+    let noise = d.join("noise.json");
+    fdls_ok(&[
+        "noise",
+        "--puppet",
+        s(&p),
+        "--markers",
+        s(&mk),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--out",
+        s(&noise),
+    ]);
+    let n = json(&std::fs::read_to_string(&noise).unwrap());
+    let sig: Vec<f64> = n["sigma_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e[1].as_f64().unwrap())
+        .collect();
+    let mut sorted = sig.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    assert!(
+        sig.len() >= 30 && (0.1..0.3).contains(&median),
+        "median jitter {median} mm from {} markers",
+        sig.len()
+    );
+    // Train on baked pairs only (the shot and the weights that drove it), with that noise model.
+    let cfg = d.join("cfg.toml");
+    std::fs::write(&cfg, "noise_file = \"noise.json\"\nmax_epochs = 5\n").unwrap();
+    let m = d.join("baked_model");
+    let baked = format!("{}={}", s(&shot), s(&d.join("shot/truth_weights.usda")));
+    fdls_ok(&[
+        "train",
+        "--puppet",
+        s(&p),
+        "--markers",
+        s(&mk),
+        "--baked",
+        &baked,
+        "--no-facs",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&m),
+    ]);
+    let man = json(&std::fs::read_to_string(m.join("manifest.json")).unwrap());
+    // 120 frames, 6 of them with lipL_02 occluded: 114 complete pairs.
+    assert_eq!(man["samples"]["baked"], 114);
+    assert_eq!(man["samples"]["facs_one_hot"], 0);
+    assert!(man["samples"]["noise"]
+        .as_str()
+        .unwrap()
+        .ends_with("markers.usda"));
+    assert!(man["inputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|i| i["role"] == "baked-weights"));
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--out",
+        s(&d.join("o.usda")),
+    ]);
+    // Training and noise outputs never replace files fdls did not write.
+    let theirs = d.join("theirs");
+    std::fs::create_dir_all(&theirs).unwrap();
+    std::fs::write(theirs.join("manifest.json"), "{\"artist\": true}").unwrap();
+    fdls_fails(
+        &[
+            "train",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&mk),
+            "--out",
+            s(&theirs),
+        ],
+        &["manifest.json", "not written by fdls"],
+    );
+    std::fs::write(d.join("notes.json"), "[1]").unwrap();
+    fdls_fails(
+        &[
+            "noise",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&mk),
+            "--shot",
+            s(&shot),
+            "--out",
+            s(&d.join("notes.json")),
+        ],
+        &["notes.json"],
+    );
+    // A bad config is refused with the file named.
+    std::fs::write(&cfg, "hiden = 3\n").unwrap();
+    fdls_fails(
+        &[
+            "train",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&mk),
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&d.join("x")),
+        ],
+        &["cfg.toml", "hiden"],
+    );
+}

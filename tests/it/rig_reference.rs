@@ -1,0 +1,100 @@
+//! g(w) against UsdSkel's own blend-shape evaluation (usd-core), on the
+//! sample puppet (in-between and corrective) and the ICT puppet.
+
+use crate::util::*;
+use std::path::Path;
+
+fn lcg(seed: &mut u64) -> f64 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
+}
+
+/// Evaluates `weights` with fdls and with UsdSkel; returns the max abs difference.
+fn compare(puppet: &Path, dir: &Path, weights: serde_json::Value) -> f64 {
+    let wj = dir.join("w.json");
+    std::fs::write(&wj, weights.to_string()).unwrap();
+    let (ours, theirs) = (dir.join("ours.json"), dir.join("theirs.json"));
+    fdls_ok(&[
+        "rig",
+        "eval",
+        "--puppet",
+        s(puppet),
+        "--weights",
+        s(&wj),
+        "--out",
+        s(&ours),
+    ]);
+    usdref(&["skel-eval", s(puppet), s(&wj), s(&theirs)]);
+    let a: Vec<[f64; 3]> = serde_json::from_str(&std::fs::read_to_string(ours).unwrap()).unwrap();
+    let b: Vec<[f64; 3]> = serde_json::from_str(&std::fs::read_to_string(theirs).unwrap()).unwrap();
+    assert_eq!(a.len(), b.len(), "point counts differ");
+    a.iter()
+        .zip(&b)
+        .flat_map(|(p, q)| (0..3).map(move |c| (p[c] - q[c]).abs()))
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn sample_puppet_matches_usdskel_including_inbetweens_and_extrapolation() {
+    let dir = tmp();
+    sample(dir.path());
+    let puppet = dir.path().join("puppet.usda");
+    // jawOpen crosses its in-between at 0.5 and leaves [0, 1] on both sides.
+    for (k, jaw) in [0.0, 0.3, 0.5, 0.8, 1.0, 1.4, -0.25]
+        .into_iter()
+        .enumerate()
+    {
+        let mut seed = 11 + k as u64;
+        let names = [
+            "browDown_L",
+            "cheekPuff_R",
+            "eyeBlink_L",
+            "jawLeft",
+            "mouthPucker",
+            "mouthSmile_L",
+            "mouthSmile_R",
+        ];
+        let mut w = serde_json::Map::new();
+        for n in names {
+            w.insert(n.into(), (1.4 * lcg(&mut seed) - 0.2).into());
+        }
+        w.insert("jawOpen".into(), jaw.into());
+        let d = compare(&puppet, dir.path(), serde_json::Value::Object(w));
+        assert!(d < 1e-5, "jawOpen {jaw}: max difference {d} to UsdSkel");
+    }
+}
+
+#[test]
+#[cfg_attr(not(ict_data), ignore = "needs ../shared/ict-face")]
+fn ict_puppet_matches_usdskel() {
+    let ict = ict();
+    let dir = tmp();
+    let info = fdls_ok(&["rig", "info", "--puppet", s(&ict.join("puppet.usdc"))]);
+    assert!(
+        info.contains("channels    53") && info.contains("points      26719"),
+        "{info}"
+    );
+    let rig = fdls_json(&["rig", "info", "--puppet", s(&ict.join("puppet.usdc"))]);
+    let names: Vec<String> = rig["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(names.len(), 53);
+    let mut seed = 5;
+    for _ in 0..3 {
+        let w: serde_json::Map<String, serde_json::Value> = names
+            .iter()
+            .map(|n| (n.clone(), (1.4 * lcg(&mut seed) - 0.2).into()))
+            .collect();
+        let d = compare(
+            &ict.join("puppet.usdc"),
+            dir.path(),
+            serde_json::Value::Object(w),
+        );
+        assert!(d < 1e-5, "max difference {d} to UsdSkel");
+    }
+}

@@ -1,0 +1,343 @@
+//! The matching solve end to end through the `fdls` binary, checked by usd-core.
+
+use crate::util::*;
+use std::path::Path;
+
+fn solve(dir: &Path, shot: &Path, out: &str, extra: &[&str]) -> (std::path::PathBuf, String) {
+    let out = dir.join(out);
+    let mut args = vec![
+        "solve",
+        "--method",
+        "qp",
+        "--puppet",
+        s(&dir.join("puppet.usda")).to_owned().leak(),
+        "--markers",
+        s(&dir.join("markers_neutral.usda")).to_owned().leak(),
+        "--shot",
+        s(shot).to_owned().leak(),
+        "--out",
+        s(&out).to_owned().leak(),
+    ];
+    args.extend_from_slice(extra);
+    let o = fdls(&args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "solve failed:\n{err}");
+    (out, err)
+}
+
+
+#[test]
+fn demo_solves_the_sample_and_reports_accuracy() {
+    let dir = tmp();
+    let out = fdls_json(&["demo", "--out", s(&dir.path().join("d"))]);
+    let maes: Vec<f64> = out["solves"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["mae"].as_f64().unwrap())
+        .collect();
+    assert_eq!(
+        maes.len(),
+        2,
+        "both the matching and the learned solve report: {out}"
+    );
+    assert!(maes[0] < 0.04, "demo matching MAE {}", maes[0]);
+    assert!(maes[1] < 0.08, "demo learned MAE {}", maes[1]);
+    assert_eq!(out["regions"], 6, "{out}");
+    // Without --json the same figures are printed for people.
+    let text = fdls_ok(&["demo", "--out", s(&dir.path().join("d"))]);
+    assert!(text.contains("trained 6 region networks"), "{text}");
+    assert!(dir.path().join("d/shot/shot.usda").exists());
+    assert!(dir.path().join("d/model/manifest.json").exists());
+}
+
+#[test]
+fn layer_and_stage_read_back_in_usd_core() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let stage = d.join("shot/shot.usda");
+    let (layer, _) = solve(
+        d,
+        &d.join("shot/markers.usda"),
+        "shot/solve.usda",
+        &["--neutral-frame", "1001", "--stage", s(&stage)],
+    );
+    let frames: Vec<f64> = (1001..=1120).map(|f| f as f64).collect();
+    let expect = serde_json::json!({
+        "anim": "/Face/Skel/Anim", "frames": frames, "tcps": 24.0,
+        "inputs": {"puppet": d.join("puppet.usda"), "markers": d.join("markers_neutral.usda"), "shot": d.join("shot/markers.usda")}
+    });
+    let ej = d.join("expect.json");
+    std::fs::write(&ej, expect.to_string()).unwrap();
+    let read = json(&usdref(&[
+        "check-layer",
+        s(&layer),
+        s(&stage),
+        s(&d.join("puppet.usda")),
+        s(&ej),
+    ]));
+    assert_eq!(read["channels"].as_array().unwrap().len(), 16);
+    // The values usd-core reads are the ones fdls's own accuracy check sees.
+    let mae = compare(&layer, &d.join("shot/truth_weights.usda"))["mae"]
+        .as_f64()
+        .unwrap();
+    assert!(mae < 0.04, "MAE {mae}");
+}
+
+#[test]
+fn artist_edit_layer_wins_over_the_solve() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (layer, _) = solve(
+        d,
+        &d.join("shot/markers.usda"),
+        "shot/solve.usda",
+        &["--neutral-frame", "1001"],
+    );
+    let edit = d.join("shot/edit.usda");
+    usdref(&[
+        "author-edit",
+        s(&edit),
+        s(&layer),
+        "/Face/Skel/Anim",
+        "jawOpen",
+        "0.9",
+        "1050,1051,1052",
+    ]);
+    let stage = d.join("shot/shot.usda");
+    fdls_ok(&[
+        "stage",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        s(&edit),
+        s(&layer),
+        "--out",
+        s(&stage),
+    ]);
+    let composed = json(&usdref(&[
+        "read-composed",
+        s(&stage),
+        "/Face/Skel/Anim",
+        "1050,1051,1052",
+    ]));
+    let names: Vec<&str> = composed["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    let k = names.iter().position(|n| *n == "jawOpen").unwrap();
+    let plain = json(&usdref(&[
+        "read-composed",
+        s(&layer),
+        "/Face/Skel/Anim",
+        "1050,1051,1052",
+    ]));
+    for f in ["1050", "1051", "1052"] {
+        let w = composed["weights"][f].as_array().unwrap();
+        assert!(
+            (w[k].as_f64().unwrap() - 0.9).abs() < 1e-6,
+            "frame {f}: edit did not win"
+        );
+        // Every other channel is the solve's: the edit carries complete arrays.
+        let p = plain["weights"][f].as_array().unwrap();
+        for c in (0..w.len()).filter(|&c| c != k) {
+            assert_eq!(w[c], p[c], "frame {f} channel {c}");
+        }
+    }
+    // fdls refuses to overwrite the artist's layer.
+    let e = fdls_fails(
+        &[
+            "solve",
+            "--puppet",
+            s(&d.join("puppet.usda")),
+            "--markers",
+            s(&d.join("markers_neutral.usda")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--out",
+            s(&edit),
+        ],
+        &["edit.usda", "not written by fdls"],
+    );
+    assert!(e.contains("refusing"));
+}
+
+#[test]
+#[cfg_attr(not(ict_data), ignore = "needs ../shared/ict-face")]
+fn ict_sh010_and_sh040_match_the_reference_accuracy() {
+    let ict = ict();
+    let dir = tmp();
+    for (shot, frame, max_mae, max_rmse) in
+        [("sh010", "1001", 0.055, 1.1), ("sh040", "1023", 0.075, 1.5)]
+    {
+        let out = dir.path().join(format!("{shot}.usda"));
+        let solved = ict_qp_solve(&ict, &format!("{shot}/markers.usda"), frame, &out);
+        let mae = compare(&out, &ict.join(format!("shots/{shot}/truth_weights.usda")))["mae"]
+            .as_f64()
+            .unwrap();
+        let rmse = solved["marker_rmse_mm"].as_f64().unwrap();
+        assert!(mae <= max_mae, "{shot}: weight MAE {mae} > {max_mae}");
+        assert!(
+            rmse <= max_rmse,
+            "{shot}: marker RMSE {rmse} mm > {max_rmse}"
+        );
+    }
+}
+
+#[test]
+#[cfg_attr(not(ict_data), ignore = "needs ../shared/ict-face")]
+fn qp_is_as_good_as_scipy_bvls_on_every_frame_with_occlusions() {
+    let ict = ict();
+    let dir = tmp();
+    let problem = dir.path().join("problem.json");
+    fdls_ok(&[
+        "solve",
+        "--puppet",
+        s(&ict.join("puppet.usdc")),
+        "--markers",
+        s(&ict.join("markers_neutral.usda")),
+        "--shot",
+        s(&ict.join("shots/sh010/markers.usda")),
+        "--neutral-frame",
+        "1001",
+        "--out",
+        s(&dir.path().join("o.usda")),
+        "--export-problem",
+        s(&problem),
+    ]);
+    // sh010 occludes lipL_03 over 1100-1120: those frames must solve without it.
+    let doc = json(&std::fs::read_to_string(&problem).unwrap());
+    let lip = doc["markers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|m| m == "lipL_03")
+        .unwrap();
+    let f1110 = doc["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["frame"] == 1110.0)
+        .unwrap();
+    assert!(
+        f1110["x"][lip].is_null(),
+        "lipL_03 should be occluded at 1110"
+    );
+    let r = json(&usdref(&["scipy-check", s(&problem)]));
+    assert_eq!(r["frames"], 240);
+    assert!(
+        r["worst_relative_excess"].as_f64().unwrap() < 1e-6,
+        "fdls objective above scipy's: {r}"
+    );
+}
+
+#[test]
+fn occluded_sample_frames_stay_accurate() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    // lipL_02 is occluded on 1051-1056 in the sample.
+    let (all, _) = solve(
+        d,
+        &d.join("shot/markers.usda"),
+        "all.usda",
+        &["--neutral-frame", "1001"],
+    );
+    let (occ, _) = solve(
+        d,
+        &d.join("shot/markers.usda"),
+        "occ.usda",
+        &["--neutral-frame", "1001", "--frames", "1051-1056"],
+    );
+    let truth = d.join("shot/truth_weights.usda");
+    let m_all = compare(&all, &truth)["mae"].as_f64().unwrap();
+    let m_occ = compare(&occ, &truth)["mae"].as_f64().unwrap();
+    assert!(
+        m_occ < 2.5 * m_all + 0.01,
+        "occluded frames MAE {m_occ} vs {m_all}"
+    );
+}
+
+#[test]
+fn a_48fps_shot_keeps_its_time_codes() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let shot48 = d.join("shot48.usda");
+    usdref(&[
+        "transform-shot",
+        s(&d.join("shot/markers.usda")),
+        s(&shot48),
+        "fps48",
+    ]);
+    let stage = d.join("s48.usda");
+    let (layer, _) = solve(
+        d,
+        &shot48,
+        "solve48.usda",
+        &["--neutral-frame", "2001", "--stage", s(&stage)],
+    );
+    let frames: Vec<f64> = (2001..2121).map(|f| f as f64).collect();
+    let expect = serde_json::json!({"anim": "/Face/Skel/Anim", "frames": frames, "tcps": 48.0,
+        "inputs": {"puppet": d.join("puppet.usda"), "markers": d.join("markers_neutral.usda"), "shot": shot48}});
+    let ej = d.join("e.json");
+    std::fs::write(&ej, expect.to_string()).unwrap();
+    usdref(&[
+        "check-layer",
+        s(&layer),
+        s(&stage),
+        s(&d.join("puppet.usda")),
+        s(&ej),
+    ]);
+}
+
+#[test]
+fn a_shot_in_millimetres_solves_like_the_same_shot_in_centimetres() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let mm = d.join("shot_mm.usda");
+    usdref(&[
+        "transform-shot",
+        s(&d.join("shot/markers.usda")),
+        s(&mm),
+        "mm",
+    ]);
+    let (a, _) = solve(
+        d,
+        &d.join("shot/markers.usda"),
+        "cm.usda",
+        &["--neutral-frame", "1001"],
+    );
+    let (b, _) = solve(d, &mm, "mm.usda", &["--neutral-frame", "1001"]);
+    let e = compare(&b, &a);
+    assert!(
+        e["max_abs"].as_f64().unwrap() < 1e-4,
+        "mm and cm solves differ: {e}"
+    );
+}
+
+#[test]
+fn frame_ranges_select_frames() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (layer, _) = solve(
+        d,
+        &d.join("shot/markers.usda"),
+        "r.usda",
+        &["--frames", "1001-1010:3,1100", "--neutral-frame", "1001"],
+    );
+    let t = json(&usdref(&[
+        "times",
+        s(&layer),
+        "/Face/Skel/Anim.blendShapeWeights",
+    ]));
+    assert_eq!(
+        t,
+        serde_json::json!([1001.0, 1004.0, 1007.0, 1010.0, 1100.0])
+    );
+}

@@ -1,0 +1,343 @@
+"""Reference checks with Pixar's USD (usd-core) and scipy, run by the Rust
+integration tests. Each subcommand prints JSON or exits non-zero with a reason.
+
+This is the independent side of every test: it never imports fdls code.
+"""
+import hashlib
+import json
+import math
+import sys
+
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+
+def skel_eval(puppet, weights_json, out_json):
+    """Deformed points of every blend-shape mesh, concatenated, by UsdSkel's
+    own BlendShapeQuery, plus fdls correctives (product of driver weights,
+    read from the fdls schema attributes)."""
+    weights = json.load(open(weights_json))
+    stage = Usd.Stage.Open(puppet)
+    out = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        binding = UsdSkel.BindingAPI(prim)
+        names = binding.GetBlendShapesAttr().Get()
+        if not names:
+            continue
+        query = UsdSkel.BlendShapeQuery(binding)
+        w = Vt.FloatArray([float(weights.get(n, 0.0)) for n in names])
+        ssw, bsi, ssi = query.ComputeSubShapeWeights(w)
+        pts = Vt.Vec3fArray(UsdGeom.Mesh(prim).GetPointsAttr().Get())
+        ok = query.ComputeDeformedPoints(
+            ssw, bsi, ssi, query.ComputeBlendShapePointIndices(), query.ComputeSubShapePointOffsets(), pts
+        )
+        assert ok, "ComputeDeformedPoints failed"
+        result = [[p[0], p[1], p[2]] for p in pts]
+        rel = prim.GetRelationship("fdls:correctiveTargets")
+        for target in rel.GetTargets() if rel else []:
+            shape = stage.GetPrimAtPath(target)
+            drivers = shape.GetAttribute("fdls:drivers").Get()
+            a = 1.0
+            for d in drivers:
+                a *= float(weights.get(d, 0.0))
+            bs = UsdSkel.BlendShape(shape)
+            offs = bs.GetOffsetsAttr().Get()
+            idx = bs.GetPointIndicesAttr().Get()
+            for i, o in zip(idx, offs):
+                for c in range(3):
+                    result[i][c] += a * o[c]
+        out.extend(result)
+    json.dump(out, open(out_json, "w"))
+
+
+def sha256(path):
+    return hashlib.sha256(open(path, "rb").read()).hexdigest()
+
+
+def check_layer(layer, stage_path, puppet, expect_json):
+    """The solve layer holds only overs with complete float[] arrays at every
+    frame; the stage composes the same values; metadata and provenance match."""
+    expect = json.load(open(expect_json))
+    lay = Sdf.Layer.FindOrOpen(layer)
+    assert lay is not None, "usd-core cannot open the layer"
+    specs = []
+    lay.Traverse(lay.pseudoRoot.path, lambda p: specs.append(p) if p.IsPrimPath() else None)
+    for p in specs:
+        spec = lay.GetPrimAtPath(p)
+        assert spec.specifier == Sdf.SpecifierOver, f"{p} is not an over"
+    anim_path = expect["anim"]
+    anim = lay.GetPrimAtPath(anim_path)
+    assert anim is not None, f"no {anim_path} in the layer"
+    names = list(anim.attributes["blendShapes"].default)
+    assert anim.attributes["blendShapes"].variability == Sdf.VariabilityUniform
+    times = sorted(lay.ListTimeSamplesForPath(Sdf.Path(anim_path + ".blendShapeWeights")))
+    assert times == expect["frames"], f"time codes {times[:3]}... != {expect['frames'][:3]}..."
+    assert lay.timeCodesPerSecond == expect["tcps"], lay.timeCodesPerSecond
+    assert lay.startTimeCode == expect["frames"][0] and lay.endTimeCode == expect["frames"][-1]
+    fdls = lay.customLayerData["fdls"]
+    for role, info in fdls["inputs"].items():
+        assert info["sha256"] == sha256(expect["inputs"][role]), f"hash of {role} does not match"
+    st = Usd.Stage.Open(stage_path)
+    assert st.GetRootLayer().subLayerPaths is not None and len(st.GetLayerStack()) >= 3
+    puppet_stage = Usd.Stage.Open(puppet)
+    assert UsdGeom.GetStageUpAxis(st) == UsdGeom.GetStageUpAxis(puppet_stage)
+    assert UsdGeom.GetStageMetersPerUnit(st) == UsdGeom.GetStageMetersPerUnit(puppet_stage)
+    attr = st.GetPrimAtPath(anim_path).GetAttribute("blendShapeWeights")
+    # Through UsdSkel as a DCC would read it.
+    skel_anim = UsdSkel.Animation(st.GetPrimAtPath(anim_path))
+    assert list(skel_anim.GetBlendShapesAttr().Get()) == names
+    per_frame = {}
+    for t in times:
+        a = list(lay.QueryTimeSample(Sdf.Path(anim_path + ".blendShapeWeights"), t))
+        b = list(attr.Get(t))
+        assert len(a) == len(names), f"frame {t}: {len(a)} weights for {len(names)} channels"
+        assert a == b, f"frame {t}: stage and layer disagree"
+        per_frame[str(t)] = a
+    print(json.dumps({"channels": names, "weights": per_frame}))
+
+
+def author_edit(out, solve_layer, anim_path, channel, value, frames_csv, set_csv=None):
+    """Writes an artist layer that copies the solve's arrays at `frames` and
+    sets one channel (on `set_csv` frames only, if given), as a DCC edit does."""
+    only = None if set_csv is None else {float(x) for x in set_csv.split(",")}
+    src = Sdf.Layer.FindOrOpen(solve_layer)
+    names = list(src.GetPrimAtPath(anim_path).attributes["blendShapes"].default)
+    k = names.index(channel)
+    stage = Usd.Stage.CreateNew(out)
+    prim = stage.OverridePrim(anim_path)
+    attr = prim.CreateAttribute("blendShapeWeights", Sdf.ValueTypeNames.FloatArray)
+    for f in [float(x) for x in frames_csv.split(",")]:
+        w = list(src.QueryTimeSample(Sdf.Path(anim_path + ".blendShapeWeights"), f))
+        if only is None or f in only:
+            w[k] = float(value)
+        attr.Set(Vt.FloatArray(w), f)
+    stage.GetRootLayer().Save()
+
+
+def read_composed(stage_path, anim_path, frames_csv):
+    st = Usd.Stage.Open(stage_path)
+    attr = st.GetPrimAtPath(anim_path).GetAttribute("blendShapeWeights")
+    names = list(st.GetPrimAtPath(anim_path).GetAttribute("blendShapes").Get())
+    out = {f: list(attr.Get(float(f))) for f in frames_csv.split(",")}
+    print(json.dumps({"channels": names, "weights": out}))
+
+
+def times(layer, attr_path):
+    lay = Sdf.Layer.FindOrOpen(layer)
+    print(json.dumps(sorted(lay.ListTimeSamplesForPath(Sdf.Path(attr_path)))))
+
+
+def transform_shot(src, dst, mode):
+    """Variants of a Points shot: `mm` (millimetres), `fps48` (48 fps, frames
+    renumbered from 2001), `nan` (one NaN), `rename` (one unknown marker name),
+    `empty` (no samples)."""
+    layer = Sdf.Layer.FindOrOpen(src)
+    stage = Usd.Stage.Open(layer)
+    pts_prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Points))
+    points = pts_prim.GetAttribute("points")
+    ids = pts_prim.GetAttribute("ids")
+    names = pts_prim.GetAttribute("markerNames")
+    times = points.GetTimeSamples()
+    out = Usd.Stage.CreateNew(dst)
+    root_prim = out.DefinePrim("/Shot")
+    out.SetDefaultPrim(root_prim)
+    p = UsdGeom.Points.Define(out, "/Shot/Markers")
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    UsdGeom.SetStageUpAxis(out, UsdGeom.GetStageUpAxis(stage))
+    tcps = stage.GetTimeCodesPerSecond()
+    nm = list(names.Get())
+    if mode == "rename":
+        nm[3] = "notAMarker"
+    na = p.GetPrim().CreateAttribute("markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform)
+    na.Set(nm)
+    scale = 10.0 if mode == "mm" else 1.0
+    UsdGeom.SetStageMetersPerUnit(out, mpu / scale)
+    new_times = []
+    if mode != "empty":
+        for i, t in enumerate(times):
+            nt = 2001 + i if mode == "fps48" else t
+            v = [Gf.Vec3f(q[0] * scale, q[1] * scale, q[2] * scale) for q in points.Get(t)]
+            if mode == "nan" and i == 5:
+                v[2] = Gf.Vec3f(float("nan"), 0, 0)
+            p.GetPointsAttr().Set(v, nt)
+            p.GetIdsAttr().Set(ids.Get(t), nt)
+            new_times.append(nt)
+    out.SetTimeCodesPerSecond(48.0 if mode == "fps48" else tcps)
+    if new_times:
+        out.SetStartTimeCode(new_times[0])
+        out.SetEndTimeCode(new_times[-1])
+    out.GetRootLayer().Save()
+
+
+def write_bad_puppet(dst, mode):
+    """`noshapes`: a SkelRoot with a mesh but no blend shapes. `noroot`: no SkelRoot."""
+    st = Usd.Stage.CreateNew(dst)
+    if mode == "noshapes":
+        root = UsdSkel.Root.Define(st, "/Face")
+        st.SetDefaultPrim(root.GetPrim())
+        m = UsdGeom.Mesh.Define(st, "/Face/Head")
+        m.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (0, 1, 0)])
+        m.CreateFaceVertexCountsAttr([3])
+        m.CreateFaceVertexIndicesAttr([0, 1, 2])
+    else:
+        UsdGeom.Xform.Define(st, "/Face")
+    st.GetRootLayer().Save()
+
+
+def edit_puppet(src, dst, channel, scale):
+    """A copy of a puppet with one blend shape's offsets scaled (a shape edit)."""
+    import shutil
+
+    shutil.copy(src, dst)
+    st = Usd.Stage.Open(dst)
+    for prim in st.Traverse():
+        if prim.IsA(UsdSkel.BlendShape) and prim.GetName() == channel:
+            a = UsdSkel.BlendShape(prim).GetOffsetsAttr()
+            a.Set(Vt.Vec3fArray([Gf.Vec3f(o) * float(scale) for o in a.Get()]))
+    st.GetRootLayer().Save()
+
+
+RENAMES = {"jawOpen": "JAW_open", "mouthSmile_L": "SMILE_l", "mouthSmile_R": "SMILE_both"}
+
+
+def rename_puppet(src, dst):
+    """Another character: the puppet moved to /Character with three channels renamed."""
+    s = Sdf.Layer.FindOrOpen(src)
+    d = Sdf.Layer.CreateNew(dst)
+    Sdf.CopySpec(s, "/Face", d, "/Character")
+    d.defaultPrim = "Character"
+    for key in ("upAxis", "metersPerUnit"):
+        if s.pseudoRoot.HasInfo(key):
+            d.pseudoRoot.SetInfo(key, s.pseudoRoot.GetInfo(key))
+    d.Save()
+    st = Usd.Stage.Open(dst)
+    for prim in st.Traverse():
+        for name in ("skel:blendShapes", "blendShapes", "fdls:drivers"):
+            a = prim.GetAttribute(name)
+            if a and a.HasAuthoredValue():
+                a.Set(Vt.TokenArray([RENAMES.get(t, t) for t in a.Get()]))
+    st.GetRootLayer().Save()
+
+
+def to_usdc(src, dst):
+    """The layer re-written by usd-core in the binary crate format."""
+    Sdf.Layer.FindOrOpen(src).Export(dst)
+
+
+def anchor_dump(path):
+    st = Usd.Stage.Open(path)
+    root = st.GetPrimAtPath("/FdlsAnchors")
+    out = {"version": root.GetAttribute("fdls:schemaVersion").Get(), "anchors": []}
+    for c in root.GetChildren():
+        g = lambda n: c.GetAttribute(n).Get()
+        out["anchors"].append({
+            "frame": g("fdls:anchor:frame"),
+            "source": str(g("fdls:anchor:source")),
+            "channels": list(g("fdls:anchor:channels") or []),
+            "weights": [float(x) for x in (g("fdls:anchor:weights") or [])],
+        })
+    print(json.dumps(out))
+
+
+def scipy_check(problem_json):
+    """Re-solves every exported frame with scipy's BVLS on the same rows and
+    compares the objective: fdls must be at least as good (KKT-optimal)."""
+    import numpy as np
+    from scipy.optimize import lsq_linear
+
+    doc = json.load(open(problem_json))
+    B = np.array(doc["basis"])
+    b0 = np.array(doc["rest"])
+    worst = 0.0
+    maxdiff = 0.0
+    for fr in doc["frames"]:
+        rows = []
+        x = []
+        for m, p in enumerate(fr["x"]):
+            if p is not None:
+                rows += [3 * m, 3 * m + 1, 3 * m + 2]
+                x += p
+        A = B[rows]
+        y = np.array(x) - b0[rows]
+        ref = lsq_linear(A, y, bounds=(0, 1), method="bvls")
+        w = np.array(fr["w"])
+        assert np.all(w >= 0) and np.all(w <= 1), "fdls weights out of bounds"
+        f_fdls = float(np.sum((A @ w - y) ** 2))
+        f_ref = float(np.sum((A @ ref.x - y) ** 2))
+        worst = max(worst, (f_fdls - f_ref) / max(f_ref, 1e-12))
+        maxdiff = max(maxdiff, float(np.max(np.abs(w - ref.x))))
+    print(json.dumps({"worst_relative_excess": worst, "max_weight_diff": maxdiff, "frames": len(doc["frames"])}))
+
+
+def scipy_bench(problem_json, repeats="3"):
+    """Frames/s of scipy's lsq_linear(method="bvls") on the exported problems
+    (the per-frame work fdls does: row selection, solve)."""
+    import time
+    import numpy as np
+    from scipy.optimize import lsq_linear
+
+    doc = json.load(open(problem_json))
+    B = np.array(doc["basis"])
+    b0 = np.array(doc["rest"])
+    frames = []
+    for fr in doc["frames"]:
+        rows, x = [], []
+        for m, p in enumerate(fr["x"]):
+            if p is not None:
+                rows += [3 * m, 3 * m + 1, 3 * m + 2]
+                x += p
+        frames.append((np.array(rows), np.array(x)))
+    best = float("inf")
+    for _ in range(int(repeats)):
+        t = time.perf_counter()
+        for rows, x in frames:
+            lsq_linear(B[rows], x - b0[rows], bounds=(0, 1), method="bvls")
+        best = min(best, time.perf_counter() - t)
+    print(json.dumps({"frames": len(frames), "seconds": best, "fps": len(frames) / best}))
+
+
+def scipy_lbfgsb_bench(problem_json, repeats="3"):
+    """Frames/s of scipy's L-BFGS-B on fdls's per-frame fine-tune problems
+    (mean squared lip-marker distance in mm², 0 <= w <= 1), and how the
+    objective fdls reached compares with scipy's."""
+    import time
+    import numpy as np
+    from scipy.optimize import minimize
+
+    doc = json.load(open(problem_json))
+    probs = [(np.array(f["a"]), np.array(f["y"]), np.array(f["x0"])) for f in doc["frames"]]
+
+    def fun(x, a, y):
+        r = a @ x - y
+        return r @ r / len(y), 2.0 * (a.T @ r) / len(y)
+
+    best, results = float("inf"), []
+    for _ in range(int(repeats)):
+        t = time.perf_counter()
+        results = [minimize(fun, x0, args=(a, y), jac=True, method="L-BFGS-B", bounds=[(0, 1)] * len(x0)).x
+                   for a, y, x0 in probs]
+        best = min(best, time.perf_counter() - t)
+    gaps = [fun(np.array(o), a, y)[0] - fun(x, a, y)[0] for (a, y, _), x, o in zip(probs, results, doc["ours"])]
+    print(json.dumps({"frames": len(probs), "seconds": best, "fps": len(probs) / best,
+                      "mean_gap": float(np.mean(gaps)), "worst_gap": float(np.max(gaps))}))
+
+
+if __name__ == "__main__":
+    cmd, args = sys.argv[1], sys.argv[2:]
+    {
+        "skel-eval": skel_eval,
+        "check-layer": check_layer,
+        "author-edit": author_edit,
+        "read-composed": read_composed,
+        "times": times,
+        "transform-shot": transform_shot,
+        "bad-puppet": write_bad_puppet,
+        "scipy-check": scipy_check,
+        "edit-puppet": edit_puppet,
+        "scipy-bench": scipy_bench,
+        "rename-puppet": rename_puppet,
+        "anchor-dump": anchor_dump,
+        "to-usdc": to_usdc,
+        "scipy-lbfgsb-bench": scipy_lbfgsb_bench,
+    }[cmd](*args)
