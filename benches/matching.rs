@@ -32,7 +32,7 @@ fn main() {
     let mut req = SolveRequest {
         inputs: inputs.clone(),
         opts: opts.clone(),
-        method: SolveMethod::Qp,
+        method: SolveMethod::qp(),
         out: tmp.path().join("unused.usda"),
         stage: None,
         export_problem: None,

@@ -1,7 +1,8 @@
 //! Training throughput of one region network against PyTorch CPU, same run:
 //! a 3240→256, 4-block residual MLP, batch 256, AdamW, MSE, on the same
-//! synthetic data shape. Also times the whole ICT training (seven networks)
-//! and the learned solve of sh010. `make bench` sets up PyTorch in
+//! synthetic data shape. Also times the whole ICT training (seven networks,
+//! with its peak memory) and the learned solve of sh060 and sh010, refined
+//! (the default) and raw. `make bench` sets up PyTorch in
 //! .venv-bench and prints the figures.
 
 use std::path::{Path, PathBuf};
@@ -117,31 +118,66 @@ fn main() {
     println!(
         "ICT: all seven region networks (FACS one-hot + ROM, {total} samples, {salient} salient)  {seconds:.1} s"
     );
+    println!("  peak memory of the bench so far (VmHWM)  {}", peak_memory());
+    for (shot, neutral) in [("sh060", 1001.0), ("sh010", 1001.0)] {
+        for (what, enabled) in [("default (refined)", true), ("--raw", false)] {
+            let refinement = fdls::pipeline::solve::Refinement {
+                enabled,
+                ..Default::default()
+            };
+            let fps = learned_fps(&ict, &req, &trained, (shot, neutral), refinement);
+            println!("ICT {shot} learned solve, {what}  {fps:.0} frames/s");
+        }
+    }
+}
+
+/// The best of three learned solves of an ICT shot, frames/s (solve time
+/// only: not reading or writing).
+fn learned_fps(
+    ict: &Path,
+    req: &fdls::pipeline::train::TrainRequest,
+    trained: &fdls::net::Model,
+    (shot, neutral): (&str, f64),
+    refinement: fdls::pipeline::solve::Refinement,
+) -> f64 {
     let solve = fdls::pipeline::solve::SolveRequest {
         inputs: fdls::solve::shot::ShotInputs {
             puppet: req.puppet.clone(),
             markers: req.markers.clone(),
-            shot: ict.join("shots/sh010/markers.usda"),
+            shot: ict.join(format!("shots/{shot}/markers.usda")),
         },
         opts: fdls::solve::shot::ShotOptions {
-            neutral_frame: Some(1001.0),
+            neutral_frame: Some(neutral),
             ..Default::default()
         },
         method: fdls::pipeline::solve::SolveMethod::Learned {
-            model,
+            model: req.out.clone(),
             jaw: None,
             jaw_only: false,
+            refinement,
         },
-        out: tmp.path().join("unused.usda"),
+        out: req.out.join("unused.usda"),
         stage: None,
         export_problem: None,
     };
     let mut best = f64::INFINITY;
     let mut frames = 0;
-    for _ in 0..5 {
-        let s = fdls::pipeline::solve::solve_learned(&solve, &trained).unwrap();
+    for _ in 0..3 {
+        let s = fdls::pipeline::solve::solve_learned(&solve, trained).unwrap();
         best = best.min(s.solve_time.as_secs_f64());
         frames = s.frames.len();
     }
-    println!("ICT sh010 learned solve (imputation + features + forward, {frames} frames)  {:.0} frames/s", frames as f64 / best);
+    frames as f64 / best
+}
+
+/// The process's peak resident memory, from /proc (Linux).
+fn peak_memory() -> String {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .map(|l| l["VmHWM:".len()..].trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
 }

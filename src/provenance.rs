@@ -260,6 +260,14 @@ pub struct Settings {
     pub smoothness: Option<f64>,
     /// How many chunks a merge joined.
     pub chunks: Option<usize>,
+    /// The learned solve's refinement: `raw` (networks only) or `map`.
+    pub refine: Option<String>,
+    /// The refinement's prior weight α.
+    pub prior_alpha: Option<f64>,
+    /// The refinement's expected marker error, mm.
+    pub marker_error_mm: Option<f64>,
+    /// The temporal term's time scale, ms (0: off).
+    pub smooth_ms: Option<f64>,
     /// Settings this fdls does not know, as text.
     pub other: BTreeMap<String, String>,
 }
@@ -281,6 +289,10 @@ impl Settings {
         put("markers", self.markers.as_ref().map(|c| c.join(",")));
         put("smoothness", self.smoothness.map(|f| f.to_string()));
         put("chunks", self.chunks.map(|n| n.to_string()));
+        put("refine", self.refine.clone());
+        put("priorAlpha", self.prior_alpha.map(|f| f.to_string()));
+        put("markerErrorMm", self.marker_error_mm.map(|f| f.to_string()));
+        put("smoothMs", self.smooth_ms.map(|f| f.to_string()));
         v.extend(self.other.iter().map(|(k, s)| (k.clone(), s.clone())));
         v
     }
@@ -300,6 +312,10 @@ impl Settings {
                 "markers" => s.markers = Some(list(&t)),
                 "smoothness" if num.is_some() => s.smoothness = num,
                 "chunks" if t.parse::<usize>().is_ok() => s.chunks = t.parse().ok(),
+                "refine" => s.refine = Some(t),
+                "priorAlpha" if num.is_some() => s.prior_alpha = num,
+                "markerErrorMm" if num.is_some() => s.marker_error_mm = num,
+                "smoothMs" if num.is_some() => s.smooth_ms = num,
                 _ => {
                     s.other.insert(k, t);
                 }
@@ -321,6 +337,10 @@ impl Settings {
             && self.channels == other.channels
             && self.markers == other.markers
             && close(self.smoothness, other.smoothness)
+            && self.refine == other.refine
+            && close(self.prior_alpha, other.prior_alpha)
+            && close(self.marker_error_mm, other.marker_error_mm)
+            && close(self.smooth_ms, other.smooth_ms)
             && self.other == other.other
     }
 }

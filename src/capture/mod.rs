@@ -117,6 +117,9 @@ pub fn read_track(file: &Path) -> Result<MarkerTrack> {
     Ok(track)
 }
 
+/// One frame's markers in the neutral set's order, `None` where occluded.
+pub type MarkerFrame = Vec<Option<[f64; 3]>>;
+
 /// A shot's markers in the neutral set's order and the puppet's units:
 /// `x[f][m]`, `None` where occluded.
 #[derive(Debug, Clone)]
@@ -124,7 +127,7 @@ pub struct AlignedTrack {
     /// Time codes.
     pub frames: Vec<f64>,
     /// `x[f][m]`: marker `m` at frame `f` in puppet units, `None` where occluded.
-    pub x: Vec<Vec<Option<[f64; 3]>>>,
+    pub x: Vec<MarkerFrame>,
 }
 
 impl AlignedTrack {
@@ -136,6 +139,11 @@ impl AlignedTrack {
     /// The track on `frames` only (frames it lacks are left out).
     pub fn select(&self, frames: &[f64]) -> AlignedTrack {
         let idx: Vec<usize> = frames.iter().filter_map(|&f| self.frame_index(f)).collect();
+        self.select_indices(&idx)
+    }
+
+    /// The track at the frame indices `idx`.
+    pub fn select_indices(&self, idx: &[usize]) -> AlignedTrack {
         AlignedTrack {
             frames: idx.iter().map(|&i| self.frames[i]).collect(),
             x: idx.iter().map(|&i| self.x[i].clone()).collect(),

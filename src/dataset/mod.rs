@@ -8,6 +8,7 @@
 //! where fdls never evaluates the puppet. Then salient samples are selected
 //! (Eq. 3) and noise augmentation x + N(0, Σ) is drawn per epoch.
 
+pub mod dense;
 pub mod noise;
 pub mod salient;
 

@@ -8,6 +8,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::regions::RegionOverrides;
+use crate::dataset::dense::DenseConfig;
 use crate::dataset::salient::SalientConfig;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -50,6 +51,8 @@ pub struct TrainConfig {
     pub salient: SalientConfig,
     /// Region membership overrides.
     pub regions: RegionOverrides,
+    /// Dense face-like mixtures drawn afresh every epoch (`dataset::dense`).
+    pub dense: DenseConfig,
 }
 
 impl Default for TrainConfig {
@@ -72,6 +75,7 @@ impl Default for TrainConfig {
             max_markers_per_region: 28,
             salient: SalientConfig::default(),
             regions: RegionOverrides::default(),
+            dense: DenseConfig::default(),
         }
     }
 }
@@ -108,6 +112,7 @@ impl TrainConfig {
         {
             bail!("learning_rate must be positive; noise_mm, offset_mm and strength_jitter non-negative");
         }
+        self.dense.validate()?;
         if self.max_markers_per_region < 2 {
             bail!("max_markers_per_region must be at least 2");
         }

@@ -11,6 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use super::config::TrainConfig;
 use super::regions::{self, jaw_channels};
 use super::{rig_fingerprint, train, Manifest, Model, RegionManifest, MODEL_FORMAT};
+use crate::dataset::dense::ChannelGroups;
 use crate::dataset::{noise::NoiseModel, salient, Source, TrainingSet};
 use crate::provenance::Input;
 use crate::rig::markers::MarkerSet;
@@ -64,6 +65,89 @@ fn split(kept: &[usize], fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
     (train, val)
 }
 
+/// Where dense mixtures come from: the regions' channels, the puppet's mirror
+/// and opposing pairs, and the ROM frames. None when dense training is off
+/// or the puppet may not be evaluated (baked pairs).
+fn dense_source(d: &Development, membership: &regions::Membership) -> Option<train::DenseSource> {
+    let cfg = d.config.dense;
+    if cfg.samples_per_epoch == 0 && cfg.validation_samples == 0 {
+        return None;
+    }
+    if !d.puppet_evaluable {
+        log::info!("dense mixtures need the puppet evaluated: off with baked pairs");
+        return None;
+    }
+    let regions: Vec<Vec<usize>> = membership
+        .channels
+        .values()
+        .filter(|c| !c.is_empty())
+        .cloned()
+        .collect();
+    let groups = ChannelGroups::of(d.marker_puppet, regions);
+    let roms: Vec<Vec<f64>> = d
+        .set
+        .weights
+        .iter()
+        .zip(&d.set.sources)
+        .filter(|(_, s)| **s == Source::Rom)
+        .map(|(w, _)| w.iter().map(|&x| x as f64).collect())
+        .collect();
+    let names = d.marker_puppet.channel_names();
+    let pairs = |v: &[(usize, usize)]| -> String {
+        let t: Vec<String> = v
+            .iter()
+            .map(|&(a, b)| format!("{}/{}", names[a], names[b]))
+            .collect();
+        t.join(" ")
+    };
+    log::info!(
+        "dense mixtures: {} fresh per epoch, {} for validation; {} mirror pairs, {} opposing pairs ({}), {} ROM frames to borrow from",
+        cfg.samples_per_epoch,
+        cfg.validation_samples,
+        groups.mirrors.len(),
+        groups.opposing.len(),
+        pairs(&groups.opposing),
+        roms.len()
+    );
+    Some(train::DenseSource { groups, roms, cfg })
+}
+
+/// What the manifest records of the training samples: generated, kept by
+/// the salient selection, split, by source, and the dense mixtures.
+fn sample_counts(
+    d: &Development,
+    inp: &train::TrainInputs,
+    total: usize,
+    salient: usize,
+) -> serde_json::Map<String, serde_json::Value> {
+    let mut samples = d.sample_log.clone();
+    for (k, v) in [
+        ("total", total),
+        ("salient", salient),
+        ("train", inp.train.len()),
+        ("validation", inp.validation.len()),
+        ("facs_one_hot", d.set.count(Source::FacsOneHot)),
+        ("rom", d.set.count(Source::Rom)),
+        ("baked", d.set.count(Source::Baked)),
+    ] {
+        samples.insert(k.into(), v.into());
+    }
+    samples.insert("noise".into(), d.noise.source.clone().into());
+    if let Some(ds) = &inp.dense {
+        samples.insert(
+            "dense".into(),
+            serde_json::json!({
+                "per_epoch": ds.cfg.samples_per_epoch,
+                "validation": ds.cfg.validation_samples,
+                "mirror_pairs": ds.groups.mirrors.len(),
+                "opposing_pairs": ds.groups.opposing.len(),
+                "rom_frames": ds.roms.len(),
+            }),
+        );
+    }
+    samples
+}
+
 /// Trains the region networks on `d` and returns the model.
 pub fn develop(d: Development) -> Result<Developed> {
     let cfg = &d.config;
@@ -97,6 +181,7 @@ pub fn develop(d: Development) -> Result<Developed> {
         cfg.max_markers_per_region,
     )?;
     let jaw = jaw_channels(&names);
+    let dense = dense_source(&d, &membership);
     let inp = train::TrainInputs {
         marker_puppet: d.puppet_evaluable.then_some(mp),
         neutral: mp
@@ -110,22 +195,10 @@ pub fn develop(d: Development) -> Result<Developed> {
         sigmas: d.noise.sigmas(&d.markers.names, mm),
         mm_per_unit: mm,
         jaw_channels: jaw.clone(),
+        dense,
     };
     let regions = train::train(&inp, cfg, d.seed, d.progress)?;
-    let mut samples = d.sample_log.clone();
-    for (k, v) in [
-        ("total", total),
-        ("salient", kept.len()),
-        ("train", inp.train.len()),
-        ("validation", inp.validation.len()),
-        ("facs_one_hot", d.set.count(Source::FacsOneHot)),
-        ("rom", d.set.count(Source::Rom)),
-        ("dense", d.set.count(Source::Dense)),
-        ("baked", d.set.count(Source::Baked)),
-    ] {
-        samples.insert(k.into(), v.into());
-    }
-    samples.insert("noise".into(), d.noise.source.clone().into());
+    let samples = sample_counts(&d, &inp, total, kept.len());
     let manifest = Manifest {
         fdls_version: env!("CARGO_PKG_VERSION").to_string(),
         format: MODEL_FORMAT,
@@ -138,6 +211,7 @@ pub fn develop(d: Development) -> Result<Developed> {
         seed: d.seed,
         config: cfg.clone(),
         samples: serde_json::Value::Object(samples),
+        noise_sigma_mm: d.noise.sigmas(&d.markers.names, 1.0),
         regions: regions
             .iter()
             .map(|r| RegionManifest {

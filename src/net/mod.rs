@@ -105,6 +105,10 @@ pub struct Manifest {
     pub config: config::TrainConfig,
     /// How the training samples were made and how many were kept.
     pub samples: serde_json::Value,
+    /// The augmentation's tracking jitter per marker, mm (the refinement
+    /// weighs markers by it); empty in models of earlier versions.
+    #[serde(default)]
+    pub noise_sigma_mm: Vec<f64>,
     /// The region networks.
     pub regions: Vec<RegionManifest>,
 }

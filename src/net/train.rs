@@ -23,7 +23,8 @@ use super::config::TrainConfig;
 use super::mlp::{MlpShape, ResidualMlp};
 use super::regions::{Membership, Region};
 use super::{EpochStats, RegionModel};
-use crate::dataset::TrainingSet;
+use crate::dataset::dense::{self, ChannelGroups, DenseConfig};
+use crate::dataset::{Source, TrainingSet};
 use crate::features::{FeatureSpec, Normalizer};
 use crate::rig::Puppet;
 
@@ -45,6 +46,48 @@ pub struct TrainInputs<'a> {
     pub mm_per_unit: f64,
     /// The jaw channels (puppet indices).
     pub jaw_channels: Vec<usize>,
+    /// Dense mixtures drawn each epoch (needs `marker_puppet`).
+    pub dense: Option<DenseSource>,
+}
+
+/// What dense mixtures are drawn from.
+pub struct DenseSource {
+    /// The puppet's channel groups.
+    pub groups: ChannelGroups,
+    /// ROM frames regions may borrow from.
+    pub roms: Vec<Vec<f64>>,
+    /// The sampler's settings.
+    pub cfg: DenseConfig,
+}
+
+impl TrainInputs<'_> {
+    /// `n` fresh dense mixtures with their markers (none without a puppet).
+    fn dense_set(&self, n: usize, seed: u64) -> TrainingSet {
+        let mut set = TrainingSet::default();
+        if let (Some(d), Some(mp)) = (&self.dense, self.marker_puppet) {
+            if n > 0 {
+                let w = dense::sample(&d.groups, mp.channels.len(), &d.roms, &d.cfg, n, seed);
+                set.add_from_puppet(mp, w, Source::Dense);
+            }
+        }
+        set
+    }
+
+    fn dense_per_epoch(&self) -> usize {
+        self.dense
+            .as_ref()
+            .map(|d| d.cfg.samples_per_epoch)
+            .unwrap_or(0)
+    }
+}
+
+/// Two sets' samples in one.
+fn joined(a: &TrainingSet, b: TrainingSet) -> TrainingSet {
+    let mut out = a.clone();
+    out.weights.extend(b.weights);
+    out.markers.extend(b.markers);
+    out.sources.extend(b.sources);
+    out
 }
 
 struct RegionState {
@@ -358,11 +401,19 @@ pub fn train(
         .filter(|(_, c)| !c.is_empty())
         .map(|(r, _)| *r)
         .collect();
-    let (val_x, val_w) = augment(inp, &inp.validation, 1, cfg, seed ^ 0x5eed0f7a11);
+    let validation = match inp.dense.as_ref().map(|d| d.cfg.validation_samples) {
+        Some(n) if n > 0 => joined(&inp.validation, inp.dense_set(n, seed ^ 0xda11da)),
+        _ => inp.validation.clone(),
+    };
+    let (val_x, val_w) = augment(inp, &validation, 1, cfg, seed ^ 0x5eed0f7a11);
     // Normalisation statistics from one noisy copy of the training poses: what
     // the networks see. (On clean poses, a pair of markers no channel moves
     // apart has a near-zero spread, and noise would then blow up its feature.)
-    let (norm_x, _) = augment(inp, &inp.train, 1, cfg, seed ^ 0x0a11ce);
+    let norm_set = joined(
+        &inp.train,
+        inp.dense_set(inp.dense_per_epoch(), seed ^ 0x0d0d),
+    );
+    let (norm_x, _) = augment(inp, &norm_set, 1, cfg, seed ^ 0x0a11ce);
     let mut states: Vec<RegionState> = regions
         .iter()
         .copied()
@@ -376,13 +427,12 @@ pub fn train(
         }
         crate::base::cancel::check_interrupted()?;
         crate::base::progress::fraction(epoch as f64 / cfg.max_epochs as f64);
-        let (xs, ws) = augment(
-            inp,
-            &inp.train,
-            cfg.oversample,
-            cfg,
-            seed.wrapping_add(epoch as u64 * 7919),
-        );
+        let epoch_seed = seed.wrapping_add(epoch as u64 * 7919);
+        let (mut xs, mut ws) = augment(inp, &inp.train, cfg.oversample, cfg, epoch_seed);
+        let fresh = inp.dense_set(inp.dense_per_epoch(), epoch_seed ^ 0xfe5);
+        let (dx, dw) = augment(inp, &fresh, 1, cfg, epoch_seed ^ 0xd5);
+        xs.extend(dx);
+        ws.extend(dw);
         let mut order: Vec<usize> = (0..xs.len()).collect();
         order.shuffle(&mut ChaCha8Rng::seed_from_u64(
             seed ^ (epoch as u64).wrapping_mul(31337),

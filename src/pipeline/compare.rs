@@ -1,12 +1,20 @@
-//! `fdls compare`: accuracy of a solve layer against a truth layer.
+//! `fdls compare`: accuracy of a solve layer against a truth layer: weight
+//! error, jitter, blink peaks, and (where the solve's provenance names its
+//! shot) the marker fit of the solve and of the truth.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use serde::Serialize;
 
+use crate::capture::AlignedTrack;
+use crate::provenance::{read_recorded, Role, Stage};
 use crate::report;
-use crate::rig::animation::read_weight_layer;
+use crate::rig::animation::{read_weight_layer, WeightAnimation};
+use crate::rig::Puppet;
+use crate::solve::matching::residual_rmse;
+use crate::solve::shot::{read_shot, recorded_alignment, PreparedShot, ShotInputs};
+use crate::solve::stabilise::Restabiliser;
 
 /// A solve and its truth (also the flags of `fdls compare`).
 #[derive(Debug, Clone, clap::Args)]
@@ -34,6 +42,18 @@ pub struct CompareOutcome {
     pub jitter: f64,
     /// The same of the truth.
     pub truth_jitter: f64,
+    /// Mean |error| of the blink channels at the truth's blink peaks.
+    pub blink_peak_error: Option<f64>,
+    /// RMS marker residual of the solve on its shot (as aligned when solved), mm.
+    pub marker_rmse_mm: Option<f64>,
+    /// The same of the truth weights: what the actor's mismatch leaves.
+    pub truth_marker_rmse_mm: Option<f64>,
+    /// RMS marker residual of the solve after the track is re-stabilised
+    /// rigidly onto the solved pose (as the learned solve does), mm: the fit
+    /// up to the stabilisation's rigid error.
+    pub marker_rmse_restabilised_mm: Option<f64>,
+    /// The same of the truth weights, re-stabilised onto the truth's pose.
+    pub truth_marker_rmse_restabilised_mm: Option<f64>,
 }
 
 impl std::fmt::Display for CompareOutcome {
@@ -42,7 +62,20 @@ impl std::fmt::Display for CompareOutcome {
             f,
             "weight MAE {:.4} (max {:.3}) over {} frames x {} channels; jitter {:.4} (truth {:.4})",
             self.mae, self.max_abs, self.frames, self.channels, self.jitter, self.truth_jitter
-        )
+        )?;
+        if let Some(b) = self.blink_peak_error {
+            write!(f, "; blink-peak error {b:.3}")?;
+        }
+        if let (Some(s), Some(t)) = (self.marker_rmse_mm, self.truth_marker_rmse_mm) {
+            write!(f, "; marker RMSE {s:.3} mm (truth {t:.3} mm)")?;
+        }
+        if let (Some(s), Some(t)) = (
+            self.marker_rmse_restabilised_mm,
+            self.truth_marker_rmse_restabilised_mm,
+        ) {
+            write!(f, ", {s:.3} mm re-stabilised (truth {t:.3} mm)")?;
+        }
+        Ok(())
     }
 }
 
@@ -56,6 +89,90 @@ impl super::Outcome for CompareOutcome {
     }
 }
 
+/// Marker RMSE (mm) of a solve and its truth, as tracked and re-stabilised.
+struct MarkerFit {
+    solve: (f64, f64),
+    truth: (f64, f64),
+}
+
+/// Marker RMSE of `solve` and `truth` on the shot the solve's provenance
+/// names, aligned as it recorded: None where it names none.
+fn marker_fit(
+    solve_path: &std::path::Path,
+    solve: &WeightAnimation,
+    truth: &WeightAnimation,
+) -> Result<Option<MarkerFit>> {
+    let Some(rec) = read_recorded(solve_path)? else {
+        return Ok(None);
+    };
+    let path = |role: Role| {
+        rec.input(&role)
+            .map(|i| i.path.clone())
+            .filter(|p| p.exists())
+    };
+    let (Some(puppet), Some(markers), Some(shot)) =
+        (path(Role::Puppet), path(Role::Markers), path(Role::Shot))
+    else {
+        return Ok(None);
+    };
+    let inputs = ShotInputs {
+        puppet,
+        markers,
+        shot,
+    };
+    let opts = recorded_alignment(solve_path)?.unwrap_or_default();
+    let mut prep = read_shot(&inputs, &opts, Stage::Read)?;
+    prep.shape_align(&inputs, &opts)?;
+    let restabiliser = Restabiliser::new(&prep.marker_puppet, prep.mm_per_unit());
+    let fit = |a: &WeightAnimation| -> Option<(f64, f64)> {
+        let (track, w) = weights_on_track(&prep, a)?;
+        let fps = prep.meta.time_codes_per_second;
+        let moved = restabiliser.apply(&prep.marker_puppet, &track, &w, fps);
+        let mm = prep.mm_per_unit();
+        Some((
+            track_rmse(&prep.marker_puppet, &track, &w)? * mm,
+            track_rmse(&prep.marker_puppet, &moved, &w)? * mm,
+        ))
+    };
+    Ok(fit(solve)
+        .zip(fit(truth))
+        .map(|(solve, truth)| MarkerFit { solve, truth }))
+}
+
+/// The track's frames the animation has, and its weights on them in the puppet's channel order.
+fn weights_on_track(
+    prep: &PreparedShot,
+    a: &WeightAnimation,
+) -> Option<(AlignedTrack, Vec<Vec<f64>>)> {
+    let names = prep.puppet.channel_names();
+    let idx: Vec<usize> = names
+        .iter()
+        .map(|c| a.channel_index(c))
+        .collect::<Option<_>>()?;
+    let (frames, w): (Vec<usize>, Vec<Vec<f64>>) = prep
+        .track
+        .frames
+        .iter()
+        .enumerate()
+        .filter_map(|(f, t)| {
+            let i = a.frame_index(*t)?;
+            Some((f, idx.iter().map(|&k| a.weights[i][k]).collect()))
+        })
+        .unzip();
+    (!frames.is_empty()).then(|| (prep.track.select_indices(&frames), w))
+}
+
+/// RMS residual over every visible marker of every frame, puppet units.
+fn track_rmse(marker_puppet: &Puppet, track: &AlignedTrack, w: &[Vec<f64>]) -> Option<f64> {
+    let (mut s, mut n) = (0.0, 0usize);
+    for (x, w) in track.x.iter().zip(w) {
+        let visible = x.iter().filter(|p| p.is_some()).count();
+        s += residual_rmse(marker_puppet, w, x).powi(2) * visible as f64;
+        n += visible;
+    }
+    (n > 0).then(|| (s / n as f64).sqrt())
+}
+
 /// Compares.
 pub fn run(req: &CompareRequest) -> Result<CompareOutcome> {
     let s = read_weight_layer(&req.solve)?;
@@ -67,6 +184,7 @@ pub fn run(req: &CompareRequest) -> Result<CompareOutcome> {
             req.truth.display()
         )
     })?;
+    let fit = marker_fit(&req.solve, &s, &t)?;
     Ok(CompareOutcome {
         mae: e.mae,
         max_abs: e.max_abs,
@@ -74,5 +192,10 @@ pub fn run(req: &CompareRequest) -> Result<CompareOutcome> {
         channels: e.channels,
         jitter: report::jitter(&s),
         truth_jitter: report::jitter(&t),
+        blink_peak_error: report::blink_peak_error(&s, &t),
+        marker_rmse_mm: fit.as_ref().map(|f| f.solve.0),
+        truth_marker_rmse_mm: fit.as_ref().map(|f| f.truth.0),
+        marker_rmse_restabilised_mm: fit.as_ref().map(|f| f.solve.1),
+        truth_marker_rmse_restabilised_mm: fit.as_ref().map(|f| f.truth.1),
     })
 }

@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{bail, Result};
 use serde::Serialize;
 
-use super::solve::{solve_learned, solve_shot, ShotSolve, SolveMethod, SolveRequest};
+use super::solve::{solve_learned, solve_shot, Refinement, ShotSolve, SolveMethod, SolveRequest};
 use super::train::{train_model, TrainRequest};
 use crate::layers;
 use crate::report;
@@ -192,7 +192,7 @@ pub fn run(dir: &Path) -> Result<DemoOutcome> {
             neutral_frame: Some(sample::FIRST_FRAME),
             ..Default::default()
         },
-        method: SolveMethod::Qp,
+        method: SolveMethod::qp(),
         out: dir.join("shot").join("solve_qp.usda"),
         stage: None,
         export_problem: None,
@@ -207,20 +207,37 @@ pub fn run(dir: &Path) -> Result<DemoOutcome> {
     )?];
     let model_dir = dir.join("model");
     let (model, _, _, train_seconds) = train_model(&demo_training(&files, &model_dir))?;
-    req.method = SolveMethod::Learned {
-        model: model_dir.clone(),
-        jaw: None,
-        jaw_only: false,
+    // The networks' output alone, then the default: refined on the markers and over time.
+    let raw = Refinement {
+        enabled: false,
+        ..Default::default()
     };
-    req.out = dir.join("shot").join("solve_learned.usda");
-    let learned = solve_learned(&req, &model)?;
-    write_solve(&learned, &req.out)?;
-    solves.push(accuracy(
-        "learned solve (region networks, aligned on the first frame)",
-        &learned,
-        &truth,
-        &req.out,
-    )?);
+    let mut learned = None;
+    for (refinement, file, name) in [
+        (
+            raw,
+            "solve_learned_raw.usda",
+            "learned solve, the networks' output alone (--raw)",
+        ),
+        (
+            Refinement::default(),
+            "solve_learned.usda",
+            "learned solve (networks refined on the markers and over time; the default)",
+        ),
+    ] {
+        req.method = SolveMethod::Learned {
+            model: model_dir.clone(),
+            jaw: None,
+            jaw_only: false,
+            refinement,
+        };
+        req.out = dir.join("shot").join(file);
+        let solved = solve_learned(&req, &model)?;
+        write_solve(&solved, &req.out)?;
+        solves.push(accuracy(name, &solved, &truth, &req.out)?);
+        learned = Some(solved);
+    }
+    let learned = learned.expect("the default solve ran");
     let stage = dir.join("shot").join("shot.usda");
     layers::write_shot_stage(
         &stage,

@@ -10,21 +10,31 @@ use anyhow::Result;
 use serde::Serialize;
 
 use crate::base::progress;
+use crate::capture::MarkerFrame;
 use crate::layers;
 use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
 use crate::report;
 use crate::rig::animation::WeightAnimation;
-use crate::solve::learned::{jaw_override, predict_shot};
-use crate::solve::matching::MatchingSolver;
+use crate::solve::learned::{jaw_override, predict_track};
+use crate::solve::matching::{residual_rmse, MatchingSolver};
+use crate::solve::priors::{Priors, PriorsSpec};
+use crate::solve::refine::{refine_track, DataTerm, Prior};
 use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions};
+use crate::solve::stabilise::Restabiliser;
+use crate::solve::temporal::{self, Block, Smoothing, TemporalProblem};
 use crate::solve::FrameSolve;
 
 /// How the weights are solved.
 #[derive(Debug, Clone)]
 pub enum SolveMethod {
-    /// The matching solve on the puppet.
-    Qp,
+    /// The matching solve on the puppet, with its priors (`solve::priors`).
+    Qp {
+        /// The priors by channel name (default: none).
+        priors: PriorsSpec,
+        /// Where they came from, for errors: the priors file, or `--prior`.
+        source: String,
+    },
     /// The learned solve with a model from `fdls train`.
     Learned {
         /// The model directory.
@@ -33,23 +43,120 @@ pub enum SolveMethod {
         jaw: Option<PathBuf>,
         /// Write only the jaw network's channels (the jaw pass).
         jaw_only: bool,
+        /// How the networks' output is refined.
+        refinement: Refinement,
     },
 }
 
+/// How the learned solve refines the networks' output: a MAP fit to the
+/// markers around it (`solve::refine`), then the temporal term over the shot
+/// (`solve::temporal`). The defaults were chosen for weight accuracy on
+/// real-like performances (see the README).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refinement {
+    /// Refine at all; false: the networks' raw output (`--raw`).
+    pub enabled: bool,
+    /// The prior around the networks' output, and sparsity.
+    pub prior: Prior,
+    /// The marker error expected beyond tracking jitter (the actor is not
+    /// the puppet), mm: each marker's residual is weighed by
+    /// 1 / (jitter² + this²).
+    pub marker_error_mm: f64,
+    /// The temporal term (`time_s` 0: off).
+    pub smoothing: Smoothing,
+    /// Re-stabilise the track against the solved pose (`solve::stabilise`).
+    pub restabilise: bool,
+}
+
+impl Default for Refinement {
+    fn default() -> Self {
+        Refinement {
+            enabled: true,
+            prior: Prior {
+                alpha: DEFAULT_PRIOR_ALPHA,
+                l1: 0.0,
+            },
+            marker_error_mm: 1.0,
+            smoothing: Smoothing {
+                time_s: DEFAULT_SMOOTH_MS / 1000.0,
+                huber_per_s2: DEFAULT_HUBER_PER_S2,
+            },
+            restabilise: true,
+        }
+    }
+}
+
+impl Refinement {
+    /// The refinement the solve flags describe, checked.
+    pub fn from_flags(
+        (raw, restabilise): (bool, bool),
+        smooth_ms: f64,
+        (prior_weight, sparsity): (f64, f64),
+        marker_error_mm: f64,
+    ) -> Result<Refinement> {
+        let ok = |v: f64, max: f64| v.is_finite() && (0.0..=max).contains(&v);
+        if !ok(smooth_ms, 10_000.0) {
+            anyhow::bail!("--smooth-ms must be a number of milliseconds in [0, 10000]");
+        }
+        if !(ok(prior_weight, 1e12) && prior_weight > 0.0) {
+            anyhow::bail!("--prior-weight must be a positive number");
+        }
+        if !ok(sparsity, 1e12) {
+            anyhow::bail!("--sparsity must be a number >= 0");
+        }
+        if !(ok(marker_error_mm, 1000.0) && marker_error_mm > 0.0) {
+            anyhow::bail!("--marker-error-mm must be a positive number of millimetres");
+        }
+        let mut r = Refinement {
+            enabled: !raw,
+            restabilise,
+            marker_error_mm,
+            ..Default::default()
+        };
+        r.prior.alpha = prior_weight;
+        r.prior.l1 = sparsity;
+        r.smoothing.time_s = smooth_ms / 1000.0;
+        Ok(r)
+    }
+}
+
+/// The default prior weight α of the refinement.
+pub const DEFAULT_PRIOR_ALPHA: f64 = 50.0;
+/// The default curvature (weight/s²) above which the temporal penalty turns
+/// linear: below a blink's (a 5-frame blink at 24 fps curves at ~170/s²).
+pub const DEFAULT_HUBER_PER_S2: f64 = 40.0;
+/// The default time scale of the temporal term, ms.
+pub const DEFAULT_SMOOTH_MS: f64 = 230.0;
+
 impl SolveMethod {
+    /// The plain matching solve, without priors.
+    pub fn qp() -> SolveMethod {
+        SolveMethod::Qp {
+            priors: PriorsSpec::default(),
+            source: String::new(),
+        }
+    }
+
     /// The method the flags ask for: `qp` (Some(true)), learned (Some(false),
     /// or by default when a model is given); jaw flags need the learned solve.
     pub fn choose(
         qp: Option<bool>,
         model: Option<PathBuf>,
-        jaw: Option<PathBuf>,
-        jaw_only: bool,
+        (jaw, jaw_only): (Option<PathBuf>, bool),
+        refinement: Refinement,
+        (priors, source): (PriorsSpec, String),
     ) -> anyhow::Result<SolveMethod> {
         match (qp.unwrap_or(model.is_none()), model) {
+            (false, Some(_)) if !priors.is_empty() => {
+                anyhow::bail!(
+                    "--priors and --prior are options of the matching solve (--method qp)"
+                )
+            }
             (false, Some(model)) => Ok(SolveMethod::Learned {
                 model,
                 jaw,
                 jaw_only,
+                refinement,
             }),
             (false, None) => {
                 anyhow::bail!("--method learned needs --model MODEL_DIR (from `fdls train`)")
@@ -57,7 +164,7 @@ impl SolveMethod {
             (true, _) if jaw.is_some() || jaw_only => {
                 anyhow::bail!("--jaw and --jaw-only need the learned solve (--model)")
             }
-            (true, _) => Ok(SolveMethod::Qp),
+            (true, _) => Ok(SolveMethod::Qp { priors, source }),
         }
     }
 }
@@ -183,7 +290,7 @@ pub fn run(req: &SolveRequest) -> Result<SolveOutcome> {
 /// the benchmarks share.
 pub fn solve_shot(req: &SolveRequest) -> Result<ShotSolve> {
     match &req.method {
-        SolveMethod::Qp => solve_matching(req),
+        SolveMethod::Qp { priors, source } => solve_matching(req, priors, source),
         SolveMethod::Learned { model, .. } => {
             let loaded = Model::load(model)?;
             solve_learned(req, &loaded)
@@ -192,9 +299,11 @@ pub fn solve_shot(req: &SolveRequest) -> Result<ShotSolve> {
 }
 
 /// The matching solve (Eq. 2) of a shot.
-fn solve_matching(req: &SolveRequest) -> Result<ShotSolve> {
+fn solve_matching(req: &SolveRequest, priors: &PriorsSpec, source: &str) -> Result<ShotSolve> {
     let prep = prepare(&req.inputs, &req.opts, Stage::Solve)?;
-    let solver = MatchingSolver::new(&prep.marker_puppet);
+    let resolved = priors.resolve(&prep.marker_puppet, source)?;
+    let solver =
+        MatchingSolver::new(&prep.marker_puppet).with_priors(resolved.clone(), prep.mm_per_unit());
     let bar =
         progress::bars().then(|| progress::bar(prep.track.frames.len() as u64, "matching solve"));
     let t = Instant::now();
@@ -204,39 +313,65 @@ fn solve_matching(req: &SolveRequest) -> Result<ShotSolve> {
         b.finish_and_clear();
     }
     if let Some(path) = &req.export_problem {
-        export_problem(path, &prep, &solver, &frames)?;
+        export_problem(path, &prep, &solver, &frames, &resolved)?;
     }
-    let provenance = prep
-        .provenance
-        .clone()
-        .with(|s| s.method = Some(Method::Qp));
+    let provenance = prep.provenance.clone().with(|s| {
+        s.method = Some(Method::Qp);
+        if !priors.is_empty() {
+            s.other.insert("priors".into(), priors.describe());
+        }
+    });
     finish(prep, frames, solve_time, provenance)
 }
 
-/// The learned solve (§4.4) of a shot with a loaded model.
+/// The learned solve (§4.4) of a shot with a loaded model: the networks
+/// per frame, then (unless raw or the jaw pass) the refinement.
 pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
     let SolveMethod::Learned {
         model: dir,
         jaw,
         jaw_only,
+        refinement,
     } = &req.method
     else {
         anyhow::bail!("the learned solve needs a model");
     };
-    let prep = prepare(&req.inputs, &req.opts, Stage::Solve)?;
+    // Every frame is prepared: the temporal term needs the frames around those asked for.
+    let mut opts = req.opts.clone();
+    let range = opts.frames.take();
+    let mut prep = prepare(&req.inputs, &opts, Stage::Solve)?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, dir)?;
-    let jaw_rows = match jaw {
-        Some(path) => Some(jaw_override(
-            path,
-            model,
-            &prep.track.frames,
-            &prep.puppet.channel_names(),
-        )?),
-        None => None,
+    let want: Vec<usize> = match &range {
+        Some(r) => r
+            .time_codes()
+            .iter()
+            .filter_map(|&f| prep.track.frame_index(f))
+            .collect(),
+        None => (0..prep.track.frames.len()).collect(),
     };
+    let refine = refinement.enabled && !*jaw_only;
     let t = Instant::now();
-    let frames = predict_shot(&prep, model, jaw_rows.as_deref(), *jaw_only)?;
+    let frames = if refine {
+        refined_frames(
+            &prep,
+            model,
+            (jaw.as_deref(), req.export_problem.as_deref()),
+            refinement,
+            &want,
+        )?
+    } else {
+        let track = prep.track.select_indices(&want);
+        let rows = jaw_rows(jaw.as_deref(), model, &track.frames, &prep)?;
+        predict_track(
+            &prep.marker_puppet,
+            &track,
+            model,
+            rows.as_deref(),
+            *jaw_only,
+        )?
+    };
     let solve_time = t.elapsed();
+    prep.track = prep.track.select_indices(&want);
     let method = if *jaw_only {
         Method::LearnedJawOnly
     } else {
@@ -247,7 +382,13 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
     let mut provenance = prep
         .provenance
         .clone()
-        .with(|s| s.method = Some(method))
+        .with(|s| {
+            s.method = Some(method);
+            s.frames = range.as_ref().map(|r| r.text.clone());
+            if !*jaw_only {
+                record_refinement(s, refine, refinement);
+            }
+        })
         .input(Role::Model, &manifest, &provenance::file_hash(&manifest)?)
         .input(
             Role::ModelWeights,
@@ -258,6 +399,280 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         provenance = provenance.input(Role::Jaw, j, &provenance::file_hash(j)?);
     }
     finish(prep, frames, solve_time, provenance)
+}
+
+fn record_refinement(s: &mut crate::provenance::Settings, refine: bool, r: &Refinement) {
+    if !refine {
+        s.refine = Some("raw".into());
+        return;
+    }
+    s.refine = Some("map".into());
+    s.prior_alpha = Some(r.prior.alpha);
+    s.marker_error_mm = Some(r.marker_error_mm);
+    s.smooth_ms = Some(r.smoothing.time_s * 1000.0);
+    if r.prior.l1 > 0.0 {
+        s.other.insert("priorL1".into(), r.prior.l1.to_string());
+    }
+}
+
+/// Per frame, the jaw edit's jaw channels, if an edit is given.
+type JawRows = Option<Vec<Option<Vec<f32>>>>;
+
+fn jaw_rows(
+    jaw: Option<&std::path::Path>,
+    model: &Model,
+    frames: &[f64],
+    prep: &PreparedShot,
+) -> Result<JawRows> {
+    jaw.map(|path| jaw_override(path, model, frames, &prep.puppet.channel_names()))
+        .transpose()
+}
+
+/// Each marker's expected error, puppet units: jitter (the model's
+/// augmentation noise) and the mismatch, in quadrature.
+fn marker_errors(prep: &PreparedShot, model: &Model, r: &Refinement) -> Vec<f64> {
+    let mm = prep.mm_per_unit();
+    let n = prep.markers.names.len();
+    let sigmas = &model.manifest.noise_sigma_mm;
+    let jitter = |m: usize| -> f64 {
+        if sigmas.len() == n {
+            sigmas[m]
+        } else {
+            model.manifest.config.noise_mm
+        }
+    };
+    (0..n)
+        .map(|m| {
+            (jitter(m).powi(2) + r.marker_error_mm.powi(2))
+                .sqrt()
+                .max(1e-3)
+                / mm
+        })
+        .collect()
+}
+
+/// Bounds per frame: [0, 1], an edited jaw pinned where the edit has a sample.
+fn bounds(
+    d: usize,
+    jaw_idx: &[usize],
+    jaw_rows: &JawRows,
+    frames: usize,
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    (0..frames)
+        .map(|k| {
+            let (mut lo, mut hi) = (vec![0.0; d], vec![1.0; d]);
+            if let Some(Some(row)) = jaw_rows.as_ref().map(|rows| &rows[k]) {
+                for (j, &c) in jaw_idx.iter().enumerate() {
+                    let v = (row[j] as f64).clamp(0.0, 1.0);
+                    (lo[c], hi[c]) = (v, v);
+                }
+            }
+            (lo, hi)
+        })
+        .unzip()
+}
+
+/// The temporal blocks holding the frames `want`.
+fn blocks_for(prep: &PreparedShot, want: &[usize]) -> Vec<Block> {
+    temporal::blocks(&prep.track.frames, prep.meta.time_codes_per_second)
+        .into_iter()
+        .filter(|b| want.iter().any(|i| b.own.contains(i)))
+        .collect()
+}
+
+/// What every block of a refined solve shares.
+struct Refiner<'a> {
+    prep: &'a PreparedShot,
+    model: &'a Model,
+    jaw: Option<&'a std::path::Path>,
+    r: &'a Refinement,
+    data: DataTerm<'a>,
+    jaw_idx: Vec<usize>,
+    /// The rigid re-stabilisation against the solved pose.
+    restabiliser: Restabiliser,
+    /// The problems solved, for `--export-problem` (checked against a reference solver).
+    export: Option<std::sync::Mutex<Vec<serde_json::Value>>>,
+}
+
+impl Refiner<'_> {
+    fn new<'a>(
+        prep: &'a PreparedShot,
+        model: &'a Model,
+        jaw: Option<&'a std::path::Path>,
+        r: &'a Refinement,
+    ) -> Refiner<'a> {
+        Refiner {
+            prep,
+            model,
+            jaw,
+            r,
+            data: DataTerm::new(&prep.marker_puppet, &marker_errors(prep, model, r)),
+            jaw_idx: model
+                .manifest
+                .jaw_channels
+                .iter()
+                .filter_map(|c| prep.puppet.channel_index(c))
+                .collect(),
+            restabiliser: Restabiliser::new(&prep.marker_puppet, prep.mm_per_unit()),
+            export: None,
+        }
+    }
+
+    /// Records a block's problems and solutions for `--export-problem`.
+    fn record(
+        &self,
+        track: &crate::capture::AlignedTrack,
+        w_net: &[Vec<f64>],
+        (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
+        (per_frame, solution): (&[Vec<f64>], &[Vec<f64>]),
+        lambda: &[f64],
+    ) {
+        let Some(export) = &self.export else { return };
+        let fps = self.prep.meta.time_codes_per_second;
+        let (_, delta) = self.r.smoothing.per_frame(fps);
+        let block = serde_json::json!({
+            "frames": track.frames,
+            "x": track.x,
+            "w_net": w_net,
+            "lo": lo,
+            "hi": hi,
+            "inv_s2": self.data.marker_weights(),
+            "alpha": self.r.prior.alpha,
+            "l1": self.r.prior.l1,
+            "lambda": lambda,
+            "delta": delta,
+            "per_frame": per_frame,
+            "solution": solution,
+        });
+        export.lock().expect("export lock").push(block);
+    }
+
+    fn networks(
+        &self,
+        track: &crate::capture::AlignedTrack,
+        rows: &JawRows,
+    ) -> Result<Vec<Vec<f64>>> {
+        let raw = predict_track(
+            &self.prep.marker_puppet,
+            track,
+            self.model,
+            rows.as_deref(),
+            false,
+        )?;
+        Ok(raw.into_iter().map(|s| s.weights).collect())
+    }
+
+    /// One block: networks and the per-frame refinement; the rigid
+    /// re-stabilisation (twice: the second round on the networks' reading of
+    /// the corrected markers); then the temporal solve. Returns the weights
+    /// and the markers they were fitted to, on every frame of the window.
+    fn block(
+        &self,
+        window: std::ops::Range<usize>,
+    ) -> Result<(Vec<Vec<f64>>, crate::capture::AlignedTrack)> {
+        let idx: Vec<usize> = window.collect();
+        let original = self.prep.track.select_indices(&idx);
+        let rows = jaw_rows(self.jaw, self.model, &original.frames, self.prep)?;
+        let (lo, hi) = bounds(self.data.channels(), &self.jaw_idx, &rows, idx.len());
+        let mut w_net = self.networks(&original, &rows)?;
+        let mut track = original.clone();
+        let mut w = refine_track(&self.data, &track.x, &w_net, &self.r.prior, (&lo, &hi));
+        let fps = self.prep.meta.time_codes_per_second;
+        if self.r.restabilise {
+            for round in 0..2 {
+                track = self
+                    .restabiliser
+                    .apply(&self.prep.marker_puppet, &original, &w, fps);
+                if round == 0 {
+                    w_net = self.networks(&track, &rows)?;
+                }
+                w = refine_track(&self.data, &track.x, &w_net, &self.r.prior, (&lo, &hi));
+            }
+        }
+        let (lambda, delta) = self.r.smoothing.per_frame(fps);
+        let per_frame = w.clone();
+        let mut lambdas = vec![0.0; self.data.channels()];
+        if idx.len() >= 3 && lambda > 0.0 {
+            let problem = TemporalProblem::new(
+                &self.data,
+                &track.frames,
+                (&track.x, &w_net),
+                (lo.clone(), hi.clone()),
+                self.r.prior,
+                (lambda, delta),
+            );
+            lambdas = problem.channel_lambda().to_vec();
+            let started = Instant::now();
+            let (smooth, stats) = problem.solve(&w);
+            log::debug!(
+                "temporal solve of {} frames: {} Newton iterations, KKT {:.1e}, {:.3} s",
+                idx.len(),
+                stats.iterations,
+                stats.kkt,
+                started.elapsed().as_secs_f64()
+            );
+            if stats.kkt > 1e-6 {
+                log::warn!(
+                    "temporal solve of frames {}-{} stopped with a KKT violation of {:.1e}",
+                    track.frames[0],
+                    track.frames[track.frames.len() - 1],
+                    stats.kkt
+                );
+            }
+            w = smooth;
+        }
+        self.record(&track, &w_net, (&lo, &hi), (&per_frame, &w), &lambdas);
+        Ok((w, track))
+    }
+}
+
+/// The refined solve of the frames `want` (indices of the prepared track):
+/// each fixed temporal block holding them solved on its window (its frames
+/// and margins), its own frames kept. A frame's result does not depend on
+/// which frames were asked for, so farm chunks merge to the whole-shot solve.
+fn refined_frames(
+    prep: &PreparedShot,
+    model: &Model,
+    (jaw, export): (Option<&std::path::Path>, Option<&std::path::Path>),
+    r: &Refinement,
+    want: &[usize],
+) -> Result<Vec<FrameSolve>> {
+    let mut refiner = Refiner::new(prep, model, jaw, r);
+    if export.is_some() {
+        refiner.export = Some(Default::default());
+    }
+    let mut solved: std::collections::BTreeMap<usize, (Vec<f64>, MarkerFrame)> = Default::default();
+    for b in blocks_for(prep, want) {
+        let (w, track) = refiner.block(b.window.clone())?;
+        for ((i, w), x) in b.window.clone().zip(w).zip(track.x) {
+            if b.own.contains(&i) {
+                solved.insert(i, (w, x));
+            }
+        }
+    }
+    if let (Some(path), Some(blocks)) = (export, refiner.export) {
+        let doc = serde_json::json!({
+            "channels": prep.puppet.channel_names(),
+            "markers": prep.markers.names,
+            "basis": matrix_rows(&prep.marker_puppet.linear_basis()),
+            "rest": prep.marker_puppet.rest,
+            "linear": prep.marker_puppet.is_linear(),
+            "blocks": blocks.into_inner().expect("export lock"),
+        });
+        crate::atomic::write_file(path, serde_json::to_string(&doc)?.as_bytes())?;
+    }
+    Ok(want
+        .iter()
+        .map(|&i| {
+            let (w, x) = solved.remove(&i).expect("every wanted frame is in a block");
+            FrameSolve {
+                frame: prep.track.frames[i],
+                rmse: residual_rmse(&prep.marker_puppet, &w, &x),
+                markers_used: x.iter().filter(|p| p.is_some()).count(),
+                weights: w,
+            }
+        })
+        .collect())
 }
 
 fn finish(
@@ -281,11 +696,18 @@ fn finish(
     })
 }
 
+fn matrix_rows(m: &nalgebra::DMatrix<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows())
+        .map(|r| m.row(r).iter().copied().collect())
+        .collect()
+}
+
 fn export_problem(
     path: &std::path::Path,
     prep: &PreparedShot,
     solver: &MatchingSolver,
     frames: &[FrameSolve],
+    priors: &Priors,
 ) -> Result<()> {
     let basis = solver.basis();
     let rows: Vec<Vec<f64>> = (0..basis.nrows())
@@ -311,6 +733,12 @@ fn export_problem(
         "rest": rest,
         "linear": prep.marker_puppet.is_linear(),
         "frames": per_frame,
+        "mm_per_unit": prep.mm_per_unit(),
+        "priors": {
+            "l2": priors.l2, "l1": priors.l1, "symmetry": priors.symmetry,
+            "mirrors": priors.mirrors, "exclusive": priors.exclusive,
+            "multipliers": priors.multipliers, "offsets": priors.offsets,
+        },
     });
     crate::atomic::write_file(path, serde_json::to_string(&doc)?.as_bytes())
 }

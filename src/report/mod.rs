@@ -88,3 +88,28 @@ pub fn marker_rmse(solves: &[FrameSolve]) -> f64 {
         (s / n as f64).sqrt()
     }
 }
+
+/// Blink-peak error: the mean |error| of the blink channels (names holding
+/// "blink") at the truth's peaks above 0.5 (local maxima), over the frames
+/// both layers have. None when the truth has no such peak. Per-frame solves
+/// and smoothing both tend to miss these 3–12-frame events.
+pub fn blink_peak_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Option<f64> {
+    let mut errors = Vec::new();
+    for (tc, name) in truth.channels.iter().enumerate() {
+        if !name.to_ascii_lowercase().contains("blink") {
+            continue;
+        }
+        let Some(sc) = solve.channel_index(name) else {
+            continue;
+        };
+        let t: Vec<f64> = truth.weights.iter().map(|w| w[tc]).collect();
+        for f in 1..t.len().saturating_sub(1) {
+            if t[f] > 0.5 && t[f] >= t[f - 1] && t[f] >= t[f + 1] {
+                if let Some(i) = solve.frame_index(truth.frames[f]) {
+                    errors.push((solve.weights[i][sc] - t[f]).abs());
+                }
+            }
+        }
+    }
+    (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
+}

@@ -15,6 +15,7 @@ use super::matching::{residual_rmse, MatchingSolver};
 use super::shot::PreparedShot;
 use super::FrameSolve;
 use crate::base::frames::Frame;
+use crate::capture::AlignedTrack;
 use crate::net::Model;
 use crate::rig::{animation, Puppet};
 
@@ -64,7 +65,20 @@ pub fn predict_shot(
     jaw_rows: Option<&[Option<Vec<f32>>]>,
     jaw_only: bool,
 ) -> Result<Vec<FrameSolve>> {
-    let (poses, filled) = impute(&prep.marker_puppet, &prep.track.x);
+    predict_track(&prep.marker_puppet, &prep.track, model, jaw_rows, jaw_only)
+}
+
+/// As [`predict_shot`], on any aligned track of the marker puppet.
+pub fn predict_track(
+    marker_puppet: &Puppet,
+    track: &AlignedTrack,
+    model: &Model,
+    jaw_rows: Option<&[Option<Vec<f32>>]>,
+    jaw_only: bool,
+) -> Result<Vec<FrameSolve>> {
+    let t0 = std::time::Instant::now();
+    let (poses, filled) = impute(marker_puppet, &track.x);
+    log::debug!("imputation: {:.3} s", t0.elapsed().as_secs_f64());
     if filled > 0 {
         log::info!(
             "imputed {filled} occluded marker position(s) from the puppet before the forward pass"
@@ -76,21 +90,20 @@ pub fn predict_shot(
             .collect()
     };
     let poses32: Vec<Vec<[f32; 3]>> = poses.iter().map(|r| to32(r)).collect();
-    let neutral = to32(&prep.marker_puppet.rest);
+    let neutral = to32(&marker_puppet.rest);
     let weights = if jaw_only {
         model.predict_jaw(&poses32, &neutral)?
     } else {
         model.predict(&poses32, &neutral, jaw_rows)?
     };
-    Ok(prep
-        .track
+    Ok(track
         .frames
         .iter()
         .zip(weights)
-        .zip(&prep.track.x)
+        .zip(&track.x)
         .map(|((&f, w), x)| FrameSolve {
             frame: f,
-            rmse: residual_rmse(&prep.marker_puppet, &w, x),
+            rmse: residual_rmse(marker_puppet, &w, x),
             weights: w,
             markers_used: x.iter().filter(|p| p.is_some()).count(),
         })

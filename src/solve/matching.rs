@@ -12,6 +12,7 @@ use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
 use super::boxqp;
+use super::priors::Priors;
 use super::FrameSolve;
 use crate::capture::AlignedTrack;
 use crate::rig::Puppet;
@@ -27,6 +28,8 @@ pub struct MatchingSolver<'a> {
     lo: Vec<f64>,
     hi: Vec<f64>,
     refine: bool,
+    /// Priors (`solve::priors`), with their quadratic and linear parts in the solver's units.
+    priors: Option<(Priors, DMatrix<f64>, f64)>,
 }
 
 impl<'a> MatchingSolver<'a> {
@@ -50,6 +53,7 @@ impl<'a> MatchingSolver<'a> {
             lo: vec![0.0; d],
             hi: vec![1.0; d],
             refine: !markers.is_linear(),
+            priors: None,
         }
     }
 
@@ -92,6 +96,34 @@ impl<'a> MatchingSolver<'a> {
             .collect()
     }
 
+    /// Adds priors (none: the plain matching solve); `mm` is millimetres per puppet unit.
+    pub fn with_priors(mut self, priors: Priors, mm: f64) -> Self {
+        if !priors.is_none() {
+            let q = priors.quadratic(self.lo.len(), mm);
+            let l1 = priors.linear(mm);
+            self.priors = Some((priors, q, l1));
+        }
+        self
+    }
+
+    /// The frame's box QP (½wᵀHw − gᵀw) and its solution within `lo`/`hi`,
+    /// refined on the true g(w) for nonlinear puppets.
+    fn solve_box(
+        &self,
+        h: &DMatrix<f64>,
+        g: &DVector<f64>,
+        x: &[Option<[f64; 3]>],
+        warm: &[f64],
+        (lo, hi): (&[f64], &[f64]),
+    ) -> DVector<f64> {
+        let w = boxqp::solve(h, g, lo, hi, warm).w;
+        if self.refine {
+            self.gauss_newton(x, w, (lo, hi))
+        } else {
+            w
+        }
+    }
+
     /// Solves one frame.
     pub fn solve_frame(&self, frame: f64, x: &[Option<[f64; 3]>], warm: &[f64]) -> FrameSolve {
         let d = self.lo.len();
@@ -115,11 +147,29 @@ impl<'a> MatchingSolver<'a> {
                 None => h -= &self.h_marker[m],
             }
         }
-        let mut w = boxqp::solve(&h, &g, &self.lo, &self.hi, warm).w;
-        if self.refine {
-            w = self.gauss_newton(x, w);
+        if let Some((_, q, l1)) = &self.priors {
+            h += q;
+            g.add_scalar_mut(-l1);
         }
-        let weights: Vec<f64> = w.iter().copied().collect();
+        let mut w = self.solve_box(&h, &g, x, warm, (&self.lo, &self.hi));
+        let mut weights: Vec<f64> = w.iter().copied().collect();
+        if let Some((priors, _, _)) = &self.priors {
+            // Mutually exclusive pairs: the weaker of each pair that is on is held at 0, and the frame solved again.
+            let mut hi = self.hi.clone();
+            let mut changed = false;
+            for &(a, b) in &priors.exclusive {
+                if weights[a] > EXCLUSIVE_ON && weights[b] > EXCLUSIVE_ON {
+                    hi[if weights[a] >= weights[b] { b } else { a }] = 0.0;
+                    changed = true;
+                }
+            }
+            if changed {
+                let warm: Vec<f64> = weights.iter().zip(&hi).map(|(w, h)| w.min(*h)).collect();
+                w = self.solve_box(&h, &g, x, &warm, (&self.lo, &hi));
+            }
+            weights = w.iter().copied().collect();
+            priors.transform(&mut weights, &self.lo, &hi);
+        }
         let rmse = residual_rmse(self.markers, &weights, x);
         FrameSolve {
             frame,
@@ -129,18 +179,32 @@ impl<'a> MatchingSolver<'a> {
         }
     }
 
-    fn gauss_newton(&self, x: &[Option<[f64; 3]>], mut w: DVector<f64>) -> DVector<f64> {
+    fn gauss_newton(
+        &self,
+        x: &[Option<[f64; 3]>],
+        mut w: DVector<f64>,
+        (lo_b, hi_b): (&[f64], &[f64]),
+    ) -> DVector<f64> {
         let present: Vec<usize> = (0..x.len()).filter(|&m| x[m].is_some()).collect();
+        // Twice the solver's objective: the squared residual plus the priors.
         let cost = |w: &[f64]| -> f64 {
             let g = self.markers.evaluate(w);
-            present
+            let fit: f64 = present
                 .iter()
                 .map(|&m| {
                     (0..3)
                         .map(|c| (g[m][c] - x[m].unwrap()[c]).powi(2))
                         .sum::<f64>()
                 })
-                .sum()
+                .sum();
+            let prior = match &self.priors {
+                Some((_, q, l1)) => {
+                    let v = DVector::from_column_slice(w);
+                    (v.transpose() * q * &v)[0] + 2.0 * l1 * v.sum()
+                }
+                None => 0.0,
+            };
+            fit + prior
         };
         let mut c0 = cost(w.as_slice());
         for _ in 0..30 {
@@ -157,8 +221,13 @@ impl<'a> MatchingSolver<'a> {
                     rhs.axpy(xk - gk, &rows.row(k).transpose(), 1.0);
                 }
             }
-            let lo: Vec<f64> = (0..d).map(|i| self.lo[i] - w[i]).collect();
-            let hi: Vec<f64> = (0..d).map(|i| self.hi[i] - w[i]).collect();
+            if let Some((_, q, l1)) = &self.priors {
+                h += q;
+                rhs -= q * &w;
+                rhs.add_scalar_mut(-l1);
+            }
+            let lo: Vec<f64> = (0..d).map(|i| lo_b[i] - w[i]).collect();
+            let hi: Vec<f64> = (0..d).map(|i| hi_b[i] - w[i]).collect();
             let step = boxqp::solve(&h, &rhs, &lo, &hi, &vec![0.0; d]).w;
             let mut t = 1.0;
             let mut accepted = false;
@@ -181,6 +250,10 @@ impl<'a> MatchingSolver<'a> {
         w
     }
 }
+
+/// A channel of an exclusive pair counts as on above this weight (below it,
+/// the solver's round-off).
+pub const EXCLUSIVE_ON: f64 = 1e-6;
 
 /// RMS distance between g(w) at the markers and the markers present.
 pub fn residual_rmse(markers: &Puppet, w: &[f64], x: &[Option<[f64; 3]>]) -> f64 {

@@ -11,7 +11,11 @@ pub mod boxqp;
 pub mod finetune;
 pub mod learned;
 pub mod matching;
+pub mod priors;
+pub mod refine;
 pub mod shot;
+pub mod stabilise;
+pub mod temporal;
 
 /// The result of solving one frame.
 #[derive(Debug, Clone)]

@@ -249,3 +249,55 @@ fn artist_loop_commands_refuse_bad_input_naming_the_file() {
         &["no chunk layers"],
     );
 }
+
+#[test]
+fn bad_priors_are_refused_with_the_file_or_flag_named() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let base = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "solve",
+            "--method",
+            "qp",
+            "--puppet",
+            s(&d.join("puppet.usda")),
+            "--markers",
+            s(&d.join("markers_neutral.usda")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--out",
+            s(&d.join("o.usda")),
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+        v.extend(extra.iter().map(|a| a.to_string()));
+        v
+    };
+    let run = |extra: &[&str], needles: &[&str]| {
+        let args = base(extra);
+        let refs: Vec<&str> = args.iter().map(|a| a.as_str()).collect();
+        fdls_fails(&refs, needles);
+    };
+    let bad_key = d.join("typo.toml");
+    std::fs::write(&bad_key, "symetry = 3\n").unwrap();
+    run(&["--priors", s(&bad_key)], &["typo.toml", "symetry"]);
+    let bad_channel = d.join("chan.toml");
+    std::fs::write(&bad_channel, "[multipliers]\nnoSuchChannel = 2\n").unwrap();
+    run(
+        &["--priors", s(&bad_channel)],
+        &["chan.toml", "noSuchChannel"],
+    );
+    let negative = d.join("neg.toml");
+    std::fs::write(&negative, "l1 = -1\n").unwrap();
+    run(&["--priors", s(&negative)], &["neg.toml", "l1"]);
+    run(&["--prior", "l3=1"], &["--prior", "l3"]);
+    run(&["--prior", "l1=much"], &["--prior", "much"]);
+    run(&["--prior", "exclusive=some"], &["exclusive", "auto"]);
+    run(&["--priors", s(&d.join("missing.toml"))], &["missing.toml"]);
+    assert!(
+        !d.join("o.usda").exists(),
+        "nothing is written on bad priors"
+    );
+}

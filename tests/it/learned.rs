@@ -92,6 +92,7 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
         s(&shot),
         "--neutral-frame",
         "1001",
+        "--raw",
         "--out",
         s(&raw),
     ]);
@@ -118,6 +119,7 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
         "1001",
         "--jaw",
         s(&jaw),
+        "--raw",
         "--out",
         s(&edited),
     ]);
@@ -167,6 +169,26 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
     }
     // The other jaw channels come from the layer too (it copied the raw solve's).
     assert!(!changed.contains_key("jawLeft"));
+    // The refined solve keeps the jaw layer's values exactly.
+    let refined = d.join("refined.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&m),
+        "--shot",
+        s(&shot),
+        "--neutral-frame",
+        "1001",
+        "--jaw",
+        s(&jaw),
+        "--out",
+        s(&refined),
+    ]);
+    let (_, r) = weights(&refined, &frames);
+    for f in frames.split(',') {
+        let v = r[f][idx("jawOpen")].as_f64().unwrap();
+        assert!((v - 0.9).abs() < 1e-6, "frame {f}: refined jawOpen {v}");
+    }
 }
 
 #[test]
@@ -289,12 +311,90 @@ fn ict_learned_solve_beats_the_matching_solve() {
             );
         }
     }
+    ict_refinement_is_exact(&ict, &m, dir.path());
+    ict_real_performance(&ict, &m, dir.path());
     ict_artist_loop(&ict, &m, dir.path());
 }
 
+/// The default learned solve's per-frame MAP fit and its temporal solve on
+/// sh040 against cvxpy/Clarabel, rebuilt from the puppet's basis.
+fn ict_refinement_is_exact(ict: &Path, m: &Path, d: &Path) {
+    let problem = d.join("refine.json");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(m),
+        "--shot",
+        s(&ict.join("shots/sh040/markers.usda")),
+        "--neutral-frame",
+        "1023",
+        "--out",
+        s(&d.join("refined.usda")),
+        "--export-problem",
+        s(&problem),
+    ]);
+    let r = qpref(&["check-refinement", s(&problem)]);
+    eprintln!("sh040 refinement vs Clarabel: {r}");
+    assert!(r["blocks"].as_u64().unwrap() >= 1, "{r}");
+    for gap in ["per_frame_gap", "temporal_gap"] {
+        // fdls's objective minus the reference's, relative: at most 1e-6 above it.
+        assert!(r[gap].as_f64().unwrap() <= 1e-6, "{gap}: {r}");
+    }
+    for diff in ["per_frame_max_diff", "temporal_max_diff"] {
+        assert!(r[diff].as_f64().unwrap() < 1e-4, "{diff}: {r}");
+    }
+    assert!(r["kkt"].as_f64().unwrap() < 1e-6, "KKT: {r}");
+}
+
+/// sh060, the real actor's take: the default learned solve meets the figures
+/// the README states, and the networks' raw output (`--raw`) does not.
+fn ict_real_performance(ict: &Path, m: &Path, d: &Path) {
+    let truth = ict.join("shots/sh060/truth_weights.usda");
+    let shot = ict.join("shots/sh060/markers.usda");
+    let mut figures = Vec::new();
+    for flags in [&[][..], &["--raw"][..]] {
+        let out = d.join("sh060.usda");
+        let mut args = vec![
+            "solve",
+            "--model",
+            s(m),
+            "--shot",
+            s(&shot),
+            "--neutral-frame",
+            "1001",
+            "--out",
+            s(&out),
+        ];
+        args.extend_from_slice(flags);
+        fdls_ok(&args);
+        let e = compare(&out, &truth);
+        eprintln!("sh060 {flags:?}: {e}");
+        figures.push(e);
+    }
+    let (refined, raw) = (&figures[0], &figures[1]);
+    let f = |e: &serde_json::Value, k: &str| e[k].as_f64().unwrap();
+    assert!(f(refined, "mae") <= 0.045, "sh060 MAE: {refined}");
+    assert!(f(refined, "jitter") <= 0.0066, "sh060 jitter: {refined}");
+    assert!(
+        f(refined, "blink_peak_error") <= 0.15,
+        "sh060 blinks: {refined}"
+    );
+    // The fit to the markers it solved on (re-stabilised), within the truth's own as tracked.
+    assert!(
+        f(refined, "marker_rmse_restabilised_mm") <= f(refined, "truth_marker_rmse_mm"),
+        "sh060 marker fit: {refined}"
+    );
+    assert!(
+        f(raw, "mae") > f(refined, "mae")
+            && f(raw, "marker_rmse_mm") > f(refined, "marker_rmse_mm"),
+        "raw {raw} vs {refined}"
+    );
+}
+
 /// sh050 (the mask landed elsewhere that day): a second anchor at the frame
-/// the report suggests, with that frame's truth weights, lowers the learned
-/// solve's MAE; fine-tuning the mouth on the lip markers lowers the lip RMSE
+/// the report suggests, with that frame's truth weights, lowers the networks'
+/// MAE (`--raw`: the default refinement's re-stabilisation already absorbs
+/// most of the shift, and the anchor moves it by under 0.001); fine-tuning the mouth on the lip markers lowers the lip RMSE
 /// on every frame and leaves every other channel bit-identical.
 fn ict_artist_loop(ict: &std::path::Path, m: &std::path::Path, d: &std::path::Path) {
     let shot = ict.join("shots/sh050/markers.usda");
@@ -318,6 +418,7 @@ fn ict_artist_loop(ict: &std::path::Path, m: &std::path::Path, d: &std::path::Pa
         s(&shot),
         "--anchors",
         s(&a),
+        "--raw",
         "--out",
         s(&raw),
     ]);
@@ -361,6 +462,7 @@ fn ict_artist_loop(ict: &std::path::Path, m: &std::path::Path, d: &std::path::Pa
         s(&shot),
         "--anchors",
         s(&a),
+        "--raw",
         "--out",
         s(&two_layer),
     ]);

@@ -25,7 +25,6 @@ fn solve(dir: &Path, shot: &Path, out: &str, extra: &[&str]) -> (std::path::Path
     (out, err)
 }
 
-
 #[test]
 fn demo_solves_the_sample_and_reports_accuracy() {
     let dir = tmp();
@@ -38,11 +37,12 @@ fn demo_solves_the_sample_and_reports_accuracy() {
         .collect();
     assert_eq!(
         maes.len(),
-        2,
-        "both the matching and the learned solve report: {out}"
+        3,
+        "the matching, the raw and the refined learned solve report: {out}"
     );
     assert!(maes[0] < 0.04, "demo matching MAE {}", maes[0]);
-    assert!(maes[1] < 0.08, "demo learned MAE {}", maes[1]);
+    assert!(maes[1] < 0.08, "demo raw learned MAE {}", maes[1]);
+    assert!(maes[2] < maes[1], "the refinement did not help: {out}");
     assert_eq!(out["regions"], 6, "{out}");
     // Without --json the same figures are printed for people.
     let text = fdls_ok(&["demo", "--out", s(&dir.path().join("d"))]);
@@ -340,4 +340,99 @@ fn frame_ranges_select_frames() {
         t,
         serde_json::json!([1001.0, 1004.0, 1007.0, 1010.0, 1100.0])
     );
+}
+
+/// Each matching-solve prior alone, then all together, against cvxpy/Clarabel
+/// on sh010 frames that include the lipL_03 occlusion (1100-1120).
+#[test]
+#[cfg_attr(not(ict_data), ignore = "needs ../shared/ict-face")]
+fn qp_priors_match_a_reference_qp_solver_one_by_one_and_together() {
+    let ict = ict();
+    let dir = tmp();
+    let file = dir.path().join("priors.toml");
+    std::fs::write(
+        &file,
+        "l2 = 0.5\nl1 = 1.0\nsymmetry = 20.0\nexclusive = \"auto\"\n\
+         [multipliers]\njawOpen = 1.1\n[offsets]\nmouthClose = -0.05\n",
+    )
+    .unwrap();
+    let gain = dir.path().join("gain.toml");
+    std::fs::write(
+        &gain,
+        "[multipliers]\njawOpen = 1.3\n[offsets]\nmouthClose = 0.2\n",
+    )
+    .unwrap();
+    let pairs = dir.path().join("pairs.toml");
+    std::fs::write(
+        &pairs,
+        "exclusive = [[\"browDown_L\", \"browInnerUp_L\"], [\"eyeSquint_L\", \"eyeWide_L\"]]\n",
+    )
+    .unwrap();
+    let cases: [(&str, Vec<&str>); 8] = [
+        ("none", vec![]),
+        ("l2", vec!["--prior", "l2=5"]),
+        ("l1", vec!["--prior", "l1=20"]),
+        ("symmetry", vec!["--prior", "symmetry=50"]),
+        ("exclusive auto", vec!["--prior", "exclusive=auto"]),
+        ("exclusive pairs", vec!["--priors", s(&pairs)]),
+        ("multipliers and offsets", vec!["--priors", s(&gain)]),
+        ("all", vec!["--priors", s(&file), "--prior", "l1=2"]),
+    ];
+    let (puppet, neutral, shot) = (
+        ict.join("puppet.usdc"),
+        ict.join("markers_neutral.usda"),
+        ict.join("shots/sh010/markers.usda"),
+    );
+    let mut plain_rmse = 0.0;
+    for (what, flags) in cases {
+        let (out, problem) = (dir.path().join("o.usda"), dir.path().join("p.json"));
+        let mut args = vec![
+            "--json",
+            "solve",
+            "--method",
+            "qp",
+            "--puppet",
+            s(&puppet),
+            "--markers",
+            s(&neutral),
+            "--shot",
+            s(&shot),
+            "--neutral-frame",
+            "1001",
+            "--frames",
+            "1095-1125",
+            "--out",
+            s(&out),
+            "--export-problem",
+            s(&problem),
+        ];
+        args.extend(flags);
+        let solved = json(&fdls_ok(&args));
+        let r = qpref(&["check-priors", s(&problem)]);
+        eprintln!("{what}: {r}");
+        assert_eq!(r["frames"], 31, "{what}");
+        let diff = r["max_weight_diff"].as_f64().unwrap();
+        assert!(diff < 1e-5, "{what}: fdls differs from cvxpy by {diff}");
+        if what.starts_with("exclusive") {
+            assert!(
+                r["frames_with_exclusive_zeroed"].as_u64().unwrap() > 0,
+                "{what}: no pair was ever both on"
+            );
+        }
+        // The prior changed the solve (the marker fit is no longer the plain optimum).
+        let rmse = solved["marker_rmse_mm"].as_f64().unwrap();
+        if what == "none" {
+            plain_rmse = rmse;
+            continue;
+        }
+        assert!(
+            rmse > plain_rmse + 1e-4,
+            "{what}: RMSE {rmse} vs plain {plain_rmse}"
+        );
+        let layer = std::fs::read_to_string(&out).unwrap();
+        assert!(
+            layer.contains("priors"),
+            "{what}: the priors are not in the provenance"
+        );
+    }
 }

@@ -14,6 +14,7 @@ use fdls::pipeline::{
     self, anchor, bundle, compare, finetune, merge, noise, qc, retarget, solve, stage, train,
 };
 use fdls::report::qc::QcRequest;
+use fdls::solve::priors::PriorsSpec;
 use fdls::solve::shot::{ShotInputs, ShotOptions, DEFAULT_ANCHOR_WIDTH_MM};
 
 #[derive(Parser)]
@@ -189,6 +190,30 @@ pub struct SolveArgs {
     /// With --model: the jaw pass. Write only the jaw network's channels (all others 0).
     #[arg(long, conflicts_with = "jaw")]
     jaw_only: bool,
+    /// With --model: the networks' raw output, without the refinement on the markers.
+    #[arg(long)]
+    raw: bool,
+    /// With --model: time scale of the temporal term, ms (0: each frame alone).
+    #[arg(long, default_value_t = solve::DEFAULT_SMOOTH_MS)]
+    smooth_ms: f64,
+    /// With --model: weight of the prior around the networks' output.
+    #[arg(long, default_value_t = solve::DEFAULT_PRIOR_ALPHA)]
+    prior_weight: f64,
+    /// With --model: marker error expected beyond jitter (actor vs puppet), mm.
+    #[arg(long, default_value_t = 1.0)]
+    marker_error_mm: f64,
+    /// With --model: weight of the sparsity (L1) term of the refinement.
+    #[arg(long, default_value_t = 0.0)]
+    sparsity: f64,
+    /// With --model: keep the track's stabilisation as it is (no rigid re-stabilisation).
+    #[arg(long)]
+    no_restabilise: bool,
+    /// With --method qp: a priors file (TOML: l2, l1, symmetry, exclusive, multipliers, offsets).
+    #[arg(long)]
+    priors: Option<PathBuf>,
+    /// With --method qp: one prior over the file, KEY=VALUE (l2, l1, symmetry, exclusive=auto).
+    #[arg(long = "prior", value_name = "KEY=VALUE")]
+    prior: Vec<String>,
     /// Output weight layer (.usda or .usdc).
     #[arg(long)]
     out: PathBuf,
@@ -202,14 +227,24 @@ pub struct SolveArgs {
 
 impl SolveArgs {
     pub fn request(self) -> Result<solve::SolveRequest> {
-        let qp = self.method.map(|m| m == Method::Qp);
         let (inputs, _) = self.rig.inputs(self.shot.clone())?;
         let opts = self.align.options(self.frames.clone());
         pipeline::check_alignment(&opts)?;
         Ok(solve::SolveRequest {
             inputs,
             opts,
-            method: solve::SolveMethod::choose(qp, self.rig.model, self.jaw, self.jaw_only)?,
+            method: solve::SolveMethod::choose(
+                self.method.map(|m| m == Method::Qp),
+                self.rig.model,
+                (self.jaw, self.jaw_only),
+                solve::Refinement::from_flags(
+                    (self.raw, !self.no_restabilise),
+                    self.smooth_ms,
+                    (self.prior_weight, self.sparsity),
+                    self.marker_error_mm,
+                )?,
+                PriorsSpec::from_flags(self.priors.as_deref(), &self.prior)?,
+            )?,
             out: self.out,
             stage: self.stage,
             export_problem: self.export_problem,

@@ -81,6 +81,11 @@ pub fn usdref(args: &[&str]) -> String {
     reference("usdref.py", args)
 }
 
+/// Runs tests/reference/qpref.py (cvxpy, Clarabel) and returns its JSON.
+pub fn qpref(args: &[&str]) -> serde_json::Value {
+    json(&reference("qpref.py", args))
+}
+
 /// A tool installed in the reference venv (e.g. `openjd`, from openjd-cli).
 pub fn venv_tool(name: &str) -> PathBuf {
     let p = python().parent().unwrap().join(name);

@@ -1,0 +1,265 @@
+//! Refinement of the network's output on the markers (a MAP estimate):
+//! per frame,
+//!
+//!   min  Σ_m ‖g(w)_m − x_m‖² / s_m²  +  α ‖w − w_net‖²  +  λ₁ Σ w     s.t. 0 ≤ w ≤ 1
+//!
+//! over the markers present: the marker fit (residuals in mm, each marker
+//! weighted by its expected error s_m: tracking jitter and the actor's
+//! mismatch with the puppet), a prior that keeps the solve near the
+//! network's reading of the face, and an optional sparsity term. For a
+//! linear puppet it is a box QP solved exactly (`boxqp`, KKT-optimal); for
+//! puppets with in-betweens or correctives it is refined on the true g(w) by
+//! projected Gauss-Newton, each step a box QP, accepted only when the true
+//! cost drops.
+//!
+//! The actor is not the puppet: the true weights themselves leave about a
+//! millimetre of marker error, so a tight fit fits the mismatch. α and s are
+//! chosen for weight accuracy, not marker fit (see the README's figures).
+
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+use super::boxqp;
+use crate::rig::Puppet;
+
+/// The prior and sparsity of the refinement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prior {
+    /// α: weight of ‖w − w_net‖² (per unit weight², against the marker fit).
+    pub alpha: f64,
+    /// λ₁: weight of Σ w (sparsity; 0 = off).
+    pub l1: f64,
+}
+
+/// The marker-fit term of a puppet: g(w) at the markers, each marker's
+/// weight 1/s_m², and the precomputed normal-equation blocks of a linear puppet.
+pub struct DataTerm<'a> {
+    puppet: &'a Puppet,
+    /// 1/s_m² per marker, puppet units⁻².
+    inv_s2: Vec<f64>,
+    /// The linear basis at the markers (rows x0 y0 z0 x1 ...).
+    basis: DMatrix<f64>,
+    /// Σ_m B_mᵀ B_m / s_m² over all markers.
+    h_all: DMatrix<f64>,
+    /// Per marker B_mᵀ B_m / s_m², subtracted when it is occluded.
+    h_marker: Vec<DMatrix<f64>>,
+    linear: bool,
+}
+
+/// The data term of one frame as a quadratic: E(w) ≈ wᵀ A w − 2 bᵀ w + c
+/// (exact for a linear puppet, else linearised at a point).
+#[derive(Debug, Clone)]
+pub struct Quadratic {
+    /// A (D × D, symmetric positive semidefinite).
+    pub a: DMatrix<f64>,
+    /// b.
+    pub b: DVector<f64>,
+    /// c.
+    pub c: f64,
+}
+
+impl<'a> DataTerm<'a> {
+    /// The data term of `marker_puppet` with per-marker scales `s` (puppet units).
+    pub fn new(marker_puppet: &'a Puppet, s: &[f64]) -> DataTerm<'a> {
+        let basis = marker_puppet.linear_basis();
+        let d = basis.ncols();
+        let inv_s2: Vec<f64> = s.iter().map(|s| 1.0 / (s * s)).collect();
+        let h_marker: Vec<DMatrix<f64>> = (0..marker_puppet.rest.len())
+            .map(|m| {
+                let rows = basis.rows(3 * m, 3);
+                rows.transpose() * rows * inv_s2[m]
+            })
+            .collect();
+        let h_all = h_marker.iter().fold(DMatrix::zeros(d, d), |acc, b| acc + b);
+        DataTerm {
+            puppet: marker_puppet,
+            inv_s2,
+            basis,
+            h_all,
+            h_marker,
+            linear: marker_puppet.is_linear(),
+        }
+    }
+
+    /// Whether g(w) is linear (one quadratic is exact).
+    pub fn is_linear(&self) -> bool {
+        self.linear
+    }
+
+    /// 1/s_m² per marker (puppet units⁻²).
+    pub fn marker_weights(&self) -> &[f64] {
+        &self.inv_s2
+    }
+
+    /// Channels.
+    pub fn channels(&self) -> usize {
+        self.basis.ncols()
+    }
+
+    /// The true data cost of frame `x` at `w`.
+    pub fn cost(&self, x: &[Option<[f64; 3]>], w: &[f64]) -> f64 {
+        let g = self.puppet.evaluate(w);
+        x.iter()
+            .enumerate()
+            .filter_map(|(m, p)| {
+                let p = p.as_ref()?;
+                Some((0..3).map(|k| (g[m][k] - p[k]).powi(2)).sum::<f64>() * self.inv_s2[m])
+            })
+            .sum()
+    }
+
+    /// The frame's quadratic: exact for a linear puppet; else g linearised at `w0`.
+    pub fn quadratic(&self, x: &[Option<[f64; 3]>], w0: &[f64]) -> Quadratic {
+        if self.linear {
+            return self.linear_quadratic(x);
+        }
+        let j = self.puppet.jacobian(w0);
+        let g = self.puppet.evaluate(w0);
+        let d = self.channels();
+        let w0v = DVector::from_column_slice(w0);
+        let mut a = DMatrix::zeros(d, d);
+        let mut b = DVector::zeros(d);
+        let mut c = 0.0;
+        for (m, p) in x.iter().enumerate() {
+            let Some(p) = p else { continue };
+            let rows = j.rows(3 * m, 3);
+            a += rows.transpose() * rows * self.inv_s2[m];
+            // Residual of the linearisation: x − g(w0) + J w0.
+            let jw0 = rows * &w0v;
+            for k in 0..3 {
+                let t = p[k] - g[m][k] + jw0[k];
+                b.axpy(t * self.inv_s2[m], &rows.row(k).transpose(), 1.0);
+                c += t * t * self.inv_s2[m];
+            }
+        }
+        Quadratic { a, b, c }
+    }
+
+    fn linear_quadratic(&self, x: &[Option<[f64; 3]>]) -> Quadratic {
+        let d = self.channels();
+        let rest = &self.puppet.rest;
+        let mut a = self.h_all.clone();
+        let mut b = DVector::zeros(d);
+        let mut c = 0.0;
+        for (m, p) in x.iter().enumerate() {
+            match p {
+                Some(p) => {
+                    for k in 0..3 {
+                        let t = p[k] - rest[m][k];
+                        b.axpy(
+                            t * self.inv_s2[m],
+                            &self.basis.row(3 * m + k).transpose(),
+                            1.0,
+                        );
+                        c += t * t * self.inv_s2[m];
+                    }
+                }
+                None => a -= &self.h_marker[m],
+            }
+        }
+        Quadratic { a, b, c }
+    }
+}
+
+impl Quadratic {
+    /// Adds the prior α‖w − w_net‖² + λ₁Σw.
+    pub fn with_prior(mut self, w_net: &[f64], prior: &Prior) -> Quadratic {
+        for (i, &wn) in w_net.iter().enumerate() {
+            self.a[(i, i)] += prior.alpha;
+            self.b[i] += prior.alpha * wn - 0.5 * prior.l1;
+            self.c += prior.alpha * wn * wn;
+        }
+        self
+    }
+
+    /// Its value at `w`.
+    pub fn value(&self, w: &[f64]) -> f64 {
+        let n = w.len();
+        let mut v = self.c;
+        for j in 0..n {
+            let col = self.a.column(j);
+            let aw: f64 = (0..n).map(|i| col[i] * w[i]).sum();
+            v += w[j] * aw - 2.0 * self.b[j] * w[j];
+        }
+        v
+    }
+}
+
+/// The full objective of one frame (true data cost, prior, sparsity).
+pub fn frame_objective(
+    data: &DataTerm,
+    x: &[Option<[f64; 3]>],
+    w: &[f64],
+    w_net: &[f64],
+    prior: &Prior,
+) -> f64 {
+    let p: f64 = w
+        .iter()
+        .zip(w_net)
+        .map(|(a, b)| prior.alpha * (a - b).powi(2) + prior.l1 * a)
+        .sum();
+    data.cost(x, w) + p
+}
+
+/// The refined weights of one frame, started from `start` (inside [lo, hi]).
+pub fn refine_frame(
+    data: &DataTerm,
+    x: &[Option<[f64; 3]>],
+    w_net: &[f64],
+    start: &[f64],
+    prior: &Prior,
+    (lo, hi): (&[f64], &[f64]),
+) -> Vec<f64> {
+    let solve = |q: &Quadratic, warm: &[f64]| -> Vec<f64> {
+        // min wᵀAw − 2bᵀw  ⇔  min ½wᵀ(2A)w − (2b)ᵀw.
+        let r = boxqp::solve(&(&q.a * 2.0), &(&q.b * 2.0), lo, hi, warm);
+        r.w.iter().copied().collect()
+    };
+    if data.is_linear() {
+        return solve(&data.quadratic(x, start).with_prior(w_net, prior), start);
+    }
+    // Projected Gauss-Newton on the true g(w): each step the box QP of the
+    // linearisation, kept only when the true objective drops.
+    let mut w = start.to_vec();
+    let mut f0 = frame_objective(data, x, &w, w_net, prior);
+    for _ in 0..30 {
+        let cand = solve(&data.quadratic(x, &w).with_prior(w_net, prior), &w);
+        let mut t = 1.0;
+        let mut improved = false;
+        while t > 1e-4 {
+            let trial: Vec<f64> = w.iter().zip(&cand).map(|(a, b)| a + t * (b - a)).collect();
+            let f = frame_objective(data, x, &trial, w_net, prior);
+            if f < f0 {
+                improved = f0 - f > 1e-12 * (1.0 + f0);
+                w = trial;
+                f0 = f;
+                break;
+            }
+            t *= 0.5;
+        }
+        if !improved {
+            break;
+        }
+    }
+    w
+}
+
+/// Refines every frame of a track (in parallel), each from its network
+/// output, within per-frame bounds `(lo, hi)`.
+pub fn refine_track(
+    data: &DataTerm,
+    x: &[Vec<Option<[f64; 3]>>],
+    w_net: &[Vec<f64>],
+    prior: &Prior,
+    (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
+) -> Vec<Vec<f64>> {
+    (0..x.len())
+        .into_par_iter()
+        .map(|f| {
+            let start: Vec<f64> = (0..w_net[f].len())
+                .map(|c| w_net[f][c].clamp(lo[f][c], hi[f][c]))
+                .collect();
+            refine_frame(data, &x[f], &w_net[f], &start, prior, (&lo[f], &hi[f]))
+        })
+        .collect()
+}

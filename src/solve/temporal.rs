@@ -1,0 +1,903 @@
+//! Temporal coherence over the whole shot, solved to the optimum:
+//!
+//!   min  Σ_f [ E_f(w_f) + α‖w_f − n_f‖² + λ₁Σw_f ]  +  λ Σ_f Σ_c H_δ(w_{f+1,c} − 2w_{f,c} + w_{f−1,c})
+//!   s.t. 0 ≤ w ≤ 1
+//!
+//! with E_f the frame's marker fit and n_f the network's output (the per-frame
+//! refinement, `refine`), and H_δ the Huber penalty on second differences:
+//! quadratic for the small frame-to-frame wobble of a per-frame solve, linear
+//! beyond δ, so a blink or a lip closure (a large second difference over a few
+//! frames) pays only linearly and keeps its peak. Second differences are
+//! taken only across consecutive frames; an occluded marker just leaves its
+//! frames' fit with fewer markers, so the curve runs on through the gap.
+//!
+//! The objective is convex and piecewise quadratic. It is minimised by a
+//! projected semismooth Newton method: each iteration fixes the Huber
+//! regions and the variables on their bounds, solves the remaining quadratic
+//! exactly (its Hessian is block-pentadiagonal in time, factored by a block
+//! banded Cholesky), and takes the best projected step on the true
+//! objective; it stops when the KKT conditions hold to rounding. Puppets
+//! with in-betweens or correctives are relinearised around each solution
+//! (Gauss-Newton) and stop when the true objective no longer drops.
+//!
+//! λ and δ are per frame; [`Smoothing`] derives them from a time scale and
+//! a curvature so the same setting behaves alike at 24 and 60 fps.
+
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+use super::refine::{DataTerm, Prior, Quadratic};
+use crate::base::frames::Frame;
+use crate::capture::MarkerFrame;
+
+/// The temporal term, in physical units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Smoothing {
+    /// Time scale τ, seconds: λ = (τ·fps)³ per frame. A fixed smoothness
+    /// prior on the curve in time, ∫ w″² dt, against independent per-frame
+    /// measurements gives λ ∝ fps³: denser frames carry more evidence per
+    /// second and need relatively less smoothing. 0 turns the term off.
+    pub time_s: f64,
+    /// Curvature, weight per second², above which the penalty turns linear
+    /// (δ = this / fps²): a blink's curvature is well above it.
+    pub huber_per_s2: f64,
+}
+
+impl Smoothing {
+    /// λ and δ per frame at `fps`.
+    pub fn per_frame(&self, fps: f64) -> (f64, f64) {
+        ((self.time_s * fps).powi(3), self.huber_per_s2 / (fps * fps))
+    }
+}
+
+/// Frames per fixed block of the temporal solve, in seconds of the shot.
+pub const BLOCK_S: f64 = 8.0;
+/// Context each block sees beyond its own frames, seconds: far more than
+/// the smoother reaches, so a block's frames are what a whole-shot solve gives.
+pub const MARGIN_S: f64 = 1.0;
+
+/// One block of a shot's temporal solve: its own frames and the frames it
+/// is solved over (its own plus the margins), as index ranges of the track.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Block {
+    /// The frames the block's solution is kept for.
+    pub own: std::ops::Range<usize>,
+    /// The frames it is solved over.
+    pub window: std::ops::Range<usize>,
+}
+
+/// The fixed blocks of a whole track (frames ascending): cut every
+/// [`BLOCK_S`] from the track's first frame, whatever frames a solve asks
+/// for, so a farm chunk solves exactly the problems a whole-shot solve does
+/// and its frames come out identical.
+pub fn blocks(frames: &[Frame], fps: f64) -> Vec<Block> {
+    let n = frames.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let len = (BLOCK_S * fps).round().max(1.0);
+    let margin = (MARGIN_S * fps).round().max(0.0) as usize;
+    let key = |i: usize| ((frames[i] - frames[0]) / len).floor() as i64;
+    let mut out = Vec::new();
+    let mut start = 0;
+    for i in 1..=n {
+        if i == n || key(i) != key(start) {
+            out.push(Block {
+                own: start..i,
+                window: start.saturating_sub(margin)..(i + margin).min(n),
+            });
+            start = i;
+        }
+    }
+    out
+}
+
+/// The temporal problem of a shot.
+pub struct TemporalProblem<'a> {
+    data: &'a DataTerm<'a>,
+    x: &'a [Vec<Option<[f64; 3]>>],
+    w_net: &'a [Vec<f64>],
+    prior: Prior,
+    /// Per frame, each channel's bounds (equal bounds pin a channel, e.g. an
+    /// edited jaw).
+    lo: Vec<Vec<f64>>,
+    hi: Vec<Vec<f64>>,
+    /// `link[f]`: frames f−1, f, f+1 are consecutive, so the second
+    /// difference centred on f is penalised.
+    link: Vec<bool>,
+    /// λ per channel.
+    lambda: Vec<f64>,
+    delta: f64,
+}
+
+/// λ per channel. Uniform: scaling each channel's λ by its curvature (data
+/// and prior) would give every curve the same bandwidth, but it smooths the
+/// weakly observed channels least and validated worse (jitter 4–5× the
+/// truth's at 24 fps against 1.2–1.5×).
+fn channel_lambdas(data: &DataTerm, lambda: f64) -> Vec<f64> {
+    vec![lambda; data.channels()]
+}
+
+impl TemporalProblem<'_> {
+    /// λ of each channel (for checking the problem against a reference).
+    pub fn channel_lambda(&self) -> &[f64] {
+        &self.lambda
+    }
+}
+
+/// How the solve ended.
+#[derive(Debug, Clone, Copy)]
+pub struct TemporalStats {
+    /// Newton iterations (over all linearisations).
+    pub iterations: usize,
+    /// The largest KKT violation at the end, relative to the gradient's scale.
+    pub kkt: f64,
+    /// The objective at the end.
+    pub objective: f64,
+}
+
+fn huber(r: f64, d: f64) -> f64 {
+    if r.abs() <= d {
+        r * r
+    } else {
+        2.0 * d * r.abs() - d * d
+    }
+}
+
+fn huber_slope(r: f64, d: f64) -> f64 {
+    if r.abs() <= d {
+        2.0 * r
+    } else {
+        2.0 * d * r.signum()
+    }
+}
+
+impl<'a> TemporalProblem<'a> {
+    /// The problem of frames `frames` (time codes, ascending) with markers `x`,
+    /// network outputs `w_net` and per-frame bounds `(lo, hi)`; `lambda`,
+    /// `delta` per frame.
+    pub fn new(
+        data: &'a DataTerm<'a>,
+        frames: &[Frame],
+        (x, w_net): (&'a [MarkerFrame], &'a [Vec<f64>]),
+        (lo, hi): (Vec<Vec<f64>>, Vec<Vec<f64>>),
+        prior: Prior,
+        (lambda, delta): (f64, f64),
+    ) -> TemporalProblem<'a> {
+        let t = frames.len();
+        let step = |a: usize, b: usize| (frames[b] - frames[a] - 1.0).abs() < 1e-6;
+        let link = (0..t)
+            .map(|f| f > 0 && f + 1 < t && step(f - 1, f) && step(f, f + 1))
+            .collect();
+        let lambda = channel_lambdas(data, lambda);
+        TemporalProblem {
+            data,
+            x,
+            w_net,
+            prior,
+            lo,
+            hi,
+            link,
+            lambda,
+            delta: delta.max(1e-12),
+        }
+    }
+
+    fn second_difference(&self, w: &[Vec<f64>], f: usize, c: usize) -> f64 {
+        w[f + 1][c] - 2.0 * w[f][c] + w[f - 1][c]
+    }
+
+    /// The true objective.
+    pub fn objective(&self, w: &[Vec<f64>]) -> f64 {
+        // Collected in order, then summed: the same shot gives the same bits.
+        let frames: Vec<f64> = (0..w.len())
+            .into_par_iter()
+            .map(|f| {
+                super::refine::frame_objective(
+                    self.data,
+                    &self.x[f],
+                    &w[f],
+                    &self.w_net[f],
+                    &self.prior,
+                )
+            })
+            .collect();
+        frames.iter().sum::<f64>() + self.temporal_sum(w)
+    }
+
+    fn temporal_sum(&self, w: &[Vec<f64>]) -> f64 {
+        self.temporal_sum_with(w, self.delta)
+    }
+
+    fn temporal_sum_with(&self, w: &[Vec<f64>], delta: f64) -> f64 {
+        let d = self.data.channels();
+        (0..w.len())
+            .filter(|&f| self.link[f])
+            .map(|f| {
+                (0..d)
+                    .map(|c| self.lambda[c] * huber(self.second_difference(w, f, c), delta))
+                    .sum::<f64>()
+            })
+            .sum()
+    }
+
+    /// The frames' quadratics (prior included) linearised at `w`.
+    fn quadratics(&self, w: &[Vec<f64>]) -> Vec<Quadratic> {
+        (0..w.len())
+            .into_par_iter()
+            .map(|f| {
+                self.data
+                    .quadratic(&self.x[f], &w[f])
+                    .with_prior(&self.w_net[f], &self.prior)
+            })
+            .collect()
+    }
+
+    /// Solves from the feasible start `start` (e.g. the per-frame refinement).
+    pub fn solve(&self, start: &[Vec<f64>]) -> (Vec<Vec<f64>>, TemporalStats) {
+        let mut w = start.to_vec();
+        let mut iterations = 0;
+        let mut stats = TemporalStats {
+            iterations: 0,
+            kkt: 0.0,
+            objective: self.objective(&w),
+        };
+        for _ in 0..if self.data.is_linear() { 1 } else { 20 } {
+            let quads = self.quadratics(&w);
+            // A quadratic pass first (δ = ∞): it smooths the jittery start, so
+            // the Huber pass begins with its regions nearly where they end.
+            let scale = quads
+                .iter()
+                .map(|q| q.b.amax().max(q.a.amax()))
+                .fold(1e-300, f64::max);
+            let warm = Model {
+                p: self,
+                quads,
+                delta: f64::INFINITY,
+                scale,
+                // Two steps settle most of the active set; the Huber pass finishes it.
+                max_iterations: 2,
+            };
+            let (smooth, it0, _) = warm.minimise(&w);
+            let model = Model {
+                delta: self.delta,
+                max_iterations: 100,
+                ..warm
+            };
+            let (next, it, kkt) = model.minimise(&smooth);
+            iterations += it0 + it;
+            let f_next = self.objective(&next);
+            if self.data.is_linear() {
+                stats = TemporalStats {
+                    iterations,
+                    kkt,
+                    objective: f_next,
+                };
+                w = next;
+                break;
+            }
+            // Gauss-Newton: keep the relinearised solution while the true objective drops.
+            if f_next >= stats.objective - 1e-12 * (1.0 + stats.objective.abs()) {
+                break;
+            }
+            w = next;
+            stats = TemporalStats {
+                iterations,
+                kkt,
+                objective: f_next,
+            };
+        }
+        stats.iterations = iterations;
+        (w, stats)
+    }
+}
+
+/// The problem with every frame's data term a fixed quadratic (exact for a
+/// linear puppet): what the Newton iterations minimise.
+struct Model<'p, 'a> {
+    p: &'p TemporalProblem<'a>,
+    quads: Vec<Quadratic>,
+    /// The Huber threshold of this pass (∞: the quadratic warm-up pass).
+    delta: f64,
+    /// The gradient's scale, for the KKT test.
+    scale: f64,
+    /// Newton iterations allowed.
+    max_iterations: usize,
+}
+
+/// Which variables are free in each frame (the rest sit on a bound).
+type FreeSets = Vec<Vec<usize>>;
+
+impl Model<'_, '_> {
+    fn value(&self, w: &[Vec<f64>]) -> f64 {
+        let frames: Vec<f64> = self
+            .quads
+            .par_iter()
+            .zip(w)
+            .map(|(q, w)| q.value(w))
+            .collect();
+        frames.iter().sum::<f64>() + self.p.temporal_sum_with(w, self.delta)
+    }
+
+    fn gradient(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let mut g: Vec<Vec<f64>> = self
+            .quads
+            .par_iter()
+            .zip(w)
+            .map(|(q, w)| {
+                let wv = DVector::from_column_slice(w);
+                (&q.a * &wv * 2.0 - &q.b * 2.0).iter().copied().collect()
+            })
+            .collect();
+        let d = self.p.data.channels();
+        for f in (0..w.len()).filter(|&f| self.p.link[f]) {
+            for (c, lambda) in self.p.lambda.iter().enumerate().take(d) {
+                let s = lambda * huber_slope(self.p.second_difference(w, f, c), self.delta);
+                g[f - 1][c] += s;
+                g[f][c] -= 2.0 * s;
+                g[f + 1][c] += s;
+            }
+        }
+        g
+    }
+
+    /// The largest violation of the KKT conditions, relative to the gradient scale.
+    fn kkt(&self, w: &[Vec<f64>], g: &[Vec<f64>]) -> f64 {
+        let scale = self.scale;
+        let mut worst = 0.0f64;
+        for (f, (wf, gf)) in w.iter().zip(g).enumerate() {
+            for (c, (&v, &gi)) in wf.iter().zip(gf).enumerate() {
+                let (lo, hi) = (self.p.lo[f][c], self.p.hi[f][c]);
+                let viol = if lo >= hi {
+                    0.0
+                } else if v <= lo {
+                    (-gi).max(0.0)
+                } else if v >= hi {
+                    gi.max(0.0)
+                } else {
+                    gi.abs()
+                };
+                worst = worst.max(viol);
+            }
+        }
+        worst / scale
+    }
+
+    /// Projected semismooth Newton from the feasible `start`.
+    fn minimise(&self, start: &[Vec<f64>]) -> (Vec<Vec<f64>>, usize, f64) {
+        let mut w = start.to_vec();
+        let mut f0 = self.value(&w);
+        let mut kkt = f64::INFINITY;
+        let mut it = 0;
+        while it < self.max_iterations {
+            it += 1;
+            let g = self.gradient(&w);
+            kkt = self.kkt(&w, &g);
+            if kkt < 1e-10 {
+                break;
+            }
+            // Fixed on a bound: pinned variables, and those on a bound that
+            // the gradient pushes out.
+            let (lo, hi) = (&self.p.lo, &self.p.hi);
+            let free: FreeSets = w
+                .iter()
+                .zip(&g)
+                .enumerate()
+                .map(|(f, (wf, gf))| {
+                    (0..wf.len())
+                        .filter(|&c| {
+                            let (l, h) = (lo[f][c], hi[f][c]);
+                            l < h && !((wf[c] <= l && gf[c] > 0.0) || (wf[c] >= h && gf[c] < 0.0))
+                        })
+                        .collect()
+                })
+                .collect();
+            let target = self.newton_point(&w, &free);
+            let mut t = 1.0;
+            let mut moved = false;
+            while t > 1e-10 {
+                let trial: Vec<Vec<f64>> = w
+                    .iter()
+                    .zip(&target)
+                    .enumerate()
+                    .map(|(f, (a, b))| {
+                        (0..a.len())
+                            .map(|c| (a[c] + t * (b[c] - a[c])).clamp(lo[f][c], hi[f][c]))
+                            .collect()
+                    })
+                    .collect();
+                let f = self.value(&trial);
+                if f < f0 {
+                    moved = f0 - f > 1e-15 * (1.0 + f0.abs());
+                    w = trial;
+                    f0 = f;
+                    break;
+                }
+                t *= 0.5;
+            }
+            if log::log_enabled!(log::Level::Trace) {
+                let nfree: usize = free.iter().map(|f| f.len()).sum();
+                let nlin: usize = (0..w.len())
+                    .filter(|&f| self.p.link[f])
+                    .map(|f| {
+                        (0..w[f].len())
+                            .filter(|&c| self.p.second_difference(&w, f, c).abs() > self.delta)
+                            .count()
+                    })
+                    .sum();
+                log::trace!(
+                    "it {it} f {f0:.6e} t {t:.3e} kkt {kkt:.2e} free {nfree} linear {nlin}"
+                );
+            }
+            if !moved {
+                kkt = self.kkt(&w, &self.gradient(&w));
+                break;
+            }
+        }
+        (w, it, kkt)
+    }
+
+    /// The minimiser of the quadratic model at `w` (Huber regions as at w)
+    /// over the free variables, the others held where they are.
+    fn newton_point(&self, w: &[Vec<f64>], free: &FreeSets) -> Vec<Vec<f64>> {
+        let t = w.len();
+        let d = self.p.data.channels();
+        let lam2: Vec<f64> = self.p.lambda.iter().map(|l| 2.0 * l).collect();
+        // q[f][c]: residual centred on f for channel c is in its quadratic region.
+        let quad: Vec<Vec<bool>> = (0..t)
+            .map(|f| {
+                (0..d)
+                    .map(|c| {
+                        self.p.link[f] && self.p.second_difference(w, f, c).abs() <= self.delta
+                    })
+                    .collect()
+            })
+            .collect();
+        let qd = |f: isize, c: usize| -> f64 {
+            if f >= 0 && (f as usize) < t && quad[f as usize][c] {
+                1.0
+            } else {
+                0.0
+            }
+        };
+        // Temporal Hessian of channel c between frames f and f+k (k = 0, 1, 2), tabled.
+        let table: Vec<[Vec<f64>; 3]> = (0..t as isize)
+            .map(|f| {
+                let row = |k: usize| -> Vec<f64> {
+                    (0..d)
+                        .map(|c| {
+                            lam2[c]
+                                * match k {
+                                    0 => qd(f - 1, c) + 4.0 * qd(f, c) + qd(f + 1, c),
+                                    1 => -2.0 * qd(f, c) - 2.0 * qd(f + 1, c),
+                                    _ => qd(f + 1, c),
+                                }
+                        })
+                        .collect()
+                };
+                [row(0), row(1), row(2)]
+            })
+            .collect();
+        let m = |f: usize, k: usize, c: usize| -> f64 { table[f][k][c] };
+        // Right-hand side: the model's linear term, less the coupling to fixed variables.
+        let mut rhs: Vec<Vec<f64>> = self
+            .quads
+            .iter()
+            .map(|q| (&q.b * 2.0).iter().copied().collect())
+            .collect();
+        for f in 0..t {
+            for c in 0..d {
+                if self.p.link[f] && !quad[f][c] {
+                    let s = self.p.lambda[c]
+                        * 2.0
+                        * self.delta
+                        * self.p.second_difference(w, f, c).signum();
+                    rhs[f - 1][c] -= s;
+                    rhs[f][c] += 2.0 * s;
+                    rhs[f + 1][c] -= s;
+                }
+            }
+        }
+        let mut fixed: Vec<Vec<f64>> = w.to_vec();
+        for (f, fr) in free.iter().enumerate() {
+            for &c in fr {
+                fixed[f][c] = 0.0;
+            }
+        }
+        for f in 0..t {
+            let wf = DVector::from_column_slice(&fixed[f]);
+            let hw = &self.quads[f].a * &wf * 2.0;
+            for c in 0..d {
+                let mut v = hw[c] + m(f, 0, c) * fixed[f][c];
+                if f >= 1 {
+                    v += m(f - 1, 1, c) * fixed[f - 1][c];
+                }
+                if f + 1 < t {
+                    v += m(f, 1, c) * fixed[f + 1][c];
+                }
+                if f >= 2 {
+                    v += m(f - 2, 2, c) * fixed[f - 2][c];
+                }
+                if f + 2 < t {
+                    v += m(f, 2, c) * fixed[f + 2][c];
+                }
+                rhs[f][c] -= v;
+            }
+        }
+        let banded = BlockBanded::assemble(&self.quads, free, &m);
+        let z = banded.solve(free, &rhs);
+        let mut out = w.to_vec();
+        for (f, fr) in free.iter().enumerate() {
+            for (k, &c) in fr.iter().enumerate() {
+                out[f][c] = z[f][k];
+            }
+        }
+        out
+    }
+}
+
+/// The Newton system on the free variables, block-pentadiagonal in time,
+/// and its block banded Cholesky factor.
+struct BlockBanded {
+    /// L_ff⁻¹ per frame.
+    diag: Vec<DMatrix<f64>>,
+    /// L_{f+1,f} per frame.
+    sub1: Vec<DMatrix<f64>>,
+    /// L_{f+2,f} per frame.
+    sub2: Vec<DMatrix<f64>>,
+}
+
+impl BlockBanded {
+    /// Assembles and factors H restricted to `free`: frame blocks 2A_f plus
+    /// the temporal coupling `m(f, k, c)` of channel c between f and f+k.
+    fn assemble(
+        quads: &[Quadratic],
+        free: &FreeSets,
+        m: &dyn Fn(usize, usize, usize) -> f64,
+    ) -> BlockBanded {
+        let t = quads.len();
+        let block = |f: usize, k: usize| -> DMatrix<f64> {
+            // H_{f+k, f}: rows free[f+k], cols free[f].
+            let (rows, cols) = (&free[f + k], &free[f]);
+            let mut b = DMatrix::zeros(rows.len(), cols.len());
+            if k == 0 {
+                for (i, &ci) in rows.iter().enumerate() {
+                    for (j, &cj) in cols.iter().enumerate() {
+                        b[(i, j)] = 2.0 * quads[f].a[(ci, cj)];
+                    }
+                    b[(i, i)] += m(f, 0, ci);
+                }
+            } else {
+                for (i, &ci) in rows.iter().enumerate() {
+                    if let Ok(j) = cols.binary_search(&ci) {
+                        b[(i, j)] = m(f, k, ci);
+                    }
+                }
+            }
+            b
+        };
+        let mut diag: Vec<DMatrix<f64>> = Vec::with_capacity(t);
+        let mut sub1: Vec<DMatrix<f64>> = Vec::with_capacity(t);
+        let mut sub2: Vec<DMatrix<f64>> = Vec::with_capacity(t);
+        for f in 0..t {
+            let mut s = block(f, 0);
+            if f >= 1 {
+                s -= &sub1[f - 1] * sub1[f - 1].transpose();
+            }
+            if f >= 2 {
+                s -= &sub2[f - 2] * sub2[f - 2].transpose();
+            }
+            let l = cholesky_lower(s);
+            // L⁻¹ once (a triangular inverse); the off-diagonal factors are then products.
+            let l_inv = lower_inverse(&l);
+            let l_inv_t = l_inv.transpose();
+            let lt_inv = |b: DMatrix<f64>| -> DMatrix<f64> { b * &l_inv_t };
+            if f + 1 < t {
+                let mut b = block(f, 1);
+                if f >= 1 {
+                    b -= &sub2[f - 1] * sub1[f - 1].transpose();
+                }
+                sub1.push(lt_inv(b));
+            } else {
+                sub1.push(DMatrix::zeros(0, free[f].len()));
+            }
+            if f + 2 < t {
+                sub2.push(lt_inv(block(f, 2)));
+            } else {
+                sub2.push(DMatrix::zeros(0, free[f].len()));
+            }
+            diag.push(l_inv);
+        }
+        BlockBanded { diag, sub1, sub2 }
+    }
+
+    /// Solves H z = rhs (rhs on all variables; only the free ones are used).
+    fn solve(&self, free: &FreeSets, rhs: &[Vec<f64>]) -> Vec<DVector<f64>> {
+        let t = self.diag.len();
+        let mut y: Vec<DVector<f64>> = Vec::with_capacity(t);
+        for f in 0..t {
+            let mut r = DVector::from_iterator(free[f].len(), free[f].iter().map(|&c| rhs[f][c]));
+            if f >= 1 {
+                r -= &self.sub1[f - 1] * &y[f - 1];
+            }
+            if f >= 2 {
+                r -= &self.sub2[f - 2] * &y[f - 2];
+            }
+            y.push(&self.diag[f] * r);
+        }
+        let mut x: Vec<DVector<f64>> = vec![DVector::zeros(0); t];
+        for f in (0..t).rev() {
+            let mut r = y[f].clone();
+            if f + 1 < t {
+                r -= self.sub1[f].transpose() * &x[f + 1];
+            }
+            if f + 2 < t {
+                r -= self.sub2[f].transpose() * &x[f + 2];
+            }
+            x[f] = self.diag[f].tr_mul(&r);
+        }
+        x
+    }
+}
+
+/// The inverse of a lower-triangular matrix (lower-triangular), row by row.
+fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = l.nrows();
+    let mut inv = DMatrix::zeros(n, n);
+    for j in 0..n {
+        inv[(j, j)] = 1.0 / l[(j, j)];
+        for i in j + 1..n {
+            let mut s = 0.0;
+            for k in j..i {
+                s += l[(i, k)] * inv[(k, j)];
+            }
+            inv[(i, j)] = -s / l[(i, i)];
+        }
+    }
+    inv
+}
+
+/// The lower Cholesky factor of a symmetric positive semidefinite block,
+/// with a tiny ridge where it is singular (several channels moving one
+/// marker the same way).
+fn cholesky_lower(mut s: DMatrix<f64>) -> DMatrix<f64> {
+    let n = s.nrows();
+    if n == 0 {
+        return s;
+    }
+    let mean = (0..n).map(|i| s[(i, i)].abs()).sum::<f64>() / n as f64;
+    let mut ridge = 1e-12 * mean.max(1e-300);
+    for _ in 0..8 {
+        if let Some(c) = s.clone().cholesky() {
+            return c.l();
+        }
+        for i in 0..n {
+            s[(i, i)] += ridge;
+        }
+        ridge *= 100.0;
+    }
+    DMatrix::identity(n, n) * mean.max(1e-300).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::base::units::{StageUnits, UpAxis};
+    use crate::rig::{Channel, Puppet, PuppetPaths, Shape};
+
+    #[test]
+    fn huber_is_quadratic_then_linear_and_continuous() {
+        assert!((huber(0.5, 1.0) - 0.25).abs() < 1e-15);
+        assert!((huber(1.0, 1.0) - 1.0).abs() < 1e-15);
+        assert!((huber(3.0, 1.0) - 5.0).abs() < 1e-15);
+        assert!((huber_slope(-3.0, 1.0) + 2.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_same_smoothing_is_the_same_prior_in_time_at_any_rate() {
+        let s = Smoothing {
+            time_s: 0.2,
+            huber_per_s2: 200.0,
+        };
+        let (l24, d24) = s.per_frame(24.0);
+        let (l60, d60) = s.per_frame(60.0);
+        assert!((l60 / l24 - (60.0f64 / 24.0).powi(3)).abs() < 1e-9);
+        assert!((d24 / d60 - (60.0f64 / 24.0).powi(2)).abs() < 1e-9);
+    }
+
+    /// A three-channel linear puppet on four markers, 1 unit = 1 mm.
+    fn puppet() -> Puppet {
+        let shape = |o: Vec<[f64; 3]>| Shape {
+            point_indices: None,
+            offsets: o,
+            inbetweens: Vec::new(),
+        };
+        let z = [0.0; 3];
+        Puppet {
+            paths: PuppetPaths {
+                file: "test".into(),
+                skel_root: "/R".into(),
+                skeleton: None,
+                animation: None,
+                meshes: Vec::new(),
+            },
+            units: StageUnits {
+                meters_per_unit: 0.001,
+                up_axis: UpAxis::Y,
+            },
+            rest: vec![
+                [0.0, 0.0, 0.0],
+                [10.0, 0.0, 0.0],
+                [0.0, 10.0, 0.0],
+                [10.0, 10.0, 0.0],
+            ],
+            triangles: Vec::new(),
+            channels: vec![
+                Channel {
+                    name: "blink".into(),
+                    parts: vec![shape(vec![[0.0, -3.0, 0.0], [0.0, -2.0, 0.0], z, z])],
+                },
+                Channel {
+                    name: "smile".into(),
+                    parts: vec![shape(vec![z, z, [2.0, 1.0, 0.0], [-2.0, 1.0, 0.0]])],
+                },
+                Channel {
+                    name: "jaw".into(),
+                    parts: vec![shape(vec![z, z, [0.0, -4.0, 1.0], [0.0, -4.0, 1.0]])],
+                },
+            ],
+            correctives: Vec::new(),
+            content_hash: String::new(),
+        }
+    }
+
+    fn lcg(s: &mut u64) -> f64 {
+        *s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+    }
+
+    type Track = Vec<Vec<Option<[f64; 3]>>>;
+
+    /// 120 frames at 60 fps of the test puppet: a slow smile, a held jaw and
+    /// a blink at frame 60 (0 -> 1 -> 0 in 12 frames, 0.2 s, as real blinks
+    /// take); markers with 0.3 mm jitter, marker 3 occluded on frames 30-45;
+    /// the networks' reading, the truth with 0.05 of frame-to-frame noise.
+    fn blink_shot(p: &Puppet) -> (Vec<f64>, Track, Vec<Vec<f64>>) {
+        let t = 120;
+        let frames: Vec<f64> = (0..t).map(|f| 1001.0 + f as f64).collect();
+        let truth: Vec<Vec<f64>> = (0..t)
+            .map(|f| {
+                let blink = (1.0 - ((f as f64 - 60.0) / 6.0).powi(2)).max(0.0);
+                vec![blink, 0.4 + 0.3 * (f as f64 / 20.0).sin(), 0.3]
+            })
+            .collect();
+        let mut seed = 9;
+        let x: Track = truth
+            .iter()
+            .enumerate()
+            .map(|(f, w)| {
+                let g = p.evaluate(w);
+                (0..4)
+                    .map(|m| {
+                        (m != 3 || !(30..46).contains(&f))
+                            .then(|| g[m].map(|c| c + 0.6 * lcg(&mut seed)))
+                    })
+                    .collect()
+            })
+            .collect();
+        let w_net: Vec<Vec<f64>> = truth
+            .iter()
+            .map(|w| {
+                w.iter()
+                    .map(|v| (v + 0.1 * lcg(&mut seed)).clamp(0.0, 1.0))
+                    .collect()
+            })
+            .collect();
+        (frames, x, w_net)
+    }
+
+    const BLINK_PRIOR: Prior = Prior {
+        alpha: 50.0,
+        l1: 0.0,
+    };
+    const BLINK_SMOOTHING: Smoothing = Smoothing {
+        time_s: 0.23,
+        huber_per_s2: 40.0,
+    };
+
+    #[test]
+    fn the_temporal_solve_is_optimal_smooths_jitter_and_keeps_a_blink() {
+        let p = puppet();
+        let data = DataTerm::new(&p, &[1.0; 4]);
+        let (frames, x, w_net) = blink_shot(&p);
+        let t = frames.len();
+        let bounds = (vec![vec![0.0; 3]; t], vec![vec![1.0; 3]; t]);
+        let per_frame = super::super::refine::refine_track(
+            &data,
+            &x,
+            &w_net,
+            &BLINK_PRIOR,
+            (&bounds.0, &bounds.1),
+        );
+        let problem = TemporalProblem::new(
+            &data,
+            &frames,
+            (&x, &w_net),
+            bounds,
+            BLINK_PRIOR,
+            BLINK_SMOOTHING.per_frame(60.0),
+        );
+        let (w, stats) = problem.solve(&per_frame);
+        assert!(stats.kkt < 1e-9, "KKT {}", stats.kkt);
+        assert!(stats.objective <= problem.objective(&per_frame));
+        let jitter = |w: &[Vec<f64>], c: usize| -> f64 {
+            (1..t - 1)
+                .map(|f| (w[f + 1][c] - 2.0 * w[f][c] + w[f - 1][c]).abs())
+                .sum::<f64>()
+                / (t - 2) as f64
+        };
+        assert!(
+            jitter(&w, 1) < 0.5 * jitter(&per_frame, 1),
+            "{} vs {}",
+            jitter(&w, 1),
+            jitter(&per_frame, 1)
+        );
+        assert!(
+            w[60][0] > 0.85,
+            "the blink peak is kept: {} (per frame {})",
+            w[60][0],
+            per_frame[60][0],
+        );
+        assert!(
+            w[52][0] < 0.1 && w[68][0] < 0.1,
+            "and stays a blink: {} {}",
+            w[52][0],
+            w[68][0]
+        );
+        // Through the occlusion the smile runs on without a kink.
+        let kink = (29..47)
+            .map(|f| (w[f + 1][1] - 2.0 * w[f][1] + w[f - 1][1]).abs())
+            .fold(0.0, f64::max);
+        assert!(kink < 0.02, "kink {kink}");
+    }
+
+    #[test]
+    fn a_pinned_channel_stays_exactly_where_it_is_pinned() {
+        let p = puppet();
+        let data = DataTerm::new(&p, &[1.0; 4]);
+        let (frames, x, w_net) = blink_shot(&p);
+        let t = frames.len();
+        let (mut lo, mut hi) = (vec![vec![0.0; 3]; t], vec![vec![1.0; 3]; t]);
+        for f in 0..t {
+            (lo[f][2], hi[f][2]) = (0.5, 0.5);
+        }
+        let start: Vec<Vec<f64>> = w_net.iter().map(|w| vec![w[0], w[1], 0.5]).collect();
+        let pinned = TemporalProblem::new(
+            &data,
+            &frames,
+            (&x, &w_net),
+            (lo, hi),
+            BLINK_PRIOR,
+            BLINK_SMOOTHING.per_frame(60.0),
+        );
+        let (wp, sp) = pinned.solve(&start);
+        #[allow(clippy::float_cmp)] // pinned by equal bounds: exactly 0.5
+        let exact = wp.iter().all(|w| w[2] == 0.5);
+        assert!(sp.kkt < 1e-9 && exact);
+    }
+
+    #[test]
+    fn blocks_are_fixed_by_the_track_not_by_the_request() {
+        let frames: Vec<f64> = (0..500).map(|f| 1001.0 + f as f64).collect();
+        let b = blocks(&frames, 24.0);
+        // 8 s at 24 fps: 192 frames per block, 24 frames of margin.
+        assert_eq!(b.len(), 3);
+        assert_eq!(b[0].own, 0..192);
+        assert_eq!(b[0].window, 0..216);
+        assert_eq!(b[1].window, 168..408);
+        assert_eq!(b[2].own, 384..500);
+        assert_eq!(b[2].window, 360..500);
+    }
+}
