@@ -118,7 +118,10 @@ fn main() {
     println!(
         "ICT: all seven region networks (FACS one-hot + ROM, {total} samples, {salient} salient)  {seconds:.1} s"
     );
-    println!("  peak memory of the bench so far (VmHWM)  {}", peak_memory());
+    println!(
+        "  peak memory of the bench so far (VmHWM)  {}",
+        peak_memory()
+    );
     for (shot, neutral) in [("sh060", 1001.0), ("sh010", 1001.0)] {
         for (what, enabled) in [("default (refined)", true), ("--raw", false)] {
             let refinement = fdls::pipeline::solve::Refinement {
