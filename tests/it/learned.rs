@@ -76,6 +76,23 @@ fn training_is_deterministic_for_a_seed() {
     );
 }
 
+/// The learned solve of the sample's shot aligned on 1001, with `flags`.
+fn sample_learned_solve(m: &Path, shot: &Path, flags: &[&str], out: &Path) {
+    let mut args = vec![
+        "solve",
+        "--model",
+        s(m),
+        "--shot",
+        s(shot),
+        "--neutral-frame",
+        "1001",
+        "--out",
+        s(out),
+    ];
+    args.extend_from_slice(flags);
+    fdls_ok(&args);
+}
+
 #[test]
 fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
     let dir = tmp();
@@ -84,18 +101,7 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
     let m = train_sample(d, "m");
     let shot = d.join("shot/markers.usda");
     let raw = d.join("raw.usda");
-    fdls_ok(&[
-        "solve",
-        "--model",
-        s(&m),
-        "--shot",
-        s(&shot),
-        "--neutral-frame",
-        "1001",
-        "--raw",
-        "--out",
-        s(&raw),
-    ]);
+    sample_learned_solve(&m, &shot, &["--raw"], &raw);
     let frames: Vec<String> = (1001..=1120).map(|f| f.to_string()).collect();
     let frames = frames.join(",");
     let jaw = d.join("jaw_edit.usda");
@@ -109,20 +115,7 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
         &frames,
     ]);
     let edited = d.join("edited.usda");
-    fdls_ok(&[
-        "solve",
-        "--model",
-        s(&m),
-        "--shot",
-        s(&shot),
-        "--neutral-frame",
-        "1001",
-        "--jaw",
-        s(&jaw),
-        "--raw",
-        "--out",
-        s(&edited),
-    ]);
+    sample_learned_solve(&m, &shot, &["--jaw", s(&jaw), "--raw"], &edited);
     let (names, a) = weights(&raw, &frames);
     let (_, b) = weights(&edited, &frames);
     let idx = |n: &str| names.iter().position(|x| x == n).unwrap();
@@ -171,19 +164,7 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
     assert!(!changed.contains_key("jawLeft"));
     // The refined solve keeps the jaw layer's values exactly.
     let refined = d.join("refined.usda");
-    fdls_ok(&[
-        "solve",
-        "--model",
-        s(&m),
-        "--shot",
-        s(&shot),
-        "--neutral-frame",
-        "1001",
-        "--jaw",
-        s(&jaw),
-        "--out",
-        s(&refined),
-    ]);
+    sample_learned_solve(&m, &shot, &["--jaw", s(&jaw)], &refined);
     let (_, r) = weights(&refined, &frames);
     for f in frames.split(',') {
         let v = r[f][idx("jawOpen")].as_f64().unwrap();
