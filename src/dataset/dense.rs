@@ -118,21 +118,25 @@ pub fn mirror_name(name: &str) -> Option<String> {
     None
 }
 
+/// The mirror pairs (a, b), a < b, among channel names (by [`mirror_name`]).
+pub fn mirror_pairs(names: &[String]) -> Vec<(usize, usize)> {
+    names
+        .iter()
+        .enumerate()
+        .filter_map(|(a, n)| {
+            let m = mirror_name(n)?;
+            let b = names.iter().position(|x| *x == m)?;
+            (a < b).then_some((a, b))
+        })
+        .collect()
+}
+
 impl ChannelGroups {
     /// The groups of a marker-restricted puppet, with its channels' regions.
     pub fn of(marker_puppet: &Puppet, regions: Vec<Vec<usize>>) -> ChannelGroups {
-        let names = marker_puppet.channel_names();
-        let mut mirrors = Vec::new();
-        for (a, n) in names.iter().enumerate() {
-            if let Some(b) = mirror_name(n).and_then(|m| names.iter().position(|x| *x == m)) {
-                if a < b {
-                    mirrors.push((a, b));
-                }
-            }
-        }
         ChannelGroups {
             regions,
-            mirrors,
+            mirrors: mirror_pairs(&marker_puppet.channel_names()),
             opposing: opposing_pairs(marker_puppet),
         }
     }

@@ -86,6 +86,13 @@ impl TrainingSet {
         }
     }
 
+    /// Appends another set's samples.
+    pub fn extend(&mut self, other: TrainingSet) {
+        self.weights.extend(other.weights);
+        self.markers.extend(other.markers);
+        self.sources.extend(other.sources);
+    }
+
     /// The samples at `idx`.
     pub fn keep(&self, idx: &[usize]) -> TrainingSet {
         TrainingSet {

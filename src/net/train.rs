@@ -84,9 +84,7 @@ impl TrainInputs<'_> {
 /// Two sets' samples in one.
 fn joined(a: &TrainingSet, b: TrainingSet) -> TrainingSet {
     let mut out = a.clone();
-    out.weights.extend(b.weights);
-    out.markers.extend(b.markers);
-    out.sources.extend(b.sources);
+    out.extend(b);
     out
 }
 

@@ -525,11 +525,9 @@ impl Refiner<'_> {
         w_net: &[Vec<f64>],
         (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
         (per_frame, solution): (&[Vec<f64>], &[Vec<f64>]),
-        lambda: &[f64],
+        (lambda, delta): (f64, f64),
     ) {
         let Some(export) = &self.export else { return };
-        let fps = self.prep.meta.time_codes_per_second;
-        let (_, delta) = self.r.smoothing.per_frame(fps);
         let block = serde_json::json!({
             "frames": track.frames,
             "x": track.x,
@@ -591,8 +589,8 @@ impl Refiner<'_> {
         }
         let (lambda, delta) = self.r.smoothing.per_frame(fps);
         let per_frame = w.clone();
-        let mut lambdas = vec![0.0; self.data.channels()];
-        if idx.len() >= 3 && lambda > 0.0 {
+        let smoothed = idx.len() >= 3 && lambda > 0.0;
+        if smoothed {
             let problem = TemporalProblem::new(
                 &self.data,
                 &track.frames,
@@ -601,7 +599,6 @@ impl Refiner<'_> {
                 self.r.prior,
                 (lambda, delta),
             );
-            lambdas = problem.channel_lambda().to_vec();
             let started = Instant::now();
             let (smooth, stats) = problem.solve(&w);
             log::debug!(
@@ -621,7 +618,14 @@ impl Refiner<'_> {
             }
             w = smooth;
         }
-        self.record(&track, &w_net, (&lo, &hi), (&per_frame, &w), &lambdas);
+        let lambda = if smoothed { lambda } else { 0.0 };
+        self.record(
+            &track,
+            &w_net,
+            (&lo, &hi),
+            (&per_frame, &w),
+            (lambda, delta),
+        );
         Ok((w, track))
     }
 }
@@ -709,10 +713,7 @@ fn export_problem(
     frames: &[FrameSolve],
     priors: &Priors,
 ) -> Result<()> {
-    let basis = solver.basis();
-    let rows: Vec<Vec<f64>> = (0..basis.nrows())
-        .map(|r| basis.row(r).iter().copied().collect())
-        .collect();
+    let rows = matrix_rows(solver.basis());
     let rest: Vec<f64> = prep
         .marker_puppet
         .rest

@@ -12,7 +12,6 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 
 use super::matching::{residual_rmse, MatchingSolver};
-use super::shot::PreparedShot;
 use super::FrameSolve;
 use crate::base::frames::Frame;
 use crate::capture::AlignedTrack;
@@ -55,20 +54,10 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
     (poses, filled)
 }
 
-/// The raw learned solve of a prepared shot (paper §4.4): occluded markers
-/// imputed, then the region networks, jaw first. `jaw_rows` (from
-/// [`jaw_override`]) replace the predicted jaw where given; `jaw_only` is the
-/// jaw pass (every other channel 0).
-pub fn predict_shot(
-    prep: &PreparedShot,
-    model: &Model,
-    jaw_rows: Option<&[Option<Vec<f32>>]>,
-    jaw_only: bool,
-) -> Result<Vec<FrameSolve>> {
-    predict_track(&prep.marker_puppet, &prep.track, model, jaw_rows, jaw_only)
-}
-
-/// As [`predict_shot`], on any aligned track of the marker puppet.
+/// The raw learned solve of an aligned track of the marker puppet (paper
+/// §4.4): occluded markers imputed, then the region networks, jaw first.
+/// `jaw_rows` (from [`jaw_override`]) replace the predicted jaw where given;
+/// `jaw_only` is the jaw pass (every other channel 0).
 pub fn predict_track(
     marker_puppet: &Puppet,
     track: &AlignedTrack,

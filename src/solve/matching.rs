@@ -13,21 +13,18 @@ use rayon::prelude::*;
 
 use super::boxqp;
 use super::priors::Priors;
+use super::refine::{gauss_newton, DataTerm, Penalty, Quadratic};
 use super::FrameSolve;
 use crate::capture::AlignedTrack;
 use crate::rig::Puppet;
 
-/// The matching solve of one puppet's markers: H and the basis built once.
+/// The matching solve of one puppet's markers: H and the basis built once
+/// (the marker fit of `refine`, every marker weighed alike).
 pub struct MatchingSolver<'a> {
     markers: &'a Puppet,
-    basis: DMatrix<f64>,
-    h_full: DMatrix<f64>,
-    /// Per-marker BᵀB blocks, subtracted when a marker is occluded.
-    h_marker: Vec<DMatrix<f64>>,
-    rest: Vec<[f64; 3]>,
+    data: DataTerm<'a>,
     lo: Vec<f64>,
     hi: Vec<f64>,
-    refine: bool,
     /// Priors (`solve::priors`), with their quadratic and linear parts in the solver's units.
     priors: Option<(Priors, DMatrix<f64>, f64)>,
 }
@@ -35,31 +32,19 @@ pub struct MatchingSolver<'a> {
 impl<'a> MatchingSolver<'a> {
     /// `markers` is the puppet restricted to the markers.
     pub fn new(markers: &'a Puppet) -> Self {
-        let basis = markers.linear_basis();
-        let d = basis.ncols();
-        let h_marker: Vec<DMatrix<f64>> = (0..markers.rest.len())
-            .map(|m| {
-                let rows = basis.rows(3 * m, 3);
-                rows.transpose() * rows
-            })
-            .collect();
-        let h_full = h_marker.iter().fold(DMatrix::zeros(d, d), |acc, b| acc + b);
+        let d = markers.channels.len();
         MatchingSolver {
             markers,
-            basis,
-            h_full,
-            h_marker,
-            rest: markers.rest.clone(),
+            data: DataTerm::new(markers, &vec![1.0; markers.rest.len()]),
             lo: vec![0.0; d],
             hi: vec![1.0; d],
-            refine: !markers.is_linear(),
             priors: None,
         }
     }
 
     /// The linear basis B of Eq. 2 at the markers, rows x0 y0 z0 x1 ...
     pub fn basis(&self) -> &DMatrix<f64> {
-        &self.basis
+        self.data.basis()
     }
 
     /// Restricts the bounds (e.g. for a channel frozen at a value: lo = hi).
@@ -106,53 +91,57 @@ impl<'a> MatchingSolver<'a> {
         self
     }
 
-    /// The frame's box QP (½wᵀHw − gᵀw) and its solution within `lo`/`hi`,
-    /// refined on the true g(w) for nonlinear puppets.
+    /// The frame's priors added to its quadratic (wᵀAw − 2bᵀw, twice the
+    /// solver's objective).
+    fn with_priors_added(&self, mut q: Quadratic) -> Quadratic {
+        if let Some((_, pq, l1)) = &self.priors {
+            q.a += pq;
+            q.b.add_scalar_mut(-l1);
+        }
+        q
+    }
+
+    /// The priors' value at w, on the scale of [`Self::with_priors_added`].
+    fn prior_value(&self, w: &[f64]) -> f64 {
+        match &self.priors {
+            Some((_, q, l1)) => {
+                let v = DVector::from_column_slice(w);
+                (v.transpose() * q * &v)[0] + 2.0 * l1 * v.sum()
+            }
+            None => 0.0,
+        }
+    }
+
+    /// The frame's box QP (its quadratic on the linear basis, priors added)
+    /// solved within `lo`/`hi`, refined on the true g(w) for nonlinear puppets.
     fn solve_box(
         &self,
-        h: &DMatrix<f64>,
-        g: &DVector<f64>,
+        q: &Quadratic,
         x: &[Option<[f64; 3]>],
         warm: &[f64],
-        (lo, hi): (&[f64], &[f64]),
-    ) -> DVector<f64> {
-        let w = boxqp::solve(h, g, lo, hi, warm).w;
-        if self.refine {
-            self.gauss_newton(x, w, (lo, hi))
-        } else {
-            w
+        bounds: (&[f64], &[f64]),
+    ) -> Vec<f64> {
+        // ½wᵀAw − bᵀw has the minimiser of wᵀAw − 2bᵀw.
+        let w: Vec<f64> = boxqp::solve(&q.a, &q.b, bounds.0, bounds.1, warm)
+            .w
+            .iter()
+            .copied()
+            .collect();
+        if self.data.is_linear() {
+            return w;
         }
+        let penalty = Penalty {
+            add: &|q| self.with_priors_added(q),
+            value: &|w| self.prior_value(w),
+        };
+        gauss_newton(&self.data, x, &w, &penalty, bounds)
     }
 
     /// Solves one frame.
     pub fn solve_frame(&self, frame: f64, x: &[Option<[f64; 3]>], warm: &[f64]) -> FrameSolve {
-        let d = self.lo.len();
-        let mut h = self.h_full.clone();
-        let mut g = DVector::zeros(d);
-        let mut used = 0;
-        for (m, p) in x.iter().enumerate() {
-            match p {
-                Some(p) => {
-                    used += 1;
-                    let r = [
-                        p[0] - self.rest[m][0],
-                        p[1] - self.rest[m][1],
-                        p[2] - self.rest[m][2],
-                    ];
-                    for (k, rk) in r.iter().enumerate() {
-                        let row = self.basis.row(3 * m + k);
-                        g.axpy(*rk, &row.transpose(), 1.0);
-                    }
-                }
-                None => h -= &self.h_marker[m],
-            }
-        }
-        if let Some((_, q, l1)) = &self.priors {
-            h += q;
-            g.add_scalar_mut(-l1);
-        }
-        let mut w = self.solve_box(&h, &g, x, warm, (&self.lo, &self.hi));
-        let mut weights: Vec<f64> = w.iter().copied().collect();
+        let used = x.iter().filter(|p| p.is_some()).count();
+        let q = self.with_priors_added(self.data.basis_quadratic(x));
+        let mut weights = self.solve_box(&q, x, warm, (&self.lo, &self.hi));
         if let Some((priors, _, _)) = &self.priors {
             // Mutually exclusive pairs: the weaker of each pair that is on is held at 0, and the frame solved again.
             let mut hi = self.hi.clone();
@@ -165,9 +154,8 @@ impl<'a> MatchingSolver<'a> {
             }
             if changed {
                 let warm: Vec<f64> = weights.iter().zip(&hi).map(|(w, h)| w.min(*h)).collect();
-                w = self.solve_box(&h, &g, x, &warm, (&self.lo, &hi));
+                weights = self.solve_box(&q, x, &warm, (&self.lo, &hi));
             }
-            weights = w.iter().copied().collect();
             priors.transform(&mut weights, &self.lo, &hi);
         }
         let rmse = residual_rmse(self.markers, &weights, x);
@@ -177,77 +165,6 @@ impl<'a> MatchingSolver<'a> {
             rmse,
             markers_used: used,
         }
-    }
-
-    fn gauss_newton(
-        &self,
-        x: &[Option<[f64; 3]>],
-        mut w: DVector<f64>,
-        (lo_b, hi_b): (&[f64], &[f64]),
-    ) -> DVector<f64> {
-        let present: Vec<usize> = (0..x.len()).filter(|&m| x[m].is_some()).collect();
-        // Twice the solver's objective: the squared residual plus the priors.
-        let cost = |w: &[f64]| -> f64 {
-            let g = self.markers.evaluate(w);
-            let fit: f64 = present
-                .iter()
-                .map(|&m| {
-                    (0..3)
-                        .map(|c| (g[m][c] - x[m].unwrap()[c]).powi(2))
-                        .sum::<f64>()
-                })
-                .sum();
-            let prior = match &self.priors {
-                Some((_, q, l1)) => {
-                    let v = DVector::from_column_slice(w);
-                    (v.transpose() * q * &v)[0] + 2.0 * l1 * v.sum()
-                }
-                None => 0.0,
-            };
-            fit + prior
-        };
-        let mut c0 = cost(w.as_slice());
-        for _ in 0..30 {
-            let jac = self.markers.jacobian(w.as_slice());
-            let g = self.markers.evaluate(w.as_slice());
-            let d = w.len();
-            let mut h = DMatrix::zeros(d, d);
-            let mut rhs = DVector::zeros(d);
-            for &m in &present {
-                let rows = jac.rows(3 * m, 3);
-                h += rows.transpose() * rows;
-                let xm = x[m].expect("present");
-                for (k, (xk, gk)) in xm.iter().zip(&g[m]).enumerate() {
-                    rhs.axpy(xk - gk, &rows.row(k).transpose(), 1.0);
-                }
-            }
-            if let Some((_, q, l1)) = &self.priors {
-                h += q;
-                rhs -= q * &w;
-                rhs.add_scalar_mut(-l1);
-            }
-            let lo: Vec<f64> = (0..d).map(|i| lo_b[i] - w[i]).collect();
-            let hi: Vec<f64> = (0..d).map(|i| hi_b[i] - w[i]).collect();
-            let step = boxqp::solve(&h, &rhs, &lo, &hi, &vec![0.0; d]).w;
-            let mut t = 1.0;
-            let mut accepted = false;
-            while t > 1e-4 {
-                let cand = &w + t * &step;
-                let c = cost(cand.as_slice());
-                if c < c0 {
-                    let gain = c0 - c;
-                    w = cand;
-                    c0 = c;
-                    accepted = gain > 1e-12 * (1.0 + c0);
-                    break;
-                }
-                t *= 0.5;
-            }
-            if !accepted {
-                break;
-            }
-        }
-        w
     }
 }
 

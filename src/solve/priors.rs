@@ -30,7 +30,7 @@ use anyhow::{bail, Context, Result};
 use nalgebra::DMatrix;
 use serde::Deserialize;
 
-use crate::dataset::dense::{mirror_name, opposing_pairs};
+use crate::dataset::dense::{mirror_pairs, opposing_pairs};
 use crate::rig::Puppet;
 
 /// Exclusive pairs as written: the puppet's opposing pairs, or named pairs.
@@ -193,16 +193,7 @@ impl PriorsSpec {
             }
             Ok(v)
         };
-        let mirrors = names
-            .iter()
-            .enumerate()
-            .filter_map(|(a, n)| {
-                let b = names
-                    .iter()
-                    .position(|c| Some(c) == mirror_name(n).as_ref())?;
-                (a < b).then_some((a, b))
-            })
-            .collect();
+        let mirrors = mirror_pairs(&names);
         Ok(Priors {
             l2: self.l2,
             l1: self.l1,

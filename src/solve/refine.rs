@@ -96,6 +96,11 @@ impl<'a> DataTerm<'a> {
         self.basis.ncols()
     }
 
+    /// The linear basis at the markers (rows x0 y0 z0 x1 ...).
+    pub fn basis(&self) -> &DMatrix<f64> {
+        &self.basis
+    }
+
     /// The true data cost of frame `x` at `w`.
     pub fn cost(&self, x: &[Option<[f64; 3]>], w: &[f64]) -> f64 {
         let g = self.puppet.evaluate(w);
@@ -111,7 +116,7 @@ impl<'a> DataTerm<'a> {
     /// The frame's quadratic: exact for a linear puppet; else g linearised at `w0`.
     pub fn quadratic(&self, x: &[Option<[f64; 3]>], w0: &[f64]) -> Quadratic {
         if self.linear {
-            return self.linear_quadratic(x);
+            return self.basis_quadratic(x);
         }
         let j = self.puppet.jacobian(w0);
         let g = self.puppet.evaluate(w0);
@@ -135,7 +140,10 @@ impl<'a> DataTerm<'a> {
         Quadratic { a, b, c }
     }
 
-    fn linear_quadratic(&self, x: &[Option<[f64; 3]>]) -> Quadratic {
+    /// The frame's quadratic on the linear basis (the puppet's in-betweens
+    /// and correctives left out): precomputed blocks, the occluded markers'
+    /// subtracted.
+    pub fn basis_quadratic(&self, x: &[Option<[f64; 3]>]) -> Quadratic {
         let d = self.channels();
         let rest = &self.puppet.rest;
         let mut a = self.h_all.clone();
@@ -185,6 +193,16 @@ impl Quadratic {
     }
 }
 
+impl Prior {
+    /// α‖w − w_net‖² + λ₁Σw.
+    pub fn value(&self, w: &[f64], w_net: &[f64]) -> f64 {
+        w.iter()
+            .zip(w_net)
+            .map(|(a, b)| self.alpha * (a - b).powi(2) + self.l1 * a)
+            .sum()
+    }
+}
+
 /// The full objective of one frame (true data cost, prior, sparsity).
 pub fn frame_objective(
     data: &DataTerm,
@@ -193,42 +211,46 @@ pub fn frame_objective(
     w_net: &[f64],
     prior: &Prior,
 ) -> f64 {
-    let p: f64 = w
-        .iter()
-        .zip(w_net)
-        .map(|(a, b)| prior.alpha * (a - b).powi(2) + prior.l1 * a)
-        .sum();
-    data.cost(x, w) + p
+    data.cost(x, w) + prior.value(w, w_net)
 }
 
-/// The refined weights of one frame, started from `start` (inside [lo, hi]).
-pub fn refine_frame(
+/// The minimiser of a frame's quadratic (wᵀAw − 2bᵀw) within `lo`/`hi`,
+/// warm-started at `warm`.
+pub fn solve_quadratic(q: &Quadratic, (lo, hi): (&[f64], &[f64]), warm: &[f64]) -> Vec<f64> {
+    // min wᵀAw − 2bᵀw  ⇔  min ½wᵀ(2A)w − (2b)ᵀw.
+    let r = boxqp::solve(&(&q.a * 2.0), &(&q.b * 2.0), lo, hi, warm);
+    r.w.iter().copied().collect()
+}
+
+/// What a frame's objective adds to the marker fit: the quadratic it adds to
+/// the fit's, and its value at w.
+pub struct Penalty<'p> {
+    /// Adds the penalty to a frame's quadratic.
+    pub add: &'p dyn Fn(Quadratic) -> Quadratic,
+    /// Its value.
+    pub value: &'p dyn Fn(&[f64]) -> f64,
+}
+
+/// Projected Gauss-Newton on the true g(w) from `start` (inside the bounds):
+/// each step the box QP of the linearised fit plus the penalty, kept only
+/// when the true objective drops.
+pub fn gauss_newton(
     data: &DataTerm,
     x: &[Option<[f64; 3]>],
-    w_net: &[f64],
     start: &[f64],
-    prior: &Prior,
+    penalty: &Penalty,
     (lo, hi): (&[f64], &[f64]),
 ) -> Vec<f64> {
-    let solve = |q: &Quadratic, warm: &[f64]| -> Vec<f64> {
-        // min wᵀAw − 2bᵀw  ⇔  min ½wᵀ(2A)w − (2b)ᵀw.
-        let r = boxqp::solve(&(&q.a * 2.0), &(&q.b * 2.0), lo, hi, warm);
-        r.w.iter().copied().collect()
-    };
-    if data.is_linear() {
-        return solve(&data.quadratic(x, start).with_prior(w_net, prior), start);
-    }
-    // Projected Gauss-Newton on the true g(w): each step the box QP of the
-    // linearisation, kept only when the true objective drops.
+    let objective = |w: &[f64]| data.cost(x, w) + (penalty.value)(w);
     let mut w = start.to_vec();
-    let mut f0 = frame_objective(data, x, &w, w_net, prior);
+    let mut f0 = objective(&w);
     for _ in 0..30 {
-        let cand = solve(&data.quadratic(x, &w).with_prior(w_net, prior), &w);
+        let cand = solve_quadratic(&(penalty.add)(data.quadratic(x, &w)), (lo, hi), &w);
         let mut t = 1.0;
         let mut improved = false;
         while t > 1e-4 {
             let trial: Vec<f64> = w.iter().zip(&cand).map(|(a, b)| a + t * (b - a)).collect();
-            let f = frame_objective(data, x, &trial, w_net, prior);
+            let f = objective(&trial);
             if f < f0 {
                 improved = f0 - f > 1e-12 * (1.0 + f0);
                 w = trial;
@@ -242,6 +264,26 @@ pub fn refine_frame(
         }
     }
     w
+}
+
+/// The refined weights of one frame, started from `start` (inside [lo, hi]).
+pub fn refine_frame(
+    data: &DataTerm,
+    x: &[Option<[f64; 3]>],
+    w_net: &[f64],
+    start: &[f64],
+    prior: &Prior,
+    bounds: (&[f64], &[f64]),
+) -> Vec<f64> {
+    if data.is_linear() {
+        let q = data.quadratic(x, start).with_prior(w_net, prior);
+        return solve_quadratic(&q, bounds, start);
+    }
+    let penalty = Penalty {
+        add: &|q: Quadratic| q.with_prior(w_net, prior),
+        value: &|w: &[f64]| prior.value(w, w_net),
+    };
+    gauss_newton(data, x, start, &penalty, bounds)
 }
 
 /// Refines every frame of a track (in parallel), each from its network

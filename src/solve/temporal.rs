@@ -105,24 +105,12 @@ pub struct TemporalProblem<'a> {
     /// `link[f]`: frames f−1, f, f+1 are consecutive, so the second
     /// difference centred on f is penalised.
     link: Vec<bool>,
-    /// λ per channel.
-    lambda: Vec<f64>,
+    /// λ, the same for every channel: scaling each channel's λ by its
+    /// curvature (data and prior) would give every curve the same bandwidth,
+    /// but it smooths the weakly observed channels least and validated worse
+    /// (jitter 4–5× the truth's at 24 fps against 1.2–1.5×).
+    lambda: f64,
     delta: f64,
-}
-
-/// λ per channel. Uniform: scaling each channel's λ by its curvature (data
-/// and prior) would give every curve the same bandwidth, but it smooths the
-/// weakly observed channels least and validated worse (jitter 4–5× the
-/// truth's at 24 fps against 1.2–1.5×).
-fn channel_lambdas(data: &DataTerm, lambda: f64) -> Vec<f64> {
-    vec![lambda; data.channels()]
-}
-
-impl TemporalProblem<'_> {
-    /// λ of each channel (for checking the problem against a reference).
-    pub fn channel_lambda(&self) -> &[f64] {
-        &self.lambda
-    }
 }
 
 /// How the solve ended.
@@ -169,7 +157,6 @@ impl<'a> TemporalProblem<'a> {
         let link = (0..t)
             .map(|f| f > 0 && f + 1 < t && step(f - 1, f) && step(f, f + 1))
             .collect();
-        let lambda = channel_lambdas(data, lambda);
         TemporalProblem {
             data,
             x,
@@ -215,7 +202,7 @@ impl<'a> TemporalProblem<'a> {
             .filter(|&f| self.link[f])
             .map(|f| {
                 (0..d)
-                    .map(|c| self.lambda[c] * huber(self.second_difference(w, f, c), delta))
+                    .map(|c| self.lambda * huber(self.second_difference(w, f, c), delta))
                     .sum::<f64>()
             })
             .sum()
@@ -331,11 +318,13 @@ impl Model<'_, '_> {
             .collect();
         let d = self.p.data.channels();
         for f in (0..w.len()).filter(|&f| self.p.link[f]) {
-            for (c, lambda) in self.p.lambda.iter().enumerate().take(d) {
-                let s = lambda * huber_slope(self.p.second_difference(w, f, c), self.delta);
-                g[f - 1][c] += s;
-                g[f][c] -= 2.0 * s;
-                g[f + 1][c] += s;
+            let slopes: Vec<f64> = (0..d)
+                .map(|c| self.p.lambda * huber_slope(self.p.second_difference(w, f, c), self.delta))
+                .collect();
+            for (k, scale) in [(f - 1, 1.0), (f, -2.0), (f + 1, 1.0)] {
+                for (gc, s) in g[k].iter_mut().zip(&slopes) {
+                    *gc += scale * s;
+                }
             }
         }
         g
@@ -442,7 +431,7 @@ impl Model<'_, '_> {
     fn newton_point(&self, w: &[Vec<f64>], free: &FreeSets) -> Vec<Vec<f64>> {
         let t = w.len();
         let d = self.p.data.channels();
-        let lam2: Vec<f64> = self.p.lambda.iter().map(|l| 2.0 * l).collect();
+        let lam2 = 2.0 * self.p.lambda;
         // q[f][c]: residual centred on f for channel c is in its quadratic region.
         let quad: Vec<Vec<bool>> = (0..t)
             .map(|f| {
@@ -466,12 +455,11 @@ impl Model<'_, '_> {
                 let row = |k: usize| -> Vec<f64> {
                     (0..d)
                         .map(|c| {
-                            lam2[c]
-                                * match k {
-                                    0 => qd(f - 1, c) + 4.0 * qd(f, c) + qd(f + 1, c),
-                                    1 => -2.0 * qd(f, c) - 2.0 * qd(f + 1, c),
-                                    _ => qd(f + 1, c),
-                                }
+                            lam2 * match k {
+                                0 => qd(f - 1, c) + 4.0 * qd(f, c) + qd(f + 1, c),
+                                1 => -2.0 * qd(f, c) - 2.0 * qd(f + 1, c),
+                                _ => qd(f + 1, c),
+                            }
                         })
                         .collect()
                 };
@@ -488,7 +476,7 @@ impl Model<'_, '_> {
         for f in 0..t {
             for c in 0..d {
                 if self.p.link[f] && !quad[f][c] {
-                    let s = self.p.lambda[c]
+                    let s = self.p.lambda
                         * 2.0
                         * self.delta
                         * self.p.second_difference(w, f, c).signum();

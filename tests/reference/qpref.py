@@ -8,7 +8,7 @@ puppet's linear basis (independently of fdls's normal equations) and solves
 them with an interior-point solver:
 
   per frame:  min Σ_m s_m ‖B_m w + r_m − x_m‖² + α‖w − n‖² + λ₁Σw,   lo ≤ w ≤ hi
-  temporal:   Σ_f (the above) + Σ_c λ_c Σ_f huber_δ(w_{f+1,c} − 2w_{f,c} + w_{f−1,c})
+  temporal:   Σ_f (the above) + λ Σ_c Σ_f huber_δ(w_{f+1,c} − 2w_{f,c} + w_{f−1,c})
 
 It prints, as JSON, the largest weight differences to fdls's solutions, the
 relative objective gaps (fdls's objective minus the reference's; ≤ 0 where
@@ -80,11 +80,11 @@ def check_block(doc, b):
     cost = sum(frame_cost(W[f], *terms[f], wn[f], alpha, l1) for f in range(T))
     step = [abs(b["frames"][f + 1] - b["frames"][f] - 1.0) < 1e-6 for f in range(T - 1)]
     linked = [f for f in range(1, T - 1) if step[f - 1] and step[f]]
-    lam = np.array(b["lambda"])
-    if linked and lam.max() > 0:
+    lam = b["lambda"]
+    if linked and lam > 0:
         idx = np.array(linked)
         r = W[idx + 1] - 2 * W[idx] + W[idx - 1]
-        cost = cost + cp.sum(cp.huber(r, b["delta"]) @ lam)
+        cost = cost + lam * cp.sum(cp.huber(r, b["delta"]))
     ref = solve(cp.Problem(cp.Minimize(cost), [W >= lo, W <= hi]))
     ours = np.array(b["solution"])
     t_diff = float(np.abs(W.value - ours).max())
@@ -102,7 +102,7 @@ def kkt(b, terms, w, linked):
     for f, (A, y, ws) in enumerate(terms):
         g[f] = 2 * A.T @ (ws * (A @ w[f] - y)) + 2 * b["alpha"] * (w[f] - wn[f]) + b["l1"]
         scale = max(scale, float(np.abs(2 * A.T @ (ws * y)).max()))
-    lam, d = np.array(b["lambda"]), b["delta"]
+    lam, d = b["lambda"], b["delta"]
     for f in linked:
         r = w[f + 1] - 2 * w[f] + w[f - 1]
         s = lam * np.where(np.abs(r) <= d, 2 * r, 2 * d * np.sign(r))
