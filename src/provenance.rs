@@ -56,6 +56,8 @@ pub enum Role {
     Shot,
     /// The shot's anchor layer.
     Anchors,
+    /// The capture day's neutral calibration take.
+    Calibration,
     /// A jaw edit layer the jaw-conditioned solve used.
     Jaw,
     /// A model's manifest.
@@ -90,6 +92,7 @@ impl Role {
             Role::Markers => "markers".into(),
             Role::Shot => "shot".into(),
             Role::Anchors => "anchors".into(),
+            Role::Calibration => "calibration".into(),
             Role::Jaw => "jaw".into(),
             Role::Model => "model".into(),
             Role::ModelWeights => "model-weights".into(),
@@ -112,6 +115,7 @@ impl Role {
             Role::Markers,
             Role::Shot,
             Role::Anchors,
+            Role::Calibration,
             Role::Jaw,
             Role::Model,
             Role::ModelWeights,
@@ -252,6 +256,12 @@ pub struct Settings {
     pub neutral_frame: Option<f64>,
     /// Kernel width of local anchors, mm (with an anchor layer).
     pub anchor_width_mm: Option<f64>,
+    /// The frames of the calibration take its neutral came from.
+    pub calibration_frames: Option<String>,
+    /// Rigid head stabilisation: the rigid markers' patterns, or `auto`.
+    pub stabilise: Option<String>,
+    /// The up axis a C3D, TRC or Alembic track was read with, when given.
+    pub shot_up_axis: Option<String>,
     /// Channels a fine-tune moved.
     pub channels: Option<Vec<String>>,
     /// Markers a fine-tune matched on.
@@ -285,6 +295,9 @@ impl Settings {
         put("frames", self.frames.clone());
         put("neutralFrame", self.neutral_frame.map(|f| f.to_string()));
         put("anchorWidthMm", self.anchor_width_mm.map(|f| f.to_string()));
+        put("calibrationFrames", self.calibration_frames.clone());
+        put("stabilise", self.stabilise.clone());
+        put("shotUpAxis", self.shot_up_axis.clone());
         put("channels", self.channels.as_ref().map(|c| c.join(",")));
         put("markers", self.markers.as_ref().map(|c| c.join(",")));
         put("smoothness", self.smoothness.map(|f| f.to_string()));
@@ -308,6 +321,9 @@ impl Settings {
                 "frames" => s.frames = Some(t),
                 "neutralFrame" if num.is_some() => s.neutral_frame = num,
                 "anchorWidthMm" if num.is_some() => s.anchor_width_mm = num,
+                "calibrationFrames" => s.calibration_frames = Some(t),
+                "stabilise" => s.stabilise = Some(t),
+                "shotUpAxis" => s.shot_up_axis = Some(t),
                 "channels" => s.channels = Some(list(&t)),
                 "markers" => s.markers = Some(list(&t)),
                 "smoothness" if num.is_some() => s.smoothness = num,
@@ -334,6 +350,9 @@ impl Settings {
         self.method == other.method
             && close(self.neutral_frame, other.neutral_frame)
             && close(self.anchor_width_mm, other.anchor_width_mm)
+            && self.calibration_frames == other.calibration_frames
+            && self.stabilise == other.stabilise
+            && self.shot_up_axis == other.shot_up_axis
             && self.channels == other.channels
             && self.markers == other.markers
             && close(self.smoothness, other.smoothness)

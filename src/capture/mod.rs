@@ -4,10 +4,14 @@
 //! Reads both USD layouts (a Points prim with time-sampled `points` and
 //! `ids`, or one Xform per marker), matches markers to the neutral set by name,
 //! and brings positions into the puppet's units and up axis. Alembic tracks
-//! (`.abc`) go through fdls's own Ogawa reader (`crate::alembic`).
+//! (`.abc`) go through fdls's own Ogawa reader (`crate::alembic`); optical
+//! world-space tracks, C3D (`.c3d`, [`c3d`]) and TRC (`.trc`, [`trc`]),
+//! through fdls's own readers too.
 
 mod abc;
 pub mod anchors;
+pub mod c3d;
+pub mod trc;
 mod usd;
 
 use std::collections::HashMap;
@@ -15,7 +19,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Result};
 
-use crate::base::units::{StageUnits, UnitConversion};
+use crate::base::units::{StageUnits, UnitConversion, UpAxis};
 use crate::rig::markers::MarkerSet;
 
 /// A marker track as read from the file: per frame, the markers seen.
@@ -84,18 +88,46 @@ pub fn track_from_archive(a: &crate::alembic::Archive) -> Result<MarkerTrack> {
     abc::from_archive(a)
 }
 
-/// Reads a marker track (USD or Alembic, by extension), checking every position is finite.
+/// Reads a marker track (USD, Alembic, C3D or TRC, by extension), checking
+/// every position is finite. The formats that do not say their up axis
+/// take their convention: Z for C3D, Y for TRC and Alembic.
 pub fn read_track(file: &Path) -> Result<MarkerTrack> {
+    read_track_as(file, None)
+}
+
+/// [`read_track`], with the up axis of a C3D, TRC or Alembic track given
+/// (`--shot-up-axis`). USD tracks say their own: giving one is an error.
+pub fn read_track_as(file: &Path, up_axis: Option<UpAxis>) -> Result<MarkerTrack> {
     let ext = file
         .extension()
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
+    if file.is_dir() {
+        bail!("{}: is a directory, not a marker track", file.display());
+    }
     let track = match ext.as_str() {
-        "usd" | "usda" | "usdc" | "usdz" => usd::read(file)?,
-        "abc" => abc::read(file)?,
+        "usd" | "usda" | "usdc" | "usdz" => {
+            if let Some(a) = up_axis {
+                bail!(
+                    "{}: a USD track says its own up axis (upAxis); --shot-up-axis {} applies to C3D, TRC and Alembic tracks only",
+                    file.display(),
+                    a.token()
+                );
+            }
+            usd::read(file)?
+        }
+        "abc" => {
+            let mut t = abc::read(file)?;
+            if let Some(a) = up_axis {
+                t.units.up_axis = a;
+            }
+            t
+        }
+        "c3d" => from_c3d(file, c3d::read_file(file)?, up_axis.unwrap_or(UpAxis::Z))?,
+        "trc" => from_trc(file, trc::read_file(file)?, up_axis.unwrap_or(UpAxis::Y))?,
         _ => bail!(
-            "{}: unknown marker track format (expected .abc, .usd, .usda, .usdc or .usdz)",
+            "{}: unknown marker track format (expected .abc, .c3d, .trc, .usd, .usda, .usdc or .usdz)",
             file.display()
         ),
     };
@@ -115,6 +147,61 @@ pub fn read_track(file: &Path) -> Result<MarkerTrack> {
         }
     }
     Ok(track)
+}
+
+/// Optical systems often prefix every label with the subject (`Actor1:noseBridge`):
+/// a prefix all names share is dropped, so they match the neutral set.
+fn without_subject_prefix(file: &Path, names: Vec<String>) -> Vec<String> {
+    let prefix = match names.first().and_then(|n| n.rfind(':')) {
+        Some(i) => names[0][..=i].to_string(),
+        None => return names,
+    };
+    if !names
+        .iter()
+        .all(|n| n.starts_with(&prefix) && n.len() > prefix.len())
+    {
+        return names;
+    }
+    log::info!(
+        "{}: dropping the subject prefix {prefix:?} from every marker name",
+        file.display()
+    );
+    names
+        .into_iter()
+        .map(|n| n[prefix.len()..].to_string())
+        .collect()
+}
+
+fn from_c3d(file: &Path, c: c3d::C3dPoints, up_axis: UpAxis) -> Result<MarkerTrack> {
+    Ok(MarkerTrack {
+        file: file.to_path_buf(),
+        names: without_subject_prefix(file, c.labels),
+        frames: (0..c.positions.len())
+            .map(|i| c.first_frame as f64 + i as f64)
+            .collect(),
+        positions: c.positions,
+        units: StageUnits {
+            meters_per_unit: c.meters_per_unit,
+            up_axis,
+        },
+        time_codes_per_second: c.rate,
+        content_hash: crate::provenance::file_hash(file)?,
+    })
+}
+
+fn from_trc(file: &Path, t: trc::TrcPoints, up_axis: UpAxis) -> Result<MarkerTrack> {
+    Ok(MarkerTrack {
+        file: file.to_path_buf(),
+        names: without_subject_prefix(file, t.names),
+        frames: t.frames,
+        positions: t.positions,
+        units: StageUnits {
+            meters_per_unit: t.meters_per_unit,
+            up_axis,
+        },
+        time_codes_per_second: t.rate,
+        content_hash: crate::provenance::file_hash(file)?,
+    })
 }
 
 /// One frame's markers in the neutral set's order, `None` where occluded.

@@ -101,7 +101,7 @@ pub fn write_shot_stage(
     path: &Path,
     layers: &[&Path],
     puppet: &Path,
-    default_prim: &str,
+    (default_prim, head): (&str, Option<&[[f64; 16]]>),
     frames: &[Frame],
     meta: LayerMeta,
     prov: &Provenance,
@@ -124,6 +124,34 @@ pub fn write_shot_stage(
     );
     b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data());
     b.layer_meta(tokens::SUB_LAYERS, Value::StringVec(subs));
+    if let Some(head) = head {
+        if head.len() != frames.len() {
+            bail!(
+                "{}: {} head transforms for {} frames",
+                path.display(),
+                head.len(),
+                frames.len()
+            );
+        }
+        // The captured head motion, as an over on the SkelRoot.
+        b.prim(default_prim, Specifier::Over, None)?;
+        b.attr(
+            default_prim,
+            AttrSpec::new(tokens::XFORM_OP_ORDER, "token[]").uniform(),
+            usdio::tokens(&[tokens::XFORM_OP_TRANSFORM.to_string()]),
+        )?;
+        let samples = frames
+            .iter()
+            .zip(head)
+            .map(|(&f, m)| (f, Value::Matrix4d(openusd::gf::Matrix4d(*m))))
+            .collect();
+        b.attr_samples(
+            default_prim,
+            tokens::XFORM_OP_TRANSFORM,
+            "matrix4d",
+            samples,
+        )?;
+    }
     b.write(path)
 }
 
@@ -197,7 +225,7 @@ mod tests {
             &stage,
             &[&solve],
             &puppet,
-            "/Face",
+            ("/Face", None),
             &[1001.0, 1010.0],
             meta(),
             &Provenance::new(Stage::ShotStage),

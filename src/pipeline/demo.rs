@@ -243,7 +243,7 @@ pub fn run(dir: &Path) -> Result<DemoOutcome> {
         &stage,
         &[&req.out],
         &files.puppet,
-        &learned.prep.puppet.paths.skel_root,
+        (&learned.prep.puppet.paths.skel_root, None),
         &learned.animation.frames,
         learned.prep.meta,
         &learned.provenance,

@@ -85,26 +85,39 @@ pub fn check_alignment(opts: &ShotOptions) -> Result<()> {
 }
 
 /// The alignment for a later stage on `solve_layer` (fine-tuning, reports):
-/// `opts` when it names anchors or a neutral frame, else the alignment the
-/// layer recorded, so the later stage sees the markers the solve saw.
+/// what `opts` gives, and for what it leaves out (the alignment: anchors,
+/// calibration take or neutral frame; stabilisation; the track's up axis),
+/// what the layer recorded, so the later stage sees the markers the solve saw.
 pub fn alignment_like(opts: ShotOptions, solve_layer: &Path) -> Result<ShotOptions> {
     check_alignment(&opts)?;
-    if opts.anchors.is_some() || opts.neutral_frame.is_some() {
-        return Ok(opts);
-    }
     let Some(rec) = recorded_alignment(solve_layer)? else {
         return Ok(opts);
+    };
+    let given =
+        opts.anchors.is_some() || opts.neutral_frame.is_some() || opts.calibration.is_some();
+    let merged = ShotOptions {
+        frames: opts.frames,
+        ignore_unknown_markers: opts.ignore_unknown_markers,
+        stabilise: opts.stabilise.or(rec.stabilise.clone()),
+        shot_up_axis: opts.shot_up_axis.or(rec.shot_up_axis),
+        ..if given {
+            ShotOptions {
+                anchors: opts.anchors,
+                neutral_frame: opts.neutral_frame,
+                calibration: opts.calibration,
+                anchor_width_mm: opts.anchor_width_mm,
+                ..Default::default()
+            }
+        } else {
+            rec
+        }
     };
     log::info!(
         "aligning as {} was solved: {}",
         solve_layer.display(),
-        rec.describe_alignment()
+        merged.describe_alignment()
     );
-    Ok(ShotOptions {
-        frames: opts.frames,
-        ignore_unknown_markers: opts.ignore_unknown_markers,
-        ..rec
-    })
+    Ok(merged)
 }
 
 /// Whether two paths name the same existing file (links resolved).

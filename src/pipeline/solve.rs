@@ -10,7 +10,7 @@ use anyhow::Result;
 use serde::Serialize;
 
 use crate::base::progress;
-use crate::capture::MarkerFrame;
+use crate::capture::{AlignedTrack, MarkerFrame};
 use crate::layers;
 use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
@@ -20,8 +20,8 @@ use crate::solve::learned::{jaw_override, predict_track};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
 use crate::solve::refine::{refine_track, DataTerm, Prior};
-use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions};
-use crate::solve::stabilise::Restabiliser;
+use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions, Stabilise};
+use crate::solve::stabilise::{self, HeadStabiliser, Restabiliser};
 use crate::solve::temporal::{self, Block, Smoothing, TemporalProblem};
 use crate::solve::FrameSolve;
 
@@ -263,11 +263,17 @@ pub fn run(req: &SolveRequest) -> Result<SolveOutcome> {
     layers::write_weight_layer(&req.out, &solved.animation, meta, &solved.provenance)?;
     progress::fraction(1.0);
     if let Some(s) = &req.stage {
+        // The captured head motion moves the puppet; the weights stay head-relative.
+        let head: Option<Vec<[f64; 16]>> = solved
+            .prep
+            .head_motion
+            .as_ref()
+            .map(|h| h.iter().map(|r| r.inverse().usd_matrix()).collect());
         layers::write_shot_stage(
             s,
             &[&req.out],
             &req.inputs.puppet,
-            &solved.prep.puppet.paths.skel_root,
+            (&solved.prep.puppet.paths.skel_root, head.as_deref()),
             &solved.animation.frames,
             meta,
             &solved.provenance,
@@ -300,18 +306,27 @@ pub fn solve_shot(req: &SolveRequest) -> Result<ShotSolve> {
 
 /// The matching solve (Eq. 2) of a shot.
 fn solve_matching(req: &SolveRequest, priors: &PriorsSpec, source: &str) -> Result<ShotSolve> {
-    let prep = prepare(&req.inputs, &req.opts, Stage::Solve)?;
+    let mut prep = prepare(&req.inputs, &req.opts, Stage::Solve)?;
     let resolved = priors.resolve(&prep.marker_puppet, source)?;
     let solver =
         MatchingSolver::new(&prep.marker_puppet).with_priors(resolved.clone(), prep.mm_per_unit());
     let bar =
         progress::bars().then(|| progress::bar(prep.track.frames.len() as u64, "matching solve"));
     let t = Instant::now();
-    let frames = solver.solve_track(&prep.track, bar.as_ref());
-    let solve_time = t.elapsed();
+    let mut frames = solver.solve_track(&prep.track, bar.as_ref());
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    if let Some(stab) = &req.opts.stabilise {
+        let (refitted, track, correction) =
+            head_refits(&prep, stab, frames, |track| solver.solve_track(track, None))?;
+        frames = refitted;
+        prep.track = track;
+        if let Some(h) = &mut prep.head_motion {
+            *h = stabilise::compose(h, &correction);
+        }
+    }
+    let solve_time = t.elapsed();
     if let Some(path) = &req.export_problem {
         export_problem(path, &prep, &solver, &frames, &resolved)?;
     }
@@ -322,6 +337,35 @@ fn solve_matching(req: &SolveRequest, priors: &PriorsSpec, source: &str) -> Resu
         }
     });
     finish(prep, frames, solve_time, provenance)
+}
+
+/// Rounds of head re-stabilisation for a stabilised world-space track: the
+/// head refitted on the rigid markers to the poses `solve` found, and the
+/// shot solved again on the corrected markers; `frames` is the first solve.
+/// Returns the last solve, the corrected track and the correction.
+fn head_refits(
+    prep: &PreparedShot,
+    stab: &Stabilise,
+    mut frames: Vec<FrameSolve>,
+    solve: impl Fn(&AlignedTrack) -> Vec<FrameSolve>,
+) -> Result<(Vec<FrameSolve>, AlignedTrack, stabilise::HeadMotion)> {
+    const ROUNDS: usize = 2;
+    let s = HeadStabiliser::new(
+        &prep.marker_puppet,
+        &prep.markers.names,
+        stab.rigid_markers.as_ref(),
+        prep.mm_per_unit(),
+    )?;
+    let original = &prep.track;
+    let fps = prep.meta.time_codes_per_second;
+    let (mut track, mut correction) = (original.clone(), Vec::new());
+    for _ in 0..ROUNDS {
+        let w: Vec<Vec<f64>> = frames.iter().map(|f| f.weights.clone()).collect();
+        correction = s.refit(&prep.marker_puppet, original, &w, fps);
+        track = stabilise::apply(original, &correction);
+        frames = solve(&track);
+    }
+    Ok((frames, track, correction))
 }
 
 /// The learned solve (§4.4) of a shot with a loaded model: the networks
@@ -371,7 +415,7 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         )?
     };
     let solve_time = t.elapsed();
-    prep.track = prep.track.select_indices(&want);
+    prep.keep_frames(&want);
     let method = if *jaw_only {
         Method::LearnedJawOnly
     } else {

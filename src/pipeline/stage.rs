@@ -115,7 +115,7 @@ pub fn run(req: &StageRequest) -> Result<StageOutcome> {
         &req.out,
         &refs,
         &req.puppet,
-        &p.paths.skel_root,
+        (&p.paths.skel_root, None),
         &frames,
         meta,
         &prov,

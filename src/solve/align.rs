@@ -11,6 +11,28 @@ use crate::capture::anchors::Anchor;
 use crate::capture::AlignedTrack;
 use crate::rig::Puppet;
 
+/// The offsets of a neutral pose `x` seen outside the shot (a calibration
+/// take's robust mean, `None` where never seen) from the puppet's neutral,
+/// filled from neighbours like an anchor's.
+pub fn neutral_offsets(x: &[Option<[f64; 3]>], marker_puppet: &Puppet) -> Result<Vec<[f64; 3]>> {
+    let known: Vec<usize> = (0..x.len()).filter(|&m| x[m].is_some()).collect();
+    if known.is_empty() {
+        bail!("no marker is visible");
+    }
+    let rest = &marker_puppet.rest;
+    let mut d = vec![[0.0; 3]; x.len()];
+    for &m in &known {
+        let p = x[m].unwrap();
+        d[m] = [p[0] - rest[m][0], p[1] - rest[m][1], p[2] - rest[m][2]];
+    }
+    for m in 0..x.len() {
+        if x[m].is_none() {
+            d[m] = super::neighbour_mean(rest, &known, m, |k| d[k]);
+        }
+    }
+    Ok(d)
+}
+
 /// Per-marker offsets of an anchor, `d_a = x_a − g(w_a)`. Markers occluded at
 /// the anchor frame take the mean offset of their nearest visible neighbours
 /// on the neutral (a mask shift is smooth across the face), and are reported.
@@ -61,20 +83,33 @@ pub fn anchor_offsets(
 /// Applies anchors in turn. The first removes its offsets from every frame
 /// (q = 1); later anchors' offsets are weighted by pose similarity
 /// q_fa = exp(−‖x_a − x_f‖² / (2 s²)), per frame, measured on the already
-/// aligned markers, with `kernel_width` s in puppet units.
+/// aligned markers, with `kernel_width` s in puppet units. `global`, the
+/// offsets of a neutral from outside the shot (a calibration take), comes
+/// first when given, and every anchor is then local.
 pub fn align(
     track: &AlignedTrack,
     marker_puppet: &Puppet,
-    anchors: &[Anchor],
+    (global, anchors): (Option<&[[f64; 3]]>, &[Anchor]),
     names: &[String],
     kernel_width: f64,
 ) -> Result<AlignedTrack> {
     let mut out = track.clone();
+    if let Some(d) = global {
+        for row in out.x.iter_mut() {
+            for (p, dm) in row.iter_mut().zip(d) {
+                if let Some(p) = p {
+                    p[0] -= dm[0];
+                    p[1] -= dm[1];
+                    p[2] -= dm[2];
+                }
+            }
+        }
+    }
     for (k, anchor) in anchors.iter().enumerate() {
         let d = anchor_offsets(&out, marker_puppet, anchor, names)?;
         let xa = out.x[out.frame_index(anchor.frame).unwrap()].clone();
         for row in out.x.iter_mut() {
-            let q = if k == 0 {
+            let q = if k == 0 && global.is_none() {
                 1.0
             } else {
                 let (mut s, mut n) = (0.0, 0usize);

@@ -1,7 +1,8 @@
 //! A shot made ready to solve: the puppet, its neutral markers attached to
 //! it, and the shot's track matched to them by name, in the puppet's units,
-//! shape-aligned with the anchor poses (paper §4.4.2), on the frames asked
-//! for. Every stage after it (the solves, fine-tuning, the QC report, the
+//! stabilised when it is a world-space capture, shape-aligned with the
+//! capture day's calibration take and the anchor poses (paper §4.4.2), on
+//! the frames asked for. Every stage after it (the solves, fine-tuning, the QC report, the
 //! noise estimate) starts from a [`PreparedShot`].
 
 use std::path::{Path, PathBuf};
@@ -9,7 +10,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 
 use super::align;
+use super::stabilise::{self, HeadMotion, HeadStabiliser};
 use crate::base::frames::FrameRange;
+use crate::base::names::NamePatterns;
+use crate::base::units::UpAxis;
 use crate::capture::anchors::{Anchor, AnchorSet};
 use crate::capture::{self, AlignedTrack};
 use crate::provenance::{self, Provenance, Role, Stage};
@@ -45,6 +49,45 @@ pub struct ShotOptions {
     pub anchor_width_mm: Option<f64>,
     /// Skip track markers the neutral set does not name instead of failing.
     pub ignore_unknown_markers: bool,
+    /// Rigid head stabilisation of a world-space track (`--stabilise`).
+    pub stabilise: Option<Stabilise>,
+    /// The capture day's neutral take (`--calibration`): the global anchor.
+    pub calibration: Option<Calibration>,
+    /// The up axis of a C3D, TRC or Alembic track (`--shot-up-axis`).
+    pub shot_up_axis: Option<UpAxis>,
+}
+
+/// Rigid head stabilisation of a world-space track.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Stabilise {
+    /// The markers that carry the head; None: chosen from the puppet.
+    pub rigid_markers: Option<NamePatterns>,
+}
+
+impl Stabilise {
+    /// The provenance setting: the patterns, or `auto`.
+    pub fn setting(&self) -> String {
+        match &self.rigid_markers {
+            Some(p) => p.patterns().join(","),
+            None => "auto".into(),
+        }
+    }
+
+    /// The stabilisation a provenance setting records.
+    pub fn from_setting(text: &str) -> Stabilise {
+        Stabilise {
+            rigid_markers: (text != "auto").then(|| NamePatterns::parse(text)),
+        }
+    }
+}
+
+/// A neutral calibration take from the shot's capture day, in any track format.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    /// The take.
+    pub take: PathBuf,
+    /// Its frames to use; None: all.
+    pub frames: Option<FrameRange>,
 }
 
 impl ShotOptions {
@@ -55,11 +98,23 @@ impl ShotOptions {
 
     /// The alignment in words, for logs.
     pub fn describe_alignment(&self) -> String {
-        match (&self.anchors, self.neutral_frame) {
+        let base = match (&self.anchors, self.neutral_frame) {
             (Some(a), _) => format!("anchors {}", a.display()),
             (None, Some(f)) => format!("neutral frame {f}"),
-            _ => "no alignment".into(),
+            _ if self.calibration.is_none() => "no alignment".into(),
+            _ => String::new(),
+        };
+        let mut parts: Vec<String> = Vec::new();
+        if let Some(s) = &self.stabilise {
+            parts.push(format!("stabilised ({} rigid markers)", s.setting()));
         }
+        if let Some(c) = &self.calibration {
+            parts.push(format!("calibration take {}", c.take.display()));
+        }
+        if !base.is_empty() {
+            parts.push(base);
+        }
+        parts.join(", ")
     }
 }
 
@@ -77,6 +132,8 @@ pub struct PreparedShot {
     pub meta: LayerMeta,
     /// Inputs and alignment read so far.
     pub provenance: Provenance,
+    /// With stabilisation: each frame's transform into head space.
+    pub head_motion: Option<HeadMotion>,
 }
 
 impl PreparedShot {
@@ -94,6 +151,14 @@ impl PreparedShot {
     pub fn mm_per_unit(&self) -> f64 {
         self.puppet.units.mm_per_unit()
     }
+
+    /// Keeps the track's (and head motion's) frames at indices `idx`.
+    pub fn keep_frames(&mut self, idx: &[usize]) {
+        self.track = self.track.select_indices(idx);
+        if let Some(h) = &mut self.head_motion {
+            *h = idx.iter().map(|&i| h[i]).collect();
+        }
+    }
 }
 
 /// Reads, attaches and aligns a shot, on the frames `opts` asks for.
@@ -101,7 +166,12 @@ pub fn prepare(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<
     let mut prep = read_shot(inputs, opts, stage)?;
     prep.shape_align(inputs, opts)?;
     if let Some(range) = &opts.frames {
-        prep.track = prep.track.select(&range.time_codes());
+        let idx: Vec<usize> = range
+            .time_codes()
+            .iter()
+            .filter_map(|&f| prep.track.frame_index(f))
+            .collect();
+        prep.keep_frames(&idx);
         prep.provenance = prep
             .provenance
             .with(|s| s.frames = Some(range.text.clone()));
@@ -128,14 +198,31 @@ fn warn_on_empty_frames(track: &AlignedTrack) {
 }
 
 /// Reads the puppet, neutral markers and track and attaches them: every
-/// frame of the shot, before shape alignment. `opts.frames` is only checked.
+/// frame of the shot, stabilised if asked, before shape alignment.
+/// `opts.frames` is only checked.
 pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<PreparedShot> {
     let puppet = read_puppet(&inputs.puppet)?;
     let neutral = read_neutral_markers(&inputs.markers)?;
     let markers = MarkerSet::attach(&puppet, &neutral)?;
     let marker_puppet = markers.restrict(&puppet);
-    let raw = capture::read_track(&inputs.shot)?;
-    let track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
+    let raw = capture::read_track_as(&inputs.shot, opts.shot_up_axis)?;
+    let mut track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
+    let head_motion = stabilise_track(
+        &mut track,
+        (&marker_puppet, &markers.names),
+        opts,
+        raw.time_codes_per_second,
+        puppet.units.mm_per_unit(),
+    )
+    .with_context(|| format!("{}: stabilisation", inputs.shot.display()))?;
+    if head_motion.is_none() {
+        warn_if_moving(
+            &track,
+            (&marker_puppet, &markers.names),
+            puppet.units.mm_per_unit(),
+            &inputs.shot,
+        );
+    }
     if let Some(range) = &opts.frames {
         let missing = range.missing_from(&track.frames);
         if !missing.is_empty() {
@@ -153,7 +240,11 @@ pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Resul
     let provenance = Provenance::new(stage)
         .input(Role::Puppet, &inputs.puppet, &puppet.content_hash)
         .input(Role::Markers, &inputs.markers, &neutral.content_hash)
-        .input(Role::Shot, &inputs.shot, &raw.content_hash);
+        .input(Role::Shot, &inputs.shot, &raw.content_hash)
+        .with(|s| {
+            s.stabilise = opts.stabilise.as_ref().map(Stabilise::setting);
+            s.shot_up_axis = opts.shot_up_axis.map(|a| a.token().to_string());
+        });
     let meta = LayerMeta {
         time_codes_per_second: raw.time_codes_per_second,
         units: puppet.units,
@@ -165,27 +256,88 @@ pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Resul
         track,
         meta,
         provenance,
+        head_motion,
     })
 }
 
+/// The stabiliser `opts` asks for (its rigid markers, or the puppet's).
+fn stabiliser(
+    (marker_puppet, names): (&Puppet, &[String]),
+    stab: &Stabilise,
+    mm: f64,
+) -> Result<HeadStabiliser> {
+    HeadStabiliser::new(marker_puppet, names, stab.rigid_markers.as_ref(), mm)
+}
+
+/// With `--stabilise`: the track moved into head space, frame by frame; its
+/// transforms returned for the stage's head motion.
+fn stabilise_track(
+    track: &mut AlignedTrack,
+    rig: (&Puppet, &[String]),
+    opts: &ShotOptions,
+    fps: f64,
+    mm: f64,
+) -> Result<Option<HeadMotion>> {
+    let Some(stab) = &opts.stabilise else {
+        return Ok(None);
+    };
+    let s = stabiliser(rig, stab, mm)?;
+    log::info!(
+        "stabilising on {} rigid markers: {}",
+        s.rigid.len(),
+        s.rigid_names(rig.1).join(", ")
+    );
+    let motion = s.fit(rig.0, track, fps);
+    *track = stabilise::apply(track, &motion);
+    Ok(Some(motion))
+}
+
+/// A track that plainly moves rigidly (a world-space capture) solved without
+/// `--stabilise` reads head motion as expression: say so.
+fn warn_if_moving(track: &AlignedTrack, rig: (&Puppet, &[String]), mm: f64, file: &Path) {
+    let Ok(s) = stabiliser(rig, &Stabilise::default(), mm) else {
+        return;
+    };
+    let (deg, dist) = s.movement(rig.0, track);
+    if deg > 2.0 || dist * mm > 5.0 {
+        log::warn!(
+            "{}: the head moves rigidly by up to {deg:.1}° and {:.1} mm: a world-space capture? Pass --stabilise",
+            file.display(),
+            dist * mm
+        );
+    }
+}
+
 impl PreparedShot {
-    /// Shape alignment (Eq. 5) with the anchors `opts` names, on every frame
-    /// of the track, recorded in the provenance.
+    /// Shape alignment (Eq. 5) with the calibration take and the anchors
+    /// `opts` names, on every frame of the track, recorded in the provenance.
     pub fn shape_align(&mut self, inputs: &ShotInputs, opts: &ShotOptions) -> Result<()> {
         let anchors = shot_anchors(opts, &self.puppet)?;
         let width_mm = opts.anchor_width_mm();
-        if !anchors.is_empty() {
+        let mut provenance = self.provenance.clone();
+        let global = match &opts.calibration {
+            Some(c) => {
+                let (d, hash) = self
+                    .calibration_offsets(c, opts)
+                    .with_context(|| format!("calibration take {}", c.take.display()))?;
+                provenance = provenance
+                    .input(Role::Calibration, &c.take, &hash)
+                    .with(|s| s.calibration_frames = c.frames.as_ref().map(|r| r.text.clone()));
+                Some(d)
+            }
+            None => None,
+        };
+        if !anchors.is_empty() || global.is_some() {
             let width = width_mm / self.mm_per_unit();
             self.track = align::align(
                 &self.track,
                 &self.marker_puppet,
-                &anchors,
+                (global.as_deref(), &anchors),
                 &self.markers.names,
                 width,
             )
             .with_context(|| format!("{}: shape alignment", inputs.shot.display()))?;
         }
-        let mut provenance = self.provenance.clone();
         if let Some(f) = opts.neutral_frame {
             provenance = provenance.with(|s| s.neutral_frame = Some(f));
         }
@@ -197,45 +349,139 @@ impl PreparedShot {
         self.provenance = provenance;
         Ok(())
     }
+
+    /// The calibration take's robust mean, stabilised like the shot, as
+    /// offsets from the puppet's neutral; and the take's content hash.
+    fn calibration_offsets(
+        &self,
+        c: &Calibration,
+        opts: &ShotOptions,
+    ) -> Result<(Vec<[f64; 3]>, String)> {
+        let raw = capture::read_track_as(&c.take, opts.shot_up_axis)?;
+        let mut take = raw.align_to(
+            &self.markers,
+            self.puppet.units,
+            opts.ignore_unknown_markers,
+        )?;
+        if let Some(range) = &c.frames {
+            let missing = range.missing_from(&take.frames);
+            if !missing.is_empty() {
+                bail!(
+                    "--calibration-frames {:?} asks for frame {} that the take does not have (frames {}-{})",
+                    range.text,
+                    missing[0],
+                    take.frames[0],
+                    take.frames[take.frames.len() - 1]
+                );
+            }
+            take = take.select(&range.time_codes());
+        }
+        let mm = self.mm_per_unit();
+        let rig = (&self.marker_puppet, self.markers.names.as_slice());
+        if stabilise_track(&mut take, rig, opts, raw.time_codes_per_second, mm)?.is_none() {
+            warn_if_moving(&take, rig, mm, &c.take);
+        }
+        let huber = stabilise::HEAD_HUBER_MM / mm;
+        let mean: Vec<Option<[f64; 3]>> = (0..self.markers.len())
+            .map(|m| {
+                let seen: Vec<[f64; 3]> = take.x.iter().filter_map(|row| row[m]).collect();
+                stabilise::robust_mean(&seen, huber)
+            })
+            .collect();
+        let unseen: Vec<&str> = (0..mean.len())
+            .filter(|&m| mean[m].is_none())
+            .map(|m| self.markers.names[m].as_str())
+            .collect();
+        if !unseen.is_empty() {
+            log::warn!(
+                "{}: {} marker(s) never seen in the take take their neighbours' offset: {}",
+                c.take.display(),
+                unseen.len(),
+                unseen.join(", ")
+            );
+        }
+        Ok((
+            align::neutral_offsets(&mean, &self.marker_puppet)?,
+            raw.content_hash,
+        ))
+    }
 }
 
-/// The alignment a solve layer recorded (its anchor layer or neutral frame,
-/// and the anchor width), for a later stage that must align the shot the same
-/// way (fine-tuning, reports). None when the layer recorded no alignment.
+/// The alignment a solve layer recorded (its stabilisation, calibration
+/// take, anchor layer or neutral frame, and the anchor width), for a later
+/// stage that must align the shot the same way (fine-tuning, reports). None
+/// when the layer recorded no alignment.
 pub fn recorded_alignment(layer: &Path) -> Result<Option<ShotOptions>> {
     let Some(rec) = provenance::read_recorded(layer)? else {
         return Ok(None);
     };
     let settings = rec.settings();
-    if let Some(a) = rec.input(&Role::Anchors) {
+    let existing = |role: Role, what: &str| -> Result<Option<PathBuf>> {
+        let Some(a) = rec.input(&role) else {
+            return Ok(None);
+        };
         if !a.path.exists() {
             bail!(
-                "{}: solved with anchors {}, which no longer exists; give --anchors or --neutral-frame",
+                "{}: solved with {what} {}, which no longer exists; give the alignment again (--anchors, --calibration or --neutral-frame)",
                 layer.display(),
                 a.path.display()
             );
         }
         if provenance::file_hash(&a.path)? != a.sha256 {
             log::warn!(
-                "{}: its anchor layer {} changed since it was solved; aligning with the anchors as they are now",
+                "{}: its {what} {} changed since it was solved; aligning with it as it is now",
                 layer.display(),
                 a.path.display()
             );
         }
-        return Ok(Some(ShotOptions {
-            anchors: Some(a.path.clone()),
-            anchor_width_mm: settings.anchor_width_mm,
-            ..Default::default()
-        }));
-    }
-    Ok(settings.neutral_frame.map(|f| ShotOptions {
-        neutral_frame: Some(f),
+        Ok(Some(a.path.clone()))
+    };
+    let anchors = existing(Role::Anchors, "anchor layer")?;
+    let calibration = match existing(Role::Calibration, "calibration take")? {
+        Some(take) => Some(Calibration {
+            take,
+            frames: settings
+                .calibration_frames
+                .as_deref()
+                .map(crate::base::frames::parse)
+                .transpose()
+                .with_context(|| format!("{}: its calibrationFrames", layer.display()))?,
+        }),
+        None => None,
+    };
+    let opts = ShotOptions {
+        anchor_width_mm: anchors.as_ref().and(settings.anchor_width_mm),
+        neutral_frame: if anchors.is_some() {
+            None
+        } else {
+            settings.neutral_frame
+        },
+        anchors,
+        calibration,
+        stabilise: settings.stabilise.as_deref().map(Stabilise::from_setting),
+        shot_up_axis: match settings.shot_up_axis.as_deref() {
+            Some("Y") => Some(UpAxis::Y),
+            Some("Z") => Some(UpAxis::Z),
+            _ => None,
+        },
         ..Default::default()
-    }))
+    };
+    let any = opts.anchors.is_some()
+        || opts.neutral_frame.is_some()
+        || opts.calibration.is_some()
+        || opts.stabilise.is_some()
+        || opts.shot_up_axis.is_some();
+    Ok(any.then_some(opts))
 }
 
 /// The anchors a solve aligns on: the neutral-frame shorthand or an anchor layer.
 fn shot_anchors(opts: &ShotOptions, puppet: &Puppet) -> Result<Vec<Anchor>> {
+    if let (Some(c), Some(f)) = (&opts.calibration, opts.neutral_frame) {
+        bail!(
+            "--calibration {} and --neutral-frame {f} both given: the calibration take is the shot's neutral; drop --neutral-frame",
+            c.take.display()
+        );
+    }
     match (&opts.anchors, opts.neutral_frame) {
         (Some(a), Some(_)) => bail!(
             "--neutral-frame and --anchors {} both given: put the neutral frame into the anchor layer (`fdls anchor add --neutral`) instead",

@@ -13,10 +13,14 @@
 //!
 //! Refining a solve uses the puppet's solved pose g(w) as the target, so
 //! expression at the rigid markers is not mistaken for head motion;
-//! stabilising a raw world-space track uses the neutral pose.
+//! stabilising a raw world-space track (optical capture, `--stabilise`,
+//! [`HeadStabiliser`]) uses the neutral pose, and keeps the transforms so the
+//! stage can move the puppet's head as captured.
 
+use anyhow::{bail, Result};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
+use crate::base::names::NamePatterns;
 use crate::capture::AlignedTrack;
 use crate::rig::Puppet;
 
@@ -51,6 +55,29 @@ impl Rigid {
             r: rt,
             t: -(rt * self.t),
         }
+    }
+
+    /// The transform as a USD `matrix4d` (row vectors: p' = p M), row-major.
+    pub fn usd_matrix(&self) -> [f64; 16] {
+        let (r, t) = (&self.r, &self.t);
+        [
+            r[(0, 0)],
+            r[(1, 0)],
+            r[(2, 0)],
+            0.0,
+            r[(0, 1)],
+            r[(1, 1)],
+            r[(2, 1)],
+            0.0,
+            r[(0, 2)],
+            r[(1, 2)],
+            r[(2, 2)],
+            0.0,
+            t.x,
+            t.y,
+            t.z,
+            1.0,
+        ]
     }
 
     /// Rotation angle, radians.
@@ -175,6 +202,168 @@ impl Restabiliser {
             &fit_track(track, &targets, &self.rigid, fps, &self.fit),
         )
     }
+}
+
+/// Stabilisation of a world-space track (`--stabilise`): markers whose
+/// largest motion over every channel is at most this (mm) carry the head...
+pub const HEAD_RIGID_MOTION_MM: f64 = 2.0;
+/// ...at least this many of the least-moving...
+pub const HEAD_RIGID_MIN_MARKERS: usize = 6;
+/// ...with this Huber threshold (mm), and no smoothing over time: a head
+/// turns faster than a head-mounted camera slips.
+pub const HEAD_HUBER_MM: f64 = 1.0;
+
+/// Rigid head stabilisation of a world-space track onto the puppet's neutral.
+#[derive(Debug, Clone)]
+pub struct HeadStabiliser {
+    /// The rigid markers (indices into the neutral set).
+    pub rigid: Vec<usize>,
+    fit: RigidFit,
+}
+
+/// A track's head motion: per frame, the transform taking the captured
+/// markers into the puppet's head space (its inverse moves the puppet's head
+/// as captured).
+pub type HeadMotion = Vec<Rigid>;
+
+impl HeadStabiliser {
+    /// For a marker-restricted puppet in units of `mm` millimetres: the rigid
+    /// markers chosen from the puppet, or those `names` among `marker_names`.
+    pub fn new(
+        marker_puppet: &Puppet,
+        marker_names: &[String],
+        names: Option<&NamePatterns>,
+        mm: f64,
+    ) -> Result<HeadStabiliser> {
+        let rigid = match names {
+            Some(p) => p.select(marker_names, "neutral marker")?,
+            None => rigid_markers(
+                &marker_motion(marker_puppet),
+                HEAD_RIGID_MOTION_MM / mm,
+                HEAD_RIGID_MIN_MARKERS,
+            ),
+        };
+        if rigid.len() < 3 {
+            bail!(
+                "stabilisation needs at least 3 rigid markers; {} chosen ({})",
+                rigid.len(),
+                rigid
+                    .iter()
+                    .map(|&m| marker_names[m].as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        Ok(HeadStabiliser {
+            rigid,
+            fit: RigidFit {
+                smooth_s: 0.0,
+                huber: HEAD_HUBER_MM / mm,
+            },
+        })
+    }
+
+    /// The rigid markers' names.
+    pub fn rigid_names(&self, marker_names: &[String]) -> Vec<String> {
+        self.rigid
+            .iter()
+            .map(|&m| marker_names[m].clone())
+            .collect()
+    }
+
+    /// Each frame's transform onto the neutral pose.
+    pub fn fit(&self, marker_puppet: &Puppet, track: &AlignedTrack, fps: f64) -> HeadMotion {
+        let targets = vec![marker_puppet.rest.clone(); track.frames.len()];
+        fit_track(track, &targets, &self.rigid, fps, &self.fit)
+    }
+
+    /// The correction of a stabilised `track` onto the solved poses
+    /// `weights[f]` at the rigid markers: expression moves even these a
+    /// little (a brow raise lifts the forehead), and a head fitted to the
+    /// neutral would read that as a nod. Applied after [`fit`](Self::fit).
+    pub fn refit(
+        &self,
+        marker_puppet: &Puppet,
+        track: &AlignedTrack,
+        weights: &[Vec<f64>],
+        fps: f64,
+    ) -> HeadMotion {
+        let targets: Vec<Vec<[f64; 3]>> =
+            weights.iter().map(|w| marker_puppet.evaluate(w)).collect();
+        fit_track(track, &targets, &self.rigid, fps, &self.fit)
+    }
+
+    /// How far the track's head moves rigidly, relative to its first frame:
+    /// (largest rotation in degrees, largest translation of the rigid
+    /// markers' centre in puppet units). Plain fits: this only decides a warning.
+    pub fn movement(&self, marker_puppet: &Puppet, track: &AlignedTrack) -> (f64, f64) {
+        let centre = self.rigid.iter().fold(Vector3::zeros(), |c, &m| {
+            let p = marker_puppet.rest[m];
+            c + Vector3::new(p[0], p[1], p[2])
+        }) / self.rigid.len() as f64;
+        let fits: Vec<Rigid> = (0..track.frames.len())
+            .filter_map(|f| {
+                let (a, b): (Vec<[f64; 3]>, Vec<[f64; 3]>) = self
+                    .rigid
+                    .iter()
+                    .filter_map(|&m| Some((track.x[f][m]?, marker_puppet.rest[m])))
+                    .unzip();
+                (a.len() >= 3).then(|| kabsch(&a, &b, &vec![1.0; a.len()]))
+            })
+            .collect();
+        let Some(first) = fits.first() else {
+            return (0.0, 0.0);
+        };
+        let inv0 = first.inverse();
+        let (mut deg, mut dist) = (0.0f64, 0.0f64);
+        for r in &fits {
+            let rel_r = r.r.transpose() * first.r;
+            deg = deg.max(Rotation3::from_matrix_unchecked(rel_r).angle().to_degrees());
+            let c0 = inv0.r * centre + inv0.t;
+            let c = r.inverse().r * centre + r.inverse().t;
+            dist = dist.max((c - c0).norm());
+        }
+        (deg, dist)
+    }
+}
+
+/// Each frame's `then` after its `first`.
+pub fn compose(first: &[Rigid], then: &[Rigid]) -> HeadMotion {
+    first
+        .iter()
+        .zip(then)
+        .map(|(a, b)| Rigid {
+            r: b.r * a.r,
+            t: b.r * a.t + b.t,
+        })
+        .collect()
+}
+
+/// The robust (Huber, threshold `huber`) mean of some points: the
+/// calibration take's neutral, unmoved by a blink or a twitch.
+pub fn robust_mean(points: &[[f64; 3]], huber: f64) -> Option<[f64; 3]> {
+    if points.is_empty() {
+        return None;
+    }
+    let median = |c: usize| {
+        let mut v: Vec<f64> = points.iter().map(|p| p[c]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut m = [median(0), median(1), median(2)];
+    for _ in 0..20 {
+        let (mut s, mut sw) = ([0.0; 3], 0.0);
+        for p in points {
+            let e = ((p[0] - m[0]).powi(2) + (p[1] - m[1]).powi(2) + (p[2] - m[2]).powi(2)).sqrt();
+            let w = if e <= huber { 1.0 } else { huber / e };
+            for c in 0..3 {
+                s[c] += w * p[c];
+            }
+            sw += w;
+        }
+        m = [s[0] / sw, s[1] / sw, s[2] / sw];
+    }
+    Some(m)
 }
 
 /// How to fit a track's rigid motion.

@@ -69,5 +69,9 @@ pub const BLEND_SHAPE: &str = "BlendShape";
 pub const POINTS_TYPE: &str = "Points";
 /// Prim type: Xform.
 pub const XFORM: &str = "Xform";
+/// Attribute: the order of a prim's transform ops.
+pub const XFORM_OP_ORDER: &str = "xformOpOrder";
+/// Attribute: a whole-matrix transform op.
+pub const XFORM_OP_TRANSFORM: &str = "xformOp:transform";
 /// Prim type: Scope.
 pub const SCOPE: &str = "Scope";

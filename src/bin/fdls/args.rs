@@ -9,13 +9,14 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use fdls::base::frames::FrameRange;
 use fdls::base::names::NamePatterns;
+use fdls::base::units::UpAxis;
 use fdls::net::Manifest;
 use fdls::pipeline::{
     self, anchor, bundle, compare, finetune, merge, noise, qc, retarget, solve, stage, train,
 };
 use fdls::report::qc::QcRequest;
 use fdls::solve::priors::PriorsSpec;
-use fdls::solve::shot::{ShotInputs, ShotOptions, DEFAULT_ANCHOR_WIDTH_MM};
+use fdls::solve::shot::{Calibration, ShotInputs, ShotOptions, Stabilise, DEFAULT_ANCHOR_WIDTH_MM};
 
 #[derive(Parser)]
 #[command(
@@ -147,6 +148,31 @@ pub struct AlignArgs {
     /// Skip track markers that the neutral set does not name instead of failing.
     #[arg(long)]
     pub ignore_unknown_markers: bool,
+    /// The capture day's neutral calibration take (any track format): its
+    /// robust mean is the shot's global neutral anchor (replaces --neutral-frame).
+    #[arg(long, conflicts_with = "neutral_frame")]
+    pub calibration: Option<PathBuf>,
+    /// Frames of the calibration take to use (default: all).
+    #[arg(long, requires = "calibration")]
+    pub calibration_frames: Option<FrameRange>,
+    /// Rigidly stabilise a world-space track (optical capture) onto the
+    /// puppet's neutral, frame by frame, on the markers expression moves least.
+    #[arg(long)]
+    pub stabilise: bool,
+    /// With --stabilise: the markers that carry the head (names and globs),
+    /// instead of those the puppet says expression moves least.
+    #[arg(long, requires = "stabilise")]
+    pub rigid_markers: Option<NamePatterns>,
+    /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
+    #[arg(long, value_enum)]
+    pub shot_up_axis: Option<Axis>,
+}
+
+/// An up axis on the command line.
+#[derive(Clone, Copy, PartialEq, ValueEnum)]
+pub enum Axis {
+    Y,
+    Z,
 }
 
 impl AlignArgs {
@@ -157,6 +183,17 @@ impl AlignArgs {
             anchors: self.anchors.clone(),
             anchor_width_mm: Some(self.anchor_width_mm),
             ignore_unknown_markers: self.ignore_unknown_markers,
+            calibration: self.calibration.clone().map(|take| Calibration {
+                take,
+                frames: self.calibration_frames.clone(),
+            }),
+            stabilise: self.stabilise.then(|| Stabilise {
+                rigid_markers: self.rigid_markers.clone(),
+            }),
+            shot_up_axis: self.shot_up_axis.map(|a| match a {
+                Axis::Y => UpAxis::Y,
+                Axis::Z => UpAxis::Z,
+            }),
         }
     }
 }
