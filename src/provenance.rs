@@ -167,6 +167,8 @@ pub enum Stage {
     Anchors,
     /// `fdls retarget`.
     Retarget,
+    /// A stabilised track (`fdls track stabilise`).
+    StabilisedTrack,
     /// The procedural sample's puppet and markers.
     Sample,
     /// The procedural sample's ROM.
@@ -189,6 +191,7 @@ impl Stage {
             Stage::ShotStage => "stage",
             Stage::Anchors => "anchors",
             Stage::Retarget => "retarget",
+            Stage::StabilisedTrack => "stabilised-track",
             Stage::Sample => "sample",
             Stage::SampleRom => "sample-rom",
             Stage::SampleTruth => "sample-truth",
@@ -205,6 +208,7 @@ impl Stage {
             Stage::ShotStage,
             Stage::Anchors,
             Stage::Retarget,
+            Stage::StabilisedTrack,
             Stage::Sample,
             Stage::SampleRom,
             Stage::SampleTruth,

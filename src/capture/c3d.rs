@@ -7,7 +7,7 @@
 //! times the scale. The parameter section's processor byte says how numbers
 //! are stored: Intel (little-endian IEEE), DEC (little-endian integers, VAX
 //! F floats) or MIPS (big-endian IEEE). A negative residual marks a point
-//! invalid (occluded). Every offset is checked against the file: a truncated
+//! invalid (occluded), as do non-finite coordinates (ezc3d's NaN). Every offset is checked against the file: a truncated
 //! or corrupt file is an error naming it, never a panic.
 //!
 //! C3D says nothing of the up axis: the caller gives it (Z, the Vicon and
@@ -486,7 +486,9 @@ fn read_points(
                     .chunks_exact(16)
                     .map(|p| {
                         let v = |k: usize| b.decode_f32([p[k], p[k + 1], p[k + 2], p[k + 3]]);
-                        (v(12) >= 0.0).then(|| [v(0) as f64, v(4) as f64, v(8) as f64])
+                        let xyz = [v(0) as f64, v(4) as f64, v(8) as f64];
+                        // ezc3d writes a missing point as NaN with a zero residual.
+                        (v(12) >= 0.0 && xyz.iter().all(|c| c.is_finite())).then_some(xyz)
                     })
                     .collect()
             } else {

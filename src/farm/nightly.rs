@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::sequence::{Sequence, ShotEntry, SolveMethod};
 use crate::base::frames::same_frame;
+use crate::base::names::NamePatterns;
 use crate::provenance::{file_hash, read_recorded, Method, Recorded, Role};
 
 /// What a bundle records about itself (`bundle.json`), for the next `--since`.
@@ -85,6 +86,16 @@ pub fn shot_change(
     if !neutral_same {
         reasons.push("neutral frame".into());
     }
+    let stabilise = shot
+        .stabilise
+        .then(|| shot.rigid_markers.clone().unwrap_or_else(|| "auto".into()));
+    let norm = |s: Option<&str>| s.map(|s| NamePatterns::parse(s).patterns().to_vec());
+    if norm(settings.stabilise.as_deref()) != norm(stabilise.as_deref()) {
+        reasons.push("stabilisation".into());
+    }
+    if settings.calibration_frames != shot.calibration_frames.as_ref().map(|r| r.text.clone()) {
+        reasons.push("calibration frames".into());
+    }
     if settings.frames.as_deref() != Some(seq.shot_frames(shot)?.text.as_str()) {
         reasons.push("frames".into());
     }
@@ -116,6 +127,10 @@ fn input_changes(
         shot.anchors.as_deref().map(file_hash).transpose()?,
     );
     compare(Role::Jaw, shot.jaw.as_deref().map(file_hash).transpose()?);
+    compare(
+        Role::Calibration,
+        shot.calibration.as_deref().map(file_hash).transpose()?,
+    );
     if seq.method == SolveMethod::Learned {
         if let Some(why) = model_stale {
             reasons.push(format!("model ({why})"));

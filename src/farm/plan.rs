@@ -114,6 +114,21 @@ fn shot_inputs(seq: &Sequence, shot: &ShotEntry) -> Vec<Arg> {
         (None, Some(f)) => v.extend([t("--neutral-frame"), t(f.to_string())]),
         (None, None) => {}
     }
+    if let Some(c) = &shot.calibration {
+        v.extend([t("--calibration"), p(c)]);
+    }
+    if let Some(r) = &shot.calibration_frames {
+        v.extend([t("--calibration-frames"), t(r.text.clone())]);
+    }
+    if shot.stabilise {
+        v.push(t("--stabilise"));
+    }
+    if let Some(m) = &shot.rigid_markers {
+        v.extend([t("--rigid-markers"), t(m.clone())]);
+    }
+    if let Some(a) = &shot.shot_up_axis {
+        v.extend([t("--shot-up-axis"), t(a.clone())]);
+    }
     v
 }
 

@@ -38,6 +38,39 @@ pub struct ShotEntry {
     pub anchors: Option<PathBuf>,
     /// A jaw edit layer for the jaw-conditioned solve.
     pub jaw: Option<PathBuf>,
+    /// The capture day (a `[day.NAME]` table) whose calibration take and
+    /// stabilisation the shot takes.
+    pub day: Option<String>,
+    /// The capture day's neutral calibration take (or the day's).
+    pub calibration: Option<PathBuf>,
+    /// Frames of the calibration take to use.
+    #[serde(default, deserialize_with = "frame_range")]
+    pub calibration_frames: Option<FrameRange>,
+    /// A world-space capture: stabilise it rigidly (or the day says so).
+    #[serde(default)]
+    pub stabilise: bool,
+    /// The markers that carry the head (names and globs); default: the puppet's choice.
+    pub rigid_markers: Option<String>,
+    /// Up axis of a C3D, TRC or Alembic track: "Y" or "Z".
+    pub shot_up_axis: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+/// A capture day: what its shots share.
+pub struct DayEntry {
+    /// The day's neutral calibration take.
+    pub calibration: Option<PathBuf>,
+    /// Frames of the take to use.
+    #[serde(default, deserialize_with = "frame_range")]
+    pub calibration_frames: Option<FrameRange>,
+    /// The day's shots are world-space captures: stabilise them.
+    #[serde(default)]
+    pub stabilise: bool,
+    /// The markers that carry the head.
+    pub rigid_markers: Option<String>,
+    /// Up axis of the day's C3D, TRC or Alembic tracks.
+    pub shot_up_axis: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -70,6 +103,9 @@ pub struct Sequence {
     #[serde(default = "default_chunk")]
     /// Frames per solve task (1-150).
     pub chunk_size: u32,
+    #[serde(default)]
+    /// Capture days, by name.
+    pub day: std::collections::BTreeMap<String, DayEntry>,
     #[serde(rename = "shot")]
     /// The shots.
     pub shots: Vec<ShotEntry>,
@@ -95,6 +131,47 @@ fn default_method() -> SolveMethod {
 }
 fn default_chunk() -> u32 {
     24
+}
+
+/// A shot's capture day's settings, where the shot does not give its own;
+/// and the checks of its alignment and stabilisation settings.
+fn take_day(
+    shot: &mut ShotEntry,
+    days: &std::collections::BTreeMap<String, DayEntry>,
+) -> Result<()> {
+    if let Some(name) = &shot.day {
+        let day = days.get(name).with_context(|| {
+            format!(
+                "day {name:?} is not a [day.NAME] table (days: {})",
+                days.keys().cloned().collect::<Vec<_>>().join(", ")
+            )
+        })?;
+        if shot.calibration.is_none() {
+            shot.calibration = day.calibration.clone();
+            shot.calibration_frames = shot
+                .calibration_frames
+                .take()
+                .or(day.calibration_frames.clone());
+        }
+        shot.stabilise |= day.stabilise;
+        shot.rigid_markers = shot.rigid_markers.take().or(day.rigid_markers.clone());
+        shot.shot_up_axis = shot.shot_up_axis.take().or(day.shot_up_axis.clone());
+    }
+    if shot.calibration.is_some() && shot.neutral_frame.is_some() {
+        bail!("give calibration or neutral_frame, not both (the calibration take is the neutral)");
+    }
+    if shot.calibration_frames.is_some() && shot.calibration.is_none() {
+        bail!("calibration_frames without a calibration take");
+    }
+    if shot.rigid_markers.is_some() && !shot.stabilise {
+        bail!("rigid_markers needs stabilise = true");
+    }
+    if let Some(a) = &shot.shot_up_axis {
+        if a != "Y" && a != "Z" {
+            bail!("shot_up_axis {a:?} must be \"Y\" or \"Z\"");
+        }
+    }
+    Ok(())
 }
 
 /// The manifest format this fdls reads.
@@ -181,9 +258,11 @@ impl Sequence {
             if shot.jaw.is_some() && s.method != SolveMethod::Learned {
                 bail!("{f}: shot {}: jaw needs method = \"learned\"", shot.name);
             }
+            take_day(shot, &s.day).with_context(|| format!("{f}: shot {}", shot.name))?;
             shot.markers = abs(&shot.markers);
             shot.anchors = shot.anchors.as_deref().map(abs);
             shot.jaw = shot.jaw.as_deref().map(abs);
+            shot.calibration = shot.calibration.as_deref().map(abs);
         }
         s.file = std::fs::canonicalize(path)?;
         Ok(s)

@@ -10,9 +10,12 @@
 //!
 //! A shot stage is a layer whose sublayers are, strongest first, any edit
 //! layers, the solve, and the puppet: it opens animated in any USD-aware DCC.
+//! A stabilised capture's stage also moves the puppet's SkelRoot as the head
+//! moved. Stabilised marker tracks go out through [`track`].
 
 pub mod merge;
 pub mod retarget;
+pub mod track;
 
 use std::path::{Component, Path, PathBuf};
 

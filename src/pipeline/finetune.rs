@@ -15,6 +15,7 @@ use crate::provenance::{self, Role, Stage};
 use crate::rig::animation::{self, WeightAnimation};
 use crate::solve::finetune::{finetune, FinetuneSpec};
 use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions};
+use crate::solve::stabilise::{self, HeadStabiliser};
 
 /// A fine-tune of a shot's solve.
 #[derive(Debug, Clone, Default)]
@@ -220,6 +221,21 @@ fn fit(
             to_layer.iter().map(|&j| row[j]).collect()
         })
         .collect();
+    // A stabilised capture: the head refitted to the starting poses, as the
+    // solve refitted it to its own.
+    let track = match &req.opts.stabilise {
+        Some(stab) => {
+            let s = HeadStabiliser::new(
+                &prep.marker_puppet,
+                &prep.markers.names,
+                stab.rigid_markers.as_ref(),
+                prep.mm_per_unit(),
+            )?;
+            let fps = prep.meta.time_codes_per_second;
+            stabilise::apply(&track, &s.refit(&prep.marker_puppet, &track, &start, fps))
+        }
+        None => track,
+    };
     let t = Instant::now();
     let out = finetune(
         &prep.marker_puppet,

@@ -8,7 +8,8 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use crate::base::frames::Frame;
-use crate::capture::{read_track, MarkerTrack};
+use crate::base::units::UpAxis;
+use crate::capture::{read_track_as, MarkerTrack};
 
 /// A marker's occlusion in a track.
 #[derive(Debug, Clone, Serialize)]
@@ -102,9 +103,9 @@ fn occlusions(t: &MarkerTrack) -> Vec<Occlusion> {
     out
 }
 
-/// Reads a track and describes it.
-pub fn track_info(path: &Path) -> Result<TrackInfo> {
-    let t = read_track(path)?;
+/// Reads a track (a C3D, TRC or Alembic one with `up_axis` if given) and describes it.
+pub fn track_info(path: &Path, up_axis: Option<UpAxis>) -> Result<TrackInfo> {
+    let t = read_track_as(path, up_axis)?;
     Ok(TrackInfo {
         track: path.to_path_buf(),
         frames: t.frames.len(),
@@ -154,8 +155,8 @@ impl super::Outcome for TrackDump {
 }
 
 /// Reads a track for dumping.
-pub fn track_dump(path: &Path) -> Result<TrackDump> {
-    let t = read_track(path)?;
+pub fn track_dump(path: &Path, up_axis: Option<UpAxis>) -> Result<TrackDump> {
+    let t = read_track_as(path, up_axis)?;
     Ok(TrackDump {
         frames: t.frames,
         names: t.names,

@@ -24,6 +24,7 @@ pub mod qc;
 pub mod retarget;
 pub mod solve;
 pub mod stage;
+pub mod track;
 pub mod train;
 
 use std::path::{Path, PathBuf};

@@ -32,6 +32,10 @@ pub struct ShotInputs {
     pub shot: PathBuf,
 }
 
+/// A calibration take's neutral further than this (mm RMS) from the puppet's
+/// is not in head space: no mask slips by 3 cm.
+pub const MAX_CALIBRATION_OFFSET_MM: f64 = 30.0;
+
 /// Default kernel width of local anchors (see `solve::align`).
 pub const DEFAULT_ANCHOR_WIDTH_MM: f64 = 4.0;
 
@@ -400,10 +404,20 @@ impl PreparedShot {
                 unseen.join(", ")
             );
         }
-        Ok((
-            align::neutral_offsets(&mean, &self.marker_puppet)?,
-            raw.content_hash,
-        ))
+        let d = align::neutral_offsets(&mean, &self.marker_puppet)?;
+        let rms = (d
+            .iter()
+            .map(|v| v.iter().map(|c| c * c).sum::<f64>())
+            .sum::<f64>()
+            / d.len().max(1) as f64)
+            .sqrt()
+            * mm;
+        if rms > MAX_CALIBRATION_OFFSET_MM {
+            bail!(
+                "its neutral lies {rms:.0} mm (RMS) from the puppet's: not in the puppet's head space. A world-space take needs --stabilise (the shot and the take are stabilised alike), or `fdls track stabilise` on both"
+            );
+        }
+        Ok((d, raw.content_hash))
     }
 }
 

@@ -293,14 +293,9 @@ impl HeadStabiliser {
         fit_track(track, &targets, &self.rigid, fps, &self.fit)
     }
 
-    /// How far the track's head moves rigidly, relative to its first frame:
-    /// (largest rotation in degrees, largest translation of the rigid
-    /// markers' centre in puppet units). Plain fits: this only decides a warning.
+    /// How far the track's head moves rigidly ([`head_range`]). Plain fits:
+    /// this only decides a warning.
     pub fn movement(&self, marker_puppet: &Puppet, track: &AlignedTrack) -> (f64, f64) {
-        let centre = self.rigid.iter().fold(Vector3::zeros(), |c, &m| {
-            let p = marker_puppet.rest[m];
-            c + Vector3::new(p[0], p[1], p[2])
-        }) / self.rigid.len() as f64;
         let fits: Vec<Rigid> = (0..track.frames.len())
             .filter_map(|f| {
                 let (a, b): (Vec<[f64; 3]>, Vec<[f64; 3]>) = self
@@ -311,20 +306,34 @@ impl HeadStabiliser {
                 (a.len() >= 3).then(|| kabsch(&a, &b, &vec![1.0; a.len()]))
             })
             .collect();
-        let Some(first) = fits.first() else {
-            return (0.0, 0.0);
-        };
-        let inv0 = first.inverse();
-        let (mut deg, mut dist) = (0.0f64, 0.0f64);
-        for r in &fits {
-            let rel_r = r.r.transpose() * first.r;
-            deg = deg.max(Rotation3::from_matrix_unchecked(rel_r).angle().to_degrees());
-            let c0 = inv0.r * centre + inv0.t;
-            let c = r.inverse().r * centre + r.inverse().t;
-            dist = dist.max((c - c0).norm());
-        }
-        (deg, dist)
+        head_range(&fits, self.centre(marker_puppet))
     }
+
+    /// The rigid markers' centre on the neutral.
+    pub fn centre(&self, marker_puppet: &Puppet) -> [f64; 3] {
+        let n = self.rigid.len().max(1) as f64;
+        let sum = self.rigid.iter().fold([0.0; 3], |c, &m| {
+            let p = marker_puppet.rest[m];
+            [c[0] + p[0], c[1] + p[1], c[2] + p[2]]
+        });
+        sum.map(|c| c / n)
+    }
+}
+
+/// How far a head moves away from its first frame's pose: the largest
+/// rotation (degrees) and the largest translation of `centre` (a head-space
+/// point, puppet units).
+pub fn head_range(head: &[Rigid], centre: [f64; 3]) -> (f64, f64) {
+    let Some(first) = head.first() else {
+        return (0.0, 0.0);
+    };
+    let world0 = first.inverse().apply(centre);
+    head.iter().fold((0.0f64, 0.0f64), |(deg, dist), h| {
+        let rel = Rotation3::from_matrix_unchecked(h.r.transpose() * first.r);
+        let w = h.inverse().apply(centre);
+        let d = ((0..3).map(|c| (w[c] - world0[c]).powi(2)).sum::<f64>()).sqrt();
+        (deg.max(rel.angle().to_degrees()), dist.max(d))
+    })
 }
 
 /// Each frame's `then` after its `first`.

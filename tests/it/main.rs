@@ -15,5 +15,6 @@ mod artist_loop;
 mod bad_input;
 mod farm;
 mod learned;
+mod optical;
 mod rig_reference;
 mod solve_cli;

@@ -171,8 +171,19 @@ pub struct AlignArgs {
 /// An up axis on the command line.
 #[derive(Clone, Copy, PartialEq, ValueEnum)]
 pub enum Axis {
+    #[value(name = "Y", alias = "y")]
     Y,
+    #[value(name = "Z", alias = "z")]
     Z,
+}
+
+impl Axis {
+    pub fn up(self) -> UpAxis {
+        match self {
+            Axis::Y => UpAxis::Y,
+            Axis::Z => UpAxis::Z,
+        }
+    }
 }
 
 impl AlignArgs {
@@ -190,10 +201,7 @@ impl AlignArgs {
             stabilise: self.stabilise.then(|| Stabilise {
                 rigid_markers: self.rigid_markers.clone(),
             }),
-            shot_up_axis: self.shot_up_axis.map(|a| match a {
-                Axis::Y => UpAxis::Y,
-                Axis::Z => UpAxis::Z,
-            }),
+            shot_up_axis: self.shot_up_axis.map(Axis::up),
         }
     }
 }
@@ -511,12 +519,64 @@ pub enum TrackCommand {
     Dump {
         #[arg(long)]
         shot: PathBuf,
+        /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
+        #[arg(long, value_enum)]
+        shot_up_axis: Option<Axis>,
     },
     /// Frame range, rate, units and occlusions, in words.
     Info {
         #[arg(long)]
         shot: PathBuf,
+        /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
+        #[arg(long, value_enum)]
+        shot_up_axis: Option<Axis>,
     },
+    /// Rigidly stabilise a world-space track into head space and write it as a USD Points track.
+    Stabilise(StabiliseArgs),
+}
+
+#[derive(Args)]
+pub struct StabiliseArgs {
+    #[command(flatten)]
+    rig: RigArgs,
+    /// The world-space track (C3D, TRC, USD or Alembic).
+    #[arg(long)]
+    shot: PathBuf,
+    /// The markers that carry the head (names and globs), instead of those
+    /// the puppet says expression moves least.
+    #[arg(long)]
+    rigid_markers: Option<NamePatterns>,
+    /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
+    #[arg(long, value_enum)]
+    shot_up_axis: Option<Axis>,
+    /// Frames to write (default: all).
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    /// Skip track markers that the neutral set does not name instead of failing.
+    #[arg(long)]
+    ignore_unknown_markers: bool,
+    /// The stabilised track (.usda or .usdc), in the puppet's units and up axis.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl StabiliseArgs {
+    pub fn request(self) -> Result<pipeline::track::StabiliseRequest> {
+        let (inputs, _) = self.rig.inputs(self.shot.clone())?;
+        Ok(pipeline::track::StabiliseRequest {
+            inputs,
+            opts: ShotOptions {
+                frames: self.frames,
+                ignore_unknown_markers: self.ignore_unknown_markers,
+                stabilise: Some(Stabilise {
+                    rigid_markers: self.rigid_markers,
+                }),
+                shot_up_axis: self.shot_up_axis.map(Axis::up),
+                ..Default::default()
+            },
+            out: self.out,
+        })
+    }
 }
 
 #[derive(Subcommand)]

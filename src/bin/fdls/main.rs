@@ -64,8 +64,15 @@ fn run(cmd: Command, json: bool) -> Result<()> {
         Command::Sample { out } => emit(pipeline::demo::write_sample(&out)?, json),
         Command::Demo { out } => emit(pipeline::demo::run(&out)?, json),
         Command::Track { command } => match command {
-            TrackCommand::Dump { shot } => emit(pipeline::inspect::track_dump(&shot)?, json),
-            TrackCommand::Info { shot } => emit(pipeline::inspect::track_info(&shot)?, json),
+            TrackCommand::Dump { shot, shot_up_axis } => emit(
+                pipeline::inspect::track_dump(&shot, shot_up_axis.map(args::Axis::up))?,
+                json,
+            ),
+            TrackCommand::Info { shot, shot_up_axis } => emit(
+                pipeline::inspect::track_info(&shot, shot_up_axis.map(args::Axis::up))?,
+                json,
+            ),
+            TrackCommand::Stabilise(a) => emit(pipeline::track::run(&a.request()?)?, json),
         },
         Command::Abc { command } => match command {
             AbcCommand::Ls { file } => emit(pipeline::inspect::abc_ls(&file)?, json),
