@@ -49,9 +49,11 @@ $(VENV)-bench/.installed:
 	$(VENV)-bench/bin/python -m pip install -q --disable-pip-version-check torch numpy
 	touch $@
 
-# Ten minutes of coverage-guided fuzzing of the Alembic reader (needs cargo-fuzz's toolchain bits: see fuzz/README.md).
+# Ten minutes of coverage-guided fuzzing of each reader fdls owns: Alembic (Ogawa), C3D, TRC (see fuzz/README.md).
 fuzz:
-	fuzz/run.sh 600
+	fuzz/run.sh ogawa 600
+	fuzz/run.sh c3d 600
+	fuzz/run.sh trc 600
 
 clean:
 	cargo clean

@@ -600,7 +600,8 @@ mod tests {
             Role::BakedMarkers,
             Role::Layer(3),
             Role::Chunk(12),
-            Role::Other("calibration".into()),
+            Role::Calibration,
+            Role::Other("cameraRig".into()),
         ] {
             assert_eq!(Role::from_key(&r.key()), r);
         }

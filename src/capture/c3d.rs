@@ -350,6 +350,40 @@ fn frame_span(b: &Bytes, params: &Params, first: u16, last: u16) -> (u32, usize)
 
 /// Parses a whole C3D file held in memory. `file` names it in errors.
 pub fn parse(file: &Path, data: &[u8]) -> Result<C3dPoints> {
+    let (b, pstart) = open(file, data)?;
+    let params = parse_params(&b, pstart)?;
+    let layout = Layout::read(&b, &params)?;
+    let units = params.strings("POINT", "UNITS");
+    let meters = meters_per_unit(
+        file,
+        units.as_ref().and_then(|u| u.first().map(|s| s.as_str())),
+    )?;
+    let labels = point_labels(file, &params, layout.points)?;
+    let need = layout.frames.saturating_mul(layout.frame_bytes);
+    let have = data.len().saturating_sub(layout.data_at);
+    if need > have {
+        bail!(
+            "{}: truncated C3D: {} frames of {} points need {need} bytes of data from byte {}, the file holds {have}",
+            file.display(),
+            layout.frames,
+            layout.points,
+            layout.data_at
+        );
+    }
+    Ok(C3dPoints {
+        labels,
+        first_frame: layout.first_frame,
+        rate: layout.rate,
+        meters_per_unit: meters,
+        processor: b.proc,
+        float_storage: layout.scale < 0.0,
+        positions: read_points(&b, &layout),
+    })
+}
+
+/// The header's checks and the parameter section's processor: the reader in
+/// the file's number format, and where the parameters start.
+fn open<'a>(file: &'a Path, data: &'a [u8]) -> Result<(Bytes<'a>, usize)> {
     if data.len() < BLOCK {
         bail!(
             "{}: not a C3D file: {} bytes, shorter than its 512-byte header",
@@ -384,104 +418,75 @@ pub fn parse(file: &Path, data: &[u8]) -> Result<C3dPoints> {
             file.display()
         )
     })?;
-    let b = Bytes { file, data, proc };
-    let params = parse_params(&b, pstart)?;
-    let points = b.u16(2, "the point count")? as usize;
-    let analog = b.u16(4, "the analog count")? as usize;
-    let (first, last) = (b.u16(6, "the first frame")?, b.u16(8, "the last frame")?);
-    if let Some(used) = params.number(&b, "POINT", "USED") {
-        if used as usize != points {
-            bail!(
-                "{}: corrupt C3D: the header holds {points} points, POINT:USED says {used}",
-                file.display()
-            );
+    Ok((Bytes { file, data, proc }, pstart))
+}
+
+/// Where the point data lies and how it is stored (header and parameters).
+struct Layout {
+    points: usize,
+    frames: usize,
+    first_frame: u32,
+    rate: f64,
+    scale: f64,
+    data_at: usize,
+    frame_bytes: usize,
+}
+
+impl Layout {
+    fn read(b: &Bytes, params: &Params) -> Result<Layout> {
+        let f = b.file.display();
+        let points = b.u16(2, "the point count")? as usize;
+        let analog = b.u16(4, "the analog count")? as usize;
+        let (first, last) = (b.u16(6, "the first frame")?, b.u16(8, "the last frame")?);
+        if let Some(used) = params.number(b, "POINT", "USED") {
+            if used as usize != points {
+                bail!("{f}: corrupt C3D: the header holds {points} points, POINT:USED says {used}");
+            }
         }
+        if points == 0 {
+            bail!("{f}: the C3D file holds no 3D points");
+        }
+        let scale = params
+            .number(b, "POINT", "SCALE")
+            .unwrap_or(b.f32(12, "the scale")? as f64);
+        let header_rate = b.f32(20, "the frame rate")? as f64;
+        let rate = params.number(b, "POINT", "RATE").unwrap_or(header_rate);
+        if !(rate.is_finite() && rate > 0.0) {
+            bail!("{f}: the C3D frame rate is {rate}; it must be a positive number");
+        }
+        if !scale.is_finite() || scale == 0.0 {
+            bail!("{f}: POINT:SCALE is {scale}; it must be a non-zero number");
+        }
+        let mut start_block = b.u16(16, "the data start")? as usize;
+        if start_block == 0 {
+            start_block = params.number(b, "POINT", "DATA_START").unwrap_or(0.0) as usize;
+        }
+        if start_block == 0 {
+            bail!("{f}: corrupt C3D: the data section starts at block 0");
+        }
+        let (first_frame, frames) = frame_span(b, params, first, last);
+        let word = if scale < 0.0 { 4 } else { 2 };
+        Ok(Layout {
+            points,
+            frames,
+            first_frame,
+            rate,
+            scale,
+            data_at: (start_block - 1) * BLOCK,
+            frame_bytes: (4 * points + analog) * word,
+        })
     }
-    if points == 0 {
-        bail!("{}: the C3D file holds no 3D points", file.display());
-    }
-    let scale = params
-        .number(&b, "POINT", "SCALE")
-        .unwrap_or(b.f32(12, "the scale")? as f64);
-    let header_rate = b.f32(20, "the frame rate")? as f64;
-    let rate = params.number(&b, "POINT", "RATE").unwrap_or(header_rate);
-    if !(rate.is_finite() && rate > 0.0) {
-        bail!(
-            "{}: the C3D frame rate is {rate}; it must be a positive number",
-            file.display()
-        );
-    }
-    if !scale.is_finite() || scale == 0.0 {
-        bail!(
-            "{}: POINT:SCALE is {scale}; it must be a non-zero number",
-            file.display()
-        );
-    }
-    let mut start_block = b.u16(16, "the data start")? as usize;
-    if start_block == 0 {
-        start_block = params.number(&b, "POINT", "DATA_START").unwrap_or(0.0) as usize;
-    }
-    if start_block == 0 {
-        bail!(
-            "{}: corrupt C3D: the data section starts at block 0",
-            file.display()
-        );
-    }
-    let (first_frame, frames) = frame_span(&b, &params, first, last);
-    let units = params.strings("POINT", "UNITS");
-    let meters = meters_per_unit(
-        file,
-        units.as_ref().and_then(|u| u.first().map(|s| s.as_str())),
-    )?;
-    let labels = point_labels(file, &params, points)?;
-    let float_storage = scale < 0.0;
-    let word = if float_storage { 4 } else { 2 };
-    let frame_bytes = (4 * points + analog) * word;
-    let data_at = (start_block - 1) * BLOCK;
-    let need = frames.saturating_mul(frame_bytes);
-    let have = data.len().saturating_sub(data_at);
-    if need > have {
-        bail!(
-            "{}: truncated C3D: {frames} frames of {points} points need {need} bytes of data from byte {data_at}, the file holds {have}",
-            file.display()
-        );
-    }
-    let positions = read_points(
-        &b,
-        data_at,
-        frames,
-        points,
-        frame_bytes,
-        scale,
-        float_storage,
-    );
-    Ok(C3dPoints {
-        labels,
-        first_frame,
-        rate,
-        meters_per_unit: meters,
-        processor: proc,
-        float_storage,
-        positions,
-    })
 }
 
 /// The data section's points (its size is checked by the caller).
-fn read_points(
-    b: &Bytes,
-    at: usize,
-    frames: usize,
-    points: usize,
-    frame_bytes: usize,
-    scale: f64,
-    float_storage: bool,
-) -> Vec<Vec<Option<[f64; 3]>>> {
-    let section = &b.data[at..at + frames * frame_bytes];
+fn read_points(b: &Bytes, l: &Layout) -> Vec<Vec<Option<[f64; 3]>>> {
+    let (points, scale) = (l.points, l.scale);
+    let section = &b.data[l.data_at..l.data_at + l.frames * l.frame_bytes];
     section
-        .chunks_exact(frame_bytes.max(1))
-        .take(frames)
+        .chunks_exact(l.frame_bytes.max(1))
+        .take(l.frames)
         .map(|frame| {
-            if float_storage {
+            if scale < 0.0 {
                 frame[..points * 16]
                     .chunks_exact(16)
                     .map(|p| {

@@ -124,8 +124,21 @@ pub fn read_track_as(file: &Path, up_axis: Option<UpAxis>) -> Result<MarkerTrack
             }
             t
         }
-        "c3d" => from_c3d(file, c3d::read_file(file)?, up_axis.unwrap_or(UpAxis::Z))?,
-        "trc" => from_trc(file, trc::read_file(file)?, up_axis.unwrap_or(UpAxis::Y))?,
+        "c3d" => {
+            // Hash the file for provenance while decoding it.
+            let (hash, points) = rayon::join(
+                || crate::provenance::file_hash(file),
+                || c3d::read_file(file),
+            );
+            from_c3d(file, points?, up_axis.unwrap_or(UpAxis::Z), hash?)
+        }
+        "trc" => {
+            let (hash, points) = rayon::join(
+                || crate::provenance::file_hash(file),
+                || trc::read_file(file),
+            );
+            from_trc(file, points?, up_axis.unwrap_or(UpAxis::Y), hash?)
+        }
         _ => bail!(
             "{}: unknown marker track format (expected .abc, .c3d, .trc, .usd, .usda, .usdc or .usdz)",
             file.display()
@@ -172,8 +185,8 @@ fn without_subject_prefix(file: &Path, names: Vec<String>) -> Vec<String> {
         .collect()
 }
 
-fn from_c3d(file: &Path, c: c3d::C3dPoints, up_axis: UpAxis) -> Result<MarkerTrack> {
-    Ok(MarkerTrack {
+fn from_c3d(file: &Path, c: c3d::C3dPoints, up_axis: UpAxis, hash: String) -> MarkerTrack {
+    MarkerTrack {
         file: file.to_path_buf(),
         names: without_subject_prefix(file, c.labels),
         frames: (0..c.positions.len())
@@ -185,12 +198,12 @@ fn from_c3d(file: &Path, c: c3d::C3dPoints, up_axis: UpAxis) -> Result<MarkerTra
             up_axis,
         },
         time_codes_per_second: c.rate,
-        content_hash: crate::provenance::file_hash(file)?,
-    })
+        content_hash: hash,
+    }
 }
 
-fn from_trc(file: &Path, t: trc::TrcPoints, up_axis: UpAxis) -> Result<MarkerTrack> {
-    Ok(MarkerTrack {
+fn from_trc(file: &Path, t: trc::TrcPoints, up_axis: UpAxis, hash: String) -> MarkerTrack {
+    MarkerTrack {
         file: file.to_path_buf(),
         names: without_subject_prefix(file, t.names),
         frames: t.frames,
@@ -200,8 +213,8 @@ fn from_trc(file: &Path, t: trc::TrcPoints, up_axis: UpAxis) -> Result<MarkerTra
             up_axis,
         },
         time_codes_per_second: t.rate,
-        content_hash: crate::provenance::file_hash(file)?,
-    })
+        content_hash: hash,
+    }
 }
 
 /// One frame's markers in the neutral set's order, `None` where occluded.

@@ -22,6 +22,7 @@ pub mod merge;
 pub mod noise;
 pub mod qc;
 pub mod retarget;
+pub mod shot_flags;
 pub mod solve;
 pub mod stage;
 pub mod track;

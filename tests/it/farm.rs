@@ -1,7 +1,8 @@
 //! Farm jobs for whole sequences, run for real: the sample's two-shot
 //! sequence as an Open Job Description bundle, checked and run by
 //! `openjd-cli` (PyPI), merged, re-bundled for a nightly re-solve; a task
-//! stopped by SIGTERM; an OpenCue outline.
+//! stopped by SIGTERM; an OpenCue outline; an optical capture day's
+//! calibration take in the manifest.
 
 use crate::util::*;
 
@@ -546,4 +547,113 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
         s(&job.join("template.yaml")),
     ]);
     assert!(ok, "{log}");
+}
+
+/// A capture day in SEQ.toml: its world-space shot is stabilised and aligned
+/// on the day's calibration take by the farm's tasks, and a changed take
+/// re-solves the shot the next night.
+#[test]
+fn a_capture_days_calibration_take_drives_the_farm_and_the_nightly() {
+    let dir = tmp();
+    let d = dir.path().join("seq");
+    sample(&d);
+    c3dref(&[
+        "world",
+        s(&d.join("shot/markers.usda")),
+        s(&d.join("markers_neutral.usda")),
+        s(&d.join("world.c3d")),
+        s(&d.join("world.trc")),
+    ]);
+    let take = d.join("take.usda");
+    c3dref(&[
+        "take",
+        s(&d.join("shot/markers.usda")),
+        "1001",
+        "12",
+        s(&take),
+    ]);
+    let seq = d.join("optical.toml");
+    std::fs::write(
+        &seq,
+        r#"version = 1
+name = "optical"
+puppet = "puppet.usda"
+markers = "markers_neutral.usda"
+method = "qp"
+output = "farm"
+chunk_size = 60
+
+[day.d1]
+calibration = "take.usda"
+stabilise = true
+
+[[shot]]
+name = "w010"
+markers = "world.c3d"
+day = "d1"
+"#,
+    )
+    .unwrap();
+    let job = dir.path().join("job");
+    bundle_ok(&seq, &job, None);
+    let template = std::fs::read_to_string(job.join("template.yaml")).unwrap();
+    assert!(
+        template.contains("--calibration") && template.contains("--stabilise"),
+        "{template}"
+    );
+    run_bundle(&job);
+    let layer = d.join("farm/w010/w010.usda");
+    let e = compare(&layer, &d.join("shot/truth_weights.usda"));
+    assert!(e["mae"].as_f64().unwrap() < 0.05, "{e}");
+    let rec = c3dref(&["layer-data", s(&layer)]);
+    assert!(
+        rec.contains("take.usda") && rec.contains("stabilise"),
+        "{rec}"
+    );
+    let night = dir.path().join("night");
+    let err = String::from_utf8_lossy(&bundle(&seq, &night, Some(&job)).stderr).to_string();
+    assert!(err.contains("nothing changed"), "{err}");
+    // A new take that day: the shot is re-solved.
+    std::fs::remove_file(&take).unwrap();
+    c3dref(&[
+        "take",
+        s(&d.join("shot/markers.usda")),
+        "1002",
+        "12",
+        s(&take),
+    ]);
+    let err = bundle_ok(&seq, &night, Some(&job));
+    assert!(err.contains("calibration"), "{err}");
+    let nb = farmref(&["bundle", s(&night)]);
+    assert_eq!(step_names(&nb), ["Solve-w010", "Merge-w010", "Report-w010"]);
+    // A day that is not there, and a calibration with a neutral frame.
+    let text = std::fs::read_to_string(&seq).unwrap();
+    std::fs::write(&seq, text.replace("day = \"d1\"", "day = \"d2\"")).unwrap();
+    fdls_fails(
+        &[
+            "farm",
+            "bundle",
+            "--sequence",
+            s(&seq),
+            "--out",
+            s(&dir.path().join("x")),
+        ],
+        &["optical.toml", "w010", "\"d2\"", "d1"],
+    );
+    std::fs::write(
+        &seq,
+        text.replace("day = \"d1\"", "day = \"d1\"\nneutral_frame = 1001"),
+    )
+    .unwrap();
+    fdls_fails(
+        &[
+            "farm",
+            "bundle",
+            "--sequence",
+            s(&seq),
+            "--out",
+            s(&dir.path().join("x")),
+        ],
+        &["optical.toml", "w010", "calibration or neutral_frame"],
+    );
 }

@@ -294,7 +294,30 @@ fn ict_learned_solve_beats_the_matching_solve() {
     }
     ict_refinement_is_exact(&ict, &m, dir.path());
     ict_real_performance(&ict, &m, dir.path());
+    ict_optical_capture(&ict, &m, dir.path());
     ict_artist_loop(&ict, &m, dir.path());
+}
+
+/// sh070, the real take by another actor as a world-space optical capture:
+/// stabilised and aligned on the day's calibration take, the default learned
+/// solve meets the figure.
+fn ict_optical_capture(ict: &Path, m: &Path, d: &Path) {
+    let out = d.join("sh070.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(m),
+        "--shot",
+        s(&ict.join("shots/sh070/markers.c3d")),
+        "--calibration",
+        s(&ict.join("shots/sh070/calib_neutral.c3d")),
+        "--stabilise",
+        "--out",
+        s(&out),
+    ]);
+    let e = compare(&out, &ict.join("shots/sh070/truth_weights.usda"));
+    eprintln!("sh070 learned: {e}");
+    assert!(e["mae"].as_f64().unwrap() <= 0.060, "sh070 learned: {e}");
 }
 
 /// The default learned solve's per-frame MAP fit and its temporal solve on

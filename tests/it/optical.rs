@@ -7,22 +7,6 @@ use std::path::Path;
 
 use crate::util::*;
 
-fn c3dref(args: &[&str]) -> String {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/c3dref.py");
-    let out = std::process::Command::new(python())
-        .arg(path)
-        .args(args)
-        .output()
-        .expect("run python");
-    assert!(
-        out.status.success(),
-        "c3dref.py {args:?} failed:\n{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
 /// The largest coordinate difference of two position tables (null where
 /// occluded: occlusion must agree exactly), relative to max(1, |coordinate|).
 fn max_difference(a: &serde_json::Value, b: &serde_json::Value) -> f64 {

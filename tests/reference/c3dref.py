@@ -11,6 +11,8 @@ Usage:
                                   in mm, Z up (C3D) and Y up (TRC)
   c3dref.py take SHOT FRAME N OUT.usda
                                   a calibration take: FRAME of SHOT held N frames
+  c3dref.py bench-c3d OUT FRAMES MARKERS   a long float C3D (the read benchmark)
+  c3dref.py read-time C3D [REPEATS]  ezc3d's best read time, seconds
   c3dref.py layer-data LAYER     its customLayerData (fdls's provenance) as JSON
   c3dref.py head STAGE NEUTRAL MARKER TRACK.c3d
                                   the distance (puppet units) of the puppet's
@@ -374,6 +376,36 @@ def head(stage, neutral, marker, track):
     print(json.dumps({"frames": len(out), "max": max(out), "mean": sum(out) / len(out), "units_mm": mpu * 1000}))
 
 
+def bench_c3d(out, frames, markers):
+    """A long float C3D for the read benchmark, and ezc3d's read time of it."""
+    import time
+    import ezc3d
+    frames, markers = int(frames), int(markers)
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [120.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = [f"m{i:03d}" for i in range(markers)]
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    c["header"]["points"]["first_frame"] = 1000
+    pts = np.ones((4, markers, frames))
+    pts[:3] = np.random.default_rng(1).uniform(-500, 2000, (3, markers, frames))
+    c["data"]["points"] = pts
+    c.write(out)
+    print(json.dumps({"frames": frames, "markers": markers}))
+
+
+def read_time(path, repeats="3"):
+    """The best of `repeats` reads of a C3D's points by ezc3d, seconds."""
+    import time
+    import ezc3d
+    best = float("inf")
+    for _ in range(int(repeats)):
+        t = time.perf_counter()
+        c = ezc3d.c3d(path)
+        _ = c["data"]["points"]
+        best = min(best, time.perf_counter() - t)
+    print(json.dumps({"ezc3d_s": best}))
+
+
 def layer_data(layer):
     from pxr import Sdf
     print(json.dumps(Sdf.Layer.FindOrOpen(layer).customLayerData, default=str))
@@ -381,4 +413,5 @@ def layer_data(layer):
 
 if __name__ == "__main__":
     cmd, args = sys.argv[1], sys.argv[2:]
-    {"fixtures": fixtures, "world": world, "take": take, "head": head, "layer-data": layer_data}[cmd](*args)
+    {"fixtures": fixtures, "world": world, "take": take, "head": head, "layer-data": layer_data,
+     "bench-c3d": bench_c3d, "read-time": read_time}[cmd](*args)

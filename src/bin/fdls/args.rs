@@ -9,14 +9,14 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use fdls::base::frames::FrameRange;
 use fdls::base::names::NamePatterns;
-use fdls::base::units::UpAxis;
 use fdls::net::Manifest;
+use fdls::pipeline::shot_flags::{AlignFlags, Axis, StabiliseFlags};
 use fdls::pipeline::{
     self, anchor, bundle, compare, finetune, merge, noise, qc, retarget, solve, stage, train,
 };
 use fdls::report::qc::QcRequest;
 use fdls::solve::priors::PriorsSpec;
-use fdls::solve::shot::{Calibration, ShotInputs, ShotOptions, Stabilise, DEFAULT_ANCHOR_WIDTH_MM};
+use fdls::solve::shot::ShotInputs;
 
 #[derive(Parser)]
 #[command(
@@ -122,87 +122,13 @@ pub struct RigArgs {
 }
 
 impl RigArgs {
-    fn inputs(&self, shot: PathBuf) -> Result<(ShotInputs, Option<Manifest>)> {
+    pub fn inputs(&self, shot: PathBuf) -> Result<(ShotInputs, Option<Manifest>)> {
         pipeline::shot_inputs(
             self.model.as_deref(),
             self.puppet.clone(),
             self.markers.clone(),
             shot,
         )
-    }
-}
-
-/// Shape alignment of the shot: the same flags for every command.
-#[derive(Args)]
-pub struct AlignArgs {
-    /// Align the shot on this (neutral) frame (shorthand for an anchor layer holding one neutral anchor).
-    #[arg(long, conflicts_with = "anchors")]
-    pub neutral_frame: Option<f64>,
-    /// Align the shot on the anchor poses of this layer (`fdls anchor add`).
-    #[arg(long)]
-    pub anchors: Option<PathBuf>,
-    /// Kernel width of the local (second and later) anchors: RMS marker
-    /// distance, in mm, at which an anchor's offsets fall to 61%.
-    #[arg(long, default_value_t = DEFAULT_ANCHOR_WIDTH_MM)]
-    pub anchor_width_mm: f64,
-    /// Skip track markers that the neutral set does not name instead of failing.
-    #[arg(long)]
-    pub ignore_unknown_markers: bool,
-    /// The capture day's neutral calibration take (any track format): its
-    /// robust mean is the shot's global neutral anchor (replaces --neutral-frame).
-    #[arg(long, conflicts_with = "neutral_frame")]
-    pub calibration: Option<PathBuf>,
-    /// Frames of the calibration take to use (default: all).
-    #[arg(long, requires = "calibration")]
-    pub calibration_frames: Option<FrameRange>,
-    /// Rigidly stabilise a world-space track (optical capture) onto the
-    /// puppet's neutral, frame by frame, on the markers expression moves least.
-    #[arg(long)]
-    pub stabilise: bool,
-    /// With --stabilise: the markers that carry the head (names and globs),
-    /// instead of those the puppet says expression moves least.
-    #[arg(long, requires = "stabilise")]
-    pub rigid_markers: Option<NamePatterns>,
-    /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
-    #[arg(long, value_enum)]
-    pub shot_up_axis: Option<Axis>,
-}
-
-/// An up axis on the command line.
-#[derive(Clone, Copy, PartialEq, ValueEnum)]
-pub enum Axis {
-    #[value(name = "Y", alias = "y")]
-    Y,
-    #[value(name = "Z", alias = "z")]
-    Z,
-}
-
-impl Axis {
-    pub fn up(self) -> UpAxis {
-        match self {
-            Axis::Y => UpAxis::Y,
-            Axis::Z => UpAxis::Z,
-        }
-    }
-}
-
-impl AlignArgs {
-    fn options(&self, frames: Option<FrameRange>) -> ShotOptions {
-        ShotOptions {
-            frames,
-            neutral_frame: self.neutral_frame,
-            anchors: self.anchors.clone(),
-            anchor_width_mm: Some(self.anchor_width_mm),
-            ignore_unknown_markers: self.ignore_unknown_markers,
-            calibration: self.calibration.clone().map(|take| Calibration {
-                take,
-                frames: self.calibration_frames.clone(),
-            }),
-            stabilise: self.stabilise.then(|| Stabilise {
-                rigid_markers: self.rigid_markers.clone(),
-            }),
-            shot_up_axis: self.shot_up_axis.map(Axis::up),
-        }
     }
 }
 
@@ -231,7 +157,7 @@ pub struct SolveArgs {
     #[arg(long)]
     frames: Option<FrameRange>,
     #[command(flatten)]
-    align: AlignArgs,
+    align: AlignFlags,
     /// With --model: the jaw pass. Write only the jaw network's channels (all others 0).
     #[arg(long, conflicts_with = "jaw")]
     jaw_only: bool,
@@ -364,7 +290,7 @@ pub struct FinetuneArgs {
     #[arg(long)]
     frames: Option<FrameRange>,
     #[command(flatten)]
-    align: AlignArgs,
+    align: AlignFlags,
     /// λ of the temporal smoothness term (mm² per squared weight step); 0 = off.
     #[arg(long, default_value_t = 0.0)]
     smoothness: f64,
@@ -404,7 +330,7 @@ pub struct ReportArgs {
     #[arg(long)]
     truth: Option<PathBuf>,
     #[command(flatten)]
-    align: AlignArgs,
+    align: AlignFlags,
     /// Also plot this marker group (names/globs, e.g. `lip*`); repeatable.
     #[arg(long)]
     marker_set: Vec<NamePatterns>,
@@ -532,51 +458,12 @@ pub enum TrackCommand {
         shot_up_axis: Option<Axis>,
     },
     /// Rigidly stabilise a world-space track into head space and write it as a USD Points track.
-    Stabilise(StabiliseArgs),
-}
-
-#[derive(Args)]
-pub struct StabiliseArgs {
-    #[command(flatten)]
-    rig: RigArgs,
-    /// The world-space track (C3D, TRC, USD or Alembic).
-    #[arg(long)]
-    shot: PathBuf,
-    /// The markers that carry the head (names and globs), instead of those
-    /// the puppet says expression moves least.
-    #[arg(long)]
-    rigid_markers: Option<NamePatterns>,
-    /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
-    #[arg(long, value_enum)]
-    shot_up_axis: Option<Axis>,
-    /// Frames to write (default: all).
-    #[arg(long)]
-    frames: Option<FrameRange>,
-    /// Skip track markers that the neutral set does not name instead of failing.
-    #[arg(long)]
-    ignore_unknown_markers: bool,
-    /// The stabilised track (.usda or .usdc), in the puppet's units and up axis.
-    #[arg(long)]
-    out: PathBuf,
-}
-
-impl StabiliseArgs {
-    pub fn request(self) -> Result<pipeline::track::StabiliseRequest> {
-        let (inputs, _) = self.rig.inputs(self.shot.clone())?;
-        Ok(pipeline::track::StabiliseRequest {
-            inputs,
-            opts: ShotOptions {
-                frames: self.frames,
-                ignore_unknown_markers: self.ignore_unknown_markers,
-                stabilise: Some(Stabilise {
-                    rigid_markers: self.rigid_markers,
-                }),
-                shot_up_axis: self.shot_up_axis.map(Axis::up),
-                ..Default::default()
-            },
-            out: self.out,
-        })
-    }
+    Stabilise {
+        #[command(flatten)]
+        rig: RigArgs,
+        #[command(flatten)]
+        flags: StabiliseFlags,
+    },
 }
 
 #[derive(Subcommand)]

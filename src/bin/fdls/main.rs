@@ -11,6 +11,7 @@ use clap::Parser;
 
 use args::{AbcCommand, Cli, Command, FarmCommand, ProgressMode, RigCommand, TrackCommand};
 use fdls::base::{cancel, error, logging, progress};
+use fdls::pipeline::shot_flags::Axis;
 use fdls::pipeline::{self, Outcome};
 
 fn main() -> ExitCode {
@@ -65,14 +66,21 @@ fn run(cmd: Command, json: bool) -> Result<()> {
         Command::Demo { out } => emit(pipeline::demo::run(&out)?, json),
         Command::Track { command } => match command {
             TrackCommand::Dump { shot, shot_up_axis } => emit(
-                pipeline::inspect::track_dump(&shot, shot_up_axis.map(args::Axis::up))?,
+                pipeline::inspect::track_dump(&shot, shot_up_axis.map(Axis::up))?,
                 json,
             ),
             TrackCommand::Info { shot, shot_up_axis } => emit(
-                pipeline::inspect::track_info(&shot, shot_up_axis.map(args::Axis::up))?,
+                pipeline::inspect::track_info(&shot, shot_up_axis.map(Axis::up))?,
                 json,
             ),
-            TrackCommand::Stabilise(a) => emit(pipeline::track::run(&a.request()?)?, json),
+            TrackCommand::Stabilise { rig, flags } => {
+                let req = pipeline::track::StabiliseRequest {
+                    inputs: rig.inputs(flags.shot.clone())?.0,
+                    opts: flags.options(),
+                    out: flags.out,
+                };
+                emit(pipeline::track::run(&req)?, json)
+            }
         },
         Command::Abc { command } => match command {
             AbcCommand::Ls { file } => emit(pipeline::inspect::abc_ls(&file)?, json),

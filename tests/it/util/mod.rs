@@ -1,6 +1,7 @@
 //! Rust helpers of the integration tests: run the real `fdls` binary (and
 //! read its `--json` outcome), run a Python reference script of
-//! `tests/reference/` (usd-core, scipy, PyAlembic, PyYAML), find the ICT data.
+//! `tests/reference/` (usd-core, scipy, PyAlembic, PyYAML, ezc3d, py-c3d),
+//! find the ICT data.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -95,6 +96,11 @@ pub fn venv_tool(name: &str) -> PathBuf {
         p.display()
     );
     p
+}
+
+/// Runs tests/reference/c3dref.py (ezc3d, py-c3d, usd-core); returns stdout.
+pub fn c3dref(args: &[&str]) -> String {
+    reference("c3dref.py", args)
 }
 
 /// Runs tests/reference/farmref.py (PyYAML, XML DOM) and returns its JSON.
