@@ -361,7 +361,15 @@ pub fn parse(file: &Path, data: &[u8]) -> Result<C3dPoints> {
     let labels = point_labels(file, &params, layout.points)?;
     let need = layout.frames.saturating_mul(layout.frame_bytes);
     let have = data.len().saturating_sub(layout.data_at);
-    if need > have {
+    if layout.frames == 0 {
+        bail!(
+            "{}: the C3D file holds no frames (header frames {}-{})",
+            file.display(),
+            layout.first_frame,
+            layout.last_frame
+        );
+    }
+    if need > have || layout.data_at > data.len() {
         bail!(
             "{}: truncated C3D: {} frames of {} points need {need} bytes of data from byte {}, the file holds {have}",
             file.display(),
@@ -426,6 +434,7 @@ struct Layout {
     points: usize,
     frames: usize,
     first_frame: u32,
+    last_frame: u16,
     rate: f64,
     scale: f64,
     data_at: usize,
@@ -470,6 +479,7 @@ impl Layout {
             points,
             frames,
             first_frame,
+            last_frame: last,
             rate,
             scale,
             data_at: (start_block - 1) * BLOCK,
@@ -533,6 +543,23 @@ mod tests {
             assert_eq!(dec_to_ieee(dec).to_bits(), v.to_bits(), "{v}");
         }
         assert_eq!(dec_to_ieee([0, 0, 0x12, 0x34]).to_bits(), 0.0f32.to_bits());
+    }
+
+    /// fuzz/artifacts/c3d/crash-4464e86d: no frames (last before first) and
+    /// the data section past the end of the file sliced out of range.
+    #[test]
+    fn no_frames_and_data_past_the_end_are_errors() {
+        let mut d = vec![0u8; 1088];
+        d[..24].copy_from_slice(&[
+            2, 0x50, 1, 0, 0, 0, 57, 0, 18, 0, 0, 0, 0xcd, 0xcc, 0x4c, 0x3d, 6, 0, 0, 0, 0, 0,
+            0xc8, 0x42,
+        ]);
+        d[512..516].copy_from_slice(&[1, 0x50, 1, 84]);
+        let e = parse(Path::new("z.c3d"), &d).unwrap_err().to_string();
+        assert!(e.contains("z.c3d") && e.contains("no frames"), "{e}");
+        d[8] = 60; // frames 57-60, data at block 6: past the end
+        let e = parse(Path::new("z.c3d"), &d).unwrap_err().to_string();
+        assert!(e.contains("truncated"), "{e}");
     }
 
     #[test]

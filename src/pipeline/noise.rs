@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::dataset::noise::estimate;
 use crate::provenance::{check_overwritable_json, Stage};
-use crate::solve::shot::{prepare, ShotInputs, ShotOptions};
+use crate::solve::shot::{prepare, ShotInputs};
 
 /// A shot to estimate jitter from (also the flags of `fdls noise`).
 #[derive(Debug, Clone, clap::Args)]
@@ -22,9 +22,9 @@ pub struct NoiseRequest {
     /// The shot's marker track.
     #[arg(long)]
     pub shot: PathBuf,
-    /// The frame to align on.
-    #[arg(long)]
-    pub neutral_frame: Option<f64>,
+    /// Alignment and, for an optical capture, stabilisation.
+    #[command(flatten)]
+    pub align: super::shot_flags::AlignFlags,
     /// Noise model JSON to write (the training config's noise_file).
     #[arg(long)]
     pub out: PathBuf,
@@ -64,10 +64,7 @@ impl super::Outcome for NoiseOutcome {}
 /// Estimates and writes the noise model.
 pub fn run(req: &NoiseRequest) -> Result<NoiseOutcome> {
     check_overwritable_json(&req.out, "sigma_mm")?;
-    let opts = ShotOptions {
-        neutral_frame: req.neutral_frame,
-        ..Default::default()
-    };
+    let opts = req.align.options(None);
     let inputs = ShotInputs {
         puppet: req.puppet.clone(),
         markers: req.markers.clone(),

@@ -258,7 +258,7 @@ def fixtures(d):
     print(json.dumps({k: len(v["positions"]) for k, v in expected.items()}))
 
 
-def write_trc(path, labels, frames, rate, units):
+def write_trc(path, labels, frames, rate, units, first=1):
     lines = [
         f"PathFileType\t4\t(X/Y/Z)\t{path}",
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
@@ -268,7 +268,7 @@ def write_trc(path, labels, frames, rate, units):
         "",
     ]
     for f, row in enumerate(frames):
-        cells = [str(f + 1), f"{f / rate:.5f}"]
+        cells = [str(f + first), f"{f / rate:.5f}"]
         for p in row:
             cells += ["", "", ""] if p is None else [repr(float(v)) for v in p]
         lines.append("\t".join(cells))
@@ -325,7 +325,7 @@ def world(shot, neutral, out_c3d, out_trc):
         z_up.append(zr)
         y_up.append(yr)
     write_ezc3d(out_c3d, names, z_up, int(frames[0]), float(fps), "mm")
-    write_trc(out_trc, names, y_up, float(fps), "mm")
+    write_trc(out_trc, names, y_up, float(fps), "mm", int(frames[0]))
     print(json.dumps({"frames": len(frames), "markers": len(names)}))
 
 
