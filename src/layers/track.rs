@@ -15,6 +15,22 @@ use crate::usdio::{self, tokens, AttrSpec, LayerBuilder, LayerMeta};
 /// The prim the track's points are written to.
 pub const TRACK_PRIM: &str = "/Track/Markers";
 
+/// A Points prim at `path` (under a typeless root) carrying the marker names:
+/// the layout of neutral marker sets and Points tracks.
+pub fn marker_points(b: &mut LayerBuilder, path: &str, names: &[String]) -> Result<()> {
+    let root = &path[..path[1..].find('/').map(|i| i + 1).unwrap_or(path.len())];
+    b.prim(root, Specifier::Def, None)?;
+    b.prim(path, Specifier::Def, Some(tokens::POINTS_TYPE))?;
+    b.attr(
+        path,
+        AttrSpec::new(tokens::MARKER_NAMES, "token[]")
+            .uniform()
+            .custom(),
+        usdio::tokens(names),
+    )?;
+    Ok(())
+}
+
 /// Writes `track` (markers named `names`) atomically, refusing to replace a
 /// file fdls did not write.
 pub fn write_track_layer(
@@ -35,15 +51,7 @@ pub fn write_track_layer(
     b.time_and_units(&track.frames, meta);
     b.layer_meta(tokens::DEFAULT_PRIM, Value::Token("Track".into()));
     b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data());
-    b.prim("/Track", Specifier::Def, None)?;
-    b.prim(TRACK_PRIM, Specifier::Def, Some(tokens::POINTS_TYPE))?;
-    b.attr(
-        TRACK_PRIM,
-        AttrSpec::new(tokens::MARKER_NAMES, "token[]")
-            .uniform()
-            .custom(),
-        usdio::tokens(names),
-    )?;
+    marker_points(&mut b, TRACK_PRIM, names)?;
     let (mut pts, mut ids) = (Vec::new(), Vec::new());
     for (&f, row) in track.frames.iter().zip(&track.x) {
         let seen: Vec<(i64, [f64; 3])> = row

@@ -15,7 +15,7 @@ use crate::provenance::{self, Role, Stage};
 use crate::rig::animation::{self, WeightAnimation};
 use crate::solve::finetune::{finetune, FinetuneSpec};
 use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions};
-use crate::solve::stabilise::{self, HeadStabiliser};
+use crate::solve::stabilise;
 
 /// A fine-tune of a shot's solve.
 #[derive(Debug, Clone, Default)]
@@ -225,12 +225,7 @@ fn fit(
     // solve refitted it to its own.
     let track = match &req.opts.stabilise {
         Some(stab) => {
-            let s = HeadStabiliser::new(
-                &prep.marker_puppet,
-                &prep.markers.names,
-                stab.rigid_markers.as_ref(),
-                prep.mm_per_unit(),
-            )?;
+            let s = prep.head_stabiliser(stab)?;
             let fps = prep.meta.time_codes_per_second;
             stabilise::apply(&track, &s.refit(&prep.marker_puppet, &track, &start, fps))
         }

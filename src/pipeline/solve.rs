@@ -21,7 +21,7 @@ use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
 use crate::solve::refine::{refine_track, DataTerm, Prior};
 use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions, Stabilise};
-use crate::solve::stabilise::{self, HeadStabiliser, Restabiliser};
+use crate::solve::stabilise::{self, Restabiliser};
 use crate::solve::temporal::{self, Block, Smoothing, TemporalProblem};
 use crate::solve::FrameSolve;
 
@@ -350,12 +350,7 @@ fn head_refits(
     solve: impl Fn(&AlignedTrack) -> Vec<FrameSolve>,
 ) -> Result<(Vec<FrameSolve>, AlignedTrack, stabilise::HeadMotion)> {
     const ROUNDS: usize = 2;
-    let s = HeadStabiliser::new(
-        &prep.marker_puppet,
-        &prep.markers.names,
-        stab.rigid_markers.as_ref(),
-        prep.mm_per_unit(),
-    )?;
+    let s = prep.head_stabiliser(stab)?;
     let original = &prep.track;
     let fps = prep.meta.time_codes_per_second;
     let (mut track, mut correction) = (original.clone(), Vec::new());

@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::layers::track::write_track_layer;
 use crate::provenance::Stage;
 use crate::solve::shot::{read_shot, ShotInputs, ShotOptions};
-use crate::solve::stabilise::{head_range, HeadStabiliser};
+use crate::solve::stabilise::head_range;
 
 /// A track to stabilise: the rig, the track and how to read it
 /// (`opts.stabilise` must be set), and where to write it.
@@ -68,22 +68,9 @@ pub fn run(req: &StabiliseRequest) -> Result<StabiliseOutcome> {
     crate::provenance::check_overwritable(&req.out)?;
     let mut prep = read_shot(&req.inputs, &req.opts, Stage::StabilisedTrack)?;
     if let Some(range) = &req.opts.frames {
-        let idx: Vec<usize> = range
-            .time_codes()
-            .iter()
-            .filter_map(|&f| prep.track.frame_index(f))
-            .collect();
-        prep.keep_frames(&idx);
-        prep.provenance = prep
-            .provenance
-            .with(|s| s.frames = Some(range.text.clone()));
+        prep.keep_range(range);
     }
-    let stabiliser = HeadStabiliser::new(
-        &prep.marker_puppet,
-        &prep.markers.names,
-        stab.rigid_markers.as_ref(),
-        prep.mm_per_unit(),
-    )?;
+    let stabiliser = prep.head_stabiliser(stab)?;
     let head = prep.head_motion.clone().unwrap_or_default();
     let mm = prep.mm_per_unit();
     let (deg, dist) = head_range(&head, stabiliser.centre(&prep.marker_puppet));

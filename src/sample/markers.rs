@@ -6,7 +6,8 @@ use std::path::Path;
 use anyhow::Result;
 
 use super::face::{nearest_vertex, Face, MARKERS};
-use super::{marker_points, sample_layer};
+use super::sample_layer;
+use crate::layers::track::marker_points;
 use crate::usdio::{self, tokens, AttrSpec};
 
 /// Writes the neutral markers; returns the vertex each marker is painted at.

@@ -19,10 +19,10 @@ use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use openusd::sdf::{Specifier, Value};
+use openusd::sdf::Value;
 
 use crate::base::units::{StageUnits, UpAxis};
-use crate::usdio::{self, tokens, AttrSpec, LayerBuilder};
+use crate::usdio::{tokens, LayerBuilder};
 
 /// The sample shot's first frame.
 pub const FIRST_FRAME: f64 = 1001.0;
@@ -110,21 +110,6 @@ fn sample_layer(default_prim: &str) -> LayerBuilder {
     );
     b.layer_meta(tokens::UP_AXIS, Value::Token(UNITS.up_axis.token().into()));
     b
-}
-
-/// A Points prim (under a typeless root) carrying the marker names.
-fn marker_points(b: &mut LayerBuilder, path: &str, names: &[String]) -> Result<()> {
-    let root = &path[..path[1..].find('/').map(|i| i + 1).unwrap_or(path.len())];
-    b.prim(root, Specifier::Def, None)?;
-    b.prim(path, Specifier::Def, Some(tokens::POINTS_TYPE))?;
-    b.attr(
-        path,
-        AttrSpec::new(tokens::MARKER_NAMES, "token[]")
-            .uniform()
-            .custom(),
-        usdio::tokens(names),
-    )?;
-    Ok(())
 }
 
 /// Deterministic pseudo-random numbers, so the sample is byte-identical everywhere.

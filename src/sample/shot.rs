@@ -8,10 +8,9 @@ use anyhow::Result;
 use openusd::sdf::Value;
 
 use super::face::{smoothstep, MARKERS};
-use super::{
-    marker_points, sample_layer, Lcg, SampleFiles, ANIM_PATH, FIRST_FRAME, FPS, FRAMES, UNITS,
-};
+use super::{sample_layer, Lcg, SampleFiles, ANIM_PATH, FIRST_FRAME, FPS, FRAMES, UNITS};
 use crate::layers;
+use crate::layers::track::marker_points;
 use crate::provenance::{Provenance, Stage};
 use crate::rig::animation::WeightAnimation;
 use crate::usdio::{self, tokens, LayerMeta};

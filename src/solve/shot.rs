@@ -156,6 +156,30 @@ impl PreparedShot {
         self.puppet.units.mm_per_unit()
     }
 
+    /// Keeps the frames of `range` (checked by [`read_shot`]), recorded in the provenance.
+    pub fn keep_range(&mut self, range: &FrameRange) {
+        let idx: Vec<usize> = range
+            .time_codes()
+            .iter()
+            .filter_map(|&f| self.track.frame_index(f))
+            .collect();
+        self.keep_frames(&idx);
+        self.provenance = self
+            .provenance
+            .clone()
+            .with(|s| s.frames = Some(range.text.clone()));
+    }
+
+    /// The head stabiliser of `stab` on this shot's puppet and markers.
+    pub fn head_stabiliser(&self, stab: &Stabilise) -> Result<HeadStabiliser> {
+        HeadStabiliser::new(
+            &self.marker_puppet,
+            &self.markers.names,
+            stab.rigid_markers.as_ref(),
+            self.mm_per_unit(),
+        )
+    }
+
     /// Keeps the track's (and head motion's) frames at indices `idx`.
     pub fn keep_frames(&mut self, idx: &[usize]) {
         self.track = self.track.select_indices(idx);
@@ -170,15 +194,7 @@ pub fn prepare(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<
     let mut prep = read_shot(inputs, opts, stage)?;
     prep.shape_align(inputs, opts)?;
     if let Some(range) = &opts.frames {
-        let idx: Vec<usize> = range
-            .time_codes()
-            .iter()
-            .filter_map(|&f| prep.track.frame_index(f))
-            .collect();
-        prep.keep_frames(&idx);
-        prep.provenance = prep
-            .provenance
-            .with(|s| s.frames = Some(range.text.clone()));
+        prep.keep_range(range);
     }
     warn_on_empty_frames(&prep.track);
     Ok(prep)

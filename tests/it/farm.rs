@@ -557,13 +557,7 @@ fn a_capture_days_calibration_take_drives_the_farm_and_the_nightly() {
     let dir = tmp();
     let d = dir.path().join("seq");
     sample(&d);
-    c3dref(&[
-        "world",
-        s(&d.join("shot/markers.usda")),
-        s(&d.join("markers_neutral.usda")),
-        s(&d.join("world.c3d")),
-        s(&d.join("world.trc")),
-    ]);
+    world_capture(&d);
     let take = d.join("take.usda");
     c3dref(&[
         "take",

@@ -189,13 +189,7 @@ fn bad_optical_tracks_are_clear_errors() {
 /// C3D (mm, Z up) and TRC (mm, Y up).
 fn world_sample(d: &Path) {
     sample(d);
-    c3dref(&[
-        "world",
-        s(&d.join("shot/markers.usda")),
-        s(&d.join("markers_neutral.usda")),
-        s(&d.join("world.c3d")),
-        s(&d.join("world.trc")),
-    ]);
+    world_capture(d);
 }
 
 #[test]
@@ -361,70 +355,40 @@ fn a_calibration_take_of_the_neutral_frame_aligns_like_the_neutral_frame() {
     // Refused: with --neutral-frame; calibration frames the take lacks; a
     // take in world space while the shot is not stabilised.
     let o = d.join("x.usda");
-    let err = fdls_fails(
-        &[
+    let (puppet, neutral, shot) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
+    let refused = |extra: &[&str], needles: &[&str]| {
+        let mut a = vec![
             "solve",
             "--method",
             "qp",
             "--puppet",
-            s(&d.join("puppet.usda")),
+            s(&puppet),
             "--markers",
-            s(&d.join("markers_neutral.usda")),
+            s(&neutral),
             "--shot",
-            s(&d.join("shot/markers.usda")),
-            "--calibration",
-            s(&take),
-            "--neutral-frame",
-            "1001",
+            s(&shot),
             "--out",
             s(&o),
-        ],
+        ];
+        a.extend_from_slice(extra);
+        fdls_fails(&a, needles)
+    };
+    let err = refused(
+        &["--calibration", s(&take), "--neutral-frame", "1001"],
         &["--neutral-frame"],
     );
     assert!(err.contains("--calibration"), "{err}");
-    fdls_fails(
-        &[
-            "solve",
-            "--method",
-            "qp",
-            "--puppet",
-            s(&d.join("puppet.usda")),
-            "--markers",
-            s(&d.join("markers_neutral.usda")),
-            "--shot",
-            s(&d.join("shot/markers.usda")),
-            "--calibration",
-            s(&take),
-            "--calibration-frames",
-            "1-20",
-            "--out",
-            s(&o),
-        ],
+    refused(
+        &["--calibration", s(&take), "--calibration-frames", "1-20"],
         &["take.usda", "1-20", "frame 13"],
     );
-    c3dref(&[
-        "world",
-        s(&d.join("shot/markers.usda")),
-        s(&d.join("markers_neutral.usda")),
-        s(&d.join("world.c3d")),
-        s(&d.join("world.trc")),
-    ]);
-    fdls_fails(
-        &[
-            "solve",
-            "--method",
-            "qp",
-            "--puppet",
-            s(&d.join("puppet.usda")),
-            "--markers",
-            s(&d.join("markers_neutral.usda")),
-            "--shot",
-            s(&d.join("shot/markers.usda")),
-            "--calibration",
-            s(&d.join("world.c3d")),
-            "--out",
-            s(&o),
-        ],
+    world_capture(d);
+    refused(
+        &["--calibration", s(&d.join("world.c3d"))],
         &["world.c3d", "not in the puppet's head space", "--stabilise"],
     );
     assert!(!o.exists());

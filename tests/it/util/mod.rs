@@ -103,6 +103,18 @@ pub fn c3dref(args: &[&str]) -> String {
     reference("c3dref.py", args)
 }
 
+/// The sample in `d` (written by [`sample`]) moved by a known rigid head
+/// motion into world space: `d/world.c3d` (mm, Z up) and `d/world.trc` (mm, Y up).
+pub fn world_capture(d: &Path) {
+    c3dref(&[
+        "world",
+        s(&d.join("shot/markers.usda")),
+        s(&d.join("markers_neutral.usda")),
+        s(&d.join("world.c3d")),
+        s(&d.join("world.trc")),
+    ]);
+}
+
 /// Runs tests/reference/farmref.py (PyYAML, XML DOM) and returns its JSON.
 pub fn farmref(args: &[&str]) -> serde_json::Value {
     json(&reference("farmref.py", args))
