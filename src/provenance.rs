@@ -543,6 +543,7 @@ pub fn check_overwritable(path: &Path) -> Result<()> {
     if path.is_dir() {
         anyhow::bail!("{}: is a directory, not a layer file", path.display());
     }
+    check_writable(path)?;
     let ours = usdio::custom_layer_data(path)
         .map(|d| d.map(|d| d.contains_key(PROVENANCE_KEY)).unwrap_or(false))
         .unwrap_or(false);
@@ -562,6 +563,7 @@ pub fn check_overwritable_json(path: &Path, key: &str) -> Result<()> {
     if !path.exists() {
         return Ok(());
     }
+    check_writable(path)?;
     let ours = std::fs::read_to_string(path)
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
@@ -574,6 +576,62 @@ pub fn check_overwritable_json(path: &Path, key: &str) -> Result<()> {
         .into());
     }
     Ok(())
+}
+
+/// A read-only file is someone's decision to keep it: refused, never replaced.
+pub fn check_writable(path: &Path) -> Result<()> {
+    let readonly = std::fs::metadata(path)
+        .map(|m| m.permissions().readonly())
+        .unwrap_or(false);
+    if readonly {
+        return Err(crate::base::error::ReadOnly {
+            path: path.to_path_buf(),
+        }
+        .into());
+    }
+    Ok(())
+}
+
+/// The output guard a command runs before it writes anything: no output is
+/// one of its inputs or another of its outputs (the same file, links
+/// resolved), whatever the spelling of the paths.
+pub fn check_outputs(outputs: &[&Path], inputs: &[&Path]) -> Result<()> {
+    let inputs: Vec<(&Path, PathBuf)> = inputs.iter().map(|p| (*p, resolved(p))).collect();
+    let mut seen: Vec<(&Path, PathBuf)> = Vec::new();
+    for out in outputs {
+        let o = resolved(out);
+        if let Some((inp, _)) = inputs.iter().find(|(_, r)| *r == o) {
+            anyhow::bail!(
+                "{}: is also this command's input {}; write the output to another file",
+                out.display(),
+                inp.display()
+            );
+        }
+        if let Some((other, _)) = seen.iter().find(|(_, r)| *r == o) {
+            anyhow::bail!(
+                "{}: is given as two outputs (also as {})",
+                out.display(),
+                other.display()
+            );
+        }
+        seen.push((out, o));
+    }
+    Ok(())
+}
+
+/// A path with links and `..` resolved: the file itself when it exists,
+/// else its folder's resolved path joined with its name.
+fn resolved(p: &Path) -> PathBuf {
+    if let Ok(c) = std::fs::canonicalize(p) {
+        return c;
+    }
+    let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    match (abs.parent(), abs.file_name()) {
+        (Some(dir), Some(name)) => std::fs::canonicalize(dir)
+            .map(|d| d.join(name))
+            .unwrap_or(abs.clone()),
+        _ => abs,
+    }
 }
 
 /// POSIX shell quoting: words of safe characters as they are, others in single quotes.

@@ -39,9 +39,29 @@ impl std::fmt::Display for NotOurs {
 
 impl std::error::Error for NotOurs {}
 
+/// An output path holds a read-only file: someone chose to keep it, so fdls
+/// refuses to replace it (even one fdls wrote).
+#[derive(Debug, Clone)]
+pub struct ReadOnly {
+    /// The file that would have been replaced.
+    pub path: PathBuf,
+}
+
+impl std::fmt::Display for ReadOnly {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}: is read-only; refusing to replace it. Make it writable to let fdls replace it, or choose another output",
+            self.path.display()
+        )
+    }
+}
+
+impl std::error::Error for ReadOnly {}
+
 /// Exit code of a stopped run: 128 + SIGTERM, what farm runtimes expect.
 pub const EXIT_STOPPED: u8 = 143;
-/// Exit code of a refusal to overwrite a file fdls did not write.
+/// Exit code of a refusal to overwrite a file (one fdls did not write, or a read-only one).
 pub const EXIT_NOT_OURS: u8 = 3;
 /// Exit code of every other failure (bad input, unreadable file, ...).
 pub const EXIT_FAILED: u8 = 1;
@@ -52,7 +72,7 @@ pub fn exit_code(e: &anyhow::Error) -> u8 {
         if cause.downcast_ref::<Stopped>().is_some() {
             return EXIT_STOPPED;
         }
-        if cause.downcast_ref::<NotOurs>().is_some() {
+        if cause.downcast_ref::<NotOurs>().is_some() || cause.downcast_ref::<ReadOnly>().is_some() {
             return EXIT_NOT_OURS;
         }
     }

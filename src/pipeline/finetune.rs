@@ -124,13 +124,16 @@ fn chosen_frames(
 
 /// Fine-tunes a solve layer on a shot and writes the result (`fdls finetune`).
 pub fn run(req: &FinetuneRequest) -> Result<FinetuneOutcome> {
-    provenance::check_overwritable(&req.out)?;
     if same_file(&req.out, &req.solve) {
         bail!(
             "{}: --out is the --solve layer; fine-tuning writes a new layer over it",
             req.out.display()
         );
     }
+    let mut inputs = req.inputs.files();
+    inputs.extend(req.opts.input_files());
+    provenance::check_outputs(&[&req.out], &inputs)?;
+    provenance::check_overwritable(&req.out)?;
     let read = crate::usdio::layer_stack(&req.solve)?;
     let mut opts = req.opts.clone();
     let range = opts.frames.take();

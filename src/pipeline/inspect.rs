@@ -318,6 +318,17 @@ impl super::Outcome for RigEvalOutcome {}
 
 /// Evaluates the puppet at the weights of a JSON object `{channel: weight}`.
 pub fn rig_eval(puppet: &Path, weights: &Path, out: &Path) -> Result<RigEvalOutcome> {
+    crate::provenance::check_outputs(&[out], &[puppet, weights])?;
+    if out.exists() {
+        if !is_points_json(out) {
+            return Err(crate::base::error::NotOurs {
+                path: out.to_path_buf(),
+                why: "not a JSON array of points".into(),
+            }
+            .into());
+        }
+        crate::provenance::check_writable(out)?;
+    }
     let p = crate::rig::read::read_puppet(puppet)?;
     let text = std::fs::read_to_string(weights)
         .with_context(|| format!("{}: cannot read", weights.display()))?;
@@ -344,6 +355,14 @@ pub fn rig_eval(puppet: &Path, weights: &Path, out: &Path) -> Result<RigEvalOutc
         points: out.to_path_buf(),
         count: pts.len(),
     })
+}
+
+/// Whether `path` holds what `rig eval` writes: a JSON array of points.
+fn is_points_json(path: &Path) -> bool {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<Vec<[f64; 3]>>(&t).ok())
+        .is_some()
 }
 
 /// `fdls abc ls` / `abc dump`: text or JSON about an Alembic archive.

@@ -52,6 +52,8 @@ impl super::Outcome for MergeOutcome {}
 
 /// Merges and writes.
 pub fn run(req: &MergeRequest) -> Result<MergeOutcome> {
+    let chunks: Vec<&std::path::Path> = req.chunks.iter().map(|c| c.as_path()).collect();
+    crate::provenance::check_outputs(&[&req.out], &chunks)?;
     check_overwritable(&req.out)?;
     progress::status(&format!("merging chunks into {}", req.out.display()));
     let files = merge::chunk_files(&req.chunks)?;

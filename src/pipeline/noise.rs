@@ -63,8 +63,11 @@ impl super::Outcome for NoiseOutcome {}
 
 /// Estimates and writes the noise model.
 pub fn run(req: &NoiseRequest) -> Result<NoiseOutcome> {
-    check_overwritable_json(&req.out, "sigma_mm")?;
     let opts = req.align.options(None);
+    let mut inputs = vec![req.puppet.as_path(), &req.markers, &req.shot];
+    inputs.extend(opts.input_files());
+    crate::provenance::check_outputs(&[&req.out], &inputs)?;
+    check_overwritable_json(&req.out, "sigma_mm")?;
     let inputs = ShotInputs {
         puppet: req.puppet.clone(),
         markers: req.markers.clone(),

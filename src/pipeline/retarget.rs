@@ -58,6 +58,7 @@ impl super::Outcome for RetargetOutcome {}
 
 /// Maps and writes.
 pub fn run(req: &RetargetRequest) -> Result<RetargetOutcome> {
+    crate::provenance::check_outputs(&[&req.out], &[&req.solve, &req.map, &req.to])?;
     check_overwritable(&req.out)?;
     let map = ChannelMap::read(&req.map)?;
     let src = read_weight_layer(&req.solve)?;

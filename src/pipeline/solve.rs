@@ -252,7 +252,16 @@ pub fn run(req: &SolveRequest) -> Result<SolveOutcome> {
             .unwrap_or_default()
     ));
     progress::fraction(0.05);
-    // Refuse early, before solving, if the outputs would replace an artist's file.
+    // Refuse early, before solving, if the outputs would replace an input or an artist's file.
+    let mut inputs = req.inputs.files();
+    inputs.extend(req.opts.input_files());
+    if let SolveMethod::Learned { jaw: Some(j), .. } = &req.method {
+        inputs.push(j);
+    }
+    let mut outputs = vec![req.out.as_path()];
+    outputs.extend(req.stage.as_deref());
+    outputs.extend(req.export_problem.as_deref());
+    provenance::check_outputs(&outputs, &inputs)?;
     provenance::check_overwritable(&req.out)?;
     if let Some(s) = &req.stage {
         provenance::check_overwritable(s)?;

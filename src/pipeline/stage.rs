@@ -88,6 +88,10 @@ pub fn held_samples(stack: &[PathBuf], channels: &[String]) -> Vec<String> {
 
 /// Assembles and writes the stage.
 pub fn run(req: &StageRequest) -> Result<StageOutcome> {
+    let mut inputs: Vec<&Path> = req.layers.iter().map(|l| l.as_path()).collect();
+    inputs.push(&req.puppet);
+    crate::provenance::check_outputs(&[&req.out], &inputs)?;
+    crate::provenance::check_overwritable(&req.out)?;
     let p = crate::rig::read::read_puppet(&req.puppet)?;
     let mut frames = Vec::new();
     let mut tcps = None;

@@ -65,6 +65,9 @@ pub fn run(req: &StabiliseRequest) -> Result<StabiliseOutcome> {
     let Some(stab) = &req.opts.stabilise else {
         bail!("track stabilise: no stabilisation asked for");
     };
+    let mut inputs = req.inputs.files();
+    inputs.extend(req.opts.input_files());
+    crate::provenance::check_outputs(&[&req.out], &inputs)?;
     crate::provenance::check_overwritable(&req.out)?;
     let mut prep = read_shot(&req.inputs, &req.opts, Stage::StabilisedTrack)?;
     if let Some(range) = &req.opts.frames {

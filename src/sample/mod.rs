@@ -87,6 +87,13 @@ const UNITS: StageUnits = StageUnits {
 /// anchor layers and the sequence manifest.
 pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     let files = SampleFiles::in_dir(dir);
+    // Refuse before writing anything: a user's file of the same name stays.
+    for f in files.all(dir) {
+        if f.extension().is_some_and(|e| e == "usda") {
+            crate::provenance::check_overwritable(&f)?;
+        }
+    }
+    sequence::check_replaceable(&files)?;
     let face = face::Face::new();
     let names: Vec<String> = face::channels()
         .iter()
@@ -100,10 +107,15 @@ pub fn write_sample(dir: &Path) -> Result<SampleFiles> {
     Ok(files)
 }
 
-/// A layer with the sample's stage metadata (centimetres, Y up).
+/// A layer with the sample's stage metadata (centimetres, Y up) and
+/// provenance (so a later `fdls sample` into the folder may replace it).
 fn sample_layer(default_prim: &str) -> LayerBuilder {
     let mut b = LayerBuilder::new();
     b.layer_meta(tokens::DEFAULT_PRIM, Value::Token(default_prim.into()));
+    b.layer_meta(
+        tokens::CUSTOM_LAYER_DATA,
+        crate::provenance::Provenance::new(crate::provenance::Stage::Sample).to_custom_layer_data(),
+    );
     b.layer_meta(
         tokens::METERS_PER_UNIT,
         Value::Double(UNITS.meters_per_unit),

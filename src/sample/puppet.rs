@@ -8,7 +8,6 @@ use openusd::sdf::{self, FieldKey, Specifier, Value};
 
 use super::face::{channels, corrective_jaw_smile, jaw_rotation, Face};
 use super::{sample_layer, ANIM_PATH};
-use crate::provenance::{Provenance, Stage};
 use crate::usdio::{self, tokens, AttrSpec, LayerBuilder};
 
 const CORRECTIVE: &str = "/Face/Head/jawOpen_mouthSmile_L";
@@ -24,10 +23,6 @@ fn binding() -> Value {
 /// Writes the puppet layer.
 pub(super) fn write_puppet(path: &Path, face: &Face, names: &[String]) -> Result<()> {
     let mut b = sample_layer("Face");
-    b.layer_meta(
-        tokens::CUSTOM_LAYER_DATA,
-        Provenance::new(Stage::Sample).to_custom_layer_data(),
-    );
     b.prim("/Face", Specifier::Def, Some(tokens::SKEL_ROOT))?;
     skeleton(&mut b, names)?;
     mesh(&mut b, face, names)?;

@@ -55,14 +55,23 @@ markers = \"shot/markers.usda\"
 frames = \"1061-1120\"
 anchors = \"shot/anchors_sh020.usda\"
 ";
-    if files.sequence.exists()
-        && !std::fs::read_to_string(&files.sequence)
-            .is_ok_and(|t| t.starts_with("# fdls sequence manifest"))
-    {
-        anyhow::bail!(
-            "{}: exists and was not written by fdls; refusing to overwrite it",
-            files.sequence.display()
-        );
-    }
+    check_replaceable(files)?;
     crate::atomic::write_file(&files.sequence, text.as_bytes())
+}
+
+/// The manifest may be replaced only if fdls wrote it.
+pub(super) fn check_replaceable(files: &SampleFiles) -> Result<()> {
+    if files.sequence.exists() {
+        if !std::fs::read_to_string(&files.sequence)
+            .is_ok_and(|t| t.starts_with("# fdls sequence manifest"))
+        {
+            return Err(crate::base::error::NotOurs {
+                path: files.sequence.clone(),
+                why: "it is not a manifest fdls wrote".into(),
+            }
+            .into());
+        }
+        crate::provenance::check_writable(&files.sequence)?;
+    }
+    Ok(())
 }

@@ -36,6 +36,13 @@ pub struct ShotInputs {
 /// is not in head space: no mask slips by 3 cm.
 pub const MAX_CALIBRATION_OFFSET_MM: f64 = 30.0;
 
+impl ShotInputs {
+    /// The files.
+    pub fn files(&self) -> Vec<&Path> {
+        vec![&self.puppet, &self.markers, &self.shot]
+    }
+}
+
 /// Default kernel width of local anchors (see `solve::align`).
 pub const DEFAULT_ANCHOR_WIDTH_MM: f64 = 4.0;
 
@@ -98,6 +105,13 @@ impl ShotOptions {
     /// The anchor kernel width in millimetres.
     pub fn anchor_width_mm(&self) -> f64 {
         self.anchor_width_mm.unwrap_or(DEFAULT_ANCHOR_WIDTH_MM)
+    }
+
+    /// The files the options read: the anchor layer and the calibration take.
+    pub fn input_files(&self) -> Vec<&Path> {
+        let mut v: Vec<&Path> = self.anchors.iter().map(|p| p.as_path()).collect();
+        v.extend(self.calibration.iter().map(|c| c.take.as_path()));
+        v
     }
 
     /// The alignment in words, for logs.

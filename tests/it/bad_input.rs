@@ -301,3 +301,115 @@ fn bad_priors_are_refused_with_the_file_or_flag_named() {
         "nothing is written on bad priors"
     );
 }
+
+/// No command's output replaces one of its inputs, a read-only file, or a
+/// file of the user's in a folder fdls writes into (#14's data-loss cases).
+#[test]
+fn outputs_never_replace_inputs_or_kept_files() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (p, m, shot) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
+    let anchors = d.join("shot/anchors_sh010.usda");
+    let before = std::fs::read(&anchors).unwrap();
+    let mut a = solve_args(&p, &m, &shot, &anchors);
+    a.extend(["--anchors", s(&anchors)]);
+    fdls_fails(&a, &["anchors_sh010.usda", "also this command's input"]);
+    assert_eq!(
+        std::fs::read(&anchors).unwrap(),
+        before,
+        "the anchor layer changed"
+    );
+    // The same file by another spelling.
+    let other = d.join("shot/../shot/anchors_sh010.usda");
+    let mut a = solve_args(&p, &m, &shot, &other);
+    a.extend(["--anchors", s(&anchors)]);
+    fdls_fails(&a, &["also this command's input"]);
+    let out = d.join("s.usda");
+    let mut a = solve_args(&p, &m, &shot, &out);
+    a.extend(["--neutral-frame", "1001", "--stage", s(&out)]);
+    fdls_fails(&a, &["s.usda", "two outputs"]);
+    let mut a = solve_args(&p, &m, &shot, &out);
+    a.extend(["--neutral-frame", "1001"]);
+    fdls_ok(&a);
+    let out_s = s(&out).to_string();
+    fdls_fails(
+        &["stage", "--puppet", s(&p), &out_s, "--out", &out_s],
+        &["s.usda", "also this command's input"],
+    );
+    fdls_fails(
+        &["merge", "--out", &out_s, &out_s],
+        &["s.usda", "also this command's input"],
+    );
+    fdls_fails(
+        &[
+            "rig",
+            "eval",
+            "--puppet",
+            s(&p),
+            "--weights",
+            s(&d.join("w.json")),
+            "--out",
+            s(&p),
+        ],
+        &["puppet.usda", "also this command's input"],
+    );
+    fdls_fails(
+        &[
+            "track",
+            "stabilise",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&m),
+            "--shot",
+            s(&shot),
+            "--out",
+            s(&shot),
+        ],
+        &["markers.usda", "also this command's input"],
+    );
+    // A read-only layer fdls wrote is refused (exit 3) and keeps its mode.
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&out, std::fs::Permissions::from_mode(0o444)).unwrap();
+    let o = fdls(&a);
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("read-only"));
+    let mode = std::fs::metadata(&out).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o444);
+    // `sample` into a folder holding the user's own puppet.usda: refused, untouched.
+    let user = d.join("user");
+    std::fs::create_dir(&user).unwrap();
+    std::fs::write(user.join("puppet.usda"), "#usda 1.0\n(doc = \"mine\")\n").unwrap();
+    let o = fdls(&["sample", "--out", s(&user)]);
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(user.join("puppet.usda")).unwrap(),
+        "#usda 1.0\n(doc = \"mine\")\n"
+    );
+    assert!(
+        !user.join("markers_neutral.usda").exists(),
+        "sample wrote part of itself"
+    );
+    let o = fdls(&["demo", "--out", s(&user)]);
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
