@@ -228,6 +228,7 @@ pub fn develop(d: Development) -> Result<Developed> {
                 curve: r.curve.clone(),
             })
             .collect(),
+        weights_sha256: None,
     };
     Ok(Developed {
         model: Model { manifest, regions },

@@ -111,6 +111,32 @@ pub struct Manifest {
     pub noise_sigma_mm: Vec<f64>,
     /// The region networks.
     pub regions: Vec<RegionManifest>,
+    /// sha256 of `model.safetensors`, checked on load: the manifest is
+    /// written last, so a damaged, swapped or half-replaced model is refused.
+    /// Absent in models of earlier versions.
+    #[serde(default)]
+    pub weights_sha256: Option<String>,
+}
+
+/// sha256 of some bytes, hex.
+fn bytes_sha256(bytes: &[u8]) -> String {
+    let mut h = Sha256::new();
+    h.update(bytes);
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Refuses weights whose hash is not the one their manifest names.
+pub fn check_weights(manifest: &Manifest, bytes: &[u8], file: &Path) -> Result<()> {
+    if let Some(want) = &manifest.weights_sha256 {
+        let have = bytes_sha256(bytes);
+        if &have != want {
+            bail!(
+                "{}: does not match its manifest (sha256 {have}, the manifest says {want}): the model is damaged or was half-replaced; train it again",
+                file.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The model format this fdls writes (2: inputs as objects).
@@ -242,7 +268,10 @@ impl Model {
         let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), None)
             .map_err(|e| anyhow::anyhow!("{}: cannot serialise the model: {e}", dir.display()))?;
         crate::atomic::write_file(&dir.join("model.safetensors"), &bytes)?;
-        let json = serde_json::to_string_pretty(&self.manifest)?;
+        // The manifest last, naming the weights' hash: it commits the model.
+        let mut manifest = self.manifest.clone();
+        manifest.weights_sha256 = Some(bytes_sha256(&bytes));
+        let json = serde_json::to_string_pretty(&manifest)?;
         crate::atomic::write_file(&dir.join("manifest.json"), json.as_bytes())
     }
 
@@ -253,6 +282,7 @@ impl Model {
         let wpath = dir.join("model.safetensors");
         let bytes =
             std::fs::read(&wpath).with_context(|| format!("{}: cannot read", wpath.display()))?;
+        check_weights(&manifest, &bytes, &wpath)?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", wpath.display()))?;
         let mut all: HashMap<String, Tensor> = HashMap::new();

@@ -139,8 +139,12 @@ pub fn stale_reason(req: &TrainRequest) -> Result<Option<String>> {
     let Ok(m) = Manifest::read(&req.out) else {
         return Ok(Some("no model yet".into()));
     };
-    if !req.out.join("model.safetensors").exists() {
+    let weights = req.out.join("model.safetensors");
+    let Ok(bytes) = std::fs::read(&weights) else {
         return Ok(Some("the model weights are missing".into()));
+    };
+    if crate::net::check_weights(&m, &bytes, &weights).is_err() {
+        return Ok(Some("the weights do not match the manifest".into()));
     }
     if m.fdls_version != env!("CARGO_PKG_VERSION") {
         return Ok(Some(format!("trained by fdls {}", m.fdls_version)));

@@ -215,6 +215,47 @@ fn a_model_is_refused_for_another_puppet() {
         &["nomodel", "manifest.json"],
     );
     assert!(!d.join("o.usda").exists());
+    // A flipped bit in the weights is refused, and --skip-if-current retrains.
+    let weights = m.join("model.safetensors");
+    let good = std::fs::read(&weights).unwrap();
+    let mut bad = good.clone();
+    let at = bad.len() - 9;
+    bad[at] ^= 0x10;
+    std::fs::write(&weights, &bad).unwrap();
+    fdls_fails(
+        &[
+            "solve",
+            "--model",
+            s(&m),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--out",
+            s(&d.join("o.usda")),
+        ],
+        &["model.safetensors", "does not match its manifest"],
+    );
+    let out = fdls(&[
+        "train",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        "--markers",
+        s(&d.join("markers_neutral.usda")),
+        "--rom",
+        s(&d.join("rom.usda")),
+        "--seed",
+        "7",
+        "--skip-if-current",
+        "--out",
+        s(&m),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("do not match the manifest"), "{err}");
+    assert_eq!(
+        std::fs::read(&weights).unwrap(),
+        good,
+        "retrained to the same weights"
+    );
 }
 
 #[test]
