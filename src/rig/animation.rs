@@ -37,6 +37,10 @@ impl WeightAnimation {
     }
 }
 
+/// Weights beyond this are no pose (in-betweens extrapolate a little past 1,
+/// not by hundreds): a layer holding one is refused, like NaN.
+pub const MAX_WEIGHT: f64 = 100.0;
+
 /// Reads the animated weights from a layer (a solve, an edit or a truth
 /// layer): the prim holding time-sampled `blendShapeWeights`.
 pub fn read_weight_layer(path: &Path) -> Result<WeightAnimation> {
@@ -91,6 +95,16 @@ pub fn read_weight_layer_with(path: &Path, channels: Option<&[String]>) -> Resul
                 "{f}: blendShapeWeights at {t} has {} values for {} blendShapes",
                 w.len(),
                 channels.len()
+            );
+        }
+        if let Some((k, x)) = w
+            .iter()
+            .enumerate()
+            .find(|(_, x)| !x.is_finite() || x.abs() > MAX_WEIGHT)
+        {
+            bail!(
+                "{f}: blendShapeWeights at {t}: {} is {x:e}; weights must be finite numbers within ±{MAX_WEIGHT}",
+                channels[k]
             );
         }
         frames.push(t);

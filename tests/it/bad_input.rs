@@ -413,3 +413,51 @@ fn outputs_never_replace_inputs_or_kept_files() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// A weights layer with a NaN or an absurd weight (a truth, a solve to fine-tune
+/// or compare) is refused where it is read, naming the file, frame and channel.
+#[test]
+fn non_finite_weights_are_refused_where_they_enter() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let solve = d.join("solve.usda");
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
+    let text = std::fs::read_to_string(&solve).unwrap();
+    let with = |frame: &str, value: &str, name: &str| {
+        let key = format!("{frame}: [");
+        let i = text.find(&key).expect("the frame's samples") + key.len();
+        let j = i + text[i..].find(',').unwrap();
+        let p = d.join(name);
+        std::fs::write(&p, format!("{}{value}{}", &text[..i], &text[j..])).unwrap();
+        p
+    };
+    let nan = with("1002.0", "nan", "nan.usda");
+    let huge = with("1003.0", "3e38", "huge.usda");
+    let truth = d.join("shot/truth_weights.usda");
+    fdls_fails(
+        &["compare", "--solve", s(&solve), "--truth", s(&nan)],
+        &["nan.usda", "1002", "NaN", "finite"],
+    );
+    fdls_fails(
+        &["compare", "--solve", s(&huge), "--truth", s(&truth)],
+        &["huge.usda", "1003", "e38", "within"],
+    );
+    fdls_fails(
+        &[
+            "finetune",
+            "--puppet",
+            s(&d.join("puppet.usda")),
+            "--markers",
+            s(&d.join("markers_neutral.usda")),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--solve",
+            s(&nan),
+            "--out",
+            s(&d.join("ft.usda")),
+        ],
+        &["nan.usda", "NaN"],
+    );
+    assert!(!d.join("ft.usda").exists());
+}
