@@ -415,7 +415,7 @@ impl PreparedShot {
         if stabilise_track(&mut take, rig, opts, raw.time_codes_per_second, mm)?.is_none() {
             warn_if_moving(&take, rig, mm, &c.take);
         }
-        let huber = stabilise::HEAD_HUBER_MM / mm;
+        let huber = stabilise::RIGID_HUBER_MM / mm;
         let mean: Vec<Option<[f64; 3]>> = (0..self.markers.len())
             .map(|m| {
                 let seen: Vec<[f64; 3]> = take.x.iter().filter_map(|row| row[m]).collect();

@@ -204,16 +204,11 @@ impl Restabiliser {
     }
 }
 
-/// Stabilisation of a world-space track (`--stabilise`): markers whose
-/// largest motion over every channel is at most this (mm) carry the head...
-pub const HEAD_RIGID_MOTION_MM: f64 = 2.0;
-/// ...at least this many of the least-moving...
-pub const HEAD_RIGID_MIN_MARKERS: usize = 6;
-/// ...with this Huber threshold (mm), and no smoothing over time: a head
-/// turns faster than a head-mounted camera slips.
-pub const HEAD_HUBER_MM: f64 = 1.0;
-
 /// Rigid head stabilisation of a world-space track onto the puppet's neutral.
+///
+/// It chooses its rigid markers and weighs outliers as the re-stabilisation
+/// does ([`RIGID_MOTION_MM`], [`RIGID_MIN_MARKERS`], [`RIGID_HUBER_MM`]), but
+/// does not smooth over time: a head turns faster than a head-mounted camera slips.
 #[derive(Debug, Clone)]
 pub struct HeadStabiliser {
     /// The rigid markers (indices into the neutral set).
@@ -239,8 +234,8 @@ impl HeadStabiliser {
             Some(p) => p.select(marker_names, "neutral marker")?,
             None => rigid_markers(
                 &marker_motion(marker_puppet),
-                HEAD_RIGID_MOTION_MM / mm,
-                HEAD_RIGID_MIN_MARKERS,
+                RIGID_MOTION_MM / mm,
+                RIGID_MIN_MARKERS,
             ),
         };
         if rigid.len() < 3 {
@@ -258,7 +253,7 @@ impl HeadStabiliser {
             rigid,
             fit: RigidFit {
                 smooth_s: 0.0,
-                huber: HEAD_HUBER_MM / mm,
+                huber: RIGID_HUBER_MM / mm,
             },
         })
     }
