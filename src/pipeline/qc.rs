@@ -1,5 +1,6 @@
 //! `fdls report`: the QC page of a shot's solves (`DIR/index.html`) and its
-//! numbers (`DIR/qc.json`), with suggested anchor frames.
+//! numbers (`DIR/qc.json`) and contact sheet (`DIR/worst_frames.png`),
+//! with suggested anchor frames.
 
 use std::path::PathBuf;
 
@@ -25,6 +26,8 @@ pub struct ReportOutcome {
     pub page: PathBuf,
     /// The numbers written.
     pub numbers: PathBuf,
+    /// The contact sheet of the worst frames.
+    pub sheet: PathBuf,
     /// Suggested anchor frames, best first.
     pub suggested_anchors: Vec<f64>,
     /// Weight MAE against the truth per solve layer (with `--truth`).
@@ -36,7 +39,12 @@ impl std::fmt::Display for ReportOutcome {
         for (label, mae) in &self.weight_mae {
             writeln!(f, "fdls: {label}: weight MAE {mae:.4} against the truth")?;
         }
-        write!(f, "fdls: report -> {}", self.page.display())
+        write!(
+            f,
+            "fdls: report -> {} (contact sheet {})",
+            self.page.display(),
+            self.sheet.display()
+        )
     }
 }
 
@@ -58,6 +66,7 @@ pub fn run(req: &ReportRequest) -> Result<ReportOutcome> {
     Ok(ReportOutcome {
         page: req.out.join("index.html"),
         numbers: req.out.join("qc.json"),
+        sheet: req.out.join(crate::report::html::SHEET),
         suggested_anchors: qc.suggested_anchors.clone(),
         weight_mae: qc.weight_mae.clone(),
     })

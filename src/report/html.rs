@@ -1,11 +1,13 @@
-//! The QC report page: one self-contained HTML file with inline SVG plots
-//! (no scripts, no network), so it opens from a farm's output folder in any
-//! browser and can be archived with the shot.
+//! The QC report page: one self-contained HTML file (inline SVG plots, the
+//! WebGL viewer of [`super::viewer`] and its data; no network), so it opens
+//! from a farm's output folder in any browser and can be archived with the
+//! shot. Beside it go `qc.json` (the numbers) and `worst_frames.png` (the
+//! contact sheet of [`super::sheet`]) for tools that do not render HTML.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 use super::qc::Qc;
 
@@ -13,7 +15,7 @@ const COLOURS: [&str; 6] = [
     "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf",
 ];
 
-fn esc(s: &str) -> String {
+pub(super) fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
@@ -61,7 +63,8 @@ impl Chart<'_> {
         let mut s = String::new();
         let _ = write!(
             s,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img"><title>{}</title>"#,
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img" data-x0="{x0}" data-x1="{x1}" data-l="{l}" data-r="{}"><title>{}</title>"#,
+            w - r,
             esc(&self.title)
         );
         let _ = write!(
@@ -99,6 +102,12 @@ impl Chart<'_> {
             (t + h - b) / 2.0,
             (t + h - b) / 2.0,
             esc(self.y_label)
+        );
+        // The viewer's frame cursor, moved by its script.
+        let _ = write!(
+            s,
+            r##"<line class="cursor" x1="{l}" x2="{l}" y1="{t}" y2="{}" stroke="#e6550d" stroke-width="1"/>"##,
+            h - b
         );
         for &m in self.marks {
             let _ = write!(
@@ -165,7 +174,13 @@ fn page_head(h: &mut String, qc: &Qc) {
     let _ = write!(
         *h,
         r#"<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>fdls QC: {shot}</title>
-<style>body{{font-family:sans-serif;margin:24px;color:#222}} h2{{margin-top:32px}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}} th{{background:#f3f3f3}} .grid{{display:flex;flex-wrap:wrap;gap:6px}} .legend span{{margin-right:14px}} .note{{color:#555}}</style></head><body>
+<style>body{{font-family:sans-serif;margin:24px;color:#222}} h2{{margin-top:32px}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}} th{{background:#f3f3f3}} .grid{{display:flex;flex-wrap:wrap;gap:6px}} .legend span{{margin-right:14px}} .note{{color:#555}}
+#panels{{display:flex;flex-wrap:wrap;gap:12px}} figure.panel{{margin:0}} figcaption{{font-weight:bold;margin-bottom:4px}} canvas.view{{display:block;outline:1px solid #ccc;cursor:grab;touch-action:none}}
+#transport{{margin:8px 0}} #transport button{{font-size:14px;margin-right:4px}} #frame-label{{font-weight:bold;margin-left:8px}}
+#scrubber{{position:relative;width:960px;padding-top:22px}} #scrub{{width:100%;margin:0}} #marks{{position:absolute;top:0;left:0;right:0;height:20px}}
+.mark{{position:absolute;transform:translateX(-50%);font-size:10px;padding:0 3px;border:1px solid #888;border-radius:3px;cursor:pointer;background:#fff}} #marks-legend .mark{{position:static;transform:none;margin-left:12px}}
+.mark.suggested{{background:#fde0c5}} .mark.worst{{background:#f7c6c6}} .mark.anchor{{background:#d9e8fb}} .swatch{{display:inline-block;width:12px;height:10px;margin:0 3px 0 10px}}
+a[data-goto]{{color:#1f5fbf;cursor:pointer}}</style></head><body>
 <h1>fdls QC report</h1><p>Shot <code>{shot}</code>, {n} frames ({f0}–{f1}); fdls {ver}.</p>"#,
         shot = esc(&qc.shot),
         n = qc.frames.len(),
@@ -203,12 +218,23 @@ fn summary(h: &mut String, qc: &Qc) {
     h.push_str("</table>");
 }
 
-/// The suggested anchor frames.
+/// The first solve's label, which the suggestions, worst frames and channel
+/// errors are about.
+fn first_label(qc: &Qc) -> &str {
+    qc.curves.first().map(|c| c.0.as_str()).unwrap_or("")
+}
+
+/// A frame number that takes the viewer there.
+fn goto(f: f64) -> String {
+    format!(r##"<a data-goto="{f}" href="#viewer">{f}</a>"##)
+}
+
+/// The suggested anchor frames, in rank order.
 fn anchor_suggestions(h: &mut String, qc: &Qc) {
     let _ = write!(
         *h,
-        r#"<h2 id="anchors">Suggested anchor frames</h2><p>Where the residual of <b>{}</b> stays highest (at least {} frames from each other and from the anchors in use{}). Add one with <code>fdls anchor add --anchors A.usda --frame F --set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
-        esc(qc.series.get(1).map(|s| s.label.as_str()).unwrap_or("")),
+        r#"<h2 id="anchors">Suggested anchor frames for {}</h2><p>Ranked by the marker RMSE averaged over ±2 frames (where the residual <i>stays</i> high, not one frame's tracking noise), at least {} frames from each other and from the anchors in use{}. Add one with <code>fdls anchor add --anchors A.usda --frame F --set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
+        esc(first_label(qc)),
         qc.suggestion_gap,
         if qc.anchor_frames.is_empty() {
             String::new()
@@ -223,13 +249,11 @@ fn anchor_suggestions(h: &mut String, qc: &Qc) {
             )
         }
     );
-    let first_all = &qc.series[1].per_region["all"];
-    for f in &qc.suggested_anchors {
-        let i = crate::base::frames::frame_index(&qc.frames, *f).unwrap_or(0);
+    for (f, score) in qc.suggested_anchors.iter().zip(&qc.suggestion_scores) {
         let _ = write!(
             h,
-            "<li>frame <b>{f}</b>: {:.3} mm</li>",
-            first_all[i].unwrap_or(0.0)
+            "<li>frame <b>{f}</b> ({}): {score:.3} mm over ±2 frames</li>",
+            goto(*f)
         );
     }
     h.push_str("</ol>");
@@ -237,7 +261,7 @@ fn anchor_suggestions(h: &mut String, qc: &Qc) {
 
 /// Marker RMSE per frame for every region.
 fn residuals(h: &mut String, qc: &Qc) {
-    h.push_str(r#"<h2 id="residuals">Marker RMSE per region</h2><p class="note">Per frame, puppet g(w) against the shot's markers; dotted verticals mark anchor frames.</p>"#);
+    h.push_str(r#"<h2 id="residuals">Marker RMSE per region</h2><p class="note">Per frame, the puppet's markers g(w) of each solve layer against the shot's markers; dotted verticals mark anchor frames, the orange line the viewer's frame.</p>"#);
     let items: Vec<(String, &str, bool)> = qc
         .series
         .iter()
@@ -276,47 +300,59 @@ fn residuals(h: &mut String, qc: &Qc) {
 
 /// Weight error against the truth, per frame and per channel.
 fn weight_error(h: &mut String, qc: &Qc) {
-    if !qc.frame_mae.is_empty() {
-        h.push_str(r#"<h2 id="weight-error">Weight error against the truth</h2>"#);
-        let chart = Chart {
-            title: "weight MAE per frame".into(),
-            y_label: "MAE",
-            x: &qc.frames,
-            lines: qc
-                .frame_mae
-                .iter()
-                .enumerate()
-                .map(|(i, (l, v))| {
-                    (
-                        l.clone(),
-                        COLOURS[(i + 1) % COLOURS.len()],
-                        false,
-                        v.clone(),
-                    )
-                })
-                .collect(),
-            marks: &qc.anchor_frames,
-            width: 940.0,
-            height: 220.0,
-            y_range: None,
-        };
-        h.push_str(&chart.svg());
-        h.push_str("<h3>Channels with the largest error (first curve)</h3><table><tr><th style=\"text-align:left\">channel</th><th>MAE</th></tr>");
-        for c in qc.channel_errors.iter().take(12) {
-            let _ = write!(
-                h,
-                r#"<tr><td style="text-align:left">{}</td><td>{:.4}</td></tr>"#,
-                esc(&c.channel),
-                c.mae
-            );
-        }
-        h.push_str("</table>");
+    if qc.frame_mae.is_empty() {
+        return;
     }
+    h.push_str(r#"<h2 id="weight-error">Weight error against the truth</h2><p class="note">Mean absolute weight error over the channels, per frame, for each solve layer.</p>"#);
+    let lines: Vec<(String, &str, bool, Vec<Option<f64>>)> = qc
+        .frame_mae
+        .iter()
+        .enumerate()
+        .map(|(i, (l, v))| {
+            (
+                l.clone(),
+                COLOURS[(i + 1) % COLOURS.len()],
+                false,
+                v.clone(),
+            )
+        })
+        .collect();
+    let items: Vec<(String, &str, bool)> = lines.iter().map(|l| (l.0.clone(), l.1, l.2)).collect();
+    h.push_str(&legend(&items));
+    let chart = Chart {
+        title: "weight MAE per frame".into(),
+        y_label: "MAE",
+        x: &qc.frames,
+        lines,
+        marks: &qc.anchor_frames,
+        width: 940.0,
+        height: 220.0,
+        y_range: None,
+    };
+    h.push_str(&chart.svg());
+    let _ = write!(
+        h,
+        r#"<h3>Channels with the largest error: {}</h3><table><tr><th style="text-align:left">channel</th><th>MAE</th></tr>"#,
+        esc(first_label(qc))
+    );
+    for c in qc.channel_errors.iter().take(12) {
+        let _ = write!(
+            h,
+            r#"<tr><td style="text-align:left">{}</td><td>{:.4}</td></tr>"#,
+            esc(&c.channel),
+            c.mae
+        );
+    }
+    h.push_str("</table>");
 }
 
 /// The frames with the highest residual.
 fn worst_frames(h: &mut String, qc: &Qc) {
-    h.push_str(r#"<h2 id="worst">Worst frames</h2><table><tr><th>frame</th><th>RMSE mm</th><th style="text-align:left">largest residuals (mm)</th></tr>"#);
+    let _ = write!(
+        h,
+        r#"<h2 id="worst">Worst frames of {}</h2><p class="note">The ten frames with the highest marker RMSE after shape alignment, one per event (at least 4 frames apart); the contact sheet <a href="worst_frames.png">worst_frames.png</a> shows the first six.</p><table><tr><th>frame</th><th>RMSE mm</th><th style="text-align:left">largest residuals (mm)</th></tr>"#,
+        esc(first_label(qc))
+    );
     for w in &qc.worst_frames {
         let ms: Vec<String> = w
             .markers
@@ -326,7 +362,7 @@ fn worst_frames(h: &mut String, qc: &Qc) {
         let _ = write!(
             h,
             r#"<tr><td>{}</td><td>{:.3}</td><td style="text-align:left">{}</td></tr>"#,
-            w.frame,
+            goto(w.frame),
             w.rmse_mm,
             ms.join(", ")
         );
@@ -336,7 +372,7 @@ fn worst_frames(h: &mut String, qc: &Qc) {
 
 /// Every channel's curve per solve (and the truth).
 fn channel_curves(h: &mut String, qc: &Qc) {
-    h.push_str(r#"<h2 id="curves">Channel curves</h2>"#);
+    h.push_str(r#"<h2 id="curves">Channel curves</h2><p class="note">Each channel's weight per frame, per solve layer; the orange line is the viewer's frame.</p>"#);
     let mut items: Vec<(String, &str, bool)> = qc
         .curves
         .iter()
@@ -382,33 +418,45 @@ fn channel_curves(h: &mut String, qc: &Qc) {
         };
         h.push_str(&chart.svg());
     }
+    h.push_str("</div>");
 }
 
-/// Writes `dir/index.html` (and `dir/qc.json` with the same numbers).
+/// The contact sheet's file name in the report folder.
+pub const SHEET: &str = "worst_frames.png";
+
+/// Writes `dir/index.html`, `dir/qc.json` with the same numbers and the
+/// contact sheet `dir/worst_frames.png`.
 pub fn write_report(dir: &Path, qc: &Qc) -> Result<()> {
     let mut h = String::new();
     for section in [
         page_head,
         summary,
+        super::viewer::viewer,
         anchor_suggestions,
         residuals,
         weight_error,
         worst_frames,
         channel_curves,
+        super::viewer::viewer_script,
     ] {
         section(&mut h, qc);
     }
-    h.push_str("</div></body></html>\n");
-    std::fs::create_dir_all(dir)?;
+    h.push_str("</body></html>\n");
+    let sheet = super::sheet::contact_sheet(qc)?;
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("{}: cannot make the report folder", dir.display()))?;
     for (name, mark) in [
         ("index.html", "fdls QC report"),
         ("qc.json", "suggested_anchors"),
+        (SHEET, super::sheet::SOFTWARE),
     ] {
         let p = dir.join(name);
-        if p.exists() && !std::fs::read_to_string(&p).is_ok_and(|t| t.contains(mark)) {
+        let ours = |b: Vec<u8>| b.windows(mark.len()).any(|w| w == mark.as_bytes());
+        if p.exists() && !std::fs::read(&p).is_ok_and(ours) {
             anyhow::bail!("{}: exists and was not written by fdls report; refusing to overwrite it. Choose another --out", p.display());
         }
     }
+    crate::atomic::write_file(&dir.join(SHEET), &sheet)?;
     crate::atomic::write_file(&dir.join("index.html"), h.as_bytes())?;
     crate::atomic::write_file(
         &dir.join("qc.json"),

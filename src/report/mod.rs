@@ -4,6 +4,9 @@
 
 pub mod html;
 pub mod qc;
+pub mod scene;
+pub mod sheet;
+pub mod viewer;
 
 use anyhow::{bail, Result};
 

@@ -17,6 +17,8 @@ use crate::rig::animation::{self, WeightAnimation};
 use crate::rig::Puppet;
 use crate::solve::shot::{read_shot, PreparedShot, ShotInputs, ShotOptions};
 
+use super::scene::{decimate, Camera, Panel, Scene, DISPLAY_VERTICES};
+
 #[derive(Debug, Clone, Default)]
 /// What `fdls report` measures.
 pub struct QcRequest {
@@ -86,6 +88,10 @@ pub struct Qc {
     pub worst_frames: Vec<WorstFrame>,
     /// Suggested anchor frames, best first.
     pub suggested_anchors: Vec<f64>,
+    /// What ranks them: the first solve's marker RMSE (mm) averaged over ±2
+    /// frames of each suggestion, so a residual that stays high outranks one
+    /// frame's tracking noise.
+    pub suggestion_scores: Vec<f64>,
     /// How far apart (frames) suggestions are from each other and from the anchors.
     pub suggestion_gap: f64,
     /// The anchor frames in use.
@@ -96,6 +102,9 @@ pub struct Qc {
     pub channel_errors: Vec<ChannelError>,
     /// Per-frame weight MAE of each solve layer against the truth.
     pub frame_mae: Vec<(String, Vec<Option<f64>>)>,
+    /// What the viewer and the contact sheet draw (not in `qc.json`).
+    #[serde(skip)]
+    pub scene: Scene,
 }
 
 /// A layer's weights on the shot's frames in the puppet's channel order.
@@ -154,13 +163,14 @@ fn label_of(path: &std::path::Path) -> String {
 /// Frames with the highest residual, at least `gap` frames apart from each
 /// other and from the existing anchors: where an anchor would help most
 /// (the paper adds anchors where the error stays high after the raw solve).
+/// Each comes with its score, the residual averaged over ±2 frames.
 pub fn suggest_anchor_frames(
     frames: &[f64],
     residual: &[Option<f64>],
     existing: &[f64],
     count: usize,
     gap: f64,
-) -> Vec<f64> {
+) -> Vec<(f64, f64)> {
     // Rank by the residual over ±2 frames: where it *stays* high, so one
     // frame's tracking noise does not become an anchor (whose offsets it
     // would then spread over every similar pose).
@@ -177,14 +187,19 @@ pub fn suggest_anchor_frames(
         .filter(|&i| sustained[i].is_some())
         .collect();
     order.sort_by(|&a, &b| sustained[b].unwrap().total_cmp(&sustained[a].unwrap()));
-    let mut out: Vec<f64> = Vec::new();
+    let mut out: Vec<(f64, f64)> = Vec::new();
     for i in order {
         let f = frames[i];
         if out.len() >= count {
             break;
         }
-        if out.iter().chain(existing).all(|&g| (g - f).abs() >= gap) {
-            out.push(f);
+        if out
+            .iter()
+            .map(|s| &s.0)
+            .chain(existing)
+            .all(|&g| (g - f).abs() >= gap)
+        {
+            out.push((f, sustained[i].unwrap()));
         }
     }
     out
@@ -253,7 +268,11 @@ fn anchor_frames(opts: &ShotOptions) -> Result<Vec<f64>> {
     })
 }
 
-/// The ten frames with the highest residual of the first solve, with their worst markers.
+/// Worst frames are at least this many frames apart.
+pub const WORST_FRAME_GAP: usize = 4;
+
+/// The ten frames with the highest residual of the first solve, each at least
+/// [`WORST_FRAME_GAP`] frames from the others, with their worst markers.
 fn worst_frames(
     prep: &PreparedShot,
     frames: &[f64],
@@ -263,8 +282,15 @@ fn worst_frames(
     let mm = prep.mm_per_unit();
     let mut idx: Vec<usize> = (0..frames.len()).filter(|&i| first[i].is_some()).collect();
     idx.sort_by(|&a, &b| first[b].unwrap().total_cmp(&first[a].unwrap()));
-    idx.iter()
-        .take(10)
+    // One frame per event: neighbours of a worst frame say nothing new.
+    let mut picked: Vec<usize> = Vec::new();
+    for i in idx {
+        if picked.len() < 10 && picked.iter().all(|&p| p.abs_diff(i) >= WORST_FRAME_GAP) {
+            picked.push(i);
+        }
+    }
+    picked
+        .iter()
         .map(|&i| {
             let mut ms: Vec<(String, f64)> = d[i]
                 .as_ref()
@@ -344,6 +370,38 @@ fn truth_errors(
     })
 }
 
+/// The viewer's scene: the decimated puppet, the aligned markers, and each
+/// solve layer's (then the truth's) weights and puppet markers per frame.
+fn scene_of(
+    prep: &PreparedShot,
+    curves: &[(String, Vec<Option<Vec<f64>>>)],
+    truth: Option<&Vec<Option<Vec<f64>>>>,
+) -> Scene {
+    use rayon::prelude::*;
+    let panel = |label: &str, w: &[Option<Vec<f64>>]| Panel {
+        label: label.to_string(),
+        weights: w.to_vec(),
+        markers: w
+            .par_iter()
+            .map(|w| w.as_ref().map(|w| prep.marker_puppet.evaluate(w)))
+            .collect(),
+    };
+    let mut panels: Vec<Panel> = curves.iter().map(|(l, w)| panel(l, w)).collect();
+    if let Some(t) = truth {
+        panels.push(panel("truth", t));
+    }
+    Scene {
+        frames: prep.track.frames.clone(),
+        fps: prep.meta.time_codes_per_second,
+        mm_per_unit: prep.mm_per_unit(),
+        mesh: decimate(&prep.puppet, DISPLAY_VERTICES),
+        camera: Camera::framing(&prep.puppet, &prep.marker_puppet.rest),
+        marker_names: prep.markers.names.clone(),
+        captured: prep.track.x.clone(),
+        panels,
+    }
+}
+
 /// The QC numbers of a shot's solves.
 pub fn compute(req: &QcRequest) -> Result<Qc> {
     let mut aligned = read_shot(&req.inputs, &req.opts, Stage::Read)?;
@@ -361,7 +419,7 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         }
         let label = label_of(path);
         if i == 0 {
-            let before = format!("{label}, before alignment");
+            let before = format!("{label} against the raw markers (before shape alignment)");
             series.push(series_of(&aligned, &groups, before, &w, &unaligned.x).0);
         }
         let (s, d) = series_of(&aligned, &groups, label.clone(), &w, &aligned.track.x);
@@ -391,6 +449,7 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         Some(t) => Some(truth_errors(t, &channels, &frames, &curves)?),
         None => None,
     };
+    let scene = scene_of(&aligned, &curves, truth.as_ref().map(|t| &t.rows));
     Ok(Qc {
         shot: req.inputs.shot.display().to_string(),
         frames,
@@ -399,7 +458,8 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         channels,
         curves,
         worst_frames: worst,
-        suggested_anchors: suggested,
+        suggested_anchors: suggested.iter().map(|s| s.0).collect(),
+        suggestion_scores: suggested.iter().map(|s| s.1).collect(),
         suggestion_gap,
         anchor_frames,
         truth: truth.as_ref().map(|t| t.rows.clone()),
@@ -412,5 +472,6 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
             .map(|t| t.channel_errors.clone())
             .unwrap_or_default(),
         frame_mae: truth.map(|t| t.frame_mae).unwrap_or_default(),
+        scene,
     })
 }

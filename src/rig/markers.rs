@@ -192,79 +192,98 @@ impl MarkerSet {
 
     /// The puppet restricted to the marker positions (exact for blend shapes).
     pub fn restrict(&self, puppet: &Puppet) -> Puppet {
-        let n = puppet.rest.len();
-        // vertex -> [(marker, weight)]
-        let mut touches: HashMap<u32, Vec<(u32, f64)>> = HashMap::new();
-        for (m, a) in self.attachments.iter().enumerate() {
-            for k in 0..3 {
-                touches
-                    .entry(a.triangle[k])
-                    .or_default()
-                    .push((m as u32, a.barycentric[k]));
-            }
+        restrict_to(puppet, &self.attachments)
+    }
+}
+
+/// The puppet at a subset of its points, `keep` in order (exact, correctives
+/// and in-betweens included): e.g. a decimated mesh for display.
+pub fn puppet_subset(puppet: &Puppet, keep: &[u32]) -> Puppet {
+    let at: Vec<Attachment> = keep
+        .iter()
+        .map(|&v| Attachment {
+            triangle: [v, v, v],
+            barycentric: [1.0, 0.0, 0.0],
+            distance: 0.0,
+        })
+        .collect();
+    restrict_to(puppet, &at)
+}
+
+/// The puppet at points given on its surface: g(w) there, for any w.
+fn restrict_to(puppet: &Puppet, attachments: &[Attachment]) -> Puppet {
+    let n = puppet.rest.len();
+    let len = attachments.len();
+    // vertex -> [(marker, weight)]
+    let mut touches: HashMap<u32, Vec<(u32, f64)>> = HashMap::new();
+    for (m, a) in attachments.iter().enumerate() {
+        for k in 0..3 {
+            touches
+                .entry(a.triangle[k])
+                .or_default()
+                .push((m as u32, a.barycentric[k]));
         }
-        let rest = self
-            .attachments
-            .iter()
-            .map(|a| interp(&puppet.rest, a))
-            .collect();
-        let restrict_shape = |s: &Shape| -> Shape {
-            let map_offsets = |offs: &[[f64; 3]]| -> Vec<[f64; 3]> {
-                let mut out = vec![[0.0; 3]; self.len()];
-                let mut add = |v: u32, o: &[f64; 3]| {
-                    if let Some(t) = touches.get(&v) {
-                        for &(m, b) in t {
-                            let q = &mut out[m as usize];
-                            q[0] += b * o[0];
-                            q[1] += b * o[1];
-                            q[2] += b * o[2];
-                        }
+    }
+    let rest = attachments
+        .iter()
+        .map(|a| interp(&puppet.rest, a))
+        .collect();
+    let restrict_shape = |s: &Shape| -> Shape {
+        let map_offsets = |offs: &[[f64; 3]]| -> Vec<[f64; 3]> {
+            let mut out = vec![[0.0; 3]; len];
+            let mut add = |v: u32, o: &[f64; 3]| {
+                if let Some(t) = touches.get(&v) {
+                    for &(m, b) in t {
+                        let q = &mut out[m as usize];
+                        q[0] += b * o[0];
+                        q[1] += b * o[1];
+                        q[2] += b * o[2];
                     }
-                };
-                match &s.point_indices {
-                    Some(ix) => ix.iter().zip(offs).for_each(|(&v, o)| add(v, o)),
-                    None => (0..n as u32).zip(offs).for_each(|(v, o)| add(v, o)),
                 }
-                out
             };
-            Shape {
-                point_indices: None,
-                offsets: map_offsets(&s.offsets),
-                inbetweens: s
-                    .inbetweens
-                    .iter()
-                    .map(|ib| super::Inbetween {
-                        name: ib.name.clone(),
-                        weight: ib.weight,
-                        offsets: map_offsets(&ib.offsets),
-                    })
-                    .collect(),
+            match &s.point_indices {
+                Some(ix) => ix.iter().zip(offs).for_each(|(&v, o)| add(v, o)),
+                None => (0..n as u32).zip(offs).for_each(|(v, o)| add(v, o)),
             }
+            out
         };
-        Puppet {
-            paths: puppet.paths.clone(),
-            units: puppet.units,
-            rest,
-            triangles: Vec::new(),
-            channels: puppet
-                .channels
+        Shape {
+            point_indices: None,
+            offsets: map_offsets(&s.offsets),
+            inbetweens: s
+                .inbetweens
                 .iter()
-                .map(|c| Channel {
-                    name: c.name.clone(),
-                    parts: c.parts.iter().map(&restrict_shape).collect(),
+                .map(|ib| super::Inbetween {
+                    name: ib.name.clone(),
+                    weight: ib.weight,
+                    offsets: map_offsets(&ib.offsets),
                 })
                 .collect(),
-            correctives: puppet
-                .correctives
-                .iter()
-                .map(|c| Corrective {
-                    name: c.name.clone(),
-                    drivers: c.drivers.clone(),
-                    parts: c.parts.iter().map(&restrict_shape).collect(),
-                })
-                .collect(),
-            content_hash: puppet.content_hash.clone(),
         }
+    };
+    Puppet {
+        paths: puppet.paths.clone(),
+        units: puppet.units,
+        rest,
+        triangles: Vec::new(),
+        channels: puppet
+            .channels
+            .iter()
+            .map(|c| Channel {
+                name: c.name.clone(),
+                parts: c.parts.iter().map(&restrict_shape).collect(),
+            })
+            .collect(),
+        correctives: puppet
+            .correctives
+            .iter()
+            .map(|c| Corrective {
+                name: c.name.clone(),
+                drivers: c.drivers.clone(),
+                parts: c.parts.iter().map(&restrict_shape).collect(),
+            })
+            .collect(),
+        content_hash: puppet.content_hash.clone(),
     }
 }
 

@@ -693,6 +693,39 @@ fn chromium() -> Option<PathBuf> {
     None
 }
 
+/// The report's contact sheet: a PNG of the worst frames (front and profile,
+/// 300 px each, two frames a row), with skin and residual colours, not blank.
+fn assert_contact_sheet(report: &Path, worst: usize) {
+    let (w, h, px) = read_png(&report.join("worst_frames.png"));
+    let frames = worst.min(6) as u32;
+    assert_eq!(
+        (w, h),
+        (1200, frames.div_ceil(2) * 320),
+        "contact sheet size"
+    );
+    let colours: std::collections::HashSet<&[u8]> = px.chunks(4).collect();
+    assert!(
+        colours.len() > 200,
+        "only {} colours: blank?",
+        colours.len()
+    );
+    // Skin-toned pixels (the puppet) cover a good part of every sheet.
+    let skin = px
+        .chunks(4)
+        .filter(|p| p[0] > p[1] && p[1] > p[2] && p[0] > 80 && p[0] - p[2] > 25)
+        .count();
+    assert!(
+        skin * 5 > px.len() / 4,
+        "little of the face drawn: {skin} px"
+    );
+    // The residual colours of the markers (green through red) are there.
+    let marked = px
+        .chunks(4)
+        .filter(|p| p[1] > 120 && p[0] < 90 && p[2] < 90)
+        .count();
+    assert!(marked > 100, "no marker drawn: {marked} px");
+}
+
 #[test]
 fn the_qc_report_renders_in_headless_chromium() {
     let dir = tmp();
@@ -730,6 +763,7 @@ fn the_qc_report_renders_in_headless_chromium() {
             assert!((a - b).abs() >= 12.0);
         }
     }
+    assert_contact_sheet(&rep, qc["worst_frames"].as_array().unwrap().len());
     let Some(chrome) = chromium() else { return };
     let profile = d.join("chrome-profile");
     let url = format!("file://{}", rep.join("index.html").display());
@@ -777,4 +811,106 @@ fn the_qc_report_renders_in_headless_chromium() {
         "screenshot is {} bytes",
         bytes.len()
     );
+}
+
+#[test]
+#[cfg_attr(not(ict_data), ignore = "needs ../shared/ict-face")]
+fn the_qc_viewer_plays_the_sh010_solve_in_headless_chromium() {
+    let ict = ict();
+    let dir = tmp();
+    let d = dir.path();
+    let solve = d.join("sh010_qp.usda");
+    ict_qp_solve(&ict, "sh010/markers.usda", "1001", &solve);
+    let rep = d.join("qc");
+    fdls_ok(&[
+        "report",
+        "--puppet",
+        s(&ict.join("puppet.usdc")),
+        "--markers",
+        s(&ict.join("markers_neutral.usda")),
+        "--shot",
+        s(&ict.join("shots/sh010/markers.usda")),
+        "--neutral-frame",
+        "1001",
+        "--solve",
+        s(&solve),
+        "--truth",
+        s(&ict.join("shots/sh010/truth_weights.usda")),
+        "--out",
+        s(&rep),
+    ]);
+    // Self-contained and small: 240 frames of the 26,719-point puppet.
+    let page = std::fs::read_to_string(rep.join("index.html")).unwrap();
+    assert!(page.len() < 20_000_000, "page is {} bytes", page.len());
+    for loads in ["src=\"http", "href=\"http", "url(http", "fetch(", "import "] {
+        assert!(!page.contains(loads), "the page reaches out: {loads}");
+    }
+    let qc = json(&std::fs::read_to_string(rep.join("qc.json")).unwrap());
+    assert_contact_sheet(&rep, qc["worst_frames"].as_array().unwrap().len());
+    if chromium().is_none() {
+        return;
+    }
+    let v = viewerref(&rep, &d.join("shots"));
+    assert_eq!(v["problems"], serde_json::json!([]), "console errors: {v}");
+    assert_eq!(v["gl"], "webgl", "{v}");
+    assert_eq!(
+        v["panels"].as_array().unwrap().len(),
+        2,
+        "solve and truth: {v}"
+    );
+    // The viewer draws: one frame twice is the same picture, and a frame
+    // where the face moved differs from it, where the face moved.
+    assert_eq!(v["same_frame_identical"], true, "{v}");
+    assert!(v["changed_fraction"].as_f64().unwrap() > 0.005, "{v}");
+    assert!(v["front_changed_pixels"].as_u64().unwrap() > 500, "{v}");
+    assert!(
+        v["front_changed_where_face_moved"].as_f64().unwrap() > 0.6,
+        "{v}"
+    );
+    // The scrubber's input event sets the frame, and the curves' cursor follows.
+    assert_eq!(v["scrub_index"], 37);
+    assert_eq!(v["scrub_label"], "frame 1038");
+    assert_eq!(v["cursor_moved"], true);
+    assert!(
+        (v["cursor_x"].as_f64().unwrap() - v["cursor_expected"].as_f64().unwrap()).abs() < 0.01
+    );
+    // Stepping by buttons and keys.
+    assert_eq!(
+        [
+            &v["after_next"],
+            &v["after_prev_prev"],
+            &v["after_key_right"]
+        ],
+        [38, 36, 37].map(serde_json::Value::from).each_ref()
+    );
+    // Play runs at the shot's rate (24 fps: ~19 frames in 0.8 s), pause stops it.
+    assert_eq!(v["playing"], true);
+    let advanced = v["advanced_by"].as_i64().unwrap();
+    assert!(
+        (5..=30).contains(&advanced),
+        "played {advanced} frames in 0.8 s"
+    );
+    assert_eq!(v["paused"], true);
+    assert_eq!(v["still_after_pause"], true);
+    // The suggested-anchor marks, in rank order, each jump to their frame.
+    let marks = v["suggested_marks"].as_array().unwrap();
+    let suggested = qc["suggested_anchors"].as_array().unwrap();
+    assert_eq!(marks.len(), suggested.len());
+    for (k, (m, f)) in marks.iter().zip(suggested).enumerate() {
+        assert_eq!(m["text"], format!("A{}", k + 1));
+        assert_eq!(m["frame"].as_f64(), f.as_f64());
+        assert_eq!(m["label"], format!("frame {}", f.as_f64().unwrap()));
+    }
+    assert_eq!(v["worst_marks"].as_u64().unwrap(), 10);
+    let link = v["worst_link"].as_array().unwrap();
+    assert_eq!(link[1], format!("frame {}", link[0].as_str().unwrap()));
+    // Suggestions are listed in rank order, with the score that ranks them.
+    let scores: Vec<f64> = qc["suggestion_scores"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!(scores.windows(2).all(|w| w[0] >= w[1]), "{scores:?}");
+    assert!(page.contains("Ranked by the marker RMSE averaged over ±2 frames"));
 }

@@ -103,6 +103,24 @@ pub fn c3dref(args: &[&str]) -> String {
     reference("c3dref.py", args)
 }
 
+/// Runs tests/reference/viewerref.py: drives the QC page in `report` in
+/// headless Chromium and returns what it saw.
+pub fn viewerref(report: &Path, shots: &Path) -> serde_json::Value {
+    json(&reference("viewerref.py", &[s(report), s(shots)]))
+}
+
+/// Decodes a PNG: (width, height, RGBA bytes).
+pub fn read_png(path: &Path) -> (u32, u32, Vec<u8>) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap_or_else(|e| panic!("{}: not a PNG: {e}", path.display()));
+    let mut buf = vec![0; dec.output_buffer_size().unwrap()];
+    let info = dec.next_frame(&mut buf).unwrap();
+    buf.truncate(info.buffer_size());
+    (info.width, info.height, buf)
+}
+
 /// The sample in `d` (written by [`sample`]) moved by a known rigid head
 /// motion into world space: `d/world.c3d` (mm, Z up) and `d/world.trc` (mm, Y up).
 pub fn world_capture(d: &Path) {
