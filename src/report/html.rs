@@ -117,6 +117,18 @@ impl Chart<'_> {
                 x = px(m)
             );
         }
+        s.push_str(&self.curves(&px, &py, (y0, y1)));
+        s.push_str("</svg>");
+        s
+    }
+    /// The chart's lines as SVG paths; None breaks a line.
+    fn curves(
+        &self,
+        px: &dyn Fn(f64) -> f64,
+        py: &dyn Fn(f64) -> f64,
+        (y0, y1): (f64, f64),
+    ) -> String {
+        let mut s = String::new();
         for (label, colour, dashed, ys) in &self.lines {
             let mut d = String::new();
             let mut pen = false;
@@ -146,7 +158,6 @@ impl Chart<'_> {
                 esc(label)
             );
         }
-        s.push_str("</svg>");
         s
     }
 }

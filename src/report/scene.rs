@@ -161,25 +161,10 @@ impl Camera {
     }
 }
 
-/// Decimates the puppet's mesh to about `target` points by collapsing its
-/// cheapest edges, each onto one of its own two points, so the kept points are
-/// the puppet's own and g(w) there stays exact. An edge's cost is its rest
-/// length plus how differently its ends move under any channel: lips, lids and
-/// the jaw line keep their points, and two surfaces that touch at rest (the
-/// lips, closed lids) are never welded, because collapses follow edges.
-pub fn decimate(puppet: &Puppet, target: usize) -> DisplayMesh {
-    let n = puppet.rest.len();
-    let tris = &puppet.triangles;
-    if n <= target || tris.is_empty() {
-        let keep: Vec<u32> = (0..n as u32).collect();
-        return DisplayMesh {
-            puppet: puppet_subset(puppet, &keep),
-            triangles: tris.clone(),
-        };
-    }
-    // Each point's largest move under each channel, for the motion term.
-    let nc = puppet.channels.len();
-    let mut motion = vec![[0.0f64; 3]; n * nc.max(1)];
+/// Each point's offset under each channel at weight 1 (`[point * channels + channel]`).
+fn channel_offsets(puppet: &Puppet) -> Vec<[f64; 3]> {
+    let (n, nc) = (puppet.rest.len(), puppet.channels.len());
+    let mut motion = vec![[0.0f64; 3]; n * nc];
     for (c, ch) in puppet.channels.iter().enumerate() {
         for part in &ch.parts {
             let mut add = |v: usize, o: &[f64; 3]| {
@@ -197,115 +182,160 @@ pub fn decimate(puppet: &Puppet, target: usize) -> DisplayMesh {
             }
         }
     }
-    let cost = |a: usize, b: usize| -> f64 {
-        let mut d = norm(sub(puppet.rest[a], puppet.rest[b]));
-        for c in 0..nc {
-            d = d.max(norm(sub(motion[a * nc + c], motion[b * nc + c])) * 2.0);
-        }
-        d
-    };
-    let mut faces: Vec<[u32; 3]> = tris.clone();
-    let mut face_alive = vec![true; faces.len()];
-    let mut incident: Vec<Vec<u32>> = vec![Vec::new(); n];
-    for (t, f) in faces.iter().enumerate() {
-        for &v in f {
-            incident[v as usize].push(t as u32);
-        }
-    }
-    let mut alive = vec![true; n];
-    // Points on no triangle (none on ICT) are dropped at once.
-    let mut count = 0usize;
-    for v in 0..n {
-        if incident[v].is_empty() {
-            alive[v] = false;
-        } else {
-            count += 1;
-        }
-    }
-    let key = |c: f64| (c * 1e9) as u64;
-    let mut heap: BinaryHeap<Reverse<(u64, u32, u32)>> = BinaryHeap::new();
-    for f in &faces {
-        for k in 0..3 {
-            let (a, b) = (f[k] as usize, f[(k + 1) % 3] as usize);
-            if a < b {
-                heap.push(Reverse((key(cost(a, b)), a as u32, b as u32)));
-            }
-        }
-    }
-    let normal = |f: &[u32; 3], pos: &[[f64; 3]]| {
-        let (a, b, c) = (pos[f[0] as usize], pos[f[1] as usize], pos[f[2] as usize]);
+    motion
+}
+
+/// A mesh being decimated by edge collapse.
+struct Collapse<'a> {
+    rest: &'a [[f64; 3]],
+    faces: Vec<[u32; 3]>,
+    face_alive: Vec<bool>,
+    incident: Vec<Vec<u32>>,
+    alive: Vec<bool>,
+}
+
+impl Collapse<'_> {
+    fn normal(&self, f: &[u32; 3]) -> [f64; 3] {
+        let [a, b, c] = f.map(|v| self.rest[v as usize]);
         cross(sub(b, a), sub(c, a))
-    };
-    while count > target {
-        let Some(Reverse((_, a, b))) = heap.pop() else {
-            break;
-        };
-        let (a, b) = (a as usize, b as usize);
-        if !alive[a] || !alive[b] {
-            continue;
+    }
+
+    /// Collapses b onto a, unless they no longer share a triangle or a
+    /// surviving triangle would flip; whether it did.
+    fn collapse(&mut self, a: usize, b: usize) -> bool {
+        if !self.alive[a] || !self.alive[b] {
+            return false;
         }
-        // Still an edge? (b's triangles change as collapses land on it.)
-        let shared: Vec<u32> = incident[b]
+        let shared: Vec<u32> = self.incident[b]
             .iter()
             .copied()
-            .filter(|&t| face_alive[t as usize] && faces[t as usize].contains(&(a as u32)))
+            .filter(|&t| {
+                self.face_alive[t as usize] && self.faces[t as usize].contains(&(a as u32))
+            })
             .collect();
         if shared.is_empty() {
-            continue;
+            return false;
         }
-        // Collapse b onto a unless a surviving triangle would flip.
-        let flips = incident[b].iter().any(|&t| {
+        let flips = self.incident[b].iter().any(|&t| {
             let t = t as usize;
-            if !face_alive[t] || shared.contains(&(t as u32)) {
+            if !self.face_alive[t] || shared.contains(&(t as u32)) {
                 return false;
             }
-            let before = normal(&faces[t], &puppet.rest);
-            let moved = faces[t].map(|v| if v as usize == b { a as u32 } else { v });
-            let after = normal(&moved, &puppet.rest);
+            let before = self.normal(&self.faces[t]);
+            let moved = self.faces[t].map(|v| if v as usize == b { a as u32 } else { v });
+            let after = self.normal(&moved);
             dot(before, after) <= 0.2 * norm(before) * norm(after)
         });
         if flips {
-            continue;
+            return false;
         }
         for &t in &shared {
-            face_alive[t as usize] = false;
+            self.face_alive[t as usize] = false;
         }
-        let moved: Vec<u32> = std::mem::take(&mut incident[b]);
-        for &t in &moved {
-            let tu = t as usize;
-            if !face_alive[tu] {
+        for t in std::mem::take(&mut self.incident[b]) {
+            if !self.face_alive[t as usize] {
                 continue;
             }
-            for v in faces[tu].iter_mut() {
+            for v in self.faces[t as usize].iter_mut() {
                 if *v as usize == b {
                     *v = a as u32;
                 }
             }
-            incident[a].push(t);
+            self.incident[a].push(t);
         }
-        incident[a].retain(|&t| face_alive[t as usize]);
-        alive[b] = false;
-        count -= 1;
-        let mut neighbours: Vec<u32> = incident[a]
+        let face_alive = &self.face_alive;
+        self.incident[a].retain(|&t| face_alive[t as usize]);
+        self.alive[b] = false;
+        true
+    }
+
+    /// The points sharing a triangle with a.
+    fn neighbours(&self, a: usize) -> Vec<u32> {
+        let mut n: Vec<u32> = self.incident[a]
             .iter()
-            .flat_map(|&t| faces[t as usize])
+            .flat_map(|&t| self.faces[t as usize])
             .filter(|&v| v as usize != a)
             .collect();
-        neighbours.sort_unstable();
-        neighbours.dedup();
-        for v in neighbours {
-            let (lo, hi) = (a.min(v as usize), a.max(v as usize));
-            heap.push(Reverse((key(cost(lo, hi)), lo as u32, hi as u32)));
+        n.sort_unstable();
+        n.dedup();
+        n
+    }
+}
+
+/// Decimates the puppet's mesh to about `target` points by collapsing its
+/// cheapest edges, each onto one of its own two points, so the kept points are
+/// the puppet's own and g(w) there stays exact. An edge's cost is its rest
+/// length or how differently its ends move under any channel, whichever is
+/// larger: lips, lids and the jaw line keep their points, and two surfaces
+/// that touch at rest (the lips, closed lids) are never welded, because
+/// collapses follow edges.
+pub fn decimate(puppet: &Puppet, target: usize) -> DisplayMesh {
+    let n = puppet.rest.len();
+    if n <= target || puppet.triangles.is_empty() {
+        let keep: Vec<u32> = (0..n as u32).collect();
+        return DisplayMesh {
+            puppet: puppet_subset(puppet, &keep),
+            triangles: puppet.triangles.clone(),
+        };
+    }
+    let nc = puppet.channels.len();
+    let motion = channel_offsets(puppet);
+    let cost = |a: usize, b: usize| -> u64 {
+        let mut d = norm(sub(puppet.rest[a], puppet.rest[b]));
+        for c in 0..nc {
+            d = d.max(norm(sub(motion[a * nc + c], motion[b * nc + c])) * 2.0);
+        }
+        (d * 1e9) as u64
+    };
+    let mut m = Collapse {
+        rest: &puppet.rest,
+        faces: puppet.triangles.clone(),
+        face_alive: vec![true; puppet.triangles.len()],
+        incident: vec![Vec::new(); n],
+        alive: vec![true; n],
+    };
+    for (t, f) in m.faces.iter().enumerate() {
+        for &v in f {
+            m.incident[v as usize].push(t as u32);
         }
     }
-    let keep: Vec<u32> = (0..n as u32).filter(|&v| alive[v as usize]).collect();
+    // Points on no triangle are dropped at once.
+    for v in 0..n {
+        m.alive[v] = !m.incident[v].is_empty();
+    }
+    let mut count = m.alive.iter().filter(|&&a| a).count();
+    let mut heap: BinaryHeap<Reverse<(u64, u32, u32)>> = BinaryHeap::new();
+    for f in &m.faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            if a < b {
+                heap.push(Reverse((cost(a as usize, b as usize), a, b)));
+            }
+        }
+    }
+    while count > target {
+        let Some(Reverse((_, a, b))) = heap.pop() else {
+            break;
+        };
+        let a = a as usize;
+        if !m.collapse(a, b as usize) {
+            continue;
+        }
+        count -= 1;
+        for v in m.neighbours(a) {
+            let (lo, hi) = (a.min(v as usize), a.max(v as usize));
+            heap.push(Reverse((cost(lo, hi), lo as u32, hi as u32)));
+        }
+    }
+    let keep: Vec<u32> = (0..n as u32).filter(|&v| m.alive[v as usize]).collect();
     let mut new_index = vec![u32::MAX; n];
     for (i, &v) in keep.iter().enumerate() {
         new_index[v as usize] = i as u32;
     }
-    let triangles = faces
+    let triangles = m
+        .faces
         .iter()
-        .zip(&face_alive)
+        .zip(&m.face_alive)
         .filter(|(_, &ok)| ok)
         .map(|(f, _)| f.map(|v| new_index[v as usize]))
         .filter(|f| f.iter().all(|&v| v != u32::MAX))

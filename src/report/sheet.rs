@@ -90,36 +90,41 @@ fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-/// One view of frame `f` of `panel`, a cell of its own (so nothing spills
-/// into its neighbours).
-fn view(scene: &Scene, panel: usize, f: usize, yaw: f64) -> Option<Pixmap> {
-    let mut cell = Pixmap::new(CELL, CELL)?;
-    let pm = &mut cell;
-    let (x0, y0) = (0.0f64, 0.0f64);
-    let cam = scene.camera;
-    let (r, u, d) = cam.axes(yaw);
-    let half = cam.half_height;
-    let size = CELL as f64;
-    let project = |p: [f64; 3]| {
-        let q = [
-            p[0] - cam.centre[0],
-            p[1] - cam.centre[1],
-            p[2] - cam.centre[2],
-        ];
+/// A view's projection into its cell: screen x, y (px) and depth towards the viewer.
+struct Projection {
+    centre: [f64; 3],
+    axes: ([f64; 3], [f64; 3], [f64; 3]),
+    half: f64,
+}
+
+impl Projection {
+    fn new(scene: &Scene, yaw: f64) -> Projection {
+        let cam = scene.camera;
+        Projection {
+            centre: cam.centre,
+            axes: cam.axes(yaw),
+            half: cam.half_height,
+        }
+    }
+
+    fn at(&self, p: [f64; 3]) -> (f64, f64, f64) {
+        let q = [0, 1, 2].map(|k| p[k] - self.centre[k]);
+        let (r, u, d) = self.axes;
+        let size = CELL as f64 / 2.0;
         (
-            x0 + size / 2.0 + dot(q, r) / half * size / 2.0,
-            y0 + size / 2.0 - dot(q, u) / half * size / 2.0,
+            size + dot(q, r) / self.half * size,
+            size - dot(q, u) / self.half * size,
             dot(q, d),
         )
-    };
-    let p = &scene.panels[panel];
-    let w = p.weights[f].as_ref()?;
-    let pos = scene.mesh.puppet.evaluate(w);
-    let screen: Vec<(f64, f64, f64)> = pos.iter().map(|&q| project(q)).collect();
-    // Painter's algorithm: far triangles first.
-    let mut order: Vec<(f64, usize)> = scene
-        .mesh
-        .triangles
+    }
+}
+
+/// The posed mesh, Lambert-shaded, far triangles first (painter's algorithm).
+fn draw_mesh(pm: &mut Pixmap, scene: &Scene, pos: &[[f64; 3]], view: &Projection) {
+    let (r, u, d) = view.axes;
+    let screen: Vec<(f64, f64, f64)> = pos.iter().map(|&q| view.at(q)).collect();
+    let tris = &scene.mesh.triangles;
+    let mut order: Vec<(f64, usize)> = tris
         .iter()
         .enumerate()
         .map(|(i, t)| (t.iter().map(|&v| screen[v as usize].2).sum::<f64>(), i))
@@ -129,8 +134,10 @@ fn view(scene: &Scene, panel: usize, f: usize, yaw: f64) -> Option<Pixmap> {
         anti_alias: false,
         ..Paint::default()
     };
+    let l = [0.3, 0.5, 1.0];
+    let ll = dot(l, l).sqrt();
     for (_, i) in order {
-        let t = scene.mesh.triangles[i];
+        let t = tris[i];
         let [a, b, c] = t.map(|v| pos[v as usize]);
         let n = cross(
             [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
@@ -141,15 +148,9 @@ fn view(scene: &Scene, panel: usize, f: usize, yaw: f64) -> Option<Pixmap> {
             continue;
         }
         let e = [dot(n, r) / len, dot(n, u) / len, dot(n, d) / len];
-        let l = [0.3, 0.5, 1.0];
-        let ll = dot(l, l).sqrt();
         let light = 0.25 + 0.65 * (dot(e, l) / ll).abs() + 0.1 * e[2].abs();
-        paint.set_color_rgba8(
-            (219.0 * light) as u8,
-            (189.0 * light) as u8,
-            (168.0 * light) as u8,
-            255,
-        );
+        let shade = |c: f64| (c * light) as u8;
+        paint.set_color_rgba8(shade(219.0), shade(189.0), shade(168.0), 255);
         let mut pb = PathBuilder::new();
         let [sa, sb, sc] = t.map(|v| screen[v as usize]);
         pb.move_to(sa.0 as f32, sa.1 as f32);
@@ -166,55 +167,64 @@ fn view(scene: &Scene, panel: usize, f: usize, yaw: f64) -> Option<Pixmap> {
             );
         }
     }
-    // Markers on the far side of the face are hidden, as the mesh would hide them.
-    let visible = |q: [f64; 3]| {
-        let rel = [
-            q[0] - cam.centre[0],
-            q[1] - cam.centre[1],
-            q[2] - cam.centre[2],
-        ];
-        dot(rel, d) > -0.15 * half
-    };
+}
+
+/// Each captured marker, its residual line to the puppet's marker and both dots.
+fn draw_markers(
+    pm: &mut Pixmap,
+    scene: &Scene,
+    captured: &[Option<[f64; 3]>],
+    puppet: &[[f64; 3]],
+    view: &Projection,
+) {
     let mut aa = Paint::default();
-    let pm_markers = p.markers[f].as_ref()?;
-    for (m, c) in scene.captured[f].iter().enumerate() {
-        let (Some(c), Some(g)) = (c, pm_markers.get(m)) else {
-            continue;
-        };
-        if !visible(*c) {
+    let stroke = Stroke {
+        width: 1.5,
+        ..Stroke::default()
+    };
+    for (c, g) in captured.iter().zip(puppet) {
+        let Some(c) = c else { continue };
+        let (cs, gs) = (view.at(*c), view.at(*g));
+        // Markers on the far side of the face are hidden, as the mesh would hide them.
+        if cs.2 < -0.15 * view.half {
             continue;
         }
-        let mm = dot(
-            [c[0] - g[0], c[1] - g[1], c[2] - g[2]],
-            [c[0] - g[0], c[1] - g[1], c[2] - g[2]],
-        )
-        .sqrt()
-            * scene.mm_per_unit;
-        let (cs, gs) = (project(*c), project(*g));
-        aa.set_color(residual_colour(mm));
+        let e = [c[0] - g[0], c[1] - g[1], c[2] - g[2]];
+        let colour = residual_colour(dot(e, e).sqrt() * scene.mm_per_unit);
+        aa.set_color(colour);
         let mut pb = PathBuilder::new();
         pb.move_to(cs.0 as f32, cs.1 as f32);
         pb.line_to(gs.0 as f32, gs.1 as f32);
         if let Some(path) = pb.finish() {
-            let stroke = Stroke {
-                width: 1.5,
-                ..Stroke::default()
-            };
             pm.stroke_path(&path, &aa, &stroke, Transform::identity(), None);
         }
         // The puppet's marker a small dark dot; the captured one coloured by
         // its residual, ringed, so the error reads at a glance.
-        for (s, radius, colour) in [
-            (gs, 1.6f32, Color::from_rgba8(25, 25, 25, 255)),
-            (cs, 3.2, Color::from_rgba8(25, 25, 25, 255)),
-            (cs, 2.3, residual_colour(mm)),
-        ] {
+        let dark = Color::from_rgba8(25, 25, 25, 255);
+        for (s, radius, colour) in [(gs, 1.6f32, dark), (cs, 3.2, dark), (cs, 2.3, colour)] {
             aa.set_color(colour);
             if let Some(path) = PathBuilder::from_circle(s.0 as f32, s.1 as f32, radius) {
                 pm.fill_path(&path, &aa, FillRule::Winding, Transform::identity(), None);
             }
         }
     }
+}
+
+/// One view of frame `f` of `panel`, a cell of its own (so nothing spills
+/// into its neighbours); None where the layer has no sample there.
+fn view(scene: &Scene, panel: usize, f: usize, yaw: f64) -> Option<Pixmap> {
+    let mut cell = Pixmap::new(CELL, CELL)?;
+    let p = &scene.panels[panel];
+    let projection = Projection::new(scene, yaw);
+    let pos = scene.mesh.puppet.evaluate(p.weights[f].as_ref()?);
+    draw_mesh(&mut cell, scene, &pos, &projection);
+    draw_markers(
+        &mut cell,
+        scene,
+        &scene.captured[f],
+        p.markers[f].as_ref()?,
+        &projection,
+    );
     Some(cell)
 }
 

@@ -14,7 +14,7 @@ use base64::Engine as _;
 use serde_json::{json, Value};
 
 use super::qc::Qc;
-use super::scene::Scene;
+use super::scene::{Panel, Scene};
 
 const JS: &str = include_str!("viewer.js");
 
@@ -56,6 +56,57 @@ impl Quantiser {
     }
 }
 
+/// A linear puppet's shapes, each column quantised with its own step.
+fn basis_json(mesh: &crate::rig::Puppet) -> Value {
+    let b = mesh.linear_basis();
+    let cols: Vec<Value> = (0..b.ncols())
+        .map(|k| {
+            let col = b.column(k);
+            let m = col.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let step = if m > 0.0 { m / 32000.0 } else { 1.0 };
+            let v: Vec<i16> = col.iter().map(|x| (x / step).round() as i16).collect();
+            json!({"step": step, "data": i16s(&v)})
+        })
+        .collect();
+    Value::Array(cols)
+}
+
+/// One panel: its weights (NaN where it has no sample), the puppet's markers
+/// and, for a puppet the page cannot evaluate, the posed points per frame.
+fn panel_json(s: &Scene, p: &Panel, q: &Quantiser, linear: bool) -> Value {
+    let mesh = &s.mesh.puppet;
+    let nc = mesh.channels.len();
+    let w: Vec<f32> = p
+        .weights
+        .iter()
+        .flat_map(|w| match w {
+            Some(w) => w.iter().map(|&x| x as f32).collect::<Vec<_>>(),
+            None => vec![f32::NAN; nc],
+        })
+        .collect();
+    let m: Vec<i16> = p
+        .markers
+        .iter()
+        .flat_map(|f| match f {
+            Some(f) => f.iter().flat_map(|&x| q.code(x)).collect::<Vec<_>>(),
+            None => vec![MISSING; 3 * s.marker_names.len()],
+        })
+        .collect();
+    let mut v = json!({"label": p.label, "weights": f32s(&w), "markers": i16s(&m)});
+    if !linear {
+        let baked: Vec<i16> = p
+            .weights
+            .iter()
+            .flat_map(|w| match w {
+                Some(w) => mesh.evaluate(w).iter().flat_map(|&x| q.code(x)).collect(),
+                None => vec![MISSING; 3 * mesh.rest.len()],
+            })
+            .collect();
+        v["positions"] = Value::String(i16s(&baked));
+    }
+    v
+}
+
 /// The scene as the page's JSON.
 pub fn scene_json(qc: &Qc) -> Value {
     let s: &Scene = &qc.scene;
@@ -87,57 +138,15 @@ pub fn scene_json(qc: &Qc) -> Value {
         .flat_map(|&v| (v as u16).to_le_bytes())
         .collect();
     let linear = mesh.is_linear();
-    let basis: Value = if linear {
-        let b = mesh.linear_basis();
-        let cols: Vec<Value> = (0..b.ncols())
-            .map(|k| {
-                let col = b.column(k);
-                let m = col.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-                let step = if m > 0.0 { m / 32000.0 } else { 1.0 };
-                let v: Vec<i16> = col.iter().map(|x| (x / step).round() as i16).collect();
-                json!({"step": step, "data": i16s(&v)})
-            })
-            .collect();
-        Value::Array(cols)
+    let basis = if linear {
+        basis_json(mesh)
     } else {
         Value::Null
     };
-    let nf = s.frames.len();
-    let nc = mesh.channels.len();
     let panels: Vec<Value> = s
         .panels
         .iter()
-        .map(|p| {
-            let w: Vec<f32> = p
-                .weights
-                .iter()
-                .flat_map(|w| match w {
-                    Some(w) => w.iter().map(|&x| x as f32).collect::<Vec<_>>(),
-                    None => vec![f32::NAN; nc],
-                })
-                .collect();
-            let m: Vec<i16> = p
-                .markers
-                .iter()
-                .flat_map(|f| match f {
-                    Some(f) => f.iter().flat_map(|&x| q.code(x)).collect::<Vec<_>>(),
-                    None => vec![MISSING; 3 * s.marker_names.len()],
-                })
-                .collect();
-            let mut v = json!({"label": p.label, "weights": f32s(&w), "markers": i16s(&m)});
-            if !linear {
-                let baked: Vec<i16> = p
-                    .weights
-                    .iter()
-                    .flat_map(|w| match w {
-                        Some(w) => mesh.evaluate(w).iter().flat_map(|&x| q.code(x)).collect(),
-                        None => vec![MISSING; 3 * mesh.rest.len()],
-                    })
-                    .collect();
-                v["positions"] = Value::String(i16s(&baked));
-            }
-            v
-        })
+        .map(|p| panel_json(s, p, &q, linear))
         .collect();
     let captured: Vec<i16> = q.points(s.captured.iter().flatten());
     let ranked: Vec<Value> = qc
@@ -148,7 +157,7 @@ pub fn scene_json(qc: &Qc) -> Value {
         .collect();
     json!({
         "frames": s.frames,
-        "frameCount": nf,
+        "frameCount": s.frames.len(),
         "fps": s.fps,
         "mmPerUnit": s.mm_per_unit,
         "step": q.step,

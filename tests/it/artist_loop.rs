@@ -765,6 +765,16 @@ fn the_qc_report_renders_in_headless_chromium() {
     }
     assert_contact_sheet(&rep, qc["worst_frames"].as_array().unwrap().len());
     let Some(chrome) = chromium() else { return };
+    // The sample's puppet has an in-between and a corrective, so its page
+    // carries positions baked per frame instead of shapes: that viewer draws too.
+    let v = viewerref(&rep, &d.join("shots"));
+    assert_eq!(v["problems"], serde_json::json!([]), "console errors: {v}");
+    assert_eq!(v["gl"], "webgl", "{v}");
+    assert_eq!(v["same_frame_identical"], true, "{v}");
+    assert!(
+        v["front_changed_where_face_moved"].as_f64().unwrap() > 0.6,
+        "{v}"
+    );
     let profile = d.join("chrome-profile");
     let url = format!("file://{}", rep.join("index.html").display());
     let flags = [
