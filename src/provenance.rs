@@ -15,6 +15,8 @@ use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
+use crate::base::paths;
+
 use anyhow::{Context, Result};
 use openusd::sdf::Value;
 use serde::{Deserialize, Serialize};
@@ -428,16 +430,21 @@ impl Provenance {
         self.inputs.iter().find(|i| &i.role == role)
     }
 
-    /// The `customLayerData` dictionary: `{ fdls = { ... } }`.
-    pub fn to_custom_layer_data(&self) -> Value {
+    /// The `customLayerData` dictionary of the layer `layer`:
+    /// `{ fdls = { ... } }`. Input paths are recorded relative to the layer's
+    /// folder (absolute ones as given), so the layer and its inputs can move
+    /// together and be read from any working directory.
+    pub fn to_custom_layer_data(&self, layer: &Path) -> Value {
+        let dir = paths::folder_of(layer);
         let inputs: Vec<(String, Value)> = self
             .inputs
             .iter()
             .map(|i| {
+                let recorded = paths::record_in(&i.path, dir);
                 (
                     i.role.key(),
                     dict(vec![
-                        ("path", Value::String(i.path.display().to_string())),
+                        ("path", Value::String(recorded.display().to_string())),
                         ("sha256", Value::String(i.sha256.clone())),
                     ]),
                 )
@@ -460,6 +467,7 @@ impl Provenance {
                     Value::String(env!("CARGO_PKG_VERSION").to_string()),
                 ),
                 ("stage", Value::String(self.stage.name().to_string())),
+                (PATHS_KEY, Value::String(PATHS_RELATIVE_TO_LAYER.into())),
                 ("command", Value::String(self.command.clone())),
                 ("inputs", owned(inputs)),
                 ("settings", owned(settings)),
@@ -489,7 +497,13 @@ impl Recorded {
     }
 }
 
+/// Where a layer's recorded input paths are relative to: `layer` (its
+/// folder); layers written before fdls recorded it hold working-directory paths.
+const PATHS_KEY: &str = "pathsRelativeTo";
+const PATHS_RELATIVE_TO_LAYER: &str = "layer";
+
 /// Reads the provenance of a layer fdls wrote (None: not an fdls layer).
+/// Input paths come back as paths to open from the working directory.
 pub fn read_recorded(path: &Path) -> Result<Option<Recorded>> {
     let Some(d) = usdio::custom_layer_data(path)? else {
         return Ok(None);
@@ -506,12 +520,17 @@ pub fn read_recorded(path: &Path) -> Result<Option<Recorded>> {
         e.sort_by(|a, b| a.0.cmp(&b.0));
         e
     };
+    let relative_to_layer = text(f.get(PATHS_KEY)) == PATHS_RELATIVE_TO_LAYER;
     let inputs = sorted(f.get("inputs"))
         .into_iter()
         .filter_map(|(role, v)| match v {
             Value::Dictionary(i) => Some(Input {
                 role: Role::from_key(&role),
-                path: PathBuf::from(text(i.get("path"))),
+                path: if relative_to_layer {
+                    paths::resolve_from(Path::new(&text(i.get("path"))), paths::folder_of(path))
+                } else {
+                    PathBuf::from(text(i.get("path")))
+                },
                 sha256: text(i.get("sha256")),
             }),
             _ => None,

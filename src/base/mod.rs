@@ -3,6 +3,7 @@
 //! - [`frames`]: frames, the one frame lookup, frame ranges;
 //! - [`units`]: units and up axis, and their conversion;
 //! - [`names`]: choosing channels and markers by name and glob;
+//! - [`paths`]: paths that files record, relative to the recording file;
 //! - [`progress`], [`logging`], [`cancel`]: progress display, stderr log
 //!   lines and clean stops on SIGTERM, kept apart;
 //! - [`error`]: the kinds of failure that choose an exit code.
@@ -12,5 +13,6 @@ pub mod error;
 pub mod frames;
 pub mod logging;
 pub mod names;
+pub mod paths;
 pub mod progress;
 pub mod units;

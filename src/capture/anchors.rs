@@ -194,7 +194,7 @@ impl AnchorSet {
     pub fn write(&self, path: &Path, prov: &Provenance) -> Result<()> {
         crate::provenance::check_overwritable(path)?;
         let mut b = LayerBuilder::new();
-        b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data());
+        b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data(path));
         b.prim(ROOT, Specifier::Def, Some(tokens::SCOPE))?;
         b.attr(
             ROOT,

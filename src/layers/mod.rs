@@ -17,7 +17,7 @@ pub mod merge;
 pub mod retarget;
 pub mod track;
 
-use std::path::{Component, Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{bail, Result};
 use openusd::sdf::{Specifier, Value};
@@ -43,7 +43,7 @@ pub fn write_weight_layer(
     }
     let mut b = LayerBuilder::new();
     b.time_and_units(&anim.frames, meta);
-    b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data());
+    b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data(path));
     b.prim(&anim.anim_path, Specifier::Over, None)?;
     b.attr(
         &anim.anim_path,
@@ -65,39 +65,7 @@ pub fn write_weight_layer(
     b.write(path)
 }
 
-/// Path of `target` relative to the directory `from_dir` (both made absolute).
-pub fn relative_path(target: &Path, from_dir: &Path) -> PathBuf {
-    let abs = |p: &Path| -> PathBuf {
-        let p = if p.is_absolute() {
-            p.to_path_buf()
-        } else {
-            std::env::current_dir().unwrap_or_default().join(p)
-        };
-        let mut out = PathBuf::new();
-        for c in p.components() {
-            match c {
-                Component::ParentDir => {
-                    out.pop();
-                }
-                Component::CurDir => {}
-                c => out.push(c),
-            }
-        }
-        out
-    };
-    let (t, d) = (abs(target), abs(from_dir));
-    let tc: Vec<_> = t.components().collect();
-    let dc: Vec<_> = d.components().collect();
-    let common = tc.iter().zip(&dc).take_while(|(a, b)| a == b).count();
-    let mut out = PathBuf::new();
-    for _ in common..dc.len() {
-        out.push("..");
-    }
-    for c in &tc[common..] {
-        out.push(c);
-    }
-    out
-}
+pub use crate::base::paths::relative_path;
 
 /// Writes a shot stage: sublayers `layers` (strongest first) over the puppet.
 pub fn write_shot_stage(
@@ -110,10 +78,7 @@ pub fn write_shot_stage(
     prov: &Provenance,
 ) -> Result<()> {
     check_overwritable(path)?;
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+    let dir = crate::base::paths::folder_of(path);
     let mut subs: Vec<String> = layers
         .iter()
         .map(|l| relative_path(l, dir).display().to_string())
@@ -125,7 +90,7 @@ pub fn write_shot_stage(
         tokens::DEFAULT_PRIM,
         Value::Token(default_prim.trim_start_matches('/').into()),
     );
-    b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data());
+    b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data(path));
     b.layer_meta(tokens::SUB_LAYERS, Value::StringVec(subs));
     if let Some(head) = head {
         if head.len() != frames.len() {
@@ -208,14 +173,6 @@ mod tests {
             &Provenance::new(Stage::Solve),
         );
         assert!(e.is_err());
-    }
-
-    #[test]
-    fn relative_paths() {
-        let r = |t: &str, d: &str| relative_path(Path::new(t), Path::new(d));
-        assert_eq!(r("/a/b/c.usda", "/a/b"), PathBuf::from("c.usda"));
-        assert_eq!(r("/a/x/c.usda", "/a/b"), PathBuf::from("../x/c.usda"));
-        assert_eq!(r("/a/b/./c.usda", "/a/b/d/.."), PathBuf::from("c.usda"));
     }
 
     #[test]

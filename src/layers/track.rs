@@ -50,7 +50,7 @@ pub fn write_track_layer(
     let mut b = LayerBuilder::new();
     b.time_and_units(&track.frames, meta);
     b.layer_meta(tokens::DEFAULT_PRIM, Value::Token("Track".into()));
-    b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data());
+    b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data(path));
     marker_points(&mut b, TRACK_PRIM, names)?;
     let (mut pts, mut ids) = (Vec::new(), Vec::new());
     for (&f, row) in track.frames.iter().zip(&track.x) {

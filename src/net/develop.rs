@@ -229,6 +229,7 @@ pub fn develop(d: Development) -> Result<Developed> {
             })
             .collect(),
         weights_sha256: None,
+        paths_relative_to_model: false,
     };
     Ok(Developed {
         model: Model { manifest, regions },

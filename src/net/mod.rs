@@ -116,6 +116,11 @@ pub struct Manifest {
     /// Absent in models of earlier versions.
     #[serde(default)]
     pub weights_sha256: Option<String>,
+    /// Whether `inputs` paths are relative to the model directory (absolute
+    /// ones as given), so a model moved with its rig still finds it. Models
+    /// of earlier versions hold working-directory paths.
+    #[serde(default)]
+    pub paths_relative_to_model: bool,
 }
 
 /// sha256 of some bytes, hex.
@@ -188,6 +193,13 @@ impl Manifest {
                 mpath.display(),
                 manifest.format
             );
+        }
+        let mut manifest = manifest;
+        if manifest.paths_relative_to_model {
+            for i in &mut manifest.inputs {
+                i.path = crate::base::paths::resolve_from(&i.path, dir);
+            }
+            manifest.paths_relative_to_model = false;
         }
         Ok(manifest)
     }
@@ -271,6 +283,12 @@ impl Model {
         // The manifest last, naming the weights' hash: it commits the model.
         let mut manifest = self.manifest.clone();
         manifest.weights_sha256 = Some(bytes_sha256(&bytes));
+        if !manifest.paths_relative_to_model {
+            for i in &mut manifest.inputs {
+                i.path = crate::base::paths::record_in(&i.path, dir);
+            }
+            manifest.paths_relative_to_model = true;
+        }
         let json = serde_json::to_string_pretty(&manifest)?;
         crate::atomic::write_file(&dir.join("manifest.json"), json.as_bytes())
     }

@@ -53,18 +53,6 @@ pub fn parse_baked(pairs: &[String]) -> Result<Vec<(PathBuf, PathBuf)>> {
         .collect()
 }
 
-impl TrainRequest {
-    /// The request with its input paths made absolute (links resolved), so
-    /// the manifest records where they are from anywhere.
-    pub fn absolute(mut self) -> TrainRequest {
-        let abs = |p: &PathBuf| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone());
-        self.puppet = abs(&self.puppet);
-        self.markers = abs(&self.markers);
-        self.roms = self.roms.iter().map(abs).collect();
-        self
-    }
-}
-
 /// What `fdls train` did.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainOutcome {

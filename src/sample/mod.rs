@@ -114,7 +114,8 @@ fn sample_layer(default_prim: &str) -> LayerBuilder {
     b.layer_meta(tokens::DEFAULT_PRIM, Value::Token(default_prim.into()));
     b.layer_meta(
         tokens::CUSTOM_LAYER_DATA,
-        crate::provenance::Provenance::new(crate::provenance::Stage::Sample).to_custom_layer_data(),
+        crate::provenance::Provenance::new(crate::provenance::Stage::Sample)
+            .to_custom_layer_data(std::path::Path::new(".")),
     );
     b.layer_meta(
         tokens::METERS_PER_UNIT,

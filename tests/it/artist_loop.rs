@@ -924,3 +924,136 @@ fn the_qc_viewer_plays_the_sh010_solve_in_headless_chromium() {
     assert!(scores.windows(2).all(|w| w[0] >= w[1]), "{scores:?}");
     assert!(page.contains("Ranked by the marker RMSE averaged over ±2 frames"));
 }
+
+/// Provenance paths are relative to the layer (or model) that records them:
+/// a shot folder made with relative paths, moved whole, still reports,
+/// fine-tunes and solves from another working directory, as farm tasks do.
+#[test]
+fn a_shot_folder_moved_whole_still_works_from_another_folder() {
+    let dir = tmp();
+    let d = dir.path();
+    let proj = d.join("proj");
+    sample(&proj);
+    let run = |cwd: &Path, args: &[&str]| fdls_ok_in(cwd, args);
+    run(
+        &proj,
+        &[
+            "anchor",
+            "add",
+            "--anchors",
+            "shot/anchors.usda",
+            "--frame",
+            "1001",
+            "--neutral",
+        ],
+    );
+    let rig = [
+        "--puppet",
+        "puppet.usda",
+        "--markers",
+        "markers_neutral.usda",
+    ];
+    let solve = [
+        &rig[..],
+        &[
+            "--shot",
+            "shot/markers.usda",
+            "--anchors",
+            "shot/anchors.usda",
+        ],
+    ]
+    .concat();
+    run(
+        &proj,
+        &[
+            &["solve", "--method", "qp"],
+            &solve[..],
+            &["--out", "shot/solve.usda"],
+        ]
+        .concat(),
+    );
+    run(
+        &proj,
+        &[
+            "train",
+            "--puppet",
+            "puppet.usda",
+            "--markers",
+            "markers_neutral.usda",
+            "--rom",
+            "rom.usda",
+            "--out",
+            "model",
+        ],
+    );
+    // The whole folder moves; every later command runs from its new parent.
+    let moved = d.join("elsewhere/moved");
+    std::fs::create_dir_all(moved.parent().unwrap()).unwrap();
+    std::fs::rename(&proj, &moved).unwrap();
+    let m = |p: &str| format!("elsewhere/moved/{p}");
+    let shot = [
+        "--puppet".to_string(),
+        m("puppet.usda"),
+        "--markers".to_string(),
+        m("markers_neutral.usda"),
+        "--shot".to_string(),
+        m("shot/markers.usda"),
+        "--solve".to_string(),
+        m("shot/solve.usda"),
+    ];
+    let shot: Vec<&str> = shot.iter().map(|s| s.as_str()).collect();
+    let (_, log) = run(d, &[&["report"], &shot[..], &["--out", "qc"]].concat());
+    assert!(
+        log.contains("anchors") && log.contains("elsewhere/moved/shot/anchors.usda"),
+        "{log}"
+    );
+    let (_, log) = run(
+        d,
+        &[
+            &["finetune"],
+            &shot[..],
+            &["--channels", "jawOpen", "--out", "ft.usda"],
+        ]
+        .concat(),
+    );
+    assert!(log.contains("elsewhere/moved/shot/anchors.usda"), "{log}");
+    // The fine-tune, written in this folder, names its inputs relative to itself.
+    let rec = json(&c3dref(&["layer-data", s(&d.join("ft.usda"))]));
+    let anchors = &rec["fdls"]["inputs"]["anchors"]["path"];
+    assert_eq!(anchors, "elsewhere/moved/shot/anchors.usda", "{rec}");
+    assert_eq!(rec["fdls"]["pathsRelativeTo"], "layer", "{rec}");
+    // The model finds its puppet and markers where they went.
+    let (out, _) = run(
+        d,
+        &[
+            "solve",
+            "--model",
+            &m("model"),
+            "--shot",
+            &m("shot/markers.usda"),
+            "--anchors",
+            &m("shot/anchors.usda"),
+            "--out",
+            "learned.usda",
+            "--json",
+        ],
+    );
+    assert!(out.contains("learned.usda"), "{out}");
+    // And a layer moved again, alone, says which input it lost.
+    std::fs::rename(d.join("ft.usda"), moved.join("ft.usda")).unwrap();
+    let out = fdls(
+        &[
+            &["report"],
+            &shot[..6],
+            &[
+                "--solve",
+                s(&moved.join("ft.usda")),
+                "--out",
+                s(&d.join("qc2")),
+            ],
+        ]
+        .concat(),
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no longer exists"));
+}

@@ -265,8 +265,7 @@ impl TrainArgs {
             seed: self.seed,
             out: self.out,
             skip_if_current: self.skip_if_current,
-        }
-        .absolute())
+        })
     }
 }
 

@@ -13,6 +13,26 @@ pub fn fdls(args: &[&str]) -> Output {
         .expect("run fdls")
 }
 
+/// Runs fdls in the folder `cwd` and asserts success, returning (stdout, stderr).
+pub fn fdls_ok_in(cwd: &Path, args: &[&str]) -> (String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_fdls"))
+        .current_dir(cwd)
+        .args(args)
+        .output()
+        .expect("run fdls");
+    assert!(
+        out.status.success(),
+        "fdls {:?} in {} failed:\n{}",
+        args,
+        cwd.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 /// Runs fdls and asserts success, returning stdout.
 pub fn fdls_ok(args: &[&str]) -> String {
     let out = fdls(args);
