@@ -201,12 +201,6 @@ pub fn run(req: &AnchorRequest) -> Result<AnchorOutcome> {
             weights,
             puppet,
         } => {
-            let mut layer = if anchors.exists() {
-                check_overwritable(anchors)?;
-                AnchorSet::read(anchors)?
-            } else {
-                AnchorSet::default()
-            };
             let p = pose(*frame, weights)?;
             if let Some(pp) = puppet {
                 let rig = crate::rig::read::read_puppet(pp)?;
@@ -215,9 +209,19 @@ pub fn run(req: &AnchorRequest) -> Result<AnchorOutcome> {
                 }
                 .resolve(&rig.channel_names(), pp)?;
             }
-            let replaced = layer.has_frame(*frame);
-            layer.upsert(p);
-            layer.write(anchors, &Provenance::new(Stage::Anchors))?;
+            // Read, change and write under the layer's lock: concurrent edits all land.
+            let (replaced, layer) = crate::atomic::with_lock(anchors, || {
+                let mut layer = if anchors.exists() {
+                    check_overwritable(anchors)?;
+                    AnchorSet::read(anchors)?
+                } else {
+                    AnchorSet::default()
+                };
+                let replaced = layer.has_frame(*frame);
+                layer.upsert(p);
+                layer.write(anchors, &Provenance::new(Stage::Anchors))?;
+                Ok((replaced, layer))
+            })?;
             Ok(AnchorOutcome {
                 layer: anchors.clone(),
                 action: if replaced { "replaced" } else { "added" },
@@ -232,11 +236,14 @@ pub fn run(req: &AnchorRequest) -> Result<AnchorOutcome> {
             anchors: entries(&AnchorSet::read(anchors)?),
         }),
         AnchorRequest::Remove { anchors, frame } => {
-            let mut layer = AnchorSet::read(anchors)?;
-            if !layer.remove(*frame) {
-                bail!("{}: no anchor at frame {frame}", anchors.display());
-            }
-            layer.write(anchors, &Provenance::new(Stage::Anchors))?;
+            let layer = crate::atomic::with_lock(anchors, || {
+                let mut layer = AnchorSet::read(anchors)?;
+                if !layer.remove(*frame) {
+                    bail!("{}: no anchor at frame {frame}", anchors.display());
+                }
+                layer.write(anchors, &Provenance::new(Stage::Anchors))?;
+                Ok(layer)
+            })?;
             Ok(AnchorOutcome {
                 layer: anchors.clone(),
                 action: "removed",

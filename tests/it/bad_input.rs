@@ -461,3 +461,73 @@ fn non_finite_weights_are_refused_where_they_enter() {
     );
     assert!(!d.join("ft.usda").exists());
 }
+
+/// Ten `anchor add` at once on one layer: every anchor lands (the layer's
+/// lock serialises the read-modify-write), and a temporary file left by a
+/// killed write is removed by the next write of that file.
+#[test]
+fn concurrent_anchor_edits_all_land_and_killed_writes_are_cleaned_up() {
+    let dir = tmp();
+    let d = dir.path();
+    let layer = d.join("anchors.usda");
+    let bin = env!("CARGO_BIN_EXE_fdls");
+    let children: Vec<std::process::Child> = (0..10)
+        .map(|k| {
+            std::process::Command::new(bin)
+                .args(["anchor", "add", "--anchors", s(&layer), "--frame"])
+                .arg(format!("{}", 1001 + 10 * k))
+                .args(["--set", "jawOpen=0.5"])
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for c in children {
+        let out = c.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let listed = fdls_json(&["anchor", "list", "--anchors", s(&layer), "--json"]);
+    let frames: Vec<f64> = listed["anchors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["frame"].as_f64().unwrap())
+        .collect();
+    assert_eq!(frames.len(), 10, "kept {frames:?}");
+    // Left by killed writes: a process that is gone (pid far above any
+    // pid_max), and an older fdls's unnamed one from two hours ago. One of a
+    // running process (this test's) is left alone.
+    let dead = d.join(".anchors.usda.4194999.aB3dE9.tmp");
+    let legacy = d.join(".anchors.usda.Zx81Qa.tmp");
+    let live = d.join(format!(".anchors.usda.{}.Qw12Er.tmp", std::process::id()));
+    for p in [&dead, &legacy, &live] {
+        std::fs::write(p, b"half a layer").unwrap();
+    }
+    let two_hours_ago = std::time::SystemTime::now() - std::time::Duration::from_secs(7200);
+    std::fs::File::options()
+        .write(true)
+        .open(&legacy)
+        .unwrap()
+        .set_modified(two_hours_ago)
+        .unwrap();
+    fdls_ok(&[
+        "anchor",
+        "remove",
+        "--anchors",
+        s(&layer),
+        "--frame",
+        "1001",
+    ]);
+    assert!(!dead.exists() && !legacy.exists(), "stale temporaries kept");
+    assert!(live.exists(), "a running write's temporary was removed");
+    let names: Vec<String> = std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+}
