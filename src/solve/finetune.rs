@@ -13,7 +13,7 @@
 //! start is discarded, so fine-tuning never makes the objective worse, and
 //! without smoothness that holds on every single frame.
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use argmin::core::{CostFunction, Executor, Gradient, State};
 use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
@@ -216,6 +216,8 @@ impl CostFunction for Block<'_> {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, x: &Vec<f64>) -> Result<f64, argmin::core::Error> {
+        // Every evaluation checks for a stop: a whole-shot block runs for seconds.
+        crate::base::cancel::check_interrupted()?;
         Ok(self.eval(x, true).0)
     }
 }
@@ -224,6 +226,7 @@ impl Gradient for Block<'_> {
     type Param = Vec<f64>;
     type Gradient = Vec<f64>;
     fn gradient(&self, x: &Vec<f64>) -> Result<Vec<f64>, argmin::core::Error> {
+        crate::base::cancel::check_interrupted()?;
         Ok(self.eval(x, true).1)
     }
 }
@@ -246,14 +249,20 @@ fn minimise_block(mut block: Block<'_>, x0: Vec<f64>, max_iters: u64) -> Result<
             .with_tolerance_cost(1e-10)?;
         let res = Executor::new(block, solver)
             .configure(|s| s.param(x.clone()).max_iters(max_iters))
-            .run()?;
+            .run();
+        // A stop inside an evaluation ends the run, whatever argmin made of it.
+        crate::base::cancel::check_interrupted()?;
+        let res = res?;
         iterations += res.state().get_iter();
         let best = res
             .state()
             .get_best_param()
             .cloned()
             .unwrap_or_else(|| x.clone());
-        block = res.problem.problem.expect("argmin hands the problem back");
+        block = res
+            .problem
+            .problem
+            .context("fine-tuning: the optimiser ended without handing its problem back")?;
         x = best.into_iter().map(|v| v.clamp(0.0, 1.0)).collect();
         // The next round's active set: variables on a bound that the gradient
         // pushes out of the box. Variables it pulls back in are released.
@@ -293,6 +302,21 @@ fn chosen_rmse_mm(
     (n > 0).then(|| (s / n as f64).sqrt() * mm)
 }
 
+/// Readers refuse non-finite input; a caller of the library might not, and
+/// L-BFGS would never end on a NaN.
+fn check_finite(rows: &[Vec<Option<[f64; 3]>>], start: &[Vec<f64>]) -> Result<()> {
+    if let Some(f) = start.iter().position(|w| w.iter().any(|v| !v.is_finite())) {
+        bail!("fine-tuning: the start weights of frame index {f} are not finite");
+    }
+    if let Some(f) = rows
+        .iter()
+        .position(|r| r.iter().flatten().flatten().any(|v| !v.is_finite()))
+    {
+        bail!("fine-tuning: a marker of frame index {f} is not finite");
+    }
+    Ok(())
+}
+
 /// Fine-tunes `start` (full weight rows, one per frame of `rows`, the aligned
 /// shot in the marker puppet's order). `mm` is millimetres per puppet unit.
 pub fn finetune(
@@ -315,6 +339,7 @@ pub fn finetune(
     if spec.markers.is_empty() {
         bail!("fine-tuning: no marker chosen");
     }
+    check_finite(rows, start)?;
     let k = spec.channels.len();
     // Starts outside the box (an artist's overshoot) are brought into it.
     let x_start = |f: usize| -> Vec<f64> {
@@ -361,6 +386,7 @@ pub fn finetune(
         let solved: Vec<(Vec<f64>, u64)> = (0..rows.len())
             .into_par_iter()
             .map(|f| {
+                crate::base::cancel::check_interrupted()?;
                 let mut block = make_block(f..f + 1);
                 if matches!(block.terms[0], FrameTerm::Empty) {
                     return Ok((x_start(f), 0));

@@ -651,3 +651,71 @@ day = "d1"
         &["optical.toml", "w010", "calibration or neutral_frame"],
     );
 }
+
+/// A fine-tune of a long take stops within a fraction of a second of a
+/// farm's SIGTERM, inside its whole-shot (smoothed) L-BFGS block, which
+/// checks at every evaluation; exits 143 and writes nothing. (Per-frame
+/// solves check before each frame, a few microseconds apart.)
+#[test]
+fn sigterm_stops_a_long_finetune_promptly() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let take = d.join("long.trc");
+    c3dref(&["long-trc", s(&d.join("shot/markers.usda")), s(&take), "100"]);
+    let (puppet, neutral) = (d.join("puppet.usda"), d.join("markers_neutral.usda"));
+    let rig = [
+        "--puppet",
+        s(&puppet),
+        "--markers",
+        s(&neutral),
+        "--shot",
+        s(&take),
+        "--neutral-frame",
+        "1001",
+    ];
+    let solve = d.join("solve.usda");
+    fdls_ok(
+        &[
+            &["solve", "--method", "qp"],
+            &rig[..],
+            &["--out", s(&solve)],
+        ]
+        .concat(),
+    );
+    for smooth in ["5"] {
+        let out = d.join(format!("ft{smooth}.usda"));
+        let mut child = Command::new(env!("CARGO_BIN_EXE_fdls"))
+            .args(["finetune"])
+            .args(&rig[..6])
+            .args([
+                "--solve",
+                s(&solve),
+                "--channels",
+                "*",
+                "--smoothness",
+                smooth,
+            ])
+            .args(["--out", s(&out)])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(1500));
+        let t = std::time::Instant::now();
+        assert!(Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .unwrap()
+            .success());
+        let status = child.wait().unwrap();
+        let stopped = t.elapsed().as_secs_f64();
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+        assert_eq!(status.code(), Some(143), "smoothness {smooth}: {err}");
+        assert!(
+            stopped < 0.5,
+            "smoothness {smooth}: took {stopped:.2} s to stop"
+        );
+        assert!(!out.exists(), "a stopped fine-tune wrote {}", out.display());
+    }
+}

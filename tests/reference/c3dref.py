@@ -14,6 +14,8 @@ Usage:
   c3dref.py bench-c3d OUT FRAMES MARKERS   a long float C3D (the read benchmark)
   c3dref.py read-time C3D [REPEATS]  ezc3d's best read time, seconds
   c3dref.py layer-data LAYER     its customLayerData (fdls's provenance) as JSON
+  c3dref.py long-trc SHOT OUT.trc N
+                                  the USD shot played N times over as one TRC
   c3dref.py head STAGE NEUTRAL MARKER TRACK.c3d
                                   the distance (puppet units) of the puppet's
                                   neutral MARKER, carried by the SkelRoot's
@@ -329,6 +331,15 @@ def world(shot, neutral, out_c3d, out_trc):
     print(json.dumps({"frames": len(frames), "markers": len(names)}))
 
 
+def long_trc(shot, out_trc, repeats):
+    """The shot played `repeats` times over, as one TRC (mm, Y up): a long
+    take from real motion, for timing and cancellation."""
+    names, frames, rows, fps = read_usd_track(shot)
+    rows = rows * int(repeats)
+    write_trc(out_trc, names, rows, float(fps), "mm", int(frames[0]))
+    print(json.dumps({"frames": len(rows), "markers": len(names)}))
+
+
 def take(shot, frame, n, out):
     from pxr import Usd, Sdf
     src = Usd.Stage.Open(shot)
@@ -413,5 +424,5 @@ def layer_data(layer):
 
 if __name__ == "__main__":
     cmd, args = sys.argv[1], sys.argv[2:]
-    {"fixtures": fixtures, "world": world, "take": take, "head": head, "layer-data": layer_data,
+    {"fixtures": fixtures, "world": world, "take": take, "head": head, "layer-data": layer_data, "long-trc": long_trc,
      "bench-c3d": bench_c3d, "read-time": read_time}[cmd](*args)
