@@ -89,7 +89,7 @@ pub fn track_from_archive(a: &crate::alembic::Archive) -> Result<MarkerTrack> {
 }
 
 /// Reads a marker track (USD, Alembic, C3D or TRC, by extension), checking
-/// every position is finite. The formats that do not say their up axis
+/// that names are unique and every position finite and plausible. The formats that do not say their up axis
 /// take their convention: Z for C3D, Y for TRC and Alembic.
 pub fn read_track(file: &Path) -> Result<MarkerTrack> {
     read_track_as(file, None)
@@ -98,6 +98,63 @@ pub fn read_track(file: &Path) -> Result<MarkerTrack> {
 /// [`read_track`], with the up axis of a C3D, TRC or Alembic track given
 /// (`--shot-up-axis`). USD tracks say their own: giving one is an error.
 pub fn read_track_as(file: &Path, up_axis: Option<UpAxis>) -> Result<MarkerTrack> {
+    let track = read_track_unchecked(file, up_axis)?;
+    if let Some(problem) = track_problems(&track).first() {
+        bail!("{}: {problem}", file.display());
+    }
+    Ok(track)
+}
+
+/// Positions further than this from the origin (1 km) are not a capture of
+/// a face in any capture volume: wrong units, or garbage in the file.
+pub const MAX_MARKER_DISTANCE_M: f64 = 1000.0;
+
+/// What makes a track unusable, each in words (empty: none): a marker name
+/// given twice, non-finite or absurdly distant positions. `track info`
+/// lists them; every other reader refuses the track with the first.
+pub fn track_problems(track: &MarkerTrack) -> Vec<String> {
+    let mut problems = Vec::new();
+    let mut seen: std::collections::HashMap<&str, usize> = Default::default();
+    for (i, n) in track.names.iter().enumerate() {
+        if let Some(j) = seen.insert(n, i) {
+            problems.push(format!(
+                "marker name {n:?} appears twice (markers {j} and {i}); each marker needs a name of its own"
+            ));
+        }
+    }
+    let max = MAX_MARKER_DISTANCE_M / track.units.meters_per_unit;
+    let (mut bad, mut first) = (0usize, None);
+    for (f, row) in track.frames.iter().zip(&track.positions) {
+        for (n, p) in track
+            .names
+            .iter()
+            .zip(row)
+            .filter_map(|(n, p)| Some((n, p.as_ref()?)))
+        {
+            let why = if !p.iter().all(|c| c.is_finite()) {
+                "a non-finite position"
+            } else if p.iter().any(|c| c.abs() > max) {
+                "a position over 1 km from the origin (wrong units?)"
+            } else {
+                continue;
+            };
+            bad += 1;
+            first.get_or_insert(format!("marker {n} at frame {f} has {why} {p:?}"));
+        }
+    }
+    if let Some(first) = first {
+        problems.push(if bad > 1 {
+            format!("{first}, and {} more samples like it", bad - 1)
+        } else {
+            first
+        });
+    }
+    problems
+}
+
+/// Reads a track as stored, without [`track_problems`]'s checks (for
+/// `fdls track info`, which reports them).
+pub fn read_track_unchecked(file: &Path, up_axis: Option<UpAxis>) -> Result<MarkerTrack> {
     let ext = file
         .extension()
         .and_then(|e| e.to_str())
@@ -146,18 +203,6 @@ pub fn read_track_as(file: &Path, up_axis: Option<UpAxis>) -> Result<MarkerTrack
     };
     if track.frames.is_empty() {
         bail!("{}: the marker track has no frames", file.display());
-    }
-    for (f, row) in track.frames.iter().zip(&track.positions) {
-        for (n, p) in track.names.iter().zip(row) {
-            if let Some(p) = p {
-                if !p.iter().all(|c| c.is_finite()) {
-                    bail!(
-                        "{}: marker {n} at frame {f} has a non-finite position {p:?}",
-                        file.display()
-                    );
-                }
-            }
-        }
     }
     Ok(track)
 }

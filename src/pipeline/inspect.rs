@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::base::frames::Frame;
 use crate::base::units::UpAxis;
-use crate::capture::{read_track_as, MarkerTrack};
+use crate::capture::{read_track_as, read_track_unchecked, track_problems, MarkerTrack};
 
 /// A marker's occlusion in a track.
 #[derive(Debug, Clone, Serialize)]
@@ -45,6 +45,9 @@ pub struct TrackInfo {
     pub up_axis: &'static str,
     /// Markers missing on some frames.
     pub occluded: Vec<Occlusion>,
+    /// What other commands would refuse the track for (duplicate names,
+    /// non-finite or absurd positions); empty when it is usable.
+    pub problems: Vec<String>,
 }
 
 impl std::fmt::Display for TrackInfo {
@@ -67,6 +70,9 @@ impl std::fmt::Display for TrackInfo {
                 "\noccluded    {}: {} frame(s), {}-{}",
                 o.marker, o.frames, o.first, o.last
             )?;
+        }
+        for p in &self.problems {
+            write!(f, "\nPROBLEM     {p}; other commands refuse this track")?;
         }
         Ok(())
     }
@@ -105,7 +111,8 @@ fn occlusions(t: &MarkerTrack) -> Vec<Occlusion> {
 
 /// Reads a track (a C3D, TRC or Alembic one with `up_axis` if given) and describes it.
 pub fn track_info(path: &Path, up_axis: Option<UpAxis>) -> Result<TrackInfo> {
-    let t = read_track_as(path, up_axis)?;
+    // Shown even when other commands would refuse it: that is when one looks.
+    let t = read_track_unchecked(path, up_axis)?;
     Ok(TrackInfo {
         track: path.to_path_buf(),
         frames: t.frames.len(),
@@ -116,6 +123,7 @@ pub fn track_info(path: &Path, up_axis: Option<UpAxis>) -> Result<TrackInfo> {
         meters_per_unit: t.units.meters_per_unit,
         up_axis: t.units.up_axis.token(),
         occluded: occlusions(&t),
+        problems: track_problems(&t),
     })
 }
 

@@ -4,21 +4,6 @@
 use crate::util::*;
 use std::path::Path;
 
-fn abcref(args: &[&str]) -> String {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/abcref.py");
-    let out = std::process::Command::new(python())
-        .arg(script)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "abcref {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
 fn fixtures() -> tempfile::TempDir {
     let dir = tmp();
     abcref(&["write", s(dir.path())]);

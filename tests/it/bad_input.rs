@@ -95,6 +95,30 @@ fn shot_problems() {
     let nan = d.join("nan.usda");
     usdref(&["transform-shot", s(&src), s(&nan), "nan"]);
     fdls_fails(&solve_args(&p, &m, &nan, &out), &["nan.usda", "non-finite"]);
+    // ... but `track info` shows the track, and says what is wrong with it.
+    let info = fdls_ok(&["track", "info", "--shot", s(&nan)]);
+    assert!(
+        info.contains("frames      120") && info.contains("PROBLEM") && info.contains("non-finite"),
+        "{info}"
+    );
+    let huge = d.join("huge.usda");
+    usdref(&["transform-shot", s(&src), s(&huge), "huge"]);
+    fdls_fails(
+        &solve_args(&p, &m, &huge, &out),
+        &["huge.usda", "over 1 km", "wrong units"],
+    );
+    let dup = d.join("dupname.usda");
+    usdref(&["transform-shot", s(&src), s(&dup), "dupname"]);
+    fdls_fails(
+        &solve_args(&p, &m, &dup, &out),
+        &["dupname.usda", "appears twice", "a name of its own"],
+    );
+    // An Alembic track with two markers of one name, from PyAlembic.
+    abcref(&["write", s(d)]);
+    fdls_fails(
+        &["track", "dump", "--shot", s(&d.join("duplicate_names.abc"))],
+        &["duplicate_names.abc", "\"lipL_01\" appears twice"],
+    );
     let empty = d.join("emptyshot.usda");
     usdref(&["transform-shot", s(&src), s(&empty), "empty"]);
     fdls_fails(

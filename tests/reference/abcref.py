@@ -64,13 +64,13 @@ def base_positions(frame):
     return out
 
 
-def write_points_dropout(path):
+def write_points_dropout(path, names=MARKERS):
     arch = CreateArchiveWithInfo(path, FPS, "fdls tests", "points with dropout")
     ts = TimeSampling(1.0 / FPS, START / FPS)
     tsi = arch.addTimeSampling(ts)
     pts = OPoints(arch.getTop(), "markers", tsi)
     schema = pts.getSchema()
-    names_prop(schema, MARKERS)
+    names_prop(schema, names)
     for f in range(10):
         frame = START + f
         pos = base_positions(frame)
@@ -194,6 +194,8 @@ def bench_points(path, frames, markers):
 
 def write(dir):
     write_points_dropout(f"{dir}/points_dropout.abc")
+    # Two markers both called lipL_01 (a renaming slip in the tracking package).
+    write_points_dropout(f"{dir}/duplicate_names.abc", MARKERS[:2] + ["lipL_01"] + MARKERS[3:])
     write_acyclic(f"{dir}/acyclic.abc")
     write_locators(f"{dir}/locators.abc")
     write_blender(f"{dir}/blender.abc")

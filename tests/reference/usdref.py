@@ -131,7 +131,8 @@ def times(layer, attr_path):
 def transform_shot(src, dst, mode):
     """Variants of a Points shot: `mm` (millimetres), `fps48` (48 fps, frames
     renumbered from 2001), `nan` (one NaN), `rename` (one unknown marker name),
-    `empty` (no samples)."""
+    `empty` (no samples), `dupname` (two markers with one name), `huge` (one
+    marker at 3e38)."""
     layer = Sdf.Layer.FindOrOpen(src)
     stage = Usd.Stage.Open(layer)
     pts_prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Points))
@@ -149,6 +150,8 @@ def transform_shot(src, dst, mode):
     nm = list(names.Get())
     if mode == "rename":
         nm[3] = "notAMarker"
+    if mode == "dupname":
+        nm[4] = nm[3]
     na = p.GetPrim().CreateAttribute("markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform)
     na.Set(nm)
     scale = 10.0 if mode == "mm" else 1.0
@@ -160,6 +163,8 @@ def transform_shot(src, dst, mode):
             v = [Gf.Vec3f(q[0] * scale, q[1] * scale, q[2] * scale) for q in points.Get(t)]
             if mode == "nan" and i == 5:
                 v[2] = Gf.Vec3f(float("nan"), 0, 0)
+            if mode == "huge" and i == 5:
+                v[2] = Gf.Vec3f(3e38, 0, 0)
             p.GetPointsAttr().Set(v, nt)
             p.GetIdsAttr().Set(ids.Get(t), nt)
             new_times.append(nt)

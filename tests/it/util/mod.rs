@@ -123,6 +123,11 @@ pub fn c3dref(args: &[&str]) -> String {
     reference("c3dref.py", args)
 }
 
+/// Runs tests/reference/abcref.py (PyAlembic) and returns its stdout.
+pub fn abcref(args: &[&str]) -> String {
+    reference("abcref.py", args)
+}
+
 /// Runs tests/reference/viewerref.py: drives the QC page in `report` in
 /// headless Chromium and returns what it saw.
 pub fn viewerref(report: &Path, shots: &Path) -> serde_json::Value {
