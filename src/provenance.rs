@@ -552,6 +552,26 @@ pub fn read_recorded(path: &Path) -> Result<Option<Recorded>> {
     }))
 }
 
+/// Refuses `layer` when its provenance names a shot other than `shot` (told
+/// apart by the sha256 of the decoded samples, so the same capture in another
+/// format still matches): numbers or edits of one shot's solve against
+/// another's markers mean nothing. Layers without provenance (an artist's
+/// edit, a truth from elsewhere) are not checked.
+pub fn check_made_from_shot(layer: &Path, shot: &Path, shot_sha256: &str) -> Result<()> {
+    let Some(rec) = read_recorded(layer)? else {
+        return Ok(());
+    };
+    match rec.input(&Role::Shot) {
+        Some(i) if i.sha256 != shot_sha256 => anyhow::bail!(
+            "{}: was made from the shot {}, not from {} (their marker samples differ); give the shot it was made from",
+            layer.display(),
+            i.path.display(),
+            shot.display()
+        ),
+        _ => Ok(()),
+    }
+}
+
 /// Errors ([`NotOurs`]) unless `path` is absent or a USD layer that fdls
 /// wrote (it carries fdls provenance). Non-USD files fdls writes (reports,
 /// JSON) are checked with [`check_overwritable_json`] or by their callers.

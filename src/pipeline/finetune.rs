@@ -14,7 +14,7 @@ use crate::layers;
 use crate::provenance::{self, Role, Stage};
 use crate::rig::animation::{self, WeightAnimation};
 use crate::solve::finetune::{finetune, FinetuneSpec};
-use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions};
+use crate::solve::shot::{read_shot, PreparedShot, ShotInputs, ShotOptions};
 use crate::solve::stabilise;
 
 /// A fine-tune of a shot's solve.
@@ -137,7 +137,9 @@ pub fn run(req: &FinetuneRequest) -> Result<FinetuneOutcome> {
     let read = crate::usdio::layer_stack(&req.solve)?;
     let mut opts = req.opts.clone();
     let range = opts.frames.take();
-    let prep = prepare(&req.inputs, &opts, Stage::Finetune)?;
+    let prep = read_shot(&req.inputs, &opts, Stage::Finetune)?;
+    prep.check_made_from_this_shot(&req.solve)?;
+    let prep = prep.aligned(&req.inputs, &opts)?;
     let names = prep.puppet.channel_names();
     let below = animation::read_weight_layer_with(&req.solve, Some(&names))?;
     let sf = req.solve.display();

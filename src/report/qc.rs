@@ -405,6 +405,9 @@ fn scene_of(
 /// The QC numbers of a shot's solves.
 pub fn compute(req: &QcRequest) -> Result<Qc> {
     let mut aligned = read_shot(&req.inputs, &req.opts, Stage::Read)?;
+    for path in req.solves.iter().chain(&req.truth) {
+        aligned.check_made_from_this_shot(path)?;
+    }
     let unaligned = aligned.track.clone();
     aligned.shape_align(&req.inputs, &req.opts)?;
     let channels = aligned.puppet.channel_names();

@@ -165,6 +165,15 @@ impl PreparedShot {
         })
     }
 
+    /// Refuses a layer made from another shot than this one (see
+    /// [`provenance::check_made_from_shot`]).
+    pub fn check_made_from_this_shot(&self, layer: &Path) -> Result<()> {
+        match self.provenance.input_of(&Role::Shot) {
+            Some(shot) => provenance::check_made_from_shot(layer, &shot.path, &shot.sha256),
+            None => Ok(()),
+        }
+    }
+
     /// Millimetres per puppet unit.
     pub fn mm_per_unit(&self) -> f64 {
         self.puppet.units.mm_per_unit()
@@ -205,13 +214,20 @@ impl PreparedShot {
 
 /// Reads, attaches and aligns a shot, on the frames `opts` asks for.
 pub fn prepare(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<PreparedShot> {
-    let mut prep = read_shot(inputs, opts, stage)?;
-    prep.shape_align(inputs, opts)?;
-    if let Some(range) = &opts.frames {
-        prep.keep_range(range);
+    read_shot(inputs, opts, stage)?.aligned(inputs, opts)
+}
+
+impl PreparedShot {
+    /// The shot read by [`read_shot`], shape-aligned and cut to `opts.frames`:
+    /// the second half of [`prepare`], for callers that check the read shot first.
+    pub fn aligned(mut self, inputs: &ShotInputs, opts: &ShotOptions) -> Result<PreparedShot> {
+        self.shape_align(inputs, opts)?;
+        if let Some(range) = &opts.frames {
+            self.keep_range(range);
+        }
+        warn_on_empty_frames(&self.track);
+        Ok(self)
     }
-    warn_on_empty_frames(&prep.track);
-    Ok(prep)
 }
 
 fn warn_on_empty_frames(track: &AlignedTrack) {

@@ -555,3 +555,73 @@ fn concurrent_anchor_edits_all_land_and_killed_writes_are_cleaned_up() {
         .collect();
     assert_eq!(names.len(), 1, "{names:?}");
 }
+
+/// A solve reported, fine-tuned or compared against a shot it was not made
+/// from is refused, naming both: its provenance records the shot's samples.
+#[test]
+fn another_shots_solve_is_refused() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let solve = d.join("solve.usda");
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
+    let other = d.join("other.usda");
+    usdref(&[
+        "transform-shot",
+        s(&d.join("shot/markers.usda")),
+        s(&other),
+        "fps48",
+    ]);
+    let (puppet, neutral) = (d.join("puppet.usda"), d.join("markers_neutral.usda"));
+    let rig = [
+        "--puppet",
+        s(&puppet),
+        "--markers",
+        s(&neutral),
+        "--shot",
+        s(&other),
+    ];
+    let (qc, ft_out) = (d.join("qc"), d.join("ft.usda"));
+    let why = [
+        "solve.usda",
+        "was made from the shot",
+        "shot/markers.usda",
+        "other.usda",
+    ];
+    let report = [
+        &["report"],
+        &rig[..],
+        &["--solve", s(&solve), "--out", s(&qc)],
+    ]
+    .concat();
+    fdls_fails(&report, &why);
+    let ft = [
+        &["finetune"],
+        &rig[..],
+        &[
+            "--solve",
+            s(&solve),
+            "--channels",
+            "jawOpen",
+            "--out",
+            s(&ft_out),
+        ],
+    ]
+    .concat();
+    fdls_fails(&ft, &why);
+    // Two solves of different shots are not compared either.
+    let solve48 = d.join("solve48.usda");
+    fdls_ok(
+        &[
+            &["solve", "--method", "qp", "--neutral-frame", "2001"],
+            &rig[..],
+            &["--out", s(&solve48)],
+        ]
+        .concat(),
+    );
+    fdls_fails(
+        &["compare", "--solve", s(&solve), "--truth", s(&solve48)],
+        &["solve48.usda", "was made from the shot", "other.usda"],
+    );
+    assert!(!d.join("qc").exists() && !d.join("ft.usda").exists());
+}
