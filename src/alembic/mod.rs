@@ -13,26 +13,100 @@ pub mod ogawa;
 
 pub use archive::Archive;
 
-/// A human-readable listing of an archive's objects and properties (`fdls abc ls`).
+/// A time sampling in words, with its rate and first frame where uniform.
+fn sampling_in_words(ts: &archive::TimeSampling) -> String {
+    use archive::TimeSampling::*;
+    match ts {
+        Uniform { start, step } if *step > 0.0 => {
+            let fps = 1.0 / step;
+            format!(
+                "uniform, {} fps from frame {} ({start} s)",
+                round6(fps),
+                round6(start * fps)
+            )
+        }
+        Uniform { start, step } => format!("uniform, start {start} s, step {step} s"),
+        Cyclic { period, times } => format!(
+            "cyclic, {} sample(s) every {period} s from {} s",
+            times.len(),
+            times.first().copied().unwrap_or(0.0)
+        ),
+        Acyclic { times } => format!(
+            "acyclic, {} time(s), {}..{} s",
+            times.len(),
+            times.first().copied().unwrap_or(0.0),
+            times.last().copied().unwrap_or(0.0)
+        ),
+    }
+}
+
+fn round6(x: f64) -> f64 {
+    (x * 1e6).round() / 1e6
+}
+
+/// When a property's samples are: frames for a uniform sampling, else times.
+fn samples_in_words(archive: &Archive, p: &archive::PropertyHeader) -> String {
+    use archive::TimeSampling::*;
+    let n = p.num_samples;
+    let count = format!("{n} sample{}", if n == 1 { "" } else { "s" });
+    match archive.time_samplings.get(p.time_sampling) {
+        Some(Uniform { start, step }) if *step > 0.0 && n > 1 => {
+            let fps = 1.0 / step;
+            let first = round6(start * fps);
+            format!("{count}, frames {first}-{}", round6(first + (n - 1) as f64))
+        }
+        Some(Acyclic { times }) if n > 1 && !times.is_empty() => format!(
+            "{count}, {}..{} s",
+            times[0],
+            times[(n as usize - 1).min(times.len() - 1)]
+        ),
+        _ => count,
+    }
+}
+
+/// A listing of an archive for people (`fdls abc ls`): its time samplings,
+/// then its object tree, each object with its schema and properties (type,
+/// samples in frames).
 pub fn describe(archive: &Archive) -> anyhow::Result<String> {
     use std::fmt::Write;
     let mut out = String::new();
-    writeln!(out, "archive metadata: {:?}", archive.meta.0)?;
-    for (i, ts) in archive.time_samplings.iter().enumerate() {
-        writeln!(out, "time sampling {i}: {ts:?}")?;
+    writeln!(out, "archive {}", archive.ogawa.file.display())?;
+    for (k, v) in &archive.meta.0 {
+        let what = match k.as_str() {
+            "_ai_AlembicVersion" => "written by",
+            "_ai_Application" => "application",
+            "_ai_Description" => "description",
+            "_ai_DateWritten" => "date",
+            other => other,
+        };
+        writeln!(out, "  {what}: {v}")?;
     }
+    writeln!(out, "time samplings")?;
+    for (i, ts) in archive.time_samplings.iter().enumerate() {
+        writeln!(out, "  {i}: {}", sampling_in_words(ts))?;
+    }
+    writeln!(out, "objects")?;
     archive.walk(|obj, parents| {
-        let depth = parents.len();
+        let schema = obj.schema();
+        let schema = schema
+            .trim_start_matches("AbcGeom_")
+            .split("_v")
+            .next()
+            .unwrap_or_default();
         writeln!(
             out,
-            "{:indent$}{} [{}]",
+            "{:indent$}{}  {}",
             "",
             obj.full_name,
-            obj.schema(),
-            indent = 2 * (depth - 1)
+            if schema.is_empty() {
+                "(no schema)"
+            } else {
+                schema
+            },
+            indent = 2 * parents.len()
         )?;
         let top = archive.properties_group(obj)?;
-        describe_props(archive, top, depth, &mut out)?;
+        describe_props(archive, top, parents.len() + 1, &mut out)?;
         Ok(())
     })?;
     Ok(out)
@@ -46,19 +120,43 @@ fn describe_props(
 ) -> anyhow::Result<()> {
     use std::fmt::Write;
     for p in archive.properties(compound)? {
+        let kind = match p.kind {
+            archive::PropertyKind::Compound => "compound".to_string(),
+            archive::PropertyKind::Scalar => format!(
+                "{}{}",
+                format!("{:?}", p.pod).to_ascii_lowercase(),
+                if p.extent > 1 {
+                    format!("x{}", p.extent)
+                } else {
+                    String::new()
+                }
+            ),
+            archive::PropertyKind::Array => format!(
+                "{}{}[]",
+                format!("{:?}", p.pod).to_ascii_lowercase(),
+                if p.extent > 1 {
+                    format!("x{}", p.extent)
+                } else {
+                    String::new()
+                }
+            ),
+        };
+        let when = if p.kind == archive::PropertyKind::Compound {
+            String::new()
+        } else {
+            format!(", {}", samples_in_words(archive, &p))
+        };
+        let meta: Vec<String> = p.meta.0.iter().map(|(k, v)| format!("{k}={v}")).collect();
         writeln!(
             out,
-            "{:indent$}  .{} {:?} {:?}x{} samples={} changed={}..{} ts={} {:?}",
+            "{:indent$}.{}  {kind}{when}{}",
             "",
             p.name,
-            p.kind,
-            p.pod,
-            p.extent,
-            p.num_samples,
-            p.first_changed,
-            p.last_changed,
-            p.time_sampling,
-            p.meta.0,
+            if meta.is_empty() {
+                String::new()
+            } else {
+                format!("  ({})", meta.join(", "))
+            },
             indent = 2 * depth
         )?;
         if p.kind == archive::PropertyKind::Compound && depth < 64 {

@@ -53,6 +53,9 @@ pub struct Ogawa {
 impl Ogawa {
     /// Maps and checks a file.
     pub fn open(path: &Path) -> Result<Ogawa> {
+        if path.is_dir() {
+            anyhow::bail!("{}: is a directory, not an Alembic archive", path.display());
+        }
         let f = std::fs::File::open(path)
             .with_context(|| format!("{}: cannot open", path.display()))?;
         let len = f

@@ -2,7 +2,7 @@
 //! `anyhow` errors naming the file and the problem (exit 1); these marker
 //! types, somewhere in an error's chain, choose another code.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// A run stopped by SIGTERM/SIGINT (a farm's cancel, Ctrl-C) before finishing.
 #[derive(Debug, Clone, Copy)]
@@ -77,6 +77,19 @@ pub fn exit_code(e: &anyhow::Error) -> u8 {
         }
     }
     EXIT_FAILED
+}
+
+/// `r`, its error naming `file` when no message of its chain does yet: a
+/// reader's deep errors (a corrupt offset, a bad token) still say which file.
+pub fn naming_file<T>(r: anyhow::Result<T>, file: &Path) -> anyhow::Result<T> {
+    r.map_err(|e| {
+        let shown = file.display().to_string();
+        if format!("{e:#}").contains(&shown) {
+            e
+        } else {
+            e.context(format!("{shown}: cannot be read"))
+        }
+    })
 }
 
 #[cfg(test)]

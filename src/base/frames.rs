@@ -114,6 +114,12 @@ pub fn parse(text: &str) -> Result<FrameRange> {
             .parse()
             .with_context(|| format!("bad frame {b:?} in frame range {text:?}"))?;
         if b < a {
+            if b < 0 && dash.is_some_and(|i| span[i + 1..].trim_start().starts_with('-')) {
+                bail!(
+                    "frame range {text:?}: the second '-' makes the last frame {b}, before {a}; did you mean {a}-{}?",
+                    -b
+                );
+            }
             bail!("frame range {text:?}: {a}-{b} runs backwards");
         }
         if (b - a) / step > 10_000_000 {
@@ -136,6 +142,18 @@ pub fn parse(text: &str) -> Result<FrameRange> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    #[test]
+    fn a_doubled_dash_is_explained() {
+        let e = parse("1001--1100").unwrap_err().to_string();
+        assert!(e.contains("did you mean 1001-1100?"), "{e}");
+        let e = parse("1100-1001").unwrap_err().to_string();
+        assert!(e.contains("runs backwards"), "{e}");
+        assert_eq!(
+            parse("-5--2").unwrap().time_codes(),
+            vec![-5.0, -4.0, -3.0, -2.0]
+        );
+    }
+
     #[test]
     fn forms() {
         assert_eq!(

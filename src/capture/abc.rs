@@ -26,7 +26,7 @@ pub fn read(file: &Path) -> Result<MarkerTrack> {
         || crate::provenance::file_hash(file),
         || Archive::open(file).and_then(|a| from_archive(&a)),
     );
-    let mut track = track?;
+    let mut track = crate::base::error::naming_file(track, file)?;
     track.content_hash = hash?;
     Ok(track)
 }

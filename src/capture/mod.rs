@@ -155,6 +155,10 @@ pub fn track_problems(track: &MarkerTrack) -> Vec<String> {
 /// Reads a track as stored, without [`track_problems`]'s checks (for
 /// `fdls track info`, which reports them).
 pub fn read_track_unchecked(file: &Path, up_axis: Option<UpAxis>) -> Result<MarkerTrack> {
+    crate::base::error::naming_file(read_any_format(file, up_axis), file)
+}
+
+fn read_any_format(file: &Path, up_axis: Option<UpAxis>) -> Result<MarkerTrack> {
     let ext = file
         .extension()
         .and_then(|e| e.to_str())

@@ -25,23 +25,69 @@ pub struct Merged {
     pub chunks: Vec<PathBuf>,
 }
 
-/// Chunk files: the given files, and the `.usda`/`.usdc` files inside any given folder.
+/// The `.usda`/`.usdc` files directly in `dir`, sorted (hidden ones skipped).
+fn layers_in(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot list", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension().is_some_and(|e| e == "usda" || e == "usdc")
+                && !p
+                    .file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// The chunk layers of a folder: its own, or else those of its one
+/// subfolder that has any (a farm job writes `chunks/JOB_ID/`).
+fn chunks_in(dir: &Path) -> Result<Vec<PathBuf>> {
+    let own = layers_in(dir)?;
+    if !own.is_empty() {
+        return Ok(own);
+    }
+    let mut subs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot list", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    subs.sort();
+    let mut with_layers = Vec::new();
+    for s in subs {
+        let v = layers_in(&s)?;
+        if !v.is_empty() {
+            with_layers.push((s, v));
+        }
+    }
+    match with_layers.len() {
+        0 => Ok(Vec::new()),
+        1 => {
+            let (s, v) = with_layers.remove(0);
+            log::info!("merging the chunks of {}", s.display());
+            Ok(v)
+        }
+        _ => bail!(
+            "{}: holds no chunk layers itself, and several folders of them ({}), one per farm job: give the folder of the job to merge",
+            dir.display(),
+            with_layers
+                .iter()
+                .map(|(s, _)| s.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// Chunk files: the given files, and the chunk layers inside any given
+/// folder (or its one job subfolder).
 pub fn chunk_files(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for a in args {
         if a.is_dir() {
-            let mut v: Vec<PathBuf> = std::fs::read_dir(a)
-                .with_context(|| format!("{}: cannot list", a.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.extension().is_some_and(|e| e == "usda" || e == "usdc")
-                        && !p
-                            .file_name()
-                            .is_some_and(|n| n.to_string_lossy().starts_with('.'))
-                })
-                .collect();
-            v.sort();
-            out.extend(v);
+            out.extend(chunks_in(a)?);
         } else {
             out.push(a.clone());
         }

@@ -116,6 +116,51 @@ impl TrainConfig {
         if self.max_markers_per_region < 2 {
             bail!("max_markers_per_region must be at least 2");
         }
+        self.check_upper_bounds()
+    }
+
+    /// Upper bounds, checked before anything is allocated: a slip of the
+    /// keyboard (`hidden = 100000000`) is an error naming the setting, not
+    /// an abort for want of 186 GB.
+    fn check_upper_bounds(&self) -> Result<()> {
+        let sizes = [
+            ("hidden", self.hidden, 16_384),
+            ("blocks", self.blocks, 64),
+            ("batch_size", self.batch_size, 1 << 20),
+            ("max_epochs", self.max_epochs, 100_000),
+            ("oversample", self.oversample, 1_000),
+            ("facs_steps", self.facs_steps, 10_000),
+            ("max_markers_per_region", self.max_markers_per_region, 512),
+        ];
+        for (name, v, most) in sizes {
+            if v > most {
+                bail!("{name} = {v} is beyond the most fdls trains with ({most})");
+            }
+        }
+        let rates = [
+            ("learning_rate", self.learning_rate, 1.0),
+            ("weight_decay", self.weight_decay, 1.0),
+            ("noise_mm", self.noise_mm, 100.0),
+            ("offset_mm", self.offset_mm, 100.0),
+            ("strength_jitter", self.strength_jitter, 1.0),
+        ];
+        for (name, v, most) in rates {
+            if !(v.is_finite() && (0.0..=most).contains(&v)) {
+                bail!("{name} = {v} must be a number in [0, {most}]");
+            }
+        }
+        // Seven networks' weights with their gradients and AdamW's two
+        // moments, f32: refuse what no machine holds.
+        let h = self.hidden as f64;
+        let bytes = 7.0 * (2.0 * self.blocks as f64 * h * h + 4096.0 * h) * 4.0 * 4.0;
+        if bytes > 64e9 {
+            bail!(
+                "hidden = {} with blocks = {} needs about {:.0} GB for the networks alone; make them smaller",
+                self.hidden,
+                self.blocks,
+                bytes / 1e9
+            );
+        }
         Ok(())
     }
 }

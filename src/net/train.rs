@@ -10,7 +10,7 @@
 //! `patience` epochs without improvement. Everything is seeded: the same
 //! inputs, config and seed give byte-identical model files.
 
-use anyhow::Result;
+use anyhow::{bail, Result};
 use candle_core::{Device, Tensor};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -333,6 +333,15 @@ fn region_epoch(
         .sqr()?
         .mean_all()?
         .to_scalar::<f32>()? as f64;
+    if !(train_loss.is_finite() && val_loss.is_finite()) {
+        bail!(
+            "training diverged: the {} network's loss is {} at epoch {}; lower learning_rate (now {}) in the training config",
+            s.region.name(),
+            if train_loss.is_finite() { val_loss } else { train_loss },
+            e.epoch,
+            cfg.learning_rate
+        );
+    }
     s.curve.push(EpochStats {
         epoch: e.epoch,
         train_loss: train_loss / batches.max(1) as f64,

@@ -175,9 +175,14 @@ fn track_rmse(marker_puppet: &Puppet, track: &AlignedTrack, w: &[Vec<f64>]) -> O
 
 /// Compares.
 pub fn run(req: &CompareRequest) -> Result<CompareOutcome> {
-    // Two layers that both name their shot must name the same one.
+    // Two layers that name different shots may still be one capture (in
+    // other units or another format): compared, but said.
     if let Some(shot) = read_recorded(&req.solve)?.and_then(|r| r.input(&Role::Shot).cloned()) {
-        crate::provenance::check_made_from_shot(&req.truth, &shot.path, &shot.sha256)?;
+        if let Err(e) =
+            crate::provenance::check_made_from_shot(&req.truth, &shot.path, &shot.sha256)
+        {
+            log::warn!("{e:#}; comparing them anyway");
+        }
     }
     let s = read_weight_layer(&req.solve)?;
     let t = read_weight_layer(&req.truth)?;

@@ -51,6 +51,10 @@ pub fn read_weight_layer(path: &Path) -> Result<WeightAnimation> {
 /// artist's edit made over the solve in a DCC): without `blendShapes` of its
 /// own, the arrays are in the order of `channels`, the composed animation's.
 pub fn read_weight_layer_with(path: &Path, channels: Option<&[String]>) -> Result<WeightAnimation> {
+    crate::base::error::naming_file(read_weights(path, channels), path)
+}
+
+fn read_weights(path: &Path, channels: Option<&[String]>) -> Result<WeightAnimation> {
     let stage = usdio::open_stage(path)?;
     let mut prims = Vec::new();
     stage.traverse(PrimPredicate::ALL, |p| prims.push(p.as_str().to_string()))?;

@@ -23,6 +23,10 @@ pub const CORRECTIVE_SCHEMA_VERSION: i64 = 1;
 
 /// Reads a UsdSkel puppet (see the module doc for what is read).
 pub fn read_puppet(file: &Path) -> Result<Puppet> {
+    crate::base::error::naming_file(read_puppet_file(file), file)
+}
+
+fn read_puppet_file(file: &Path) -> Result<Puppet> {
     let stage = usdio::open_stage(file)?;
     let units = usdio::stage_units(&stage, file)?;
     let f = file.display().to_string();

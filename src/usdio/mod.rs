@@ -36,6 +36,9 @@ pub fn open_stage(path: &Path) -> Result<Stage> {
     }
     let meta =
         std::fs::metadata(path).with_context(|| format!("{}: cannot stat", path.display()))?;
+    if meta.is_dir() {
+        bail!("{}: is a directory, not a USD layer", path.display());
+    }
     if meta.len() == 0 {
         bail!("{}: file is empty", path.display());
     }

@@ -35,6 +35,12 @@ fn points_with_dropout_read_exactly() {
     // f32 positions and u64 ids: bit-exact.
     close(&ours["points"], &theirs["points"], 0.0, "points");
     assert_eq!(ours["markerNames"][2], "lipR_01");
+    // `abc ls` reads as a listing: rates and frames, no Rust debug structs.
+    let ls = fdls_ok(&["abc", "ls", s(&f)]);
+    assert!(ls.contains("uniform, 24 fps from frame 1001"), "{ls}");
+    assert!(ls.contains("/markers  Points"), "{ls}");
+    assert!(ls.contains("10 samples, frames 1001-1010"), "{ls}");
+    assert!(!ls.contains("Uniform {") && !ls.contains("[(\""), "{ls}");
     let t = json(&fdls_ok(&["track", "dump", "--shot", s(&f)]));
     let frames: Vec<f64> = (1001..=1010).map(|x| x as f64).collect();
     assert_eq!(t["frames"], serde_json::json!(frames));

@@ -609,19 +609,23 @@ fn another_shots_solve_is_refused() {
     ]
     .concat();
     fdls_fails(&ft, &why);
-    // Two solves of different shots are not compared either.
+    // Two solves that name different shots are compared (they may be one
+    // capture in other units), with a warning naming both.
     let solve48 = d.join("solve48.usda");
-    fdls_ok(
-        &[
-            &["solve", "--method", "qp", "--neutral-frame", "2001"],
-            &rig[..],
-            &["--out", s(&solve48)],
-        ]
-        .concat(),
-    );
-    fdls_fails(
-        &["compare", "--solve", s(&solve), "--truth", s(&solve48)],
-        &["solve48.usda", "was made from the shot", "other.usda"],
+    let solve_48 = [
+        &["solve", "--method", "qp", "--neutral-frame", "2001"],
+        &rig[..],
+        &["--out", s(&solve48)],
+    ]
+    .concat();
+    fdls_ok(&solve_48);
+    let out = fdls(&["compare", "--solve", s(&solve), "--truth", s(&solve48)]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("warning")
+            && err.contains("was made from the shot")
+            && err.contains("other.usda"),
+        "{err}"
     );
     assert!(!d.join("qc").exists() && !d.join("ft.usda").exists());
 }

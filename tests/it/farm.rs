@@ -194,6 +194,24 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     ]);
     assert!(ok, "{log}");
     assert_eq!(weights(&first, &frames(1001, 1020)), before);
+    // `merge` given the shot's chunks folder finds the job's subfolder in it;
+    // with two jobs' subfolders there, it asks which.
+    let whole = dir.path().join("whole.usda");
+    fdls_ok(&["merge", "--out", s(&whole), s(&out.join("sh010/chunks"))]);
+    assert_eq!(weights(&whole, &frames(1001, 1020)), before);
+    let other_job = out.join("sh010/chunks/other-job");
+    std::fs::create_dir_all(&other_job).unwrap();
+    std::fs::copy(&first, other_job.join("sh010.1001-1020.usda")).unwrap();
+    fdls_fails(
+        &[
+            "merge",
+            "--out",
+            s(&dir.path().join("w2.usda")),
+            s(&out.join("sh010/chunks")),
+        ],
+        &["several folders", "other-job", "give the folder of the job"],
+    );
+    std::fs::remove_dir_all(&other_job).unwrap();
     // Gaps, overlaps and stray frames are reported, not papered over.
     let mid = chunk_dir.join("sh010.1021-1040.usda");
     let last = chunk_dir.join("sh010.1041-1060.usda");
@@ -683,39 +701,38 @@ fn sigterm_stops_a_long_finetune_promptly() {
         ]
         .concat(),
     );
-    for smooth in ["5"] {
-        let out = d.join(format!("ft{smooth}.usda"));
-        let mut child = Command::new(env!("CARGO_BIN_EXE_fdls"))
-            .args(["finetune"])
-            .args(&rig[..6])
-            .args([
-                "--solve",
-                s(&solve),
-                "--channels",
-                "*",
-                "--smoothness",
-                smooth,
-            ])
-            .args(["--out", s(&out)])
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        std::thread::sleep(std::time::Duration::from_millis(1500));
-        let t = std::time::Instant::now();
-        assert!(Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status()
-            .unwrap()
-            .success());
-        let status = child.wait().unwrap();
-        let stopped = t.elapsed().as_secs_f64();
-        let mut err = String::new();
-        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
-        assert_eq!(status.code(), Some(143), "smoothness {smooth}: {err}");
-        assert!(
-            stopped < 0.5,
-            "smoothness {smooth}: took {stopped:.2} s to stop"
-        );
-        assert!(!out.exists(), "a stopped fine-tune wrote {}", out.display());
-    }
+    let smooth = "5";
+    let out = d.join(format!("ft{smooth}.usda"));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fdls"))
+        .args(["finetune"])
+        .args(&rig[..6])
+        .args([
+            "--solve",
+            s(&solve),
+            "--channels",
+            "*",
+            "--smoothness",
+            smooth,
+        ])
+        .args(["--out", s(&out)])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let t = std::time::Instant::now();
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let status = child.wait().unwrap();
+    let stopped = t.elapsed().as_secs_f64();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(143), "smoothness {smooth}: {err}");
+    assert!(
+        stopped < 0.5,
+        "smoothness {smooth}: took {stopped:.2} s to stop"
+    );
+    assert!(!out.exists(), "a stopped fine-tune wrote {}", out.display());
 }

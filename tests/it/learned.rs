@@ -711,4 +711,30 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
         ],
         &["cfg.toml", "hiden"],
     );
+    // Sizes and rates beyond any sane run are refused before anything is
+    // allocated (not an abort for want of 186 GB, nor a NaN model).
+    for (text, needle) in [
+        ("hidden = 100000000\n", "hidden = 100000000"),
+        ("hidden = 8192\nblocks = 64\n", "GB for the networks"),
+        ("learning_rate = 1e30\n", "learning_rate"),
+        ("noise_mm = nan\n", "noise_mm"),
+    ] {
+        std::fs::write(&cfg, text).unwrap();
+        let out = d.join("x");
+        fdls_fails(
+            &[
+                "train",
+                "--puppet",
+                s(&p),
+                "--markers",
+                s(&mk),
+                "--config",
+                s(&cfg),
+                "--out",
+                s(&out),
+            ],
+            &["cfg.toml", needle],
+        );
+        assert!(!out.exists());
+    }
 }
