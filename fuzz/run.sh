@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Builds and runs a fuzz target (ogawa, c3d, trc) with cargo-fuzz's
+# Builds and runs a fuzz target (ogawa, c3d, trc, usd, config, model) with cargo-fuzz's
 # instrumentation, adding --ignore-rust-version (openusd declares rustc 1.96;
 # cargo-fuzz cannot pass the flag). A run over -timeout seconds counts as a
 # crash (a hang). Usage: fuzz/run.sh [TARGET] [SECONDS]   (default: ogawa 600)

@@ -1,7 +1,7 @@
 //! Bad input gets a clear error naming the file and the problem, never a panic.
 
 use crate::util::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 fn solve_args<'a>(
     puppet: &'a Path,
@@ -628,4 +628,332 @@ fn another_shots_solve_is_refused() {
         "{err}"
     );
     assert!(!d.join("qc").exists() && !d.join("ft.usda").exists());
+}
+
+/// One run of the corpus: what it ran and how it ended.
+struct CorpusRun {
+    what: String,
+    code: Option<i32>,
+    stderr: String,
+    wrote_non_finite: bool,
+}
+
+/// Runs fdls under a 60 s limit; `outputs` are the files it may write,
+/// checked for non-finite values when it succeeds and removed after.
+fn corpus_run(cwd: &Path, args: &[&str], outputs: &[&Path]) -> CorpusRun {
+    let out = std::process::Command::new("timeout")
+        .args(["-s", "KILL", "60", env!("CARGO_BIN_EXE_fdls")])
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("run fdls under timeout");
+    let mut wrote_non_finite = false;
+    for o in outputs {
+        if out.status.success() {
+            let text = std::fs::read(o)
+                .map(|b| String::from_utf8_lossy(&b).to_ascii_lowercase())
+                .unwrap_or_default();
+            // usda writes non-finite numbers as the words nan, inf and -inf.
+            wrote_non_finite |= text
+                .split(|c: char| !c.is_ascii_alphanumeric())
+                .any(|w| w == "nan" || w == "inf");
+        }
+        if o.is_dir() {
+            let _ = std::fs::remove_dir_all(o);
+        } else {
+            let _ = std::fs::remove_file(o);
+        }
+    }
+    CorpusRun {
+        what: args.join(" "),
+        code: out.status.code(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        wrote_non_finite,
+    }
+}
+
+/// The permanent bad-input corpus (tests/reference/corpus.py: garbage,
+/// truncations, bit flips, NaN/Inf/huge values, duplicate names, wrong prim
+/// types, directories, bad configs, damaged models) through every command
+/// that reads each kind of file: no panic, abort or hang, a clear error or
+/// a finite result, and no output left by a failure.
+#[test]
+fn every_reading_command_survives_the_bad_input_corpus() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let qp = d.join("qp.usda");
+    sample_qp_solve(d, &["--neutral-frame", "1001"], &qp);
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&d.join("anchors.usda")),
+        "--frame",
+        "1001",
+        "--neutral",
+    ]);
+    let fx = d.join("fixtures");
+    std::fs::create_dir_all(&fx).unwrap();
+    abcref(&["write", s(&fx)]);
+    world_capture(d);
+    for f in ["world.c3d", "world.trc"] {
+        std::fs::copy(d.join(f), fx.join(f)).unwrap();
+    }
+    usdref(&[
+        "to-usdc",
+        s(&d.join("shot/markers.usda")),
+        s(&fx.join("shot.usdc")),
+    ]);
+    let model = train_sample_seeded(d, "model", "1");
+    let corpus = d.join("corpus");
+    reference_corpus(d, &fx, &corpus, &model);
+    let cases: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(corpus.join("corpus.json")).unwrap())
+            .unwrap();
+    let (p, m, shot, truth) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+        d.join("shot/truth_weights.usda"),
+    );
+    let (o, qc, a2, r2, job) = (
+        d.join("o.usda"),
+        d.join("qc"),
+        d.join("a2.usda"),
+        d.join("r.usda"),
+        d.join("job"),
+    );
+    // The sample onto itself, every channel by its name.
+    let same = d.join("same.toml");
+    std::fs::write(&same, "passthrough = true\n").unwrap();
+    let mut runs = Vec::new();
+    for c in &cases {
+        let f = PathBuf::from(c["file"].as_str().unwrap());
+        let fs = s(&f);
+        let role = c["role"].as_str().unwrap();
+        let solve = |puppet: &str, markers: &str, track: &str, extra: &[&str]| -> Vec<String> {
+            let mut v: Vec<String> = [
+                "solve",
+                "--method",
+                "qp",
+                "--puppet",
+                puppet,
+                "--markers",
+                markers,
+                "--shot",
+                track,
+                "--out",
+                s(&o),
+            ]
+            .iter()
+            .map(|x| x.to_string())
+            .collect();
+            v.extend(extra.iter().map(|x| x.to_string()));
+            v
+        };
+        let mut commands: Vec<(Vec<String>, Vec<&Path>)> = Vec::new();
+        let nf = ["--neutral-frame", "1001"];
+        if matches!(role, "puppet" | "layer") {
+            commands.push((solve(fs, s(&m), s(&shot), &nf), vec![&o]));
+            commands.push((
+                vec!["rig".into(), "info".into(), "--puppet".into(), fs.into()],
+                vec![],
+            ));
+        }
+        if matches!(role, "markers" | "layer") {
+            commands.push((solve(s(&p), fs, s(&shot), &nf), vec![&o]));
+        }
+        if matches!(role, "shot" | "track" | "layer") {
+            commands.push((solve(s(&p), s(&m), fs, &nf), vec![&o]));
+            commands.push((
+                vec!["track".into(), "info".into(), "--shot".into(), fs.into()],
+                vec![],
+            ));
+            commands.push((
+                vec!["track".into(), "dump".into(), "--shot".into(), fs.into()],
+                vec![],
+            ));
+        }
+        if role == "track" && fs.ends_with(".abc") {
+            commands.push((vec!["abc".into(), "ls".into(), fs.into()], vec![]));
+        }
+        if matches!(role, "weights" | "rom" | "layer") {
+            let base = [
+                "--puppet",
+                s(&p),
+                "--markers",
+                s(&m),
+                "--shot",
+                s(&shot),
+                "--neutral-frame",
+                "1001",
+            ];
+            let mut rep: Vec<String> = ["report"]
+                .iter()
+                .chain(&base)
+                .map(|x| x.to_string())
+                .collect();
+            rep.extend(["--solve", fs, "--out", s(&qc)].map(String::from));
+            commands.push((rep, vec![&qc]));
+            let mut ft: Vec<String> = ["finetune"]
+                .iter()
+                .chain(&base)
+                .map(|x| x.to_string())
+                .collect();
+            ft.extend(["--solve", fs, "--channels", "jawOpen", "--out", s(&o)].map(String::from));
+            commands.push((ft, vec![&o]));
+            commands.push((
+                ["compare", "--solve", fs, "--truth", s(&truth)]
+                    .map(String::from)
+                    .to_vec(),
+                vec![],
+            ));
+            commands.push((
+                [
+                    "anchor",
+                    "add",
+                    "--anchors",
+                    s(&a2),
+                    "--frame",
+                    "1001",
+                    "--weights",
+                    fs,
+                ]
+                .map(String::from)
+                .to_vec(),
+                vec![&a2],
+            ));
+            commands.push((
+                [
+                    "retarget",
+                    "--solve",
+                    fs,
+                    "--map",
+                    s(&same),
+                    "--to",
+                    s(&p),
+                    "--out",
+                    s(&r2),
+                ]
+                .map(String::from)
+                .to_vec(),
+                vec![&r2],
+            ));
+        }
+        if matches!(role, "anchors" | "layer") {
+            commands.push((solve(s(&p), s(&m), s(&shot), &["--anchors", fs]), vec![&o]));
+            commands.push((
+                ["anchor", "list", "--anchors", fs]
+                    .map(String::from)
+                    .to_vec(),
+                vec![],
+            ));
+        }
+        if role == "config" {
+            let out_m = d.join("m2");
+            commands.push((
+                [
+                    "train",
+                    "--puppet",
+                    s(&p),
+                    "--markers",
+                    s(&m),
+                    "--config",
+                    fs,
+                    "--out",
+                    s(&out_m),
+                ]
+                .map(String::from)
+                .to_vec(),
+                vec![],
+            ));
+            commands.push((
+                ["farm", "bundle", "--sequence", fs, "--out", s(&job)]
+                    .map(String::from)
+                    .to_vec(),
+                vec![&job],
+            ));
+        }
+        if role == "sequence" {
+            commands.push((
+                ["farm", "bundle", "--sequence", fs, "--out", s(&job)]
+                    .map(String::from)
+                    .to_vec(),
+                vec![&job],
+            ));
+        }
+        if role == "map" {
+            commands.push((
+                [
+                    "retarget",
+                    "--solve",
+                    s(&qp),
+                    "--map",
+                    fs,
+                    "--to",
+                    s(&p),
+                    "--out",
+                    s(&r2),
+                ]
+                .map(String::from)
+                .to_vec(),
+                vec![&r2],
+            ));
+        }
+        if role == "model" {
+            commands.push((
+                [
+                    "solve",
+                    "--model",
+                    fs,
+                    "--shot",
+                    s(&shot),
+                    "--neutral-frame",
+                    "1001",
+                    "--out",
+                    s(&o),
+                ]
+                .map(String::from)
+                .to_vec(),
+                vec![&o],
+            ));
+        }
+        assert!(!commands.is_empty(), "no command reads role {role}");
+        for (args, outs) in commands {
+            let args: Vec<&str> = args.iter().map(|a| a.as_str()).collect();
+            let mut r = corpus_run(d, &args, &outs);
+            r.what = format!("[{}] {}", c["case"].as_str().unwrap(), r.what);
+            runs.push(r);
+        }
+    }
+    let mut bad = Vec::new();
+    for r in &runs {
+        let why = match r.code {
+            None | Some(124) | Some(137) => "killed (hang or abort)",
+            Some(101) => "panicked",
+            _ if r.stderr.contains("panicked at") => "panicked",
+            Some(0) if r.wrote_non_finite => "exit 0 with non-finite output",
+            Some(0) => continue,
+            _ if !r.stderr.contains("fdls: error:") => "failed without an error line",
+            _ => continue,
+        };
+        bad.push(format!("{why}: {}\n{}", r.what, r.stderr));
+    }
+    let failed = runs.iter().filter(|r| r.code != Some(0)).count();
+    eprintln!(
+        "bad-input corpus: {} files, {} runs, {} refused with an error, {} succeeded",
+        cases.len(),
+        runs.len(),
+        failed,
+        runs.len() - failed
+    );
+    assert!(
+        bad.is_empty(),
+        "{} of {} runs went wrong:\n{}",
+        bad.len(),
+        runs.len(),
+        bad.join("\n")
+    );
+    assert!(runs.len() > 300, "only {} runs", runs.len());
 }

@@ -123,6 +123,11 @@ pub fn c3dref(args: &[&str]) -> String {
     reference("c3dref.py", args)
 }
 
+/// Writes the bad-input corpus (tests/reference/corpus.py) into `out`.
+pub fn reference_corpus(sample: &Path, fixtures: &Path, out: &Path, model: &Path) -> String {
+    reference("corpus.py", &[s(sample), s(fixtures), s(out), s(model)])
+}
+
 /// Runs tests/reference/abcref.py (PyAlembic) and returns its stdout.
 pub fn abcref(args: &[&str]) -> String {
     reference("abcref.py", args)
