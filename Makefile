@@ -49,11 +49,16 @@ $(VENV)-bench/.installed:
 	$(VENV)-bench/bin/python -m pip install -q --disable-pip-version-check torch numpy
 	touch $@
 
-# Ten minutes of coverage-guided fuzzing of each reader fdls owns: Alembic (Ogawa), C3D, TRC (see fuzz/README.md).
+# Ten minutes of coverage-guided fuzzing of each reader: Alembic (Ogawa), C3D,
+# TRC, the USD readers (usda/usdc through openusd), the TOML files and the
+# model loader (see fuzz/README.md).
 fuzz:
 	fuzz/run.sh ogawa 600
 	fuzz/run.sh c3d 600
 	fuzz/run.sh trc 600
+	fuzz/run.sh usd 600
+	fuzz/run.sh config 600
+	fuzz/run.sh model 600
 
 clean:
 	cargo clean
