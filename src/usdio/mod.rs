@@ -13,6 +13,7 @@ use openusd::sdf::{self, ChildrenKey, FieldKey, SpecType, Specifier, Value, Vari
 use openusd::usd::Stage;
 
 pub mod tokens;
+pub mod usda_check;
 
 use crate::atomic;
 use crate::base::frames::Frame;
@@ -45,6 +46,19 @@ pub fn open_stage(path: &Path) -> Result<Stage> {
     let s = path
         .to_str()
         .with_context(|| format!("{}: path is not UTF-8", path.display()))?;
+    let head = {
+        use std::io::Read;
+        let mut h = [0u8; 5];
+        let n = std::fs::File::open(path)
+            .and_then(|mut f| f.read(&mut h))
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        h[..n].to_vec()
+    };
+    if head == b"#usda" {
+        let text =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        usda_check::check_usda_text(path, &text)?;
+    }
     // openusd is a young parser: never let one of its panics on malformed
     // input escape as a crash instead of an error naming the file.
     let opened = std::panic::catch_unwind(|| {

@@ -940,6 +940,18 @@ fn every_reading_command_survives_the_bad_input_corpus() {
         };
         bad.push(format!("{why}: {}\n{}", r.what, r.stderr));
     }
+    // usda that usd-core rejects and openusd would accept is refused too.
+    for r in runs
+        .iter()
+        .filter(|r| r.what.starts_with("[usda with a malformed"))
+    {
+        assert!(
+            r.code != Some(0) && r.stderr.contains("malformed usda"),
+            "{}\n{}",
+            r.what,
+            r.stderr
+        );
+    }
     let failed = runs.iter().filter(|r| r.code != Some(0)).count();
     eprintln!(
         "bad-input corpus: {} files, {} runs, {} refused with an error, {} succeeded",
