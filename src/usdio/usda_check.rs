@@ -9,6 +9,13 @@ use std::path::Path;
 
 use anyhow::{bail, Result};
 
+/// Whether `c` (after `prev`) is still part of a number: digits, letters
+/// (exponent, `inf`), a point, a sign only right after an exponent.
+fn continues_number(c: u8, prev: u8) -> bool {
+    let sign = matches!(c, b'-' | b'+');
+    (c.is_ascii_alphanumeric() || c == b'.' || sign) && (!sign || matches!(prev, b'e' | b'E'))
+}
+
 /// Errors naming the file and line when `text` has either slip outside
 /// strings, asset paths, prim paths and comments.
 pub fn check_usda_text(file: &Path, text: &[u8]) -> Result<()> {
@@ -99,10 +106,7 @@ pub fn check_usda_text(file: &Path, text: &[u8]) -> Result<()> {
         if starts_number {
             // Skip the number: digits, sign, point, exponent.
             i += 1;
-            while i < text.len()
-                && (text[i].is_ascii_alphanumeric() || matches!(text[i], b'.' | b'-' | b'+'))
-                && !(matches!(text[i], b'-' | b'+') && !matches!(text[i - 1], b'e' | b'E'))
-            {
+            while i < text.len() && continues_number(text[i], text[i - 1]) {
                 i += 1;
             }
             last = Last::Number;
