@@ -15,16 +15,21 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
+/// `path`'s folder, made if missing, and its file name.
+fn made_folder_of(path: &Path) -> Result<(&Path, &str)> {
+    let dir = crate::base::paths::folder_of(path);
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("{}: cannot create directory", dir.display()))?;
+    Ok((
+        dir,
+        path.file_name().and_then(|n| n.to_str()).unwrap_or("fdls"),
+    ))
+}
+
 /// Writes `bytes` to `path` atomically (temporary file, sync, rename);
 /// every error names the file.
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    std::fs::create_dir_all(dir)
-        .with_context(|| format!("{}: cannot create directory", dir.display()))?;
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("fdls");
+    let (dir, name) = made_folder_of(path)?;
     remove_stale_temporaries(dir, name);
     let mut builder = tempfile::Builder::new();
     // Farm outputs are read by other users: the usual 0666 less the umask,
@@ -95,13 +100,7 @@ fn process_alive(pid: u32) -> bool {
 /// other fdls editing the same file. For read-modify-write commands, whose
 /// edits would otherwise overwrite each other's.
 pub fn with_lock<T>(path: &Path, edit: impl FnOnce() -> Result<T>) -> Result<T> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    std::fs::create_dir_all(dir)
-        .with_context(|| format!("{}: cannot create directory", dir.display()))?;
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("fdls");
+    let (dir, name) = made_folder_of(path)?;
     let lock_path = dir.join(format!(".{name}.lock"));
     let lock = std::fs::OpenOptions::new()
         .create(true)

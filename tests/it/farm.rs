@@ -308,6 +308,22 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     assert_eq!(ab["steps"].as_array().unwrap().len(), 7);
 }
 
+/// Sends SIGTERM as a farm's cancel does: the exit status, the seconds it
+/// took to stop, and its stderr.
+fn terminate(mut child: std::process::Child) -> (std::process::ExitStatus, f64, String) {
+    let t = std::time::Instant::now();
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let status = child.wait().unwrap();
+    let stopped = t.elapsed().as_secs_f64();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    (status, stopped, err)
+}
+
 #[test]
 fn sigterm_stops_a_task_cleanly_and_its_rerun_completes() {
     let dir = tmp();
@@ -349,16 +365,7 @@ fn sigterm_stops_a_task_cleanly_and_its_rerun_completes() {
         }
     }
     std::thread::sleep(std::time::Duration::from_millis(300));
-    let t = std::time::Instant::now();
-    assert!(Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success());
-    let status = child.wait().unwrap();
-    let stopped = t.elapsed().as_secs_f64();
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let (status, stopped, err) = terminate(child);
     assert_eq!(
         status.code(),
         Some(143),
@@ -703,7 +710,7 @@ fn sigterm_stops_a_long_finetune_promptly() {
     );
     let smooth = "5";
     let out = d.join(format!("ft{smooth}.usda"));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_fdls"))
+    let child = Command::new(env!("CARGO_BIN_EXE_fdls"))
         .args(["finetune"])
         .args(&rig[..6])
         .args([
@@ -719,16 +726,7 @@ fn sigterm_stops_a_long_finetune_promptly() {
         .spawn()
         .unwrap();
     std::thread::sleep(std::time::Duration::from_millis(1500));
-    let t = std::time::Instant::now();
-    assert!(Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success());
-    let status = child.wait().unwrap();
-    let stopped = t.elapsed().as_secs_f64();
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let (status, stopped, err) = terminate(child);
     assert_eq!(status.code(), Some(143), "smoothness {smooth}: {err}");
     assert!(
         stopped < 0.5,
