@@ -108,6 +108,10 @@ pub struct AnchorSet {
 impl AnchorSet {
     /// Reads an anchor layer (composed, so an artist's layer over it counts).
     pub fn read(path: &Path) -> Result<AnchorSet> {
+        crate::base::error::naming_file(Self::read_layer(path), path)
+    }
+
+    fn read_layer(path: &Path) -> Result<AnchorSet> {
         let f = path.display();
         let stage = usdio::open_stage(path)?;
         let mut prims = Vec::new();

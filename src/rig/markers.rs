@@ -60,6 +60,10 @@ pub struct MarkerSet {
 
 /// Reads neutral markers: a Points prim with `markerNames`.
 pub fn read_neutral_markers(file: &Path) -> Result<NeutralMarkers> {
+    crate::base::error::naming_file(read_neutral_layer(file), file)
+}
+
+fn read_neutral_layer(file: &Path) -> Result<NeutralMarkers> {
     let stage = usdio::open_stage(file)?;
     let units = usdio::stage_units(&stage, file)?;
     let f = file.display();
