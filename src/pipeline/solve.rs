@@ -616,6 +616,9 @@ impl Refiner<'_> {
         &self,
         window: std::ops::Range<usize>,
     ) -> Result<(Vec<Vec<f64>>, crate::capture::AlignedTrack)> {
+        // A farm's cancel is honoured between blocks and between their stages.
+        use crate::base::cancel::check_interrupted;
+        check_interrupted()?;
         let idx: Vec<usize> = window.collect();
         let original = self.prep.track.select_indices(&idx);
         let rows = jaw_rows(self.jaw, self.model, &original.frames, self.prep)?;
@@ -626,6 +629,7 @@ impl Refiner<'_> {
         let fps = self.prep.meta.time_codes_per_second;
         if self.r.restabilise {
             for round in 0..2 {
+                check_interrupted()?;
                 track = self
                     .restabiliser
                     .apply(&self.prep.marker_puppet, &original, &w, fps);
@@ -637,6 +641,7 @@ impl Refiner<'_> {
         }
         let (lambda, delta) = self.r.smoothing.per_frame(fps);
         let per_frame = w.clone();
+        check_interrupted()?;
         let smoothed = idx.len() >= 3 && lambda > 0.0;
         if smoothed {
             let problem = TemporalProblem::new(
