@@ -633,6 +633,8 @@ fn another_shots_solve_is_refused() {
 /// One run of the corpus: what it ran and how it ended.
 struct CorpusRun {
     what: String,
+    /// The corpus file's name, which an error must mention.
+    file: String,
     code: Option<i32>,
     stderr: String,
     wrote_non_finite: bool,
@@ -666,6 +668,7 @@ fn corpus_run(cwd: &Path, args: &[&str], outputs: &[&Path]) -> CorpusRun {
     }
     CorpusRun {
         what: args.join(" "),
+        file: String::new(),
         code: out.status.code(),
         stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
         wrote_non_finite,
@@ -841,6 +844,25 @@ fn every_reading_command_survives_the_bad_input_corpus() {
                 vec![&r2],
             ));
         }
+        if role == "rom" {
+            let out_m = d.join("m3");
+            commands.push((
+                [
+                    "train",
+                    "--puppet",
+                    s(&p),
+                    "--markers",
+                    s(&m),
+                    "--rom",
+                    fs,
+                    "--out",
+                    s(&out_m),
+                ]
+                .map(String::from)
+                .to_vec(),
+                vec![],
+            ));
+        }
         if matches!(role, "anchors" | "layer") {
             commands.push((solve(s(&p), s(&m), s(&shot), &["--anchors", fs]), vec![&o]));
             commands.push((
@@ -924,6 +946,7 @@ fn every_reading_command_survives_the_bad_input_corpus() {
             let args: Vec<&str> = args.iter().map(|a| a.as_str()).collect();
             let mut r = corpus_run(d, &args, &outs);
             r.what = format!("[{}] {}", c["case"].as_str().unwrap(), r.what);
+            r.file = f.file_name().unwrap().to_string_lossy().into_owned();
             runs.push(r);
         }
     }
@@ -936,6 +959,7 @@ fn every_reading_command_survives_the_bad_input_corpus() {
             Some(0) if r.wrote_non_finite => "exit 0 with non-finite output",
             Some(0) => continue,
             _ if !r.stderr.contains("fdls: error:") => "failed without an error line",
+            _ if !r.stderr.contains(&r.file) => "failed without naming the file",
             _ => continue,
         };
         bad.push(format!("{why}: {}\n{}", r.what, r.stderr));
