@@ -264,7 +264,8 @@ impl Sequence {
             shot.jaw = shot.jaw.as_deref().map(abs);
             shot.calibration = shot.calibration.as_deref().map(abs);
         }
-        s.file = std::fs::canonicalize(path)?;
+        s.file = std::fs::canonicalize(path)
+            .with_context(|| format!("{}: cannot resolve its path", path.display()))?;
         Ok(s)
     }
 

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
 use super::solve::{solve_learned, solve_shot, Refinement, ShotSolve, SolveMethod, SolveRequest};
@@ -172,7 +172,12 @@ fn write_solve(solved: &ShotSolve, out: &Path) -> Result<()> {
 
 /// Runs the demo in `dir` (a new folder, or an earlier demo's).
 pub fn run(dir: &Path) -> Result<DemoOutcome> {
-    if dir.exists() && std::fs::read_dir(dir)?.next().is_some() && !dir.join("puppet.usda").exists()
+    if dir.exists()
+        && std::fs::read_dir(dir)
+            .with_context(|| format!("{}: cannot list", dir.display()))?
+            .next()
+            .is_some()
+        && !dir.join("puppet.usda").exists()
     {
         bail!(
             "{}: exists and is not an fdls demo folder; choose another --out",
