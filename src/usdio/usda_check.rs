@@ -16,6 +16,40 @@ fn continues_number(c: u8, prev: u8) -> bool {
     (c.is_ascii_alphanumeric() || c == b'.' || sign) && (!sign || matches!(prev, b'e' | b'E'))
 }
 
+/// Skips what is not usda syntax, starting at `text[i]`: a comment to the
+/// end of its line, a string (single or triple quoted), an asset path
+/// `@...@` or a prim path `<...>`. Returns the index after it, counting lines.
+fn skip_opaque(text: &[u8], mut i: usize, line: &mut usize) -> usize {
+    let c = text[i];
+    if c == b'#' {
+        while i < text.len() && text[i] != b'\n' {
+            i += 1;
+        }
+        return i;
+    }
+    let close: Vec<u8> = match c {
+        b'@' => vec![b'@'],
+        b'<' => vec![b'>'],
+        _ if text[i..].starts_with(&[c, c, c]) => vec![c, c, c],
+        _ => vec![c],
+    };
+    // Paths end at their line; strings may span lines (triple quotes).
+    let one_line = matches!(c, b'@' | b'<');
+    i += close.len();
+    while i < text.len() && !text[i..].starts_with(&close) {
+        if one_line && text[i] == b'\n' {
+            return i;
+        }
+        if text[i] == b'\\' {
+            i += 1;
+        } else if text[i] == b'\n' {
+            *line += 1;
+        }
+        i += 1;
+    }
+    i + close.len()
+}
+
 /// Errors naming the file and line when `text` has either slip outside
 /// strings, asset paths, prim paths and comments.
 pub fn check_usda_text(file: &Path, text: &[u8]) -> Result<()> {
@@ -42,42 +76,8 @@ pub fn check_usda_text(file: &Path, text: &[u8]) -> Result<()> {
                 i += 1;
                 continue;
             }
-            b'#' => {
-                while i < text.len() && text[i] != b'\n' {
-                    i += 1;
-                }
-                continue;
-            }
-            b'"' | b'\'' => {
-                // A string, single or triple quoted.
-                let triple = text[i..].starts_with(&[c, c, c]);
-                let close: &[u8] = if triple {
-                    &text[i..i + 3]
-                } else {
-                    &text[i..i + 1]
-                };
-                let close = close.to_vec();
-                i += close.len();
-                while i < text.len() && !text[i..].starts_with(&close) {
-                    if text[i] == b'\\' {
-                        i += 1;
-                    } else if text[i] == b'\n' {
-                        line += 1;
-                    }
-                    i += 1;
-                }
-                i += close.len();
-                last = Last::Other;
-                continue;
-            }
-            b'@' | b'<' => {
-                // An asset path @...@ or a prim path <...>.
-                let end = if c == b'@' { b'@' } else { b'>' };
-                i += 1;
-                while i < text.len() && text[i] != end && text[i] != b'\n' {
-                    i += 1;
-                }
-                i += 1;
+            b'#' | b'"' | b'\'' | b'@' | b'<' => {
+                i = skip_opaque(text, i, &mut line);
                 last = Last::Other;
                 continue;
             }
