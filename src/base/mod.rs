@@ -4,6 +4,7 @@
 //! - [`units`]: units and up axis, and their conversion;
 //! - [`names`]: choosing channels and markers by name and glob;
 //! - [`paths`]: paths that files record, relative to the recording file;
+//! - [`vec3`]: sub, dot, cross and norm of `[f64; 3]`;
 //! - [`progress`], [`logging`], [`cancel`]: progress display, stderr log
 //!   lines and clean stops on SIGTERM, kept apart;
 //! - [`error`]: the kinds of failure that choose an exit code.
@@ -16,3 +17,4 @@ pub mod names;
 pub mod paths;
 pub mod progress;
 pub mod units;
+pub mod vec3;

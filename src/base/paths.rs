@@ -5,25 +5,38 @@
 
 use std::path::{Component, Path, PathBuf};
 
-/// `p` made absolute against the working directory, `.` and `..` resolved
-/// lexically (links are left alone, as the user named them).
-pub fn lexical_absolute(p: &Path) -> PathBuf {
-    let p = if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        std::env::current_dir().unwrap_or_default().join(p)
-    };
-    let mut out = PathBuf::new();
+/// `p` with `.` dropped and each `..` taken back off the folder before it,
+/// lexically (links are left alone, as the user named them). A `..` with no
+/// folder before it stays, unless it is above the root.
+fn normalise(p: &Path) -> PathBuf {
+    let mut out: Vec<Component> = Vec::new();
     for c in p.components() {
         match c {
-            Component::ParentDir => {
-                out.pop();
-            }
             Component::CurDir => {}
+            Component::ParentDir => match out.last() {
+                Some(Component::Normal(_)) => {
+                    out.pop();
+                }
+                Some(Component::RootDir | Component::Prefix(_)) => {}
+                _ => out.push(c),
+            },
             c => out.push(c),
         }
     }
-    out
+    if out.is_empty() {
+        PathBuf::from(".")
+    } else {
+        out.iter().collect()
+    }
+}
+
+/// `p` made absolute against the working directory and [`normalise`]d.
+pub fn lexical_absolute(p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        normalise(p)
+    } else {
+        normalise(&std::env::current_dir().unwrap_or_default().join(p))
+    }
 }
 
 /// Path of `target` relative to the directory `from_dir` (both made absolute).
@@ -61,27 +74,12 @@ pub fn record_in(p: &Path, dir: &Path) -> PathBuf {
 }
 
 /// A path recorded by a file in folder `dir`, as a path to open from here:
-/// absolute ones as they are, others joined to `dir` (`..` after a named
-/// folder removed lexically).
+/// absolute ones as they are, others joined to `dir` and [`normalise`]d.
 pub fn resolve_from(recorded: &Path, dir: &Path) -> PathBuf {
     if recorded.is_absolute() {
-        return recorded.to_path_buf();
-    }
-    let joined = dir.join(recorded);
-    let mut out: Vec<Component> = Vec::new();
-    for c in joined.components() {
-        match c {
-            Component::CurDir => {}
-            Component::ParentDir if matches!(out.last(), Some(Component::Normal(_))) => {
-                out.pop();
-            }
-            c => out.push(c),
-        }
-    }
-    if out.is_empty() {
-        PathBuf::from(".")
+        recorded.to_path_buf()
     } else {
-        out.iter().collect()
+        normalise(&dir.join(recorded))
     }
 }
 

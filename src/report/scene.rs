@@ -8,6 +8,7 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 use crate::base::units::UpAxis;
+use crate::base::vec3::{cross, dot, norm, sub};
 use crate::rig::markers::puppet_subset;
 use crate::rig::Puppet;
 
@@ -71,23 +72,6 @@ pub struct Scene {
     pub panels: Vec<Panel>,
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-/// The cross product.
-pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
 fn unit(a: [f64; 3]) -> [f64; 3] {
     let n = norm(a).max(1e-300);
     [a[0] / n, a[1] / n, a[2] / n]

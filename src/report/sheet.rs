@@ -10,7 +10,8 @@ use tiny_skia::{
 };
 
 use super::qc::Qc;
-use super::scene::{cross, Scene};
+use super::scene::Scene;
+use crate::base::vec3::{cross, dot, norm, sub};
 
 /// Worst frames on a sheet.
 pub const SHEET_FRAMES: usize = 6;
@@ -86,10 +87,6 @@ fn text(pm: &mut Pixmap, s: &str, x: f32, y: f32, scale: f32) {
     }
 }
 
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
 /// A view's projection into its cell: screen x, y (px) and depth towards the viewer.
 struct Projection {
     centre: [f64; 3],
@@ -108,7 +105,7 @@ impl Projection {
     }
 
     fn at(&self, p: [f64; 3]) -> (f64, f64, f64) {
-        let q = [0, 1, 2].map(|k| p[k] - self.centre[k]);
+        let q = sub(p, self.centre);
         let (r, u, d) = self.axes;
         let size = CELL as f64 / 2.0;
         (
@@ -139,10 +136,7 @@ fn draw_mesh(pm: &mut Pixmap, scene: &Scene, pos: &[[f64; 3]], view: &Projection
     for (_, i) in order {
         let t = tris[i];
         let [a, b, c] = t.map(|v| pos[v as usize]);
-        let n = cross(
-            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
-            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
-        );
+        let n = cross(sub(b, a), sub(c, a));
         let len = dot(n, n).sqrt();
         if len <= 0.0 {
             continue;
@@ -189,8 +183,7 @@ fn draw_markers(
         if cs.2 < -0.15 * view.half {
             continue;
         }
-        let e = [c[0] - g[0], c[1] - g[1], c[2] - g[2]];
-        let colour = residual_colour(dot(e, e).sqrt() * scene.mm_per_unit);
+        let colour = residual_colour(norm(sub(*c, *g)) * scene.mm_per_unit);
         aa.set_color(colour);
         let mut pb = PathBuilder::new();
         pb.move_to(cs.0 as f32, cs.1 as f32);

@@ -17,6 +17,7 @@ use openusd::usd::PrimPredicate;
 
 use super::{Channel, Corrective, Puppet, Shape};
 use crate::base::units::{StageUnits, UnitConversion};
+use crate::base::vec3::{dot, sub};
 use crate::usdio;
 
 /// Neutral marker positions, in the puppet's units after [`MarkerSet::attach`].
@@ -326,13 +327,6 @@ fn closest_on_mesh(points: &[[f64; 3]], tris: &[[u32; 3]], p: [f64; 3]) -> Attac
         }
     }
     best
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// Barycentric coordinates of the point of triangle abc closest to p

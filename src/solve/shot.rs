@@ -174,6 +174,17 @@ impl PreparedShot {
         }
     }
 
+    /// The shot read by [`read_shot`], shape-aligned and cut to `opts.frames`:
+    /// the second half of [`prepare`], for callers that check the read shot first.
+    pub fn aligned(mut self, inputs: &ShotInputs, opts: &ShotOptions) -> Result<PreparedShot> {
+        self.shape_align(inputs, opts)?;
+        if let Some(range) = &opts.frames {
+            self.keep_range(range);
+        }
+        warn_on_empty_frames(&self.track);
+        Ok(self)
+    }
+
     /// Millimetres per puppet unit.
     pub fn mm_per_unit(&self) -> f64 {
         self.puppet.units.mm_per_unit()
@@ -215,19 +226,6 @@ impl PreparedShot {
 /// Reads, attaches and aligns a shot, on the frames `opts` asks for.
 pub fn prepare(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<PreparedShot> {
     read_shot(inputs, opts, stage)?.aligned(inputs, opts)
-}
-
-impl PreparedShot {
-    /// The shot read by [`read_shot`], shape-aligned and cut to `opts.frames`:
-    /// the second half of [`prepare`], for callers that check the read shot first.
-    pub fn aligned(mut self, inputs: &ShotInputs, opts: &ShotOptions) -> Result<PreparedShot> {
-        self.shape_align(inputs, opts)?;
-        if let Some(range) = &opts.frames {
-            self.keep_range(range);
-        }
-        warn_on_empty_frames(&self.track);
-        Ok(self)
-    }
 }
 
 fn warn_on_empty_frames(track: &AlignedTrack) {
