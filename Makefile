@@ -37,6 +37,9 @@ test: venv browser
 lint:
 	cargo clippy --ignore-rust-version --all-targets -- -D warnings
 	cargo fmt --check
+	@# The GPU build needs the CUDA toolkit; where it is installed, it must compile too.
+	@if command -v nvcc >/dev/null; then cargo check --ignore-rust-version --features cuda --all-targets; \
+	  else echo "no CUDA toolkit (nvcc): cargo check --features cuda skipped"; fi
 
 # Benchmarks print fdls's figures next to the reference implementations
 # measured in the same run: scipy (matching solve), PyTorch CPU (training; a

@@ -158,6 +158,7 @@ fn learned_fps(
             jaw: None,
             jaw_only: false,
             refinement,
+            device: Default::default(),
         },
         out: req.out.join("unused.usda"),
         stage: None,

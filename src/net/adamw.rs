@@ -2,7 +2,9 @@
 //!
 //! candle-nn's AdamW issues a dozen tensor ops per parameter per step, each
 //! allocating; here one pass over the parameter, its gradient and the two
-//! moment buffers does the whole update (a candle in-place custom op).
+//! moment buffers does the whole update (a candle in-place custom op). On a
+//! GPU (`--device cuda`) the same update runs as a few tensor ops written
+//! back in place, with the moments kept on the device.
 
 use std::sync::Mutex;
 
@@ -41,6 +43,8 @@ pub struct AdamW {
     pub cfg: AdamWConfig,
     step: u64,
     moments: Vec<Mutex<(Vec<f32>, Vec<f32>)>>,
+    /// The moments of parameters that live off the CPU, made at their first step.
+    device_moments: Vec<Option<(Tensor, Tensor)>>,
 }
 
 struct Update<'a> {
@@ -102,7 +106,36 @@ impl AdamW {
                 .iter()
                 .map(|&n| Mutex::new((vec![0.0; n], vec![0.0; n])))
                 .collect(),
+            device_moments: vec![None; sizes.len()],
         }
+    }
+
+    /// The update as tensor ops, for parameters on any device (a GPU).
+    fn step_tensor_ops(
+        &mut self,
+        params: &[&Tensor],
+        grads: &[Tensor],
+        lr: f64,
+    ) -> candle_core::Result<()> {
+        let t = self.step as i32;
+        let c = self.cfg;
+        let (c1, c2) = (1.0 - c.beta1.powi(t), 1.0 - c.beta2.powi(t));
+        for ((p, g), mo) in params.iter().zip(grads).zip(&mut self.device_moments) {
+            let (m, v) = match mo {
+                Some(mv) => mv,
+                None => mo.insert((p.zeros_like()?, p.zeros_like()?)),
+            };
+            let m_new = (m.affine(c.beta1, 0.0)? + g.affine(1.0 - c.beta1, 0.0)?)?;
+            let v_new = (v.affine(c.beta2, 0.0)? + g.sqr()?.affine(1.0 - c.beta2, 0.0)?)?;
+            let denom = v_new.affine(1.0 / c2, 0.0)?.sqrt()?.affine(1.0, c.eps)?;
+            let p_new = (p.affine(1.0 - lr * c.weight_decay, 0.0)?
+                - m_new.div(&denom)?.affine(lr / c1, 0.0)?)?;
+            // Written back into the same storage: the network holds these tensors.
+            p.slice_set(&p_new, 0, 0)?;
+            m.slice_set(&m_new, 0, 0)?;
+            v.slice_set(&v_new, 0, 0)?;
+        }
+        Ok(())
     }
 
     /// One step with learning rate `lr` over parameters and their gradients.
@@ -113,6 +146,9 @@ impl AdamW {
         lr: f64,
     ) -> candle_core::Result<()> {
         self.step += 1;
+        if params.first().is_some_and(|p| !p.device().is_cpu()) {
+            return self.step_tensor_ops(params, grads, lr);
+        }
         let t = self.step as i32;
         let c = &self.cfg;
         use rayon::prelude::*;
@@ -132,5 +168,43 @@ impl AdamW {
                 };
                 p.inplace_op2(&g, &op)
             })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    /// The GPU path's tensor ops, run on the CPU, give the fused update.
+    #[test]
+    fn the_tensor_op_update_matches_the_fused_one() {
+        let dev = Device::Cpu;
+        let init: Vec<f32> = (0..24).map(|i| (i as f32 * 0.37).sin()).collect();
+        let make = || Tensor::from_vec(init.clone(), (4, 6), &dev).unwrap();
+        let (a, b) = (make(), make());
+        let mut fused = AdamW::new(AdamWConfig::default(), &[24]);
+        let mut ops = AdamW::new(AdamWConfig::default(), &[24]);
+        for k in 0..5 {
+            let g: Vec<f32> = (0..24)
+                .map(|i| ((i * 7 + k * 3) as f32 * 0.11).cos())
+                .collect();
+            let g = Tensor::from_vec(g, (4, 6), &dev).unwrap();
+            fused.step(&[&a], std::slice::from_ref(&g), 0.01).unwrap();
+            ops.step += 1;
+            ops.step_tensor_ops(&[&b], std::slice::from_ref(&g), 0.01)
+                .unwrap();
+        }
+        let (a, b) = (
+            a.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            b.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        );
+        assert!(
+            a.iter().zip(&init).any(|(x, y)| (x - y).abs() > 1e-3),
+            "the step moved nothing"
+        );
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-6, "fused {x} vs tensor ops {y}");
+        }
     }
 }

@@ -41,6 +41,8 @@ pub struct Development<'a> {
     pub progress: bool,
     /// How the training samples were made (for the manifest).
     pub sample_log: serde_json::Map<String, serde_json::Value>,
+    /// Where the networks train; the trained model comes back on the CPU.
+    pub device: candle_core::Device,
 }
 
 /// A trained model and what its training kept.
@@ -196,6 +198,7 @@ pub fn develop(d: Development) -> Result<Developed> {
         mm_per_unit: mm,
         jaw_channels: jaw.clone(),
         dense,
+        device: d.device.clone(),
     };
     let regions = train::train(&inp, cfg, d.seed, d.progress)?;
     let samples = sample_counts(&d, &inp, total, kept.len());
@@ -232,7 +235,11 @@ pub fn develop(d: Development) -> Result<Developed> {
         paths_relative_to_model: false,
     };
     Ok(Developed {
-        model: Model { manifest, regions },
+        model: Model {
+            manifest,
+            regions,
+            device: candle_core::Device::Cpu,
+        },
         samples_total: total,
         samples_salient: kept.len(),
     })

@@ -52,6 +52,13 @@ impl Linear {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         x.matmul(&self.w)?.broadcast_add(&self.b)
     }
+
+    fn to_device(&self, dev: &Device) -> Result<Linear> {
+        Ok(Linear {
+            w: self.w.to_device(dev)?,
+            b: self.b.to_device(dev)?,
+        })
+    }
 }
 
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -136,6 +143,21 @@ impl ResidualMlp {
             blocks,
             head,
             out,
+        })
+    }
+
+    /// The same network with its parameters on `dev` (a copy).
+    pub fn to_device(&self, dev: &Device) -> Result<ResidualMlp> {
+        Ok(ResidualMlp {
+            shape: self.shape,
+            input: self.input.to_device(dev)?,
+            blocks: self
+                .blocks
+                .iter()
+                .map(|(a, b)| Ok((a.to_device(dev)?, b.to_device(dev)?)))
+                .collect::<Result<Vec<_>>>()?,
+            head: self.head.to_device(dev)?,
+            out: self.out.to_device(dev)?,
         })
     }
 

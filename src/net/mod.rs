@@ -15,6 +15,7 @@
 pub mod adamw;
 pub mod config;
 pub mod develop;
+pub mod device;
 pub mod mlp;
 pub mod regions;
 pub mod train;
@@ -211,6 +212,8 @@ pub struct Model {
     pub manifest: Manifest,
     /// Its region networks.
     pub regions: Vec<RegionModel>,
+    /// Where the networks run (the CPU unless moved by [`Model::on_device`]).
+    pub device: Device,
 }
 
 /// A hash of what the networks depend on: channel and marker names, and the
@@ -367,7 +370,30 @@ impl Model {
                 best_epoch: rm.best_epoch,
             });
         }
-        Ok(Model { manifest, regions })
+        Ok(Model {
+            manifest,
+            regions,
+            device: Device::Cpu,
+        })
+    }
+
+    /// The model with its networks on `dev` (`--device`); features and
+    /// everything after the networks stay on the CPU.
+    pub fn on_device(mut self, dev: device::ComputeDevice) -> Result<Model> {
+        if dev == device::ComputeDevice::Cpu {
+            return Ok(self);
+        }
+        let d = dev.open()?;
+        for r in &mut self.regions {
+            r.net = r.net.to_device(&d).with_context(|| {
+                format!(
+                    "--device {dev}: cannot move the {} network",
+                    r.region.name()
+                )
+            })?;
+        }
+        self.device = d;
+        Ok(self)
     }
 
     /// Refuses a puppet or marker set other than the one the model was trained for.
@@ -419,7 +445,7 @@ impl Model {
     ) -> Result<Vec<f32>> {
         let mut x = r.spec.compute_batch(poses, neutral);
         r.norm.apply(&mut x);
-        let t = Tensor::from_vec(x, (poses.len(), r.spec.len()), &Device::Cpu)?;
+        let t = Tensor::from_vec(x, (poses.len(), r.spec.len()), &self.device)?;
         let y = r.net.forward(&t, z)?.clamp(0f32, 1f32)?;
         Ok(y.flatten_all()?.to_vec1::<f32>()?)
     }
@@ -458,7 +484,7 @@ impl Model {
                 jaw[f * jaw_idx.len() + k] = out[f][c] as f32;
             }
         }
-        let z = Tensor::from_vec(jaw, (n, jaw_idx.len()), &Device::Cpu)?;
+        let z = Tensor::from_vec(jaw, (n, jaw_idx.len()), &self.device)?;
         for r in self.regions.iter().filter(|r| r.region != Region::Jaw) {
             let y = self.run_region(r, poses, neutral, r.region.jaw_conditioned().then_some(&z))?;
             for f in 0..n {

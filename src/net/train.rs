@@ -48,6 +48,8 @@ pub struct TrainInputs<'a> {
     pub jaw_channels: Vec<usize>,
     /// Dense mixtures drawn each epoch (needs `marker_puppet`).
     pub dense: Option<DenseSource>,
+    /// Where the networks train.
+    pub device: Device,
 }
 
 /// What dense mixtures are drawn from.
@@ -106,8 +108,8 @@ struct RegionState {
     val_z: Option<Tensor>,
 }
 
-fn to_tensor(v: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
-    Ok(Tensor::from_vec(v, (rows, cols), &Device::Cpu)?)
+fn to_tensor(v: Vec<f32>, (rows, cols): (usize, usize), dev: &Device) -> Result<Tensor> {
+    Ok(Tensor::from_vec(v, (rows, cols), dev)?)
 }
 
 fn pick(weights: &[Vec<f32>], channels: &[usize]) -> Vec<f32> {
@@ -214,7 +216,9 @@ fn region_state(
         jaw_inputs,
         outputs: channels.len(),
     };
-    let net = ResidualMlp::new(shape, seed.wrapping_add(1000 + ri as u64))?;
+    // Initialised on the CPU (the same seeded weights on any device), then moved.
+    let net =
+        ResidualMlp::new(shape, seed.wrapping_add(1000 + ri as u64))?.to_device(&inp.device)?;
     let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
     let opt = AdamW::new(
         AdamWConfig {
@@ -227,10 +231,11 @@ fn region_state(
     let mut vx = spec.compute_batch(val_x, &inp.neutral);
     norm.apply(&mut vx);
     let nv = val_x.len();
-    let val_x_t = to_tensor(vx, nv, spec.len())?;
-    let val_y = to_tensor(pick(val_w, &channels), nv, channels.len())?;
+    let dev = &inp.device;
+    let val_x_t = to_tensor(vx, (nv, spec.len()), dev)?;
+    let val_y = to_tensor(pick(val_w, &channels), (nv, channels.len()), dev)?;
     let val_z = if jaw_inputs > 0 {
-        Some(to_tensor(pick(val_w, &inp.jaw_channels), nv, jaw_n)?)
+        Some(to_tensor(pick(val_w, &inp.jaw_channels), (nv, jaw_n), dev)?)
     } else {
         None
     };
@@ -311,16 +316,17 @@ fn region_epoch(
         for &i in chunk {
             xb.extend_from_slice(&feats[i * f..(i + 1) * f]);
         }
-        let x = to_tensor(xb, b, f)?;
+        let dev = &inp.device;
+        let x = to_tensor(xb, (b, f), dev)?;
         let rows = |cols: &[usize]| -> Vec<f32> {
             chunk
                 .iter()
                 .flat_map(|&i| cols.iter().map(move |&c| e.ws[i][c]))
                 .collect()
         };
-        let y = to_tensor(rows(&s.channels), b, s.channels.len())?;
+        let y = to_tensor(rows(&s.channels), (b, s.channels.len()), dev)?;
         let z = if s.net.shape.jaw_inputs > 0 {
-            Some(to_tensor(rows(&inp.jaw_channels), b, jaw_n)?)
+            Some(to_tensor(rows(&inp.jaw_channels), (b, jaw_n), dev)?)
         } else {
             None
         };
@@ -367,12 +373,15 @@ fn region_epoch(
     Ok(())
 }
 
-/// The trained region: its best epoch's parameters.
-fn finish(mut s: RegionState) -> RegionModel {
+/// The trained region: its best epoch's parameters, on the CPU.
+fn finish(mut s: RegionState) -> Result<RegionModel> {
     if let Some(best) = s.best.take() {
         for (p, b) in s.net.params_mut().into_iter().zip(best) {
             *p = b;
         }
+    }
+    if !s.net.input.w.device().is_cpu() {
+        s.net = s.net.to_device(&Device::Cpu)?;
     }
     log::info!(
         "{:<10} {:>2} markers {:>5} features {:>2} channels: best validation MSE {:.5} at epoch {}",
@@ -383,7 +392,7 @@ fn finish(mut s: RegionState) -> RegionModel {
         s.best_loss,
         s.best_epoch
     );
-    RegionModel {
+    Ok(RegionModel {
         region: s.region,
         spec: s.spec,
         channels: s.channels,
@@ -391,7 +400,7 @@ fn finish(mut s: RegionState) -> RegionModel {
         net: s.net,
         curve: s.curve,
         best_epoch: s.best_epoch,
-    }
+    })
 }
 
 /// Trains every region network with channels (in parallel, one epoch at a time).
@@ -468,5 +477,5 @@ pub fn train(
     for b in &bars {
         b.finish_and_clear();
     }
-    Ok(states.into_iter().map(finish).collect())
+    states.into_iter().map(finish).collect()
 }

@@ -26,6 +26,22 @@ pub enum AnchorWeights {
     Typed(String),
 }
 
+impl AnchorWeights {
+    /// The pose `anchor add`'s flags name: `--neutral`, `--weights LAYER [--at F]` or `--set`.
+    pub fn from_flags(
+        neutral: bool,
+        (weights, at): (Option<PathBuf>, Option<Frame>),
+        set: Option<String>,
+    ) -> anyhow::Result<AnchorWeights> {
+        Ok(match (neutral, weights, set) {
+            (true, _, _) => AnchorWeights::Neutral,
+            (_, Some(path), _) => AnchorWeights::Layer { path, at },
+            (_, _, Some(set)) => AnchorWeights::Typed(set),
+            _ => anyhow::bail!("say what the anchor frame shows: --neutral, --weights LAYER [--at F] or --set name=value,..."),
+        })
+    }
+}
+
 /// An edit of an anchor layer.
 #[derive(Debug, Clone)]
 pub enum AnchorRequest {

@@ -235,6 +235,7 @@ pub fn run(dir: &Path) -> Result<DemoOutcome> {
             jaw: None,
             jaw_only: false,
             refinement,
+            device: Default::default(),
         };
         req.out = dir.join("shot").join(file);
         let solved = solve_learned(&req, &model)?;

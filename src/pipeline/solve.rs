@@ -12,6 +12,7 @@ use serde::Serialize;
 use crate::base::progress;
 use crate::capture::{AlignedTrack, MarkerFrame};
 use crate::layers;
+use crate::net::device::ComputeDevice;
 use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
 use crate::report;
@@ -45,6 +46,8 @@ pub enum SolveMethod {
         jaw_only: bool,
         /// How the networks' output is refined.
         refinement: Refinement,
+        /// Where the networks run (`--device`).
+        device: ComputeDevice,
     },
 }
 
@@ -157,6 +160,7 @@ impl SolveMethod {
                 jaw,
                 jaw_only,
                 refinement,
+                device: ComputeDevice::Cpu,
             }),
             (false, None) => {
                 anyhow::bail!("--method learned needs --model MODEL_DIR (from `fdls train`)")
@@ -165,6 +169,32 @@ impl SolveMethod {
                 anyhow::bail!("--jaw and --jaw-only need the learned solve (--model)")
             }
             (true, _) => Ok(SolveMethod::Qp { priors, source }),
+        }
+    }
+}
+
+impl SolveMethod {
+    /// The method with its networks on `device` (`--device`); the matching
+    /// solve has no networks, so only the CPU is accepted there.
+    pub fn on_device(self, device: ComputeDevice) -> Result<SolveMethod> {
+        match self {
+            SolveMethod::Learned {
+                model,
+                jaw,
+                jaw_only,
+                refinement,
+                ..
+            } => Ok(SolveMethod::Learned {
+                model,
+                jaw,
+                jaw_only,
+                refinement,
+                device,
+            }),
+            qp if device == ComputeDevice::Cpu => Ok(qp),
+            _ => anyhow::bail!(
+                "--device {device}: only the learned solve's networks run on a GPU; the matching solve (--method qp) runs on the CPU"
+            ),
         }
     }
 }
@@ -306,8 +336,8 @@ pub fn run(req: &SolveRequest) -> Result<SolveOutcome> {
 pub fn solve_shot(req: &SolveRequest) -> Result<ShotSolve> {
     match &req.method {
         SolveMethod::Qp { priors, source } => solve_matching(req, priors, source),
-        SolveMethod::Learned { model, .. } => {
-            let loaded = Model::load(model)?;
+        SolveMethod::Learned { model, device, .. } => {
+            let loaded = Model::load(model)?.on_device(*device)?;
             solve_learned(req, &loaded)
         }
     }
@@ -380,6 +410,7 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         jaw,
         jaw_only,
         refinement,
+        ..
     } = &req.method
     else {
         anyhow::bail!("the learned solve needs a model");
@@ -699,8 +730,14 @@ fn refined_frames(
         refiner.export = Some(Default::default());
     }
     let mut solved: std::collections::BTreeMap<usize, (Vec<f64>, MarkerFrame)> = Default::default();
-    for b in blocks_for(prep, want) {
-        let (w, track) = refiner.block(b.window.clone())?;
+    // Blocks are independent problems: solved in parallel, kept in order.
+    use rayon::prelude::*;
+    let blocks = blocks_for(prep, want);
+    let results: Vec<_> = blocks
+        .par_iter()
+        .map(|b| refiner.block(b.window.clone()))
+        .collect::<Result<_>>()?;
+    for (b, (w, track)) in blocks.iter().zip(results) {
         for ((i, w), x) in b.window.clone().zip(w).zip(track.x) {
             if b.own.contains(&i) {
                 solved.insert(i, (w, x));
@@ -708,13 +745,21 @@ fn refined_frames(
         }
     }
     if let (Some(path), Some(blocks)) = (export, refiner.export) {
+        // Blocks were solved in parallel: written in frame order.
+        let mut exported = blocks.into_inner().expect("export lock");
+        exported.sort_by(|x, y| {
+            x["frames"][0]
+                .as_f64()
+                .partial_cmp(&y["frames"][0].as_f64())
+                .expect("frames are numbers")
+        });
         let doc = serde_json::json!({
             "channels": prep.puppet.channel_names(),
             "markers": prep.markers.names,
             "basis": matrix_rows(&prep.marker_puppet.linear_basis()),
             "rest": prep.marker_puppet.rest,
             "linear": prep.marker_puppet.is_linear(),
-            "blocks": blocks.into_inner().expect("export lock"),
+            "blocks": exported,
         });
         crate::atomic::write_file(path, serde_json::to_string(&doc)?.as_bytes())?;
     }

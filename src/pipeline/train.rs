@@ -39,6 +39,8 @@ pub struct TrainRequest {
     pub out: PathBuf,
     /// Do nothing when `out` holds a model of these inputs, config, seed and version.
     pub skip_if_current: bool,
+    /// Where the networks train (`--device`).
+    pub device: crate::net::device::ComputeDevice,
 }
 
 /// Baked pairs as given on the command line, `TRACK=WEIGHTS`.
@@ -212,6 +214,7 @@ pub fn train_model(req: &TrainRequest) -> Result<(Model, usize, usize, f64)> {
     let t0 = Instant::now();
     // Fail before minutes of training, not after.
     provenance::check_overwritable_json(&req.out.join("manifest.json"), "rig_fingerprint")?;
+    let device = req.device.open()?;
     let cfg = config_of(req)?;
     let puppet = read_puppet(&req.puppet)?;
     let neutral = read_neutral_markers(&req.markers)?;
@@ -242,6 +245,7 @@ pub fn train_model(req: &TrainRequest) -> Result<(Model, usize, usize, f64)> {
         seed: req.seed,
         progress: progress::bars(),
         sample_log: set.1,
+        device,
     })?;
     developed
         .model

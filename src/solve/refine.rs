@@ -182,15 +182,52 @@ impl Quadratic {
 
     /// Its value at `w`.
     pub fn value(&self, w: &[f64]) -> f64 {
-        let n = w.len();
-        let mut v = self.c;
-        for j in 0..n {
-            let col = self.a.column(j);
-            let aw: f64 = (0..n).map(|i| col[i] * w[i]).sum();
-            v += w[j] * aw - 2.0 * self.b[j] * w[j];
-        }
-        v
+        let aw = self.a_times(w);
+        self.c + dot(w, &aw) - 2.0 * dot(self.b.as_slice(), w)
     }
+
+    /// Its gradient at `w`: 2(Aw − b).
+    pub fn gradient(&self, w: &[f64]) -> Vec<f64> {
+        let mut g = self.a_times(w);
+        for (g, b) in g.iter_mut().zip(self.b.iter()) {
+            *g = 2.0 * (*g - b);
+        }
+        g
+    }
+
+    /// A·w, one axpy per column of A (column-major, so each vectorises).
+    pub fn a_times(&self, w: &[f64]) -> Vec<f64> {
+        let n = w.len();
+        let a = self.a.as_slice();
+        let mut y = vec![0.0; n];
+        for (j, &wj) in w.iter().enumerate() {
+            if wj != 0.0 {
+                for (yi, &aij) in y.iter_mut().zip(&a[j * n..(j + 1) * n]) {
+                    *yi += aij * wj;
+                }
+            }
+        }
+        y
+    }
+}
+
+/// Σ aᵢbᵢ in four interleaved sums (which vectorise; a fixed order, so the
+/// same inputs give the same bits).
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut s = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            s[k] += x[k] * y[k];
+        }
+    }
+    (s[0] + s[1]) + (s[2] + s[3]) + tail
 }
 
 impl Prior {

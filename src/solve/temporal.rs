@@ -296,30 +296,32 @@ struct Model<'p, 'a> {
 type FreeSets = Vec<Vec<usize>>;
 
 impl Model<'_, '_> {
-    fn value(&self, w: &[Vec<f64>]) -> f64 {
-        let frames: Vec<f64> = self
-            .quads
-            .par_iter()
-            .zip(w)
-            .map(|(q, w)| q.value(w))
-            .collect();
-        frames.iter().sum::<f64>() + self.p.temporal_sum_with(w, self.delta)
+    /// The gradient of the objective (the Huber slopes).
+    fn gradient(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        self.gradient_with(w, |_, _, r| huber_slope(r, self.delta))
     }
 
-    fn gradient(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    /// The gradient of the lifted objective at (w, s): each residual's slope 2(r − s).
+    fn lifted_gradient(&self, w: &[Vec<f64>], s: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        self.gradient_with(w, |f, c, r| 2.0 * (r - s[f][c]))
+    }
+
+    /// The frames' gradients plus λ·Dᵀ(slope of each second difference).
+    fn gradient_with(
+        &self,
+        w: &[Vec<f64>],
+        slope: impl Fn(usize, usize, f64) -> f64,
+    ) -> Vec<Vec<f64>> {
         let mut g: Vec<Vec<f64>> = self
             .quads
             .par_iter()
             .zip(w)
-            .map(|(q, w)| {
-                let wv = DVector::from_column_slice(w);
-                (&q.a * &wv * 2.0 - &q.b * 2.0).iter().copied().collect()
-            })
+            .map(|(q, w)| q.gradient(w))
             .collect();
         let d = self.p.data.channels();
         for f in (0..w.len()).filter(|&f| self.p.link[f]) {
             let slopes: Vec<f64> = (0..d)
-                .map(|c| self.p.lambda * huber_slope(self.p.second_difference(w, f, c), self.delta))
+                .map(|c| self.p.lambda * slope(f, c, self.p.second_difference(w, f, c)))
                 .collect();
             for (k, scale) in [(f - 1, 1.0), (f, -2.0), (f + 1, 1.0)] {
                 for (gc, s) in g[k].iter_mut().zip(&slopes) {
@@ -352,68 +354,55 @@ impl Model<'_, '_> {
         worst / scale
     }
 
-    /// Projected semismooth Newton from the feasible `start`.
+    /// Projected Newton from the feasible `start` on the lifted problem in
+    /// (w, s), with H_δ(r) = min_s (r − s)² + 2δ|s| (for δ = ∞, s = 0: the
+    /// plain quadratic). Each step fixes the variables on a bound and the
+    /// sign of every s, solves the quadratic over the rest exactly, and
+    /// backtracks along the projected path, where an s that would change
+    /// sign stops at 0. Newton on H_δ itself lets a residual in its linear
+    /// region move without curvature and overshoot, so it needed short steps
+    /// and ~40 % more iterations on real shots.
     fn minimise(&self, start: &[Vec<f64>]) -> (Vec<Vec<f64>>, usize, f64) {
         let mut w = start.to_vec();
-        let mut f0 = self.value(&w);
+        let mut s = self.optimal_s(&w);
+        let mut f0 = self.lifted_value(&w, &s);
         let mut kkt = f64::INFINITY;
         let mut it = 0;
         while it < self.max_iterations {
             it += 1;
-            let g = self.gradient(&w);
-            kkt = self.kkt(&w, &g);
+            kkt = self.kkt(&w, &self.gradient(&w));
             if kkt < 1e-10 {
                 break;
             }
-            // Fixed on a bound: pinned variables, and those on a bound that
-            // the gradient pushes out.
-            let (lo, hi) = (&self.p.lo, &self.p.hi);
-            let free: FreeSets = w
-                .iter()
-                .zip(&g)
-                .enumerate()
-                .map(|(f, (wf, gf))| {
-                    (0..wf.len())
-                        .filter(|&c| {
-                            let (l, h) = (lo[f][c], hi[f][c]);
-                            l < h && !((wf[c] <= l && gf[c] > 0.0) || (wf[c] >= h && gf[c] < 0.0))
-                        })
-                        .collect()
-                })
-                .collect();
-            let target = self.newton_point(&w, &free);
+            let free = self.free_sets(&w, &self.lifted_gradient(&w, &s));
+            let signs = self.lifted_signs(&w, &s);
+            let target = self.newton_point(&w, &free, &signs);
+            let s_target = self.s_at(&target, &signs);
             let mut t = 1.0;
             let mut moved = false;
             while t > 1e-10 {
-                let trial: Vec<Vec<f64>> = w
-                    .iter()
-                    .zip(&target)
-                    .enumerate()
-                    .map(|(f, (a, b))| {
-                        (0..a.len())
-                            .map(|c| (a[c] + t * (b[c] - a[c])).clamp(lo[f][c], hi[f][c]))
+                let wt = self.project(&w, &target, t);
+                let st: Vec<Vec<f64>> = (0..w.len())
+                    .map(|f| {
+                        (0..s[f].len())
+                            .map(|c| {
+                                let sg = f64::from(signs[f][c]);
+                                sg * (sg * (s[f][c] + t * (s_target[f][c] - s[f][c]))).max(0.0)
+                            })
                             .collect()
                     })
                     .collect();
-                let f = self.value(&trial);
-                if f < f0 {
-                    moved = f0 - f > 1e-15 * (1.0 + f0.abs());
-                    w = trial;
-                    f0 = f;
+                let fv = self.lifted_value(&wt, &st);
+                if fv < f0 {
+                    moved = f0 - fv > 1e-15 * (1.0 + f0.abs());
+                    (w, s, f0) = (wt, st, fv);
                     break;
                 }
                 t *= 0.5;
             }
             if log::log_enabled!(log::Level::Trace) {
                 let nfree: usize = free.iter().map(|f| f.len()).sum();
-                let nlin: usize = (0..w.len())
-                    .filter(|&f| self.p.link[f])
-                    .map(|f| {
-                        (0..w[f].len())
-                            .filter(|&c| self.p.second_difference(&w, f, c).abs() > self.delta)
-                            .count()
-                    })
-                    .sum();
+                let nlin: usize = signs.iter().flatten().filter(|&&g| g != 0).count();
                 log::trace!(
                     "it {it} f {f0:.6e} t {t:.3e} kkt {kkt:.2e} free {nfree} linear {nlin}"
                 );
@@ -426,21 +415,141 @@ impl Model<'_, '_> {
         (w, it, kkt)
     }
 
-    /// The minimiser of the quadratic model at `w` (Huber regions as at w)
-    /// over the free variables, the others held where they are.
-    fn newton_point(&self, w: &[Vec<f64>], free: &FreeSets) -> Vec<Vec<f64>> {
-        let t = w.len();
-        let d = self.p.data.channels();
-        let lam2 = 2.0 * self.p.lambda;
-        // q[f][c]: residual centred on f for channel c is in its quadratic region.
-        let quad: Vec<Vec<bool>> = (0..t)
-            .map(|f| {
-                (0..d)
-                    .map(|c| {
-                        self.p.link[f] && self.p.second_difference(w, f, c).abs() <= self.delta
+    /// Free variables: all but the pinned ones and those on a bound that
+    /// the gradient `g` pushes out.
+    fn free_sets(&self, w: &[Vec<f64>], g: &[Vec<f64>]) -> FreeSets {
+        let (lo, hi) = (&self.p.lo, &self.p.hi);
+        w.iter()
+            .zip(g)
+            .enumerate()
+            .map(|(f, (wf, gf))| {
+                (0..wf.len())
+                    .filter(|&c| {
+                        let (l, h) = (lo[f][c], hi[f][c]);
+                        l < h && !((wf[c] <= l && gf[c] > 0.0) || (wf[c] >= h && gf[c] < 0.0))
                     })
                     .collect()
             })
+            .collect()
+    }
+
+    /// The s minimising the lifted objective at w: soft(r, δ).
+    fn optimal_s(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let d = self.p.data.channels();
+        (0..w.len())
+            .map(|f| {
+                (0..d)
+                    .map(|c| {
+                        if !self.p.link[f] {
+                            return 0.0;
+                        }
+                        let r = self.p.second_difference(w, f, c);
+                        r.signum() * (r.abs() - self.delta).max(0.0)
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The sign each s keeps this step: its own, or at 0 the sign of r where
+    /// |r| > δ pushes it out (then the residual is in its linear region);
+    /// 0: s stays 0 (the quadratic region).
+    fn lifted_signs(&self, w: &[Vec<f64>], s: &[Vec<f64>]) -> Vec<Vec<i8>> {
+        let d = self.p.data.channels();
+        let sign = |v: f64| if v > 0.0 { 1 } else { -1 };
+        (0..w.len())
+            .map(|f| {
+                (0..d)
+                    .map(|c| {
+                        if !self.p.link[f] {
+                            return 0;
+                        }
+                        let r = self.p.second_difference(w, f, c);
+                        if s[f][c] != 0.0 {
+                            sign(s[f][c])
+                        } else if r.abs() > self.delta {
+                            sign(r)
+                        } else {
+                            0
+                        }
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The optimal s at `w` for the signs held: r − δ·sign (0 where the sign is 0).
+    fn s_at(&self, w: &[Vec<f64>], signs: &[Vec<i8>]) -> Vec<Vec<f64>> {
+        signs
+            .iter()
+            .enumerate()
+            .map(|(f, row)| {
+                row.iter()
+                    .enumerate()
+                    .map(|(c, &g)| {
+                        if g == 0 {
+                            0.0
+                        } else {
+                            self.p.second_difference(w, f, c) - self.delta * f64::from(g)
+                        }
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The lifted objective at (w, s): the frames' quadratics plus
+    /// λ Σ (r − s)² + 2δ|s|; equal to the true one where s is optimal.
+    fn lifted_value(&self, w: &[Vec<f64>], s: &[Vec<f64>]) -> f64 {
+        let frames: Vec<f64> = self
+            .quads
+            .par_iter()
+            .zip(w)
+            .map(|(q, w)| q.value(w))
+            .collect();
+        let d = self.p.data.channels();
+        let temporal: f64 = (0..w.len())
+            .filter(|&f| self.p.link[f])
+            .map(|f| {
+                (0..d)
+                    .map(|c| {
+                        let (r, sv) = (self.p.second_difference(w, f, c), s[f][c]);
+                        let lin = if sv == 0.0 {
+                            0.0
+                        } else {
+                            2.0 * self.delta * sv.abs()
+                        };
+                        self.p.lambda * ((r - sv).powi(2) + lin)
+                    })
+                    .sum::<f64>()
+            })
+            .sum();
+        frames.iter().sum::<f64>() + temporal
+    }
+
+    /// w + t(target − w), projected on the bounds.
+    fn project(&self, w: &[Vec<f64>], target: &[Vec<f64>], t: f64) -> Vec<Vec<f64>> {
+        let (lo, hi) = (&self.p.lo, &self.p.hi);
+        w.iter()
+            .zip(target)
+            .enumerate()
+            .map(|(f, (a, b))| {
+                (0..a.len())
+                    .map(|c| (a[c] + t * (b[c] - a[c])).clamp(lo[f][c], hi[f][c]))
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The minimiser of the quadratic model at `w` over the free variables,
+    /// the others held where they are. `signs[f][c]` ≠ 0: the residual is in
+    /// its linear region with that slope sign (no curvature); 0: quadratic.
+    fn newton_point(&self, w: &[Vec<f64>], free: &FreeSets, signs: &[Vec<i8>]) -> Vec<Vec<f64>> {
+        let t = w.len();
+        let d = self.p.data.channels();
+        let lam2 = 2.0 * self.p.lambda;
+        let quad: Vec<Vec<bool>> = (0..t)
+            .map(|f| (0..d).map(|c| self.p.link[f] && signs[f][c] == 0).collect())
             .collect();
         let qd = |f: isize, c: usize| -> f64 {
             if f >= 0 && (f as usize) < t && quad[f as usize][c] {
@@ -476,10 +585,7 @@ impl Model<'_, '_> {
         for f in 0..t {
             for c in 0..d {
                 if self.p.link[f] && !quad[f][c] {
-                    let s = self.p.lambda
-                        * 2.0
-                        * self.delta
-                        * self.p.second_difference(w, f, c).signum();
+                    let s = self.p.lambda * 2.0 * self.delta * f64::from(signs[f][c]);
                     rhs[f - 1][c] -= s;
                     rhs[f][c] += 2.0 * s;
                     rhs[f + 1][c] -= s;
@@ -493,8 +599,11 @@ impl Model<'_, '_> {
             }
         }
         for f in 0..t {
-            let wf = DVector::from_column_slice(&fixed[f]);
-            let hw = &self.quads[f].a * &wf * 2.0;
+            let hw: Vec<f64> = self.quads[f]
+                .a_times(&fixed[f])
+                .iter()
+                .map(|v| 2.0 * v)
+                .collect();
             for c in 0..d {
                 let mut v = hw[c] + m(f, 0, c) * fixed[f][c];
                 if f >= 1 {
@@ -525,14 +634,27 @@ impl Model<'_, '_> {
 }
 
 /// The Newton system on the free variables, block-pentadiagonal in time,
-/// and its block banded Cholesky factor.
+/// factored as H = L Δ Lᵀ (L unit lower, bandwidth two frames). The
+/// temporal blocks H_{f+1,f} and H_{f+2,f} are diagonal in the channels, so
+/// every product with them is a gather: per frame the factorisation costs
+/// one inverse of Δ_f and two dense products, half the flops of a block
+/// Cholesky's five.
 struct BlockBanded {
-    /// L_ff⁻¹ per frame.
-    diag: Vec<DMatrix<f64>>,
-    /// L_{f+1,f} per frame.
+    /// Δ_f⁻¹ (n_f × n_f).
+    dinv: Vec<DMatrix<f64>>,
+    /// L_{f+1,f} (n_{f+1} × n_f).
     sub1: Vec<DMatrix<f64>>,
-    /// L_{f+2,f} per frame.
+    /// L_{f+2,f} (n_{f+2} × n_f).
     sub2: Vec<DMatrix<f64>>,
+}
+
+/// Where each free channel of frame `to` sits among the free channels of
+/// frame `from` (None: not free there).
+fn positions(free: &FreeSets, to: usize, from: usize) -> Vec<Option<usize>> {
+    free[to]
+        .iter()
+        .map(|c| free[from].binary_search(c).ok())
+        .collect()
 }
 
 impl BlockBanded {
@@ -544,102 +666,137 @@ impl BlockBanded {
         m: &dyn Fn(usize, usize, usize) -> f64,
     ) -> BlockBanded {
         let t = quads.len();
-        let block = |f: usize, k: usize| -> DMatrix<f64> {
-            // H_{f+k, f}: rows free[f+k], cols free[f].
-            let (rows, cols) = (&free[f + k], &free[f]);
-            let mut b = DMatrix::zeros(rows.len(), cols.len());
-            if k == 0 {
-                for (i, &ci) in rows.iter().enumerate() {
-                    for (j, &cj) in cols.iter().enumerate() {
-                        b[(i, j)] = 2.0 * quads[f].a[(ci, cj)];
-                    }
-                    b[(i, i)] += m(f, 0, ci);
-                }
-            } else {
-                for (i, &ci) in rows.iter().enumerate() {
-                    if let Ok(j) = cols.binary_search(&ci) {
-                        b[(i, j)] = m(f, k, ci);
-                    }
-                }
-            }
-            b
-        };
-        let mut diag: Vec<DMatrix<f64>> = Vec::with_capacity(t);
+        let mut dinv: Vec<DMatrix<f64>> = Vec::with_capacity(t);
         let mut sub1: Vec<DMatrix<f64>> = Vec::with_capacity(t);
         let mut sub2: Vec<DMatrix<f64>> = Vec::with_capacity(t);
+        // M_{f+1,f} = H_{f+1,f} − L_{f+1,f−1} Δ_{f−1} L_{f,f−1}ᵀ, whose product
+        // with Δ_f⁻¹ is L_{f+1,f}; kept for Δ_{f+1}.
+        let mut m_prev: Option<DMatrix<f64>> = None;
         for f in 0..t {
-            let mut s = block(f, 0);
-            if f >= 1 {
-                s -= &sub1[f - 1] * sub1[f - 1].transpose();
+            let cols = &free[f];
+            let a = quads[f].a.as_slice();
+            let d = quads[f].a.nrows();
+            let mut delta = DMatrix::from_fn(cols.len(), cols.len(), |i, j| {
+                2.0 * a[cols[j] * d + cols[i]]
+            });
+            for (i, &c) in cols.iter().enumerate() {
+                delta[(i, i)] += m(f, 0, c);
+            }
+            if let Some(mp) = &m_prev {
+                // − L_{f,f−1} Δ_{f−1} L_{f,f−1}ᵀ = − M Δ⁻¹ Mᵀ = − L_{f,f−1} Mᵀ.
+                delta -= &sub1[f - 1] * mp.transpose();
             }
             if f >= 2 {
-                s -= &sub2[f - 2] * sub2[f - 2].transpose();
-            }
-            let l = cholesky_lower(s);
-            // L⁻¹ once (a triangular inverse); the off-diagonal factors are then products.
-            let l_inv = lower_inverse(&l);
-            let l_inv_t = l_inv.transpose();
-            let lt_inv = |b: DMatrix<f64>| -> DMatrix<f64> { b * &l_inv_t };
-            if f + 1 < t {
-                let mut b = block(f, 1);
-                if f >= 1 {
-                    b -= &sub2[f - 1] * sub1[f - 1].transpose();
+                // − H_{f,f−2} Δ_{f−2}⁻¹ H_{f,f−2}ᵀ: a gather from Δ_{f−2}⁻¹.
+                let p = positions(free, f, f - 2);
+                let di = &dinv[f - 2];
+                for (i, pi) in p.iter().enumerate() {
+                    let Some(pi) = *pi else { continue };
+                    let hi = m(f - 2, 2, cols[i]);
+                    for (j, pj) in p.iter().enumerate() {
+                        if let Some(pj) = *pj {
+                            delta[(i, j)] -= hi * m(f - 2, 2, cols[j]) * di[(pi, pj)];
+                        }
+                    }
                 }
-                sub1.push(lt_inv(b));
+            }
+            let l = cholesky_lower(delta);
+            let l_inv = lower_inverse(&l);
+            let di = l_inv.transpose() * &l_inv;
+            if f + 1 < t {
+                let rows = &free[f + 1];
+                let p1 = positions(free, f + 1, f);
+                let mut mf = DMatrix::zeros(rows.len(), cols.len());
+                for (i, pi) in p1.iter().enumerate() {
+                    if let Some(pi) = *pi {
+                        mf[(i, pi)] = m(f, 1, rows[i]);
+                    }
+                }
+                if f >= 1 {
+                    // − L_{f+1,f−1} Δ_{f−1} L_{f,f−1}ᵀ = − H_{f+1,f−1} L_{f,f−1}ᵀ.
+                    let p = positions(free, f + 1, f - 1);
+                    for (i, pi) in p.iter().enumerate() {
+                        let Some(pi) = *pi else { continue };
+                        let hi = m(f - 1, 2, rows[i]);
+                        for j in 0..cols.len() {
+                            mf[(i, j)] -= hi * sub1[f - 1][(j, pi)];
+                        }
+                    }
+                }
+                sub1.push(&mf * &di);
+                m_prev = Some(mf);
             } else {
-                sub1.push(DMatrix::zeros(0, free[f].len()));
+                sub1.push(DMatrix::zeros(0, cols.len()));
             }
             if f + 2 < t {
-                sub2.push(lt_inv(block(f, 2)));
+                // L_{f+2,f} = H_{f+2,f} Δ_f⁻¹: rows of Δ_f⁻¹, scaled.
+                let rows = &free[f + 2];
+                let p2 = positions(free, f + 2, f);
+                let mut l2 = DMatrix::zeros(rows.len(), cols.len());
+                for (i, pi) in p2.iter().enumerate() {
+                    if let Some(pi) = *pi {
+                        let h = m(f, 2, rows[i]);
+                        for j in 0..cols.len() {
+                            l2[(i, j)] = h * di[(pi, j)];
+                        }
+                    }
+                }
+                sub2.push(l2);
             } else {
-                sub2.push(DMatrix::zeros(0, free[f].len()));
+                sub2.push(DMatrix::zeros(0, cols.len()));
             }
-            diag.push(l_inv);
+            dinv.push(di);
         }
-        BlockBanded { diag, sub1, sub2 }
+        BlockBanded { dinv, sub1, sub2 }
     }
 
     /// Solves H z = rhs (rhs on all variables; only the free ones are used).
     fn solve(&self, free: &FreeSets, rhs: &[Vec<f64>]) -> Vec<DVector<f64>> {
-        let t = self.diag.len();
-        let mut y: Vec<DVector<f64>> = Vec::with_capacity(t);
+        let t = self.dinv.len();
+        let mut z: Vec<DVector<f64>> = Vec::with_capacity(t);
         for f in 0..t {
             let mut r = DVector::from_iterator(free[f].len(), free[f].iter().map(|&c| rhs[f][c]));
             if f >= 1 {
-                r -= &self.sub1[f - 1] * &y[f - 1];
+                r -= &self.sub1[f - 1] * &z[f - 1];
             }
             if f >= 2 {
-                r -= &self.sub2[f - 2] * &y[f - 2];
+                r -= &self.sub2[f - 2] * &z[f - 2];
             }
-            y.push(&self.diag[f] * r);
+            z.push(r);
         }
         let mut x: Vec<DVector<f64>> = vec![DVector::zeros(0); t];
         for f in (0..t).rev() {
-            let mut r = y[f].clone();
+            let mut u = &self.dinv[f] * &z[f];
             if f + 1 < t {
-                r -= self.sub1[f].transpose() * &x[f + 1];
+                u -= self.sub1[f].tr_mul(&x[f + 1]);
             }
             if f + 2 < t {
-                r -= self.sub2[f].transpose() * &x[f + 2];
+                u -= self.sub2[f].tr_mul(&x[f + 2]);
             }
-            x[f] = self.diag[f].tr_mul(&r);
+            x[f] = u;
         }
         x
     }
 }
 
-/// The inverse of a lower-triangular matrix (lower-triangular), row by row.
+/// The inverse of a lower-triangular matrix (lower-triangular): column j
+/// solves L x = e_j by forward substitution, each step an axpy down a
+/// contiguous column of L (column-major), which vectorises.
 fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
     let n = l.nrows();
     let mut inv = DMatrix::zeros(n, n);
+    let ls = l.as_slice();
     for j in 0..n {
-        inv[(j, j)] = 1.0 / l[(j, j)];
-        for i in j + 1..n {
-            let mut s = 0.0;
-            for k in j..i {
-                s += l[(i, k)] * inv[(k, j)];
+        let x = &mut inv.as_mut_slice()[j * n..(j + 1) * n];
+        x[j] = 1.0;
+        for k in j..n {
+            let xk = x[k] / ls[k * n + k];
+            x[k] = xk;
+            if xk != 0.0 {
+                for (xi, &lik) in x[k + 1..].iter_mut().zip(&ls[k * n + k + 1..(k + 1) * n]) {
+                    *xi -= xk * lik;
+                }
             }
-            inv[(i, j)] = -s / l[(i, i)];
         }
     }
     inv

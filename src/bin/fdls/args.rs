@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use fdls::base::frames::FrameRange;
 use fdls::base::names::NamePatterns;
-use fdls::net::Manifest;
+use fdls::net::{device::ComputeDevice, Manifest};
 use fdls::pipeline::shot_flags::{AlignFlags, Axis, StabiliseFlags};
 use fdls::pipeline::{
     self, anchor, bundle, compare, finetune, merge, noise, qc, retarget, solve, stage, train,
@@ -194,6 +194,9 @@ pub struct SolveArgs {
     /// Write the per-frame least-squares problems and solutions as JSON.
     #[arg(long, hide = true)]
     export_problem: Option<PathBuf>,
+    /// With --model: where the networks run, cpu or cuda[:N] (a build with the `cuda` feature).
+    #[arg(long, default_value = "cpu")]
+    device: ComputeDevice,
 }
 
 impl SolveArgs {
@@ -215,7 +218,8 @@ impl SolveArgs {
                     self.marker_error_mm,
                 )?,
                 PriorsSpec::from_flags(self.priors.as_deref(), &self.prior)?,
-            )?,
+            )?
+            .on_device(self.device)?,
             out: self.out,
             stage: self.stage,
             export_problem: self.export_problem,
@@ -251,6 +255,9 @@ pub struct TrainArgs {
     /// Model directory to write.
     #[arg(long)]
     out: PathBuf,
+    /// Where the networks train: cpu, or cuda[:N] (a build with the `cuda` feature).
+    #[arg(long, default_value = "cpu")]
+    device: ComputeDevice,
 }
 
 impl TrainArgs {
@@ -265,6 +272,7 @@ impl TrainArgs {
             seed: self.seed,
             out: self.out,
             skip_if_current: self.skip_if_current,
+            device: self.device,
         })
     }
 }
@@ -411,12 +419,7 @@ impl AnchorCommand {
                 set,
                 puppet,
             } => {
-                let weights = match (neutral, weights, set) {
-                    (true, _, _) => anchor::AnchorWeights::Neutral,
-                    (_, Some(path), _) => anchor::AnchorWeights::Layer { path, at },
-                    (_, _, Some(set)) => anchor::AnchorWeights::Typed(set),
-                    _ => bail!("say what the anchor frame shows: --neutral, --weights LAYER [--at F] or --set name=value,..."),
-                };
+                let weights = anchor::AnchorWeights::from_flags(neutral, (weights, at), set)?;
                 anchor::AnchorRequest::Add {
                     anchors,
                     frame,
