@@ -18,41 +18,48 @@ use crate::provenance::{self, file_hash, Input, Role};
 use crate::rig::markers::{read_neutral_markers, MarkerSet};
 use crate::rig::read::read_puppet;
 
-/// What to train on, and where the model goes.
-#[derive(Debug, Clone, Default)]
+/// What to train on, and where the model goes (also the flags of `fdls train`).
+#[derive(Debug, Clone, Default, clap::Args)]
 pub struct TrainRequest {
     /// The UsdSkel puppet.
+    #[arg(long)]
     pub puppet: PathBuf,
-    /// The neutral markers.
+    /// The neutral markers (a Points prim with `markerNames`).
+    #[arg(long)]
     pub markers: PathBuf,
-    /// ROM animation layers.
+    /// ROM animation layers (SkelAnimation blendShapeWeights time samples); repeatable.
+    #[arg(long = "rom")]
     pub roms: Vec<PathBuf>,
-    /// (marker track, weights layer) pairs baked in the DCC.
+    /// Baked training pairs from the DCC, TRACK=WEIGHTS (a marker track and the weights
+    /// layer that drove it); repeatable. fdls then never evaluates the puppet for them.
+    #[arg(long, value_parser = baked_pair)]
     pub baked: Vec<(PathBuf, PathBuf)>,
-    /// Skip the FACS one-hot animation (e.g. baked pairs only).
+    /// Leave out the FACS one-hot animation.
+    #[arg(long)]
     pub no_facs: bool,
-    /// A training config (TOML); None: the defaults.
+    /// Training config (TOML); see README.
+    #[arg(long)]
     pub config: Option<PathBuf>,
     /// The seed of everything random.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// The model directory.
+    /// Model directory to write.
+    #[arg(long)]
     pub out: PathBuf,
-    /// Do nothing when `out` holds a model of these inputs, config, seed and version.
+    /// Do nothing when the model directory already holds a model trained on these
+    /// inputs (content hashes), config, seed and fdls version.
+    #[arg(long)]
     pub skip_if_current: bool,
-    /// Where the networks train (`--device`).
+    /// Where the networks train: cpu, or cuda[:N] (a build with the `cuda` feature).
+    #[arg(long, default_value = "cpu")]
     pub device: crate::net::device::ComputeDevice,
 }
 
-/// Baked pairs as given on the command line, `TRACK=WEIGHTS`.
-pub fn parse_baked(pairs: &[String]) -> Result<Vec<(PathBuf, PathBuf)>> {
-    pairs
-        .iter()
-        .map(|b| {
-            b.split_once('=')
-                .map(|(t, w)| (PathBuf::from(t), PathBuf::from(w)))
-                .with_context(|| format!("--baked {b:?}: expected TRACK=WEIGHTS"))
-        })
-        .collect()
+/// A baked pair as given on the command line, `TRACK=WEIGHTS`.
+pub fn baked_pair(pair: &str) -> Result<(PathBuf, PathBuf)> {
+    pair.split_once('=')
+        .map(|(t, w)| (PathBuf::from(t), PathBuf::from(w)))
+        .with_context(|| format!("--baked {pair:?}: expected TRACK=WEIGHTS"))
 }
 
 /// What `fdls train` did.

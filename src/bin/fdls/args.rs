@@ -72,7 +72,7 @@ pub enum Command {
     /// Write a QC report (HTML + SVG plots, qc.json) of a shot's solves.
     Report(ReportArgs),
     /// Train the seven region networks on the puppet's own markers (FACS one-hot + ROMs).
-    Train(TrainArgs),
+    Train(train::TrainRequest),
     /// Estimate per-marker tracking jitter from a shot, for training augmentation.
     Noise(noise::NoiseRequest),
     /// Assemble a shot stage: the given layers (strongest first) over the puppet.
@@ -223,56 +223,6 @@ impl SolveArgs {
             out: self.out,
             stage: self.stage,
             export_problem: self.export_problem,
-        })
-    }
-}
-
-#[derive(Args)]
-pub struct TrainArgs {
-    #[arg(long)]
-    puppet: PathBuf,
-    #[arg(long)]
-    markers: PathBuf,
-    /// ROM animation layers (SkelAnimation blendShapeWeights time samples); repeatable.
-    #[arg(long)]
-    rom: Vec<PathBuf>,
-    /// Baked training pairs from the DCC, TRACK=WEIGHTS (a marker track and the weights
-    /// layer that drove it); repeatable. fdls then never evaluates the puppet for them.
-    #[arg(long)]
-    baked: Vec<String>,
-    /// Leave out the FACS one-hot animation.
-    #[arg(long)]
-    no_facs: bool,
-    /// Training config (TOML); see README.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Do nothing when the model directory already holds a model trained on these
-    /// inputs (content hashes), config, seed and fdls version.
-    #[arg(long)]
-    skip_if_current: bool,
-    /// Model directory to write.
-    #[arg(long)]
-    out: PathBuf,
-    /// Where the networks train: cpu, or cuda[:N] (a build with the `cuda` feature).
-    #[arg(long, default_value = "cpu")]
-    device: ComputeDevice,
-}
-
-impl TrainArgs {
-    pub fn request(self) -> Result<train::TrainRequest> {
-        Ok(train::TrainRequest {
-            puppet: self.puppet,
-            markers: self.markers,
-            roms: self.rom,
-            baked: train::parse_baked(&self.baked)?,
-            no_facs: self.no_facs,
-            config: self.config,
-            seed: self.seed,
-            out: self.out,
-            skip_if_current: self.skip_if_current,
-            device: self.device,
         })
     }
 }

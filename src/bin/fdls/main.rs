@@ -50,7 +50,7 @@ fn emit<O: Outcome>(outcome: O, json: bool) -> Result<()> {
 fn run(cmd: Command, json: bool) -> Result<()> {
     match cmd {
         Command::Solve(a) => emit(pipeline::solve::run(&a.request()?)?, json),
-        Command::Train(a) => emit(pipeline::train::run(&a.request()?)?, json),
+        Command::Train(a) => emit(pipeline::train::run(&a)?, json),
         Command::Finetune(a) => emit(pipeline::finetune::run(&a.request()?)?, json),
         Command::Report(a) => emit(pipeline::qc::run(&a.request()?)?, json),
         Command::Anchor { command } => emit(pipeline::anchor::run(&command.request()?)?, json),
