@@ -14,7 +14,8 @@ use fdls::net::adamw::{AdamW, AdamWConfig};
 use fdls::net::mlp::{MlpShape, ResidualMlp};
 use rand::{Rng, SeedableRng};
 
-fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> f64 {
+/// The best epoch's seconds and the last batch's loss.
+fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> (f64, f64) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let x: Vec<f32> = (0..n * shape.inputs)
         .map(|_| rng.random::<f32>() - 0.5)
@@ -26,6 +27,7 @@ fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> f64 
     let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
     let mut opt = AdamW::new(AdamWConfig::default(), &sizes);
     let mut best = f64::INFINITY;
+    let mut loss = f64::NAN;
     for _ in 0..epochs {
         let t = Instant::now();
         for start in (0..n).step_by(batch) {
@@ -42,11 +44,11 @@ fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> f64 
                 &Device::Cpu,
             )
             .unwrap();
-            fdls::net::train::train_step(&net, &mut opt, &xb, &yb, None, 1e-3).unwrap();
+            loss = fdls::net::train::train_step(&net, &mut opt, &xb, &yb, None, 1e-3).unwrap();
         }
         best = best.min(t.elapsed().as_secs_f64());
     }
-    best
+    (best, loss)
 }
 
 fn main() {
@@ -62,7 +64,7 @@ fn main() {
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(2);
-    let ours = epoch_seconds(shape, n, batch, epochs);
+    let (ours, our_loss) = epoch_seconds(shape, n, batch, epochs);
     println!("one region network, {}->{} x{} blocks, {n} samples, batch {batch}, AdamW, {threads} threads:", shape.inputs, shape.hidden, shape.blocks);
     println!("  fdls (candle + fused AdamW)   {:.3} s/epoch", ours);
     let torch_py: PathBuf = std::env::var("FDLS_TORCH_PYTHON")
@@ -96,6 +98,11 @@ fn main() {
                 "  ratio                         {:.2}x PyTorch's speed",
                 theirs / ours
             );
+            let their_loss = v["loss"].as_f64().unwrap();
+            println!(
+                "  last batch's loss             fdls {our_loss:.5}, PyTorch {their_loss:.5} ({:+.1} %)",
+                100.0 * (our_loss / their_loss - 1.0)
+            );
         }
         _ => println!("  PyTorch unavailable: `make bench` installs it into .venv-bench"),
     }
@@ -114,14 +121,30 @@ fn main() {
         out: model.clone(),
         ..Default::default()
     };
-    let (trained, total, salient, seconds) = fdls::pipeline::train::train_model(&req).unwrap();
-    println!(
-        "ICT: all seven region networks (FACS one-hot + ROM, {total} samples, {salient} salient)  {seconds:.1} s"
-    );
-    println!(
-        "  peak memory of the bench so far (VmHWM)  {}",
-        peak_memory()
-    );
+    // FDLS_BENCH_MODEL=DIR times the solves with a model trained before (no training).
+    let (trained, req) = match std::env::var_os("FDLS_BENCH_MODEL") {
+        Some(dir) => {
+            let req = fdls::pipeline::train::TrainRequest {
+                out: PathBuf::from(dir),
+                ..req
+            };
+            (fdls::net::Model::load(&req.out).unwrap(), req)
+        }
+        None => {
+            let (trained, total, salient, seconds) =
+                fdls::pipeline::train::train_model(&req).unwrap();
+            println!(
+                "ICT: all seven region networks (FACS one-hot + ROM, {total} samples, {salient} salient)  {seconds:.1} s"
+            );
+            println!(
+                "  peak memory of the bench so far (VmHWM)  {}",
+                peak_memory()
+            );
+            (trained, req)
+        }
+    };
+    let model = req.out.clone();
+    forward_against_torch(&trained, &model, &torch_py, threads);
     for (shot, neutral) in [("sh060", 1001.0), ("sh010", 1001.0)] {
         for (what, enabled) in [("default (refined)", true), ("--raw", false)] {
             let refinement = fdls::pipeline::solve::Refinement {
@@ -172,6 +195,103 @@ fn learned_fps(
         frames = s.frames.len();
     }
     frames as f64 / best
+}
+
+/// The seven networks' forward pass on 20,000 frames, fdls against PyTorch
+/// CPU running the same exported weights on the same inputs (same run).
+fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, threads: usize) {
+    let frames = 20_000;
+    let tmp = tempfile::tempdir().unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut random = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
+        (0..n).map(|_| rng.random_range(lo..hi)).collect()
+    };
+    let jaw_n = model.manifest.jaw_channels.len();
+    let jaw = random(frames * jaw_n, 0.0, 1.0);
+    let inputs: Vec<Vec<f32>> = model
+        .regions
+        .iter()
+        .map(|r| random(frames * r.spec.len(), -2.0, 2.0))
+        .collect();
+    // What the solve runs: `ResidualMlp::infer` (chunked, parallel), clamped.
+    let run = || -> Vec<Vec<f32>> {
+        model
+            .regions
+            .iter()
+            .zip(&inputs)
+            .map(|(r, x)| r.net.infer(x, Some(&jaw), frames).unwrap())
+            .collect()
+    };
+    let mut ours = f64::INFINITY;
+    let mut ys = Vec::new();
+    for _ in 0..5 {
+        let t = Instant::now();
+        ys = run();
+        ours = ours.min(t.elapsed().as_secs_f64());
+    }
+    let write = |name: &str, v: &[f32]| -> PathBuf {
+        let p = tmp.path().join(name);
+        std::fs::write(
+            &p,
+            v.iter().flat_map(|f| f.to_le_bytes()).collect::<Vec<u8>>(),
+        )
+        .unwrap();
+        p
+    };
+    let regions: Vec<serde_json::Value> = model
+        .regions
+        .iter()
+        .zip(&inputs)
+        .zip(&ys)
+        .map(|((r, x), y)| {
+            let name = r.region.name();
+            serde_json::json!({
+                "name": name,
+                "inputs": r.spec.len(),
+                "outputs": r.channels.len(),
+                "jaw_conditioned": r.net.shape.jaw_inputs > 0,
+                "x": write(&format!("{name}.x"), x),
+                "y": write(&format!("{name}.y"), y),
+            })
+        })
+        .collect();
+    let job = serde_json::json!({
+        "frames": frames,
+        "blocks": model.manifest.config.blocks,
+        "jaw_inputs": jaw_n,
+        "jaw": write("jaw", &jaw),
+        "regions": regions,
+    });
+    let job_path = tmp.path().join("job.json");
+    std::fs::write(&job_path, job.to_string()).unwrap();
+    println!("the seven region networks' forward pass, {frames} frames, {threads} threads:");
+    println!(
+        "  fdls (candle)                 {:.3} s ({:.0} frames/s)",
+        ours,
+        frames as f64 / ours
+    );
+    let out = Command::new(torch_py)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/torch_forward.py"))
+        .arg(dir.join("model.safetensors"))
+        .arg(&job_path)
+        .args([threads.to_string(), "5".into()])
+        .output();
+    match out {
+        Ok(o) if o.status.success() => {
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            let theirs = v["seconds"].as_f64().unwrap();
+            println!("  PyTorch CPU, same weights     {theirs:.3} s (same run)");
+            println!(
+                "  ratio                         {:.2}x PyTorch's speed",
+                theirs / ours
+            );
+            println!(
+                "  largest output difference     {:.1e}",
+                v["max_abs_diff"].as_f64().unwrap()
+            );
+        }
+        _ => println!("  PyTorch unavailable: `make bench` installs it into .venv-bench"),
+    }
 }
 
 /// The process's peak resident memory, from /proc (Linux).

@@ -235,11 +235,7 @@ pub fn develop(d: Development) -> Result<Developed> {
         paths_relative_to_model: false,
     };
     Ok(Developed {
-        model: Model {
-            manifest,
-            regions,
-            device: candle_core::Device::Cpu,
-        },
+        model: Model { manifest, regions },
         samples_total: total,
         samples_salient: kept.len(),
     })

@@ -232,6 +232,21 @@ impl ResidualMlp {
         Ok(net)
     }
 
+    /// The clamped outputs (rows × outputs, row-major) for `rows` frames of
+    /// features `x` (rows × inputs) and jaw weights `jaw` (rows × jaw inputs),
+    /// on the device of the weights: what a solve runs.
+    pub fn infer(&self, x: &[f32], jaw: Option<&[f32]>, rows: usize) -> Result<Vec<f32>> {
+        let dev = self.input.w.device().clone();
+        let (f, j) = (self.shape.inputs, self.shape.jaw_inputs);
+        let xt = Tensor::from_slice(&x[..rows * f], (rows, f), &dev)?;
+        let zt = match jaw {
+            Some(z) if j > 0 => Some(Tensor::from_slice(&z[..rows * j], (rows, j), &dev)?),
+            _ => None,
+        };
+        let y = self.forward(&xt, zt.as_ref())?.clamp(0f32, 1f32)?;
+        y.flatten_all()?.to_vec1::<f32>()
+    }
+
     /// The forward pass (`jaw`: the jaw weights, for jaw-conditioned networks).
     pub fn forward(&self, x: &Tensor, jaw: Option<&Tensor>) -> Result<Tensor> {
         Ok(self.forward_cached(x, jaw)?.0)
@@ -328,6 +343,42 @@ mod tests {
             .unwrap()
             .to_scalar::<f32>()
             .unwrap() as f64
+    }
+
+    #[test]
+    fn inference_is_the_forward_pass_clamped() {
+        let shape = MlpShape {
+            inputs: 7,
+            hidden: 9,
+            blocks: 2,
+            jaw_inputs: 3,
+            outputs: 4,
+        };
+        let net = ResidualMlp::new(shape, 5).unwrap();
+        let rows = 300;
+        let x: Vec<f32> = (0..rows * 7)
+            .map(|i| ((i * 37 % 101) as f32 / 25.0) - 2.0)
+            .collect();
+        let z: Vec<f32> = (0..rows * 3).map(|i| (i * 13 % 17) as f32 / 16.0).collect();
+        let got = net.infer(&x, Some(&z), rows).unwrap();
+        let xt = Tensor::from_slice(&x, (rows, 7), &Device::Cpu).unwrap();
+        let zt = Tensor::from_slice(&z, (rows, 3), &Device::Cpu).unwrap();
+        let want = net.forward(&xt, Some(&zt)).unwrap();
+        let want = want
+            .clamp(0f32, 1f32)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert_eq!(got.len(), want.len());
+        assert!(
+            want.iter().any(|&v| v > 0.0 && v < 1.0),
+            "a trivial test: every output clamped"
+        );
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-6, "infer {a} vs forward {b}");
+        }
     }
 
     #[test]

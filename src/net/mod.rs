@@ -3,6 +3,7 @@
 //!
 //! - [`regions`]: which channels and markers each region owns.
 //! - [`mlp`]: the residual MLP with its hand-written backward pass.
+//! - [`device`]: the CPU or a CUDA GPU (`--device`).
 //! - [`adamw`]: the fused optimiser step.
 //! - [`train`]: the training loop.
 //! - [`config`]: the training config.
@@ -210,10 +211,8 @@ impl Manifest {
 pub struct Model {
     /// Its manifest.
     pub manifest: Manifest,
-    /// Its region networks.
+    /// Its region networks (on the CPU unless moved by [`Model::on_device`]).
     pub regions: Vec<RegionModel>,
-    /// Where the networks run (the CPU unless moved by [`Model::on_device`]).
-    pub device: Device,
 }
 
 /// A hash of what the networks depend on: channel and marker names, and the
@@ -370,11 +369,7 @@ impl Model {
                 best_epoch: rm.best_epoch,
             });
         }
-        Ok(Model {
-            manifest,
-            regions,
-            device: Device::Cpu,
-        })
+        Ok(Model { manifest, regions })
     }
 
     /// The model with its networks on `dev` (`--device`); features and
@@ -392,7 +387,6 @@ impl Model {
                 )
             })?;
         }
-        self.device = d;
         Ok(self)
     }
 
@@ -441,13 +435,11 @@ impl Model {
         r: &RegionModel,
         poses: &[Vec<[f32; 3]>],
         neutral: &[[f32; 3]],
-        z: Option<&Tensor>,
+        jaw: Option<&[f32]>,
     ) -> Result<Vec<f32>> {
         let mut x = r.spec.compute_batch(poses, neutral);
         r.norm.apply(&mut x);
-        let t = Tensor::from_vec(x, (poses.len(), r.spec.len()), &self.device)?;
-        let y = r.net.forward(&t, z)?.clamp(0f32, 1f32)?;
-        Ok(y.flatten_all()?.to_vec1::<f32>()?)
+        Ok(r.net.infer(&x, jaw, poses.len())?)
     }
 
     /// The raw solve (paper §4.4): jaw first, then every other region with the
@@ -484,9 +476,9 @@ impl Model {
                 jaw[f * jaw_idx.len() + k] = out[f][c] as f32;
             }
         }
-        let z = Tensor::from_vec(jaw, (n, jaw_idx.len()), &self.device)?;
         for r in self.regions.iter().filter(|r| r.region != Region::Jaw) {
-            let y = self.run_region(r, poses, neutral, r.region.jaw_conditioned().then_some(&z))?;
+            let z = r.region.jaw_conditioned().then_some(jaw.as_slice());
+            let y = self.run_region(r, poses, neutral, z)?;
             for f in 0..n {
                 for (k, &c) in r.channels.iter().enumerate() {
                     out[f][c] = y[f * r.channels.len() + k] as f64;
