@@ -14,8 +14,23 @@ use fdls::net::adamw::{AdamW, AdamWConfig};
 use fdls::net::mlp::{MlpShape, ResidualMlp};
 use rand::{Rng, SeedableRng};
 
-/// The best epoch's seconds and the last batch's loss.
-fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> (f64, f64) {
+/// Writes f32 values as a raw little-endian file (what the PyTorch scripts read).
+fn write_f32(path: &Path, v: &[f32]) {
+    std::fs::write(
+        path,
+        v.iter().flat_map(|f| f.to_le_bytes()).collect::<Vec<u8>>(),
+    )
+    .unwrap();
+}
+
+/// The best epoch's seconds and the last batch's loss. Writes the data and
+/// the initial weights into `share`, so PyTorch trains the same net on the
+/// same batches in the same order.
+fn epoch_seconds(
+    shape: MlpShape,
+    (n, batch, epochs): (usize, usize, usize),
+    share: &Path,
+) -> (f64, f64) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let x: Vec<f32> = (0..n * shape.inputs)
         .map(|_| rng.random::<f32>() - 0.5)
@@ -24,6 +39,14 @@ fn epoch_seconds(shape: MlpShape, n: usize, batch: usize, epochs: usize) -> (f64
         .map(|_| rng.random::<f32>())
         .collect();
     let net = ResidualMlp::new(shape, 1).unwrap();
+    write_f32(&share.join("x.f32"), &x);
+    write_f32(&share.join("y.f32"), &y);
+    for (name, t) in net.params() {
+        write_f32(
+            &share.join(format!("{name}.f32")),
+            &t.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        );
+    }
     let sizes: Vec<usize> = net.params().iter().map(|(_, t)| t.elem_count()).collect();
     let mut opt = AdamW::new(AdamWConfig::default(), &sizes);
     let mut best = f64::INFINITY;
@@ -64,7 +87,8 @@ fn main() {
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(2);
-    let (ours, our_loss) = epoch_seconds(shape, n, batch, epochs);
+    let share = tempfile::tempdir().unwrap();
+    let (ours, our_loss) = epoch_seconds(shape, (n, batch, epochs), share.path());
     println!("one region network, {}->{} x{} blocks, {n} samples, batch {batch}, AdamW, {threads} threads:", shape.inputs, shape.hidden, shape.blocks);
     println!("  fdls (candle + fused AdamW)   {:.3} s/epoch", ours);
     let torch_py: PathBuf = std::env::var("FDLS_TORCH_PYTHON")
@@ -85,6 +109,7 @@ fn main() {
             ]
             .map(|v| v.to_string()),
         )
+        .arg(share.path())
         .output();
     match out {
         Ok(o) if o.status.success() => {
@@ -100,7 +125,7 @@ fn main() {
             );
             let their_loss = v["loss"].as_f64().unwrap();
             println!(
-                "  last batch's loss             fdls {our_loss:.5}, PyTorch {their_loss:.5} ({:+.1} %)",
+                "  last batch's loss             fdls {our_loss:.5}, PyTorch {their_loss:.5} ({:+.2} %; same init, data and order)",
                 100.0 * (our_loss / their_loss - 1.0)
             );
         }
