@@ -214,6 +214,47 @@ fn a_model_is_refused_for_another_puppet() {
         ],
         &["nomodel", "manifest.json"],
     );
+    // A GPU this build lacks is a clear error, before anything is written;
+    // the matching solve has no networks to move.
+    let (shot, out) = (d.join("shot/markers.usda"), d.join("o.usda"));
+    let (puppet, markers) = (d.join("puppet.usda"), d.join("markers_neutral.usda"));
+    let solve = ["solve", "--shot", s(&shot), "--out", s(&out)];
+    if !fdls::net::device::CUDA_BUILT {
+        let args = [&solve[..], &["--model", s(&m), "--device", "cuda:0"]].concat();
+        fdls_fails(
+            &args,
+            &["--device cuda:0", "built without CUDA", "--features cuda"],
+        );
+    }
+    let args = [
+        &solve[..],
+        &[
+            "--puppet",
+            s(&puppet),
+            "--markers",
+            s(&markers),
+            "--device",
+            "cuda",
+        ],
+    ]
+    .concat();
+    fdls_fails(&args, &["--device cuda:0", "matching solve"]);
+    let m_gpu = d.join("m_gpu");
+    if !fdls::net::device::CUDA_BUILT {
+        let train = [
+            "train",
+            "--puppet",
+            s(&puppet),
+            "--markers",
+            s(&markers),
+            "--out",
+            s(&m_gpu),
+            "--device",
+            "cuda:1",
+        ];
+        fdls_fails(&train, &["--device cuda:1", "built without CUDA"]);
+        assert!(!m_gpu.exists(), "a refused training wrote its model folder");
+    }
     assert!(!d.join("o.usda").exists());
     // A flipped bit in the weights is refused, and --skip-if-current retrains.
     let weights = m.join("model.safetensors");
