@@ -239,19 +239,21 @@ fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, 
         .map(|r| random(frames * r.spec.len(), -2.0, 2.0))
         .collect();
     // What the solve runs: `ResidualMlp::infer` (chunked, parallel), clamped.
-    let run = || -> Vec<Vec<f32>> {
+    // (The features are copied before the clock starts: `infer` takes them.)
+    let run = |xs: Vec<Vec<f32>>| -> Vec<Vec<f32>> {
         model
             .regions
             .iter()
-            .zip(&inputs)
+            .zip(xs)
             .map(|(r, x)| r.net.infer(x, Some(&jaw), frames).unwrap())
             .collect()
     };
     let mut ours = f64::INFINITY;
     let mut ys = Vec::new();
     for _ in 0..5 {
+        let xs = inputs.clone();
         let t = Instant::now();
-        ys = run();
+        ys = run(xs);
         ours = ours.min(t.elapsed().as_secs_f64());
     }
     let write = |name: &str, v: &[f32]| -> PathBuf {

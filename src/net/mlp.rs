@@ -235,10 +235,11 @@ impl ResidualMlp {
     /// The clamped outputs (rows × outputs, row-major) for `rows` frames of
     /// features `x` (rows × inputs) and jaw weights `jaw` (rows × jaw inputs),
     /// on the device of the weights: what a solve runs.
-    pub fn infer(&self, x: &[f32], jaw: Option<&[f32]>, rows: usize) -> Result<Vec<f32>> {
+    /// `x` is taken, not copied: 20,000 frames of features are 100+ MB.
+    pub fn infer(&self, x: Vec<f32>, jaw: Option<&[f32]>, rows: usize) -> Result<Vec<f32>> {
         let dev = self.input.w.device().clone();
         let (f, j) = (self.shape.inputs, self.shape.jaw_inputs);
-        let xt = Tensor::from_slice(&x[..rows * f], (rows, f), &dev)?;
+        let xt = Tensor::from_vec(x, (rows, f), &dev)?;
         let zt = match jaw {
             Some(z) if j > 0 => Some(Tensor::from_slice(&z[..rows * j], (rows, j), &dev)?),
             _ => None,
@@ -360,7 +361,7 @@ mod tests {
             .map(|i| ((i * 37 % 101) as f32 / 25.0) - 2.0)
             .collect();
         let z: Vec<f32> = (0..rows * 3).map(|i| (i * 13 % 17) as f32 / 16.0).collect();
-        let got = net.infer(&x, Some(&z), rows).unwrap();
+        let got = net.infer(x.clone(), Some(&z), rows).unwrap();
         let xt = Tensor::from_slice(&x, (rows, 7), &Device::Cpu).unwrap();
         let zt = Tensor::from_slice(&z, (rows, 3), &Device::Cpu).unwrap();
         let want = net.forward(&xt, Some(&zt)).unwrap();

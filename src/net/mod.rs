@@ -439,7 +439,7 @@ impl Model {
     ) -> Result<Vec<f32>> {
         let mut x = r.spec.compute_batch(poses, neutral);
         r.norm.apply(&mut x);
-        Ok(r.net.infer(&x, jaw, poses.len())?)
+        Ok(r.net.infer(x, jaw, poses.len())?)
     }
 
     /// The raw solve (paper §4.4): jaw first, then every other region with the
