@@ -433,69 +433,59 @@ impl Model<'_, '_> {
             .collect()
     }
 
-    /// The s minimising the lifted objective at w: soft(r, δ).
-    fn optimal_s(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    /// `value(f, c, r)` of every residual r centred on frame f, channel c
+    /// (`unlinked` where frames f−1, f, f+1 are not consecutive).
+    fn per_residual<T: Copy>(
+        &self,
+        w: &[Vec<f64>],
+        unlinked: T,
+        value: impl Fn(usize, usize, f64) -> T,
+    ) -> Vec<Vec<T>> {
         let d = self.p.data.channels();
         (0..w.len())
             .map(|f| {
                 (0..d)
                     .map(|c| {
-                        if !self.p.link[f] {
-                            return 0.0;
+                        if self.p.link[f] {
+                            value(f, c, self.p.second_difference(w, f, c))
+                        } else {
+                            unlinked
                         }
-                        let r = self.p.second_difference(w, f, c);
-                        r.signum() * (r.abs() - self.delta).max(0.0)
                     })
                     .collect()
             })
             .collect()
+    }
+
+    /// The s minimising the lifted objective at w: soft(r, δ).
+    fn optimal_s(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        self.per_residual(w, 0.0, |_, _, r| {
+            r.signum() * (r.abs() - self.delta).max(0.0)
+        })
     }
 
     /// The sign each s keeps this step: its own, or at 0 the sign of r where
     /// |r| > δ pushes it out (then the residual is in its linear region);
     /// 0: s stays 0 (the quadratic region).
     fn lifted_signs(&self, w: &[Vec<f64>], s: &[Vec<f64>]) -> Vec<Vec<i8>> {
-        let d = self.p.data.channels();
         let sign = |v: f64| if v > 0.0 { 1 } else { -1 };
-        (0..w.len())
-            .map(|f| {
-                (0..d)
-                    .map(|c| {
-                        if !self.p.link[f] {
-                            return 0;
-                        }
-                        let r = self.p.second_difference(w, f, c);
-                        if s[f][c] != 0.0 {
-                            sign(s[f][c])
-                        } else if r.abs() > self.delta {
-                            sign(r)
-                        } else {
-                            0
-                        }
-                    })
-                    .collect()
-            })
-            .collect()
+        self.per_residual(w, 0, |f, c, r| {
+            if s[f][c] != 0.0 {
+                sign(s[f][c])
+            } else if r.abs() > self.delta {
+                sign(r)
+            } else {
+                0
+            }
+        })
     }
 
     /// The optimal s at `w` for the signs held: r − δ·sign (0 where the sign is 0).
     fn s_at(&self, w: &[Vec<f64>], signs: &[Vec<i8>]) -> Vec<Vec<f64>> {
-        signs
-            .iter()
-            .enumerate()
-            .map(|(f, row)| {
-                row.iter()
-                    .enumerate()
-                    .map(|(c, &g)| {
-                        if g == 0 {
-                            0.0
-                        } else {
-                            self.p.second_difference(w, f, c) - self.delta * f64::from(g)
-                        }
-                    })
-                    .collect()
-            })
-            .collect()
+        self.per_residual(w, 0.0, |f, c, r| match signs[f][c] {
+            0 => 0.0,
+            g => r - self.delta * f64::from(g),
+        })
     }
 
     /// The lifted objective at (w, s): the frames' quadratics plus
