@@ -674,7 +674,7 @@ impl BlockBanded {
             }
             if let Some(mp) = &m_prev {
                 // − L_{f,f−1} Δ_{f−1} L_{f,f−1}ᵀ = − M Δ⁻¹ Mᵀ = − L_{f,f−1} Mᵀ.
-                delta -= &sub1[f - 1] * mp.transpose();
+                gemm_into(&mut delta, 1.0, (&sub1[f - 1], false), (mp, true), -1.0);
             }
             if f >= 2 {
                 // − H_{f,f−2} Δ_{f−2}⁻¹ H_{f,f−2}ᵀ: a gather from Δ_{f−2}⁻¹.
@@ -692,7 +692,8 @@ impl BlockBanded {
             }
             let l = cholesky_lower(delta);
             let l_inv = lower_inverse(&l);
-            let di = l_inv.transpose() * &l_inv;
+            let mut di = DMatrix::zeros(cols.len(), cols.len());
+            gemm_into(&mut di, 0.0, (&l_inv, true), (&l_inv, false), 1.0);
             if f + 1 < t {
                 let rows = &free[f + 1];
                 let p1 = positions(free, f + 1, f);
@@ -713,7 +714,9 @@ impl BlockBanded {
                         }
                     }
                 }
-                sub1.push(&mf * &di);
+                let mut l1 = DMatrix::zeros(rows.len(), cols.len());
+                gemm_into(&mut l1, 0.0, (&mf, false), (&di, false), 1.0);
+                sub1.push(l1);
                 m_prev = Some(mf);
             } else {
                 sub1.push(DMatrix::zeros(0, cols.len()));
@@ -769,6 +772,79 @@ impl BlockBanded {
     }
 }
 
+/// `dst ← keep·dst + scale·a′b′`, with a′ = a or aᵀ and b′ = b or bᵀ
+/// (`true`: transposed; a stride, not a copy), by the `gemm` crate's f64
+/// kernels (AVX-512 where the CPU has it): on the ~50×50 blocks of the
+/// temporal factor, faster than nalgebra's products.
+fn gemm_into(
+    dst: &mut DMatrix<f64>,
+    keep: f64,
+    (a, at): (&DMatrix<f64>, bool),
+    (b, bt): (&DMatrix<f64>, bool),
+    scale: f64,
+) {
+    let (m, n) = dst.shape();
+    let k = if at { a.nrows() } else { a.ncols() };
+    // Column-major: (i, j) at i + j·nrows; a transposed view swaps the strides.
+    let strides = |x: &DMatrix<f64>, t: bool| -> (isize, isize) {
+        let ld = x.nrows() as isize;
+        if t {
+            (1, ld)
+        } else {
+            (ld, 1)
+        }
+    };
+    let (a_cs, a_rs) = strides(a, at);
+    let (b_cs, b_rs) = strides(b, bt);
+    let a_shape = if at {
+        (a.ncols(), a.nrows())
+    } else {
+        a.shape()
+    };
+    let b_shape = if bt {
+        (b.ncols(), b.nrows())
+    } else {
+        b.shape()
+    };
+    assert!(
+        a_shape == (m, k) && b_shape == (k, n),
+        "gemm_into: shapes do not chain"
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        *dst *= keep;
+        return;
+    }
+    // SAFETY: the shapes are checked above; every stride stays inside its
+    // matrix's column-major storage, and dst does not alias a or b (a
+    // `&mut` cannot alias the `&`s).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            m as isize,
+            1,
+            keep != 0.0,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            keep,
+            scale,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 /// The inverse of a lower-triangular matrix (lower-triangular): column j
 /// solves L x = e_j by forward substitution, each step an axpy down a
 /// contiguous column of L (column-major), which vectorises.
@@ -819,6 +895,29 @@ mod tests {
     use super::*;
     use crate::base::units::{StageUnits, UpAxis};
     use crate::rig::{Channel, Puppet, PuppetPaths, Shape};
+
+    #[test]
+    fn gemm_into_is_the_product_for_every_transpose() {
+        let a = DMatrix::from_fn(5, 3, |i, j| (i * 3 + j) as f64 * 0.37 - 1.0);
+        let b = DMatrix::from_fn(3, 4, |i, j| (i + 2 * j) as f64 * 0.21 + 0.5);
+        let c0 = DMatrix::from_fn(5, 4, |i, j| (i as f64 - j as f64) * 0.1);
+        let at = a.transpose();
+        let bt = b.transpose();
+        for (lhs, rhs) in [
+            ((&a, false), (&b, false)),
+            ((&at, true), (&b, false)),
+            ((&a, false), (&bt, true)),
+            ((&at, true), (&bt, true)),
+        ] {
+            let mut c = c0.clone();
+            gemm_into(&mut c, 0.5, lhs, rhs, -2.0);
+            let want = &c0 * 0.5 - &a * &b * 2.0;
+            assert!((c - want).amax() < 1e-12);
+            let mut c = c0.clone();
+            gemm_into(&mut c, 0.0, lhs, rhs, 1.0);
+            assert!((c - &a * &b).amax() < 1e-12);
+        }
+    }
 
     #[test]
     fn huber_is_quadratic_then_linear_and_continuous() {
