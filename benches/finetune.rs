@@ -135,13 +135,13 @@ fn main() {
         serde_json::to_string(&serde_json::json!({"frames": frames, "ours": ours_x})).unwrap(),
     )
     .unwrap();
-    let out = Command::new(common::python())
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
-        .args(["scipy-lbfgsb-bench", problem.to_str().unwrap(), "3"])
-        .output();
-    match out {
-        Ok(o) if o.status.success() => {
-            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let reference = common::reference_json(
+        Command::new(common::python())
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
+            .args(["scipy-lbfgsb-bench", problem.to_str().unwrap(), "3"]),
+    );
+    match reference {
+        Some(v) => {
             let theirs = v["fps"].as_f64().unwrap();
             println!("  scipy L-BFGS-B    {theirs:>10.0} frames/s (same problems, same machine)");
             println!("  ratio             {:>10.1}x scipy", ours / theirs);
@@ -151,10 +151,6 @@ fn main() {
                 v["worst_gap"].as_f64().unwrap()
             );
         }
-        Ok(o) => println!(
-            "  scipy reference failed: {}",
-            String::from_utf8_lossy(&o.stderr)
-        ),
-        _ => println!("  scipy reference unavailable (run `make bench` to set up .venv)"),
+        None => println!("  scipy reference unavailable (run `make bench` to set up .venv)"),
     }
 }

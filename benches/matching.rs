@@ -73,17 +73,17 @@ fn main() {
         end_to_end * 1e3
     );
 
-    let out = Command::new(common::python())
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
-        .args(["scipy-bench", problem.to_str().unwrap(), "3"])
-        .output();
-    match out {
-        Ok(o) if o.status.success() => {
-            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let reference = common::reference_json(
+        Command::new(common::python())
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
+            .args(["scipy-bench", problem.to_str().unwrap(), "3"]),
+    );
+    match reference {
+        Some(v) => {
             let theirs = v["fps"].as_f64().unwrap();
             println!("  scipy lsq_linear(method=\"bvls\") {:>10.0} frames/s (same problems, same machine)", theirs);
             println!("  ratio             {:>10.1}x scipy", ours / theirs);
         }
-        _ => println!("  scipy reference unavailable (run `make bench` to set up .venv)"),
+        None => println!("  scipy reference unavailable (run `make bench` to set up .venv)"),
     }
 }

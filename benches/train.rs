@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+mod common;
+
 use candle_core::{Device, Tensor};
 use fdls::net::adamw::{AdamW, AdamWConfig};
 use fdls::net::mlp::{MlpShape, ResidualMlp};
@@ -94,7 +96,8 @@ fn main() {
     let torch_py: PathBuf = std::env::var("FDLS_TORCH_PYTHON")
         .map(PathBuf::from)
         .unwrap_or_else(|_| root.join(".venv-bench/bin/python"));
-    let out = Command::new(&torch_py)
+    let mut torch = Command::new(&torch_py);
+    torch
         .arg(root.join("benches/torch_mlp.py"))
         .args(
             [
@@ -109,11 +112,9 @@ fn main() {
             ]
             .map(|v| v.to_string()),
         )
-        .arg(share.path())
-        .output();
-    match out {
-        Ok(o) if o.status.success() => {
-            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        .arg(share.path());
+    match common::reference_json(&mut torch) {
+        Some(v) => {
             let theirs = v["epoch_seconds"].as_f64().unwrap();
             println!(
                 "  PyTorch CPU                   {:.3} s/epoch (same run)",
@@ -129,13 +130,12 @@ fn main() {
                 100.0 * (our_loss / their_loss - 1.0)
             );
         }
-        _ => println!("  PyTorch unavailable: `make bench` installs it into .venv-bench"),
+        None => println!("  PyTorch unavailable: `make bench` installs it into .venv-bench"),
     }
 
-    let ict = root.join("../shared/ict-face");
-    if !ict.join("puppet.usdc").exists() {
+    let Some(ict) = common::ict("train") else {
         return;
-    }
+    };
     let tmp = tempfile::tempdir().unwrap();
     let model = tmp.path().join("model");
     let req = fdls::pipeline::train::TrainRequest {
@@ -258,11 +258,7 @@ fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, 
     }
     let write = |name: &str, v: &[f32]| -> PathBuf {
         let p = tmp.path().join(name);
-        std::fs::write(
-            &p,
-            v.iter().flat_map(|f| f.to_le_bytes()).collect::<Vec<u8>>(),
-        )
-        .unwrap();
+        write_f32(&p, v);
         p
     };
     let regions: Vec<serde_json::Value> = model
@@ -297,15 +293,15 @@ fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, 
         ours,
         frames as f64 / ours
     );
-    let out = Command::new(torch_py)
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/torch_forward.py"))
-        .arg(dir.join("model.safetensors"))
-        .arg(&job_path)
-        .args([threads.to_string(), "5".into()])
-        .output();
-    match out {
-        Ok(o) if o.status.success() => {
-            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let reference = common::reference_json(
+        Command::new(torch_py)
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/torch_forward.py"))
+            .arg(dir.join("model.safetensors"))
+            .arg(&job_path)
+            .args([threads.to_string(), "5".into()]),
+    );
+    match reference {
+        Some(v) => {
             let theirs = v["seconds"].as_f64().unwrap();
             println!("  PyTorch CPU, same weights     {theirs:.3} s (same run)");
             println!(
@@ -317,7 +313,7 @@ fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, 
                 v["max_abs_diff"].as_f64().unwrap()
             );
         }
-        _ => println!("  PyTorch unavailable: `make bench` installs it into .venv-bench"),
+        None => println!("  PyTorch unavailable: `make bench` installs it into .venv-bench"),
     }
 }
 

@@ -1,8 +1,10 @@
 //! Shared by the benchmarks: where the reference Python and the ICT data are.
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 /// The Python with usd-core, scipy and PyAlembic (`make bench` sets up .venv).
+#[allow(dead_code)]
 pub fn python() -> PathBuf {
     std::env::var("FDLS_PYTHON")
         .map(PathBuf::from)
@@ -19,4 +21,19 @@ pub fn ict(bench: &str) -> Option<PathBuf> {
         eprintln!("bench {bench}: ../shared/ict-face not found, nothing to measure");
         None
     }
+}
+
+/// Runs a reference implementation and parses what it prints as JSON; None
+/// when it cannot run (not installed) or fails (its stderr is printed).
+#[allow(dead_code)]
+pub fn reference_json(cmd: &mut Command) -> Option<serde_json::Value> {
+    let out = cmd.output().ok()?;
+    if !out.status.success() {
+        println!(
+            "  reference failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        return None;
+    }
+    Some(serde_json::from_slice(&out.stdout).expect("the reference prints JSON"))
 }
