@@ -140,6 +140,19 @@ impl SolveMethod {
         }
     }
 
+    /// The method with its networks on `device` (`--device`); the matching
+    /// solve has no networks, so only the CPU is accepted there.
+    pub fn on_device(mut self, device: ComputeDevice) -> Result<SolveMethod> {
+        match &mut self {
+            SolveMethod::Learned { device: d, .. } => *d = device,
+            SolveMethod::Qp { .. } if device != ComputeDevice::Cpu => anyhow::bail!(
+                "--device {device}: only the learned solve's networks run on a GPU; the matching solve (--method qp) runs on the CPU"
+            ),
+            SolveMethod::Qp { .. } => {}
+        }
+        Ok(self)
+    }
+
     /// The method the flags ask for: `qp` (Some(true)), learned (Some(false),
     /// or by default when a model is given); jaw flags need the learned solve.
     pub fn choose(
@@ -169,32 +182,6 @@ impl SolveMethod {
                 anyhow::bail!("--jaw and --jaw-only need the learned solve (--model)")
             }
             (true, _) => Ok(SolveMethod::Qp { priors, source }),
-        }
-    }
-}
-
-impl SolveMethod {
-    /// The method with its networks on `device` (`--device`); the matching
-    /// solve has no networks, so only the CPU is accepted there.
-    pub fn on_device(self, device: ComputeDevice) -> Result<SolveMethod> {
-        match self {
-            SolveMethod::Learned {
-                model,
-                jaw,
-                jaw_only,
-                refinement,
-                ..
-            } => Ok(SolveMethod::Learned {
-                model,
-                jaw,
-                jaw_only,
-                refinement,
-                device,
-            }),
-            qp if device == ComputeDevice::Cpu => Ok(qp),
-            _ => anyhow::bail!(
-                "--device {device}: only the learned solve's networks run on a GPU; the matching solve (--method qp) runs on the CPU"
-            ),
         }
     }
 }

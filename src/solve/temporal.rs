@@ -193,16 +193,12 @@ impl<'a> TemporalProblem<'a> {
     }
 
     fn temporal_sum(&self, w: &[Vec<f64>]) -> f64 {
-        self.temporal_sum_with(w, self.delta)
-    }
-
-    fn temporal_sum_with(&self, w: &[Vec<f64>], delta: f64) -> f64 {
         let d = self.data.channels();
         (0..w.len())
             .filter(|&f| self.link[f])
             .map(|f| {
                 (0..d)
-                    .map(|c| self.lambda * huber(self.second_difference(w, f, c), delta))
+                    .map(|c| self.lambda * huber(self.second_difference(w, f, c), self.delta))
                     .sum::<f64>()
             })
             .sum()
@@ -296,35 +292,34 @@ struct Model<'p, 'a> {
 type FreeSets = Vec<Vec<usize>>;
 
 impl Model<'_, '_> {
-    /// The gradient of the objective (the Huber slopes).
-    fn gradient(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
-        self.gradient_with(w, |_, _, r| huber_slope(r, self.delta))
-    }
-
-    /// The gradient of the lifted objective at (w, s): each residual's slope 2(r − s).
-    fn lifted_gradient(&self, w: &[Vec<f64>], s: &[Vec<f64>]) -> Vec<Vec<f64>> {
-        self.gradient_with(w, |f, c, r| 2.0 * (r - s[f][c]))
-    }
-
-    /// The frames' gradients plus λ·Dᵀ(slope of each second difference).
-    fn gradient_with(
-        &self,
-        w: &[Vec<f64>],
-        slope: impl Fn(usize, usize, f64) -> f64,
-    ) -> Vec<Vec<f64>> {
-        let mut g: Vec<Vec<f64>> = self
-            .quads
+    /// The frames' gradients at `w` (marker fit and prior): the part the
+    /// objective and its lifted form share.
+    fn frame_gradients(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        self.quads
             .par_iter()
             .zip(w)
             .map(|(q, w)| q.gradient(w))
-            .collect();
-        let d = self.p.data.channels();
+            .collect()
+    }
+
+    /// The gradient of the objective at `w` (the Huber slopes).
+    fn gradient(&self, w: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        self.plus_temporal(self.frame_gradients(w), w, |_, _, r| {
+            huber_slope(r, self.delta)
+        })
+    }
+
+    /// `g` plus λ·Dᵀ(slope of each second difference at `w`).
+    fn plus_temporal(
+        &self,
+        mut g: Vec<Vec<f64>>,
+        w: &[Vec<f64>],
+        slope: impl Fn(usize, usize, f64) -> f64,
+    ) -> Vec<Vec<f64>> {
+        let slopes = self.per_residual(w, 0.0, |f, c, r| self.p.lambda * slope(f, c, r));
         for f in (0..w.len()).filter(|&f| self.p.link[f]) {
-            let slopes: Vec<f64> = (0..d)
-                .map(|c| self.p.lambda * slope(f, c, self.p.second_difference(w, f, c)))
-                .collect();
             for (k, scale) in [(f - 1, 1.0), (f, -2.0), (f + 1, 1.0)] {
-                for (gc, s) in g[k].iter_mut().zip(&slopes) {
+                for (gc, s) in g[k].iter_mut().zip(&slopes[f]) {
                     *gc += scale * s;
                 }
             }
@@ -370,11 +365,16 @@ impl Model<'_, '_> {
         let mut it = 0;
         while it < self.max_iterations {
             it += 1;
-            kkt = self.kkt(&w, &self.gradient(&w));
+            // One set of frame gradients serves the true objective's KKT
+            // test and the lifted one's free sets (slope 2(r − s)).
+            let gq = self.frame_gradients(&w);
+            let huber = |_, _, r| huber_slope(r, self.delta);
+            kkt = self.kkt(&w, &self.plus_temporal(gq.clone(), &w, huber));
             if kkt < 1e-10 {
                 break;
             }
-            let free = self.free_sets(&w, &self.lifted_gradient(&w, &s));
+            let lifted = |f: usize, c: usize, r: f64| 2.0 * (r - s[f][c]);
+            let free = self.free_sets(&w, &self.plus_temporal(gq, &w, lifted));
             let signs = self.lifted_signs(&w, &s);
             let target = self.newton_point(&w, &free, &signs);
             let s_target = self.s_at(&target, &signs);
@@ -497,24 +497,21 @@ impl Model<'_, '_> {
             .zip(w)
             .map(|(q, w)| q.value(w))
             .collect();
-        let d = self.p.data.channels();
-        let temporal: f64 = (0..w.len())
-            .filter(|&f| self.p.link[f])
-            .map(|f| {
-                (0..d)
-                    .map(|c| {
-                        let (r, sv) = (self.p.second_difference(w, f, c), s[f][c]);
-                        let lin = if sv == 0.0 {
-                            0.0
-                        } else {
-                            2.0 * self.delta * sv.abs()
-                        };
-                        self.p.lambda * ((r - sv).powi(2) + lin)
-                    })
-                    .sum::<f64>()
-            })
-            .sum();
-        frames.iter().sum::<f64>() + temporal
+        let temporal = self.per_residual(w, 0.0, |f, c, r| {
+            let sv = s[f][c];
+            // 2δ|s| only where s ≠ 0: δ is ∞ in the quadratic warm-up pass.
+            let lin = if sv == 0.0 {
+                0.0
+            } else {
+                2.0 * self.delta * sv.abs()
+            };
+            self.p.lambda * ((r - sv).powi(2) + lin)
+        });
+        frames.iter().sum::<f64>()
+            + temporal
+                .iter()
+                .map(|row| row.iter().sum::<f64>())
+                .sum::<f64>()
     }
 
     /// w + t(target − w), projected on the bounds.
