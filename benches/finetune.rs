@@ -3,9 +3,6 @@
 //! L-BFGS-B on the same per-frame problems, measured in the same run.
 //! `make bench` (or `cargo bench --bench finetune` with .venv set up).
 
-use std::path::Path;
-use std::process::Command;
-
 use std::time::Instant;
 
 use fdls::base::names::NamePatterns;
@@ -135,11 +132,7 @@ fn main() {
         serde_json::to_string(&serde_json::json!({"frames": frames, "ours": ours_x})).unwrap(),
     )
     .unwrap();
-    let reference = common::reference_json(
-        Command::new(common::python())
-            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
-            .args(["scipy-lbfgsb-bench", problem.to_str().unwrap(), "3"]),
-    );
+    let reference = common::usdref_json(&["scipy-lbfgsb-bench", problem.to_str().unwrap(), "3"]);
     match reference {
         Some(v) => {
             let theirs = v["fps"].as_f64().unwrap();

@@ -2,9 +2,6 @@
 //! per-frame problems, measured in the same run. `make bench` (or
 //! `cargo bench --bench matching` with .venv set up) prints the figures.
 
-use std::path::Path;
-use std::process::Command;
-
 use std::time::Instant;
 
 use fdls::pipeline::solve::{solve_shot, SolveMethod, SolveRequest};
@@ -73,11 +70,7 @@ fn main() {
         end_to_end * 1e3
     );
 
-    let reference = common::reference_json(
-        Command::new(common::python())
-            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
-            .args(["scipy-bench", problem.to_str().unwrap(), "3"]),
-    );
+    let reference = common::usdref_json(&["scipy-bench", problem.to_str().unwrap(), "3"]);
     match reference {
         Some(v) => {
             let theirs = v["fps"].as_f64().unwrap();

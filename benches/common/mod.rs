@@ -37,3 +37,14 @@ pub fn reference_json(cmd: &mut Command) -> Option<serde_json::Value> {
     }
     Some(serde_json::from_slice(&out.stdout).expect("the reference prints JSON"))
 }
+
+/// `tests/reference/usdref.py ARGS` (scipy's side of a bench) through
+/// [`reference_json`].
+#[allow(dead_code)]
+pub fn usdref_json(args: &[&str]) -> Option<serde_json::Value> {
+    reference_json(
+        Command::new(python())
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/usdref.py"))
+            .args(args),
+    )
+}
