@@ -591,7 +591,7 @@ impl Refiner<'_> {
         w_net: &[Vec<f64>],
         (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
         (per_frame, solution): (&[Vec<f64>], &[Vec<f64>]),
-        (lambda, delta): (f64, f64),
+        (lambda, delta, event_weights): (f64, f64, &[Vec<f64>]),
     ) {
         let Some(export) = &self.export else { return };
         let block = serde_json::json!({
@@ -604,6 +604,8 @@ impl Refiner<'_> {
             "alpha": self.r.prior.alpha,
             "l1": self.r.prior.l1,
             "lambda": lambda,
+            // λ's factor per residual (frame, channel), lowered at fast events.
+            "lambda_weights": event_weights,
             "delta": delta,
             "per_frame": per_frame,
             "solution": solution,
@@ -661,6 +663,7 @@ impl Refiner<'_> {
         let per_frame = w.clone();
         check_interrupted()?;
         let smoothed = idx.len() >= 3 && lambda > 0.0;
+        let mut event_weights = Vec::new();
         if smoothed {
             let problem = TemporalProblem::new(
                 &self.data,
@@ -669,7 +672,8 @@ impl Refiner<'_> {
                 (lo.clone(), hi.clone()),
                 self.r.prior,
                 (lambda, delta),
-            );
+            )
+            .with_event_weights(&w);
             let started = Instant::now();
             let (smooth, stats) = problem.solve(&w);
             log::debug!(
@@ -688,6 +692,7 @@ impl Refiner<'_> {
                 );
             }
             w = smooth;
+            event_weights = problem.weights().to_vec();
         }
         let lambda = if smoothed { lambda } else { 0.0 };
         self.record(
@@ -695,7 +700,7 @@ impl Refiner<'_> {
             &w_net,
             (&lo, &hi),
             (&per_frame, &w),
-            (lambda, delta),
+            (lambda, delta, &event_weights),
         );
         Ok((w, track))
     }

@@ -50,6 +50,11 @@ impl Smoothing {
     }
 }
 
+/// How far above a channel's own frame-to-frame wobble (in robust standard
+/// deviations) a per-frame second difference marks a fast event, where the
+/// temporal term steps back ([`TemporalProblem::with_event_weights`]).
+pub const EVENT_SIGMAS: f64 = 5.0;
+
 /// Frames per fixed block of the temporal solve, in seconds of the shot.
 pub const BLOCK_S: f64 = 8.0;
 /// Context each block sees beyond its own frames, seconds: far more than
@@ -110,6 +115,9 @@ pub struct TemporalProblem<'a> {
     /// but it smooths the weakly observed channels least and validated worse
     /// (jitter 4–5× the truth's at 24 fps against 1.2–1.5×).
     lambda: f64,
+    /// Per residual (frame f, channel c), the factor on λ: 1 but where the
+    /// per-frame solve shows a fast event ([`event_weights`]).
+    weight: Vec<Vec<f64>>,
     delta: f64,
 }
 
@@ -166,8 +174,46 @@ impl<'a> TemporalProblem<'a> {
             hi,
             link,
             lambda,
+            weight: vec![vec![1.0; data.channels()]; t],
             delta: delta.max(1e-12),
         }
+    }
+
+    /// Lowers λ where the per-frame solve `per_frame` shows a fast event
+    /// (a blink, a lip closure, a plosive): a second difference of a channel
+    /// more than [`EVENT_SIGMAS`] times its own wobble over the shot (a robust
+    /// scale: most frames hold no event), on that residual and its
+    /// neighbours, by 1/(1 + z²). The Huber term alone still pays 2λδ per
+    /// unit of curvature there, which took 0.1–0.2 off 24 fps blink peaks.
+    /// The weights are fixed before the solve, so the problem stays convex
+    /// and is still solved to its optimum.
+    pub fn with_event_weights(mut self, per_frame: &[Vec<f64>]) -> Self {
+        let columns: Vec<Vec<f64>> = (0..self.data.channels())
+            .map(|c| {
+                let curve: Vec<f64> = per_frame.iter().map(|w| w[c]).collect();
+                // The wobble is measured where the channel moves: a residual
+                // whose three frames all rest on a bound is 0 and says nothing.
+                let moving: Vec<bool> = (0..curve.len())
+                    .map(|f| curve[f] > self.lo[f][c] && curve[f] < self.hi[f][c])
+                    .collect();
+                channel_event_weights(&curve, &moving, &self.link, self.delta)
+            })
+            .collect();
+        for (f, row) in self.weight.iter_mut().enumerate() {
+            for (v, column) in row.iter_mut().zip(&columns) {
+                *v = column[f];
+            }
+        }
+        self
+    }
+
+    /// Per residual (frame, channel), the factor on λ.
+    pub fn weights(&self) -> &[Vec<f64>] {
+        &self.weight
+    }
+
+    fn lam(&self, f: usize, c: usize) -> f64 {
+        self.lambda * self.weight[f][c]
     }
 
     fn second_difference(&self, w: &[Vec<f64>], f: usize, c: usize) -> f64 {
@@ -198,7 +244,7 @@ impl<'a> TemporalProblem<'a> {
             .filter(|&f| self.link[f])
             .map(|f| {
                 (0..d)
-                    .map(|c| self.lambda * huber(self.second_difference(w, f, c), self.delta))
+                    .map(|c| self.lam(f, c) * huber(self.second_difference(w, f, c), self.delta))
                     .sum::<f64>()
             })
             .sum()
@@ -275,6 +321,40 @@ impl<'a> TemporalProblem<'a> {
     }
 }
 
+/// One channel's factors on λ, per residual centred on each frame, from its
+/// per-frame curve (`moving[f]`: off its bounds at f; `link[f]`: the residual
+/// at f exists); see [`TemporalProblem::with_event_weights`].
+fn channel_event_weights(curve: &[f64], moving: &[bool], link: &[bool], delta: f64) -> Vec<f64> {
+    let t = curve.len();
+    let r = |f: usize| curve[f + 1] - 2.0 * curve[f] + curve[f - 1];
+    let linked = (0..t).filter(|&f| link[f]);
+    let mut mags: Vec<f64> = linked
+        .clone()
+        .filter(|&f| moving[f - 1..=f + 1].iter().any(|&m| m))
+        .map(|f| r(f).abs())
+        .collect();
+    if mags.is_empty() {
+        return vec![1.0; t];
+    }
+    mags.sort_by(f64::total_cmp);
+    // 1.4826·median|r| is σ for Gaussian wobble, floored at half the Huber
+    // threshold for a channel that barely moves.
+    let sigma = (1.4826 * mags[mags.len() / 2]).max(0.5 * delta);
+    let mut z = vec![0.0; t];
+    for f in linked {
+        z[f] = r(f).abs() / (EVENT_SIGMAS * sigma);
+    }
+    (0..t)
+        .map(|f| {
+            let zm = z[f.saturating_sub(1)..(f + 2).min(t)]
+                .iter()
+                .copied()
+                .fold(0.0, f64::max);
+            1.0 / (1.0 + zm * zm)
+        })
+        .collect()
+}
+
 /// The problem with every frame's data term a fixed quadratic (exact for a
 /// linear puppet): what the Newton iterations minimise.
 struct Model<'p, 'a> {
@@ -316,7 +396,7 @@ impl Model<'_, '_> {
         w: &[Vec<f64>],
         slope: impl Fn(usize, usize, f64) -> f64,
     ) -> Vec<Vec<f64>> {
-        let slopes = self.per_residual(w, 0.0, |f, c, r| self.p.lambda * slope(f, c, r));
+        let slopes = self.per_residual(w, 0.0, |f, c, r| self.p.lam(f, c) * slope(f, c, r));
         for f in (0..w.len()).filter(|&f| self.p.link[f]) {
             for (k, scale) in [(f - 1, 1.0), (f, -2.0), (f + 1, 1.0)] {
                 for (gc, s) in g[k].iter_mut().zip(&slopes[f]) {
@@ -505,7 +585,7 @@ impl Model<'_, '_> {
             } else {
                 2.0 * self.delta * sv.abs()
             };
-            self.p.lambda * ((r - sv).powi(2) + lin)
+            self.p.lam(f, c) * ((r - sv).powi(2) + lin)
         });
         frames.iter().sum::<f64>()
             + temporal
@@ -534,13 +614,12 @@ impl Model<'_, '_> {
     fn newton_point(&self, w: &[Vec<f64>], free: &FreeSets, signs: &[Vec<i8>]) -> Vec<Vec<f64>> {
         let t = w.len();
         let d = self.p.data.channels();
-        let lam2 = 2.0 * self.p.lambda;
         let quad: Vec<Vec<bool>> = (0..t)
             .map(|f| (0..d).map(|c| self.p.link[f] && signs[f][c] == 0).collect())
             .collect();
         let qd = |f: isize, c: usize| -> f64 {
             if f >= 0 && (f as usize) < t && quad[f as usize][c] {
-                1.0
+                2.0 * self.p.lam(f as usize, c)
             } else {
                 0.0
             }
@@ -550,12 +629,10 @@ impl Model<'_, '_> {
             .map(|f| {
                 let row = |k: usize| -> Vec<f64> {
                     (0..d)
-                        .map(|c| {
-                            lam2 * match k {
-                                0 => qd(f - 1, c) + 4.0 * qd(f, c) + qd(f + 1, c),
-                                1 => -2.0 * qd(f, c) - 2.0 * qd(f + 1, c),
-                                _ => qd(f + 1, c),
-                            }
+                        .map(|c| match k {
+                            0 => qd(f - 1, c) + 4.0 * qd(f, c) + qd(f + 1, c),
+                            1 => -2.0 * qd(f, c) - 2.0 * qd(f + 1, c),
+                            _ => qd(f + 1, c),
                         })
                         .collect()
                 };
@@ -572,7 +649,7 @@ impl Model<'_, '_> {
         for f in 0..t {
             for c in 0..d {
                 if self.p.link[f] && !quad[f][c] {
-                    let s = self.p.lambda * 2.0 * self.delta * f64::from(signs[f][c]);
+                    let s = self.p.lam(f, c) * 2.0 * self.delta * f64::from(signs[f][c]);
                     rhs[f - 1][c] -= s;
                     rhs[f][c] += 2.0 * s;
                     rhs[f + 1][c] -= s;
@@ -996,11 +1073,16 @@ mod tests {
     /// take); markers with 0.3 mm jitter, marker 3 occluded on frames 30-45;
     /// the networks' reading, the truth with 0.05 of frame-to-frame noise.
     fn blink_shot(p: &Puppet) -> (Vec<f64>, Track, Vec<Vec<f64>>) {
+        blink_shot_of_width(p, 6.0)
+    }
+
+    /// The same, with a blink of half-width `width` frames.
+    fn blink_shot_of_width(p: &Puppet, width: f64) -> (Vec<f64>, Track, Vec<Vec<f64>>) {
         let t = 120;
         let frames: Vec<f64> = (0..t).map(|f| 1001.0 + f as f64).collect();
         let truth: Vec<Vec<f64>> = (0..t)
             .map(|f| {
-                let blink = (1.0 - ((f as f64 - 60.0) / 6.0).powi(2)).max(0.0);
+                let blink = (1.0 - ((f as f64 - 60.0) / width).powi(2)).max(0.0);
                 vec![blink, 0.4 + 0.3 * (f as f64 / 20.0).sin(), 0.3]
             })
             .collect();
@@ -1092,6 +1174,51 @@ mod tests {
             .map(|f| (w[f + 1][1] - 2.0 * w[f][1] + w[f - 1][1]).abs())
             .fold(0.0, f64::max);
         assert!(kink < 0.02, "kink {kink}");
+    }
+
+    #[test]
+    fn event_weights_step_back_at_a_blink_only_and_keep_more_of_its_peak() {
+        let p = puppet();
+        let data = DataTerm::new(&p, &[1.0; 4]);
+        // A 24 fps blink: closed and open again in five frames.
+        let (frames, x, w_net) = blink_shot_of_width(&p, 2.5);
+        let t = frames.len();
+        let bounds = (vec![vec![0.0; 3]; t], vec![vec![1.0; 3]; t]);
+        let per_frame = super::super::refine::refine_track(
+            &data,
+            &x,
+            &w_net,
+            &BLINK_PRIOR,
+            (&bounds.0, &bounds.1),
+        );
+        let plain = TemporalProblem::new(
+            &data,
+            &frames,
+            (&x, &w_net),
+            bounds,
+            BLINK_PRIOR,
+            BLINK_SMOOTHING.per_frame(24.0),
+        );
+        let (w_plain, _) = plain.solve(&per_frame);
+        let events = plain.with_event_weights(&per_frame);
+        let weight = events.weights();
+        let event = |f: usize| (56..=64).contains(&f);
+        assert!(
+            (0..t).all(|f| (weight[f][0] < 0.3) == event(f) && weight[f][1] > 0.5),
+            "a step back at the blink's frames only: {weight:?}"
+        );
+        assert!(weight
+            .iter()
+            .all(|r| r.iter().all(|&v| v > 0.0 && v <= 1.0)));
+        let (w, stats) = events.solve(&per_frame);
+        assert!(stats.kkt < 1e-9, "KKT {}", stats.kkt);
+        assert!(
+            w[60][0] > w_plain[60][0] + 0.01,
+            "peak {} against {} without the event weights (per frame {})",
+            w[60][0],
+            w_plain[60][0],
+            per_frame[60][0]
+        );
     }
 
     #[test]

@@ -84,13 +84,19 @@ def check_block(doc, b):
     if linked and lam > 0:
         idx = np.array(linked)
         r = W[idx + 1] - 2 * W[idx] + W[idx - 1]
-        cost = cost + lam * cp.sum(cp.huber(r, b["delta"]))
+        cost = cost + lam * cp.sum(cp.multiply(residual_weights(b, T, D)[idx], cp.huber(r, b["delta"])))
     ref = solve(cp.Problem(cp.Minimize(cost), [W >= lo, W <= hi]))
     ours = np.array(b["solution"])
     t_diff = float(np.abs(W.value - ours).max())
     W.value = ours
     t_gap = (cost.value - ref) / max(1.0, abs(ref))
     return pf_diff, pf_gap, t_diff, t_gap, kkt(b, terms, ours, linked)
+
+
+def residual_weights(b, T, D):
+    """λ's factor per residual (frame, channel): fdls lowers it at fast events."""
+    w = b.get("lambda_weights") or []
+    return np.array(w) if len(w) else np.ones((T, D))
 
 
 def kkt(b, terms, w, linked):
@@ -103,9 +109,10 @@ def kkt(b, terms, w, linked):
         g[f] = 2 * A.T @ (ws * (A @ w[f] - y)) + 2 * b["alpha"] * (w[f] - wn[f]) + b["l1"]
         scale = max(scale, float(np.abs(2 * A.T @ (ws * y)).max()))
     lam, d = b["lambda"], b["delta"]
+    omega = residual_weights(b, *w.shape)
     for f in linked:
         r = w[f + 1] - 2 * w[f] + w[f - 1]
-        s = lam * np.where(np.abs(r) <= d, 2 * r, 2 * d * np.sign(r))
+        s = lam * omega[f] * np.where(np.abs(r) <= d, 2 * r, 2 * d * np.sign(r))
         g[f - 1] += s
         g[f] -= 2 * s
         g[f + 1] += s
