@@ -1120,28 +1120,39 @@ mod tests {
         huber_per_s2: 40.0,
     };
 
-    #[test]
-    fn the_temporal_solve_is_optimal_smooths_jitter_and_keeps_a_blink() {
-        let p = puppet();
-        let data = DataTerm::new(&p, &[1.0; 4]);
-        let (frames, x, w_net) = blink_shot(&p);
+    /// A blink shot's per-frame refinement and its temporal problem, smoothed for `fps`.
+    fn blink_problem<'a>(
+        data: &'a DataTerm<'a>,
+        (frames, x, w_net): &'a (Vec<f64>, Track, Vec<Vec<f64>>),
+        fps: f64,
+    ) -> (Vec<Vec<f64>>, TemporalProblem<'a>) {
         let t = frames.len();
         let bounds = (vec![vec![0.0; 3]; t], vec![vec![1.0; 3]; t]);
         let per_frame = super::super::refine::refine_track(
-            &data,
-            &x,
-            &w_net,
+            data,
+            x,
+            w_net,
             &BLINK_PRIOR,
             (&bounds.0, &bounds.1),
         );
         let problem = TemporalProblem::new(
-            &data,
-            &frames,
-            (&x, &w_net),
+            data,
+            frames,
+            (x, w_net),
             bounds,
             BLINK_PRIOR,
-            BLINK_SMOOTHING.per_frame(60.0),
+            BLINK_SMOOTHING.per_frame(fps),
         );
+        (per_frame, problem)
+    }
+
+    #[test]
+    fn the_temporal_solve_is_optimal_smooths_jitter_and_keeps_a_blink() {
+        let p = puppet();
+        let data = DataTerm::new(&p, &[1.0; 4]);
+        let shot = blink_shot(&p);
+        let t = shot.0.len();
+        let (per_frame, problem) = blink_problem(&data, &shot, 60.0);
         let (w, stats) = problem.solve(&per_frame);
         assert!(stats.kkt < 1e-9, "KKT {}", stats.kkt);
         assert!(stats.objective <= problem.objective(&per_frame));
@@ -1181,24 +1192,9 @@ mod tests {
         let p = puppet();
         let data = DataTerm::new(&p, &[1.0; 4]);
         // A 24 fps blink: closed and open again in five frames.
-        let (frames, x, w_net) = blink_shot_of_width(&p, 2.5);
-        let t = frames.len();
-        let bounds = (vec![vec![0.0; 3]; t], vec![vec![1.0; 3]; t]);
-        let per_frame = super::super::refine::refine_track(
-            &data,
-            &x,
-            &w_net,
-            &BLINK_PRIOR,
-            (&bounds.0, &bounds.1),
-        );
-        let plain = TemporalProblem::new(
-            &data,
-            &frames,
-            (&x, &w_net),
-            bounds,
-            BLINK_PRIOR,
-            BLINK_SMOOTHING.per_frame(24.0),
-        );
+        let shot = blink_shot_of_width(&p, 2.5);
+        let t = shot.0.len();
+        let (per_frame, plain) = blink_problem(&data, &shot, 24.0);
         let (w_plain, _) = plain.solve(&per_frame);
         let events = plain.with_event_weights(&per_frame);
         let weight = events.weights();
