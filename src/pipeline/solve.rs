@@ -663,8 +663,7 @@ impl Refiner<'_> {
         let per_frame = w.clone();
         check_interrupted()?;
         let smoothed = idx.len() >= 3 && lambda > 0.0;
-        let mut event_weights = Vec::new();
-        if smoothed {
+        let event_weights = if smoothed {
             let problem = TemporalProblem::new(
                 &self.data,
                 &track.frames,
@@ -692,8 +691,10 @@ impl Refiner<'_> {
                 );
             }
             w = smooth;
-            event_weights = problem.weights().to_vec();
-        }
+            problem.weights().to_vec()
+        } else {
+            Vec::new()
+        };
         let lambda = if smoothed { lambda } else { 0.0 };
         self.record(
             &track,

@@ -116,7 +116,7 @@ pub struct TemporalProblem<'a> {
     /// (jitter 4–5× the truth's at 24 fps against 1.2–1.5×).
     lambda: f64,
     /// Per residual (frame f, channel c), the factor on λ: 1 but where the
-    /// per-frame solve shows a fast event ([`event_weights`]).
+    /// per-frame solve shows a fast event ([`Self::with_event_weights`]).
     weight: Vec<Vec<f64>>,
     delta: f64,
 }
