@@ -20,7 +20,7 @@ use crate::rig::animation::WeightAnimation;
 use crate::solve::learned::{jaw_override, predict_track};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
-use crate::solve::refine::{refine_track, DataTerm, Prior};
+use crate::solve::refine::{refine_track, refine_track_from, DataTerm, Prior};
 use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions, Stabilise};
 use crate::solve::stabilise::{self, Restabiliser};
 use crate::solve::temporal::{self, Block, Smoothing, TemporalProblem};
@@ -656,7 +656,7 @@ impl Refiner<'_> {
                 if round == 0 {
                     w_net = self.networks(&track, &rows)?;
                 }
-                w = refine_track(&self.data, &track.x, &w_net, &self.r.prior, (&lo, &hi));
+                w = refine_track_from(&self.data, &track.x, &w_net, &w, &self.r.prior, (&lo, &hi));
             }
         }
         let (lambda, delta) = self.r.smoothing.per_frame(fps);
@@ -676,8 +676,9 @@ impl Refiner<'_> {
             let started = Instant::now();
             let (smooth, stats) = problem.solve(&w);
             log::debug!(
-                "temporal solve of {} frames: {} Newton iterations, KKT {:.1e}, {:.3} s",
+                "temporal solve of {} frames: {} ADMM + {} Newton iterations, KKT {:.1e}, {:.3} s",
                 idx.len(),
+                stats.splitting_iterations,
                 stats.iterations,
                 stats.kkt,
                 started.elapsed().as_secs_f64()

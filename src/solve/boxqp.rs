@@ -2,10 +2,9 @@
 //!
 //!   min ½ wᵀHw − gᵀw   s.t.  lo ≤ w ≤ hi
 //!
-//! (for Eq. 2, H = BᵀB and g = Bᵀ(x − b0)). A primal active-set method: each
-//! iteration solves the equality-constrained problem on the free variables by
-//! Cholesky, steps to the first bound it meets, or frees the variable whose
-//! multiplier has the wrong sign. It terminates at a point satisfying the KKT
+//! (for Eq. 2, H = BᵀB and g = Bᵀ(x − b0)). Projected Newton steps on the
+//! free variables (solved by Cholesky), finished where needed by a primal
+//! active-set method. It terminates at a point satisfying the KKT
 //! conditions to rounding, which `kkt_violation` measures.
 //!
 //! H may be singular (e.g. four eye-look channels moving a single pupil
@@ -139,7 +138,18 @@ fn worst_multiplier(grad: &DVector<f64>, state: &[State], tol: f64) -> Option<us
     worst
 }
 
+/// Projected Newton steps before the active-set method takes over.
+const NEWTON_STEPS: usize = 12;
+
 /// Solves the box QP from the warm start `w0` (clamped into the box).
+///
+/// Projected Newton first: each step frees every variable but those on a
+/// bound that the gradient pushes out, jumps to the optimum of that
+/// subspace and projects (backtracking where that does not descend), so a
+/// warm start whose active set is off by ten variables is fixed in a step
+/// or two, where the active-set method frees one variable per step. It
+/// stops at the subspace optimum whose bound variables all keep their
+/// multipliers' sign. Should it stall, the active-set method finishes.
 pub fn solve(
     h: &DMatrix<f64>,
     g: &DVector<f64>,
@@ -150,7 +160,79 @@ pub fn solve(
     let n = g.len();
     let mean_diag = (0..n).map(|i| h[(i, i)]).sum::<f64>() / n.max(1) as f64;
     let ridge = 1e-9 * mean_diag.max(1e-300);
+    let tol = 1e-12 * (g.amax().max(mean_diag) + 1e-300);
+    let value = |w: &DVector<f64>| 0.5 * w.dot(&(h * w)) - g.dot(w);
     let mut w = DVector::from_iterator(n, (0..n).map(|i| w0[i].clamp(lo[i], hi[i])));
+    let mut f0 = value(&w);
+    let mut optimum_of: Option<Vec<usize>> = None;
+    let mut iterations = 0;
+    loop {
+        let grad = h * &w - g;
+        // On a bound and not pushed off it by more than the tolerance: held.
+        let state: Vec<State> = (0..n)
+            .map(|i| {
+                if w[i] <= lo[i] && grad[i] > -tol {
+                    State::Lower
+                } else if w[i] >= hi[i] && grad[i] < tol {
+                    State::Upper
+                } else {
+                    State::Free
+                }
+            })
+            .collect();
+        let free: Vec<usize> = (0..n).filter(|&i| state[i] == State::Free).collect();
+        if optimum_of.as_ref() == Some(&free) {
+            return BoxQpResult { w, iterations };
+        }
+        if iterations >= NEWTON_STEPS {
+            break;
+        }
+        iterations += 1;
+        let z = subspace_optimum(h, g, &w, &state, &free, ridge);
+        if free.iter().all(|&i| z[i] >= lo[i] && z[i] <= hi[i]) {
+            // Inside the box: the subspace optimum itself.
+            f0 = value(&z);
+            w = z;
+            optimum_of = Some(free);
+            continue;
+        }
+        optimum_of = None;
+        let mut t = 1.0;
+        let moved = loop {
+            let wt = DVector::from_iterator(
+                n,
+                (0..n).map(|i| (w[i] + t * (z[i] - w[i])).clamp(lo[i], hi[i])),
+            );
+            let ft = value(&wt);
+            if ft < f0 {
+                (w, f0) = (wt, ft);
+                break true;
+            }
+            t *= 0.5;
+            if t < 1e-10 {
+                break false;
+            }
+        };
+        if !moved {
+            break;
+        }
+    }
+    active_set(h, g, (lo, hi), w, (ridge, tol), iterations)
+}
+
+/// The primal active-set method from the feasible `w`: each iteration
+/// solves the equality-constrained problem on the free variables, steps to
+/// the first bound it meets, or frees the variable whose multiplier has the
+/// wrong sign most. It terminates at the KKT conditions to rounding.
+fn active_set(
+    h: &DMatrix<f64>,
+    g: &DVector<f64>,
+    (lo, hi): (&[f64], &[f64]),
+    mut w: DVector<f64>,
+    (ridge, tol): (f64, f64),
+    mut iterations: usize,
+) -> BoxQpResult {
+    let n = g.len();
     let mut state: Vec<State> = (0..n)
         .map(|i| {
             if w[i] <= lo[i] {
@@ -162,10 +244,7 @@ pub fn solve(
             }
         })
         .collect();
-    let gscale = g.amax().max(mean_diag) + 1e-300;
-    let tol = 1e-12 * gscale;
-    let max_iter = 20 * n + 20;
-    let mut iterations = 0;
+    let max_iter = iterations + 20 * n + 20;
     while iterations < max_iter {
         iterations += 1;
         let free: Vec<usize> = (0..n).filter(|&i| state[i] == State::Free).collect();
@@ -240,6 +319,11 @@ mod tests {
             // Warm start from elsewhere reaches the same optimum (strictly convex here).
             let r2 = solve(&h, &g, &lo, &hi, &vec![1.0; n]);
             assert!((&r.w - &r2.w).amax() < 1e-7);
+            // So does the active-set method alone, the projected Newton steps' fallback.
+            let tol = 1e-12 * g.amax().max(h.diagonal().mean());
+            let ridge = 1e-9 * h.diagonal().mean();
+            let r3 = active_set(&h, &g, (&lo, &hi), DVector::zeros(n), (ridge, tol), 0);
+            assert!((&r.w - &r3.w).amax() < 1e-7, "trial {trial}");
         }
     }
 

@@ -96,6 +96,12 @@ impl<'a> DataTerm<'a> {
         self.basis.ncols()
     }
 
+    /// The data term's Hessian with every marker seen, Σ_m B_mᵀB_m/s_m²:
+    /// of a linear puppet, every frame's `a` is this less its occluded markers'.
+    pub fn all_markers_hessian(&self) -> &DMatrix<f64> {
+        &self.h_all
+    }
+
     /// The linear basis at the markers (rows x0 y0 z0 x1 ...).
     pub fn basis(&self) -> &DMatrix<f64> {
         &self.basis
@@ -330,13 +336,28 @@ pub fn refine_track(
     x: &[Vec<Option<[f64; 3]>>],
     w_net: &[Vec<f64>],
     prior: &Prior,
+    bounds: (&[Vec<f64>], &[Vec<f64>]),
+) -> Vec<Vec<f64>> {
+    refine_track_from(data, x, w_net, w_net, prior, bounds)
+}
+
+/// [`refine_track`] started from `start` (e.g. the last round's solution
+/// after the markers were re-stabilised): the same optimum, since each
+/// frame's problem is strictly convex, but its active set is nearly known,
+/// so it takes a few active-set steps instead of ~14.
+pub fn refine_track_from(
+    data: &DataTerm,
+    x: &[Vec<Option<[f64; 3]>>],
+    w_net: &[Vec<f64>],
+    start: &[Vec<f64>],
+    prior: &Prior,
     (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
 ) -> Vec<Vec<f64>> {
     (0..x.len())
         .into_par_iter()
         .map(|f| {
-            let start: Vec<f64> = (0..w_net[f].len())
-                .map(|c| w_net[f][c].clamp(lo[f][c], hi[f][c]))
+            let start: Vec<f64> = (0..start[f].len())
+                .map(|c| start[f][c].clamp(lo[f][c], hi[f][c]))
                 .collect();
             refine_frame(data, &x[f], &w_net[f], &start, prior, (&lo[f], &hi[f]))
         })

@@ -30,6 +30,8 @@ use super::refine::{DataTerm, Prior, Quadratic};
 use crate::base::frames::Frame;
 use crate::capture::MarkerFrame;
 
+mod splitting;
+
 /// The temporal term, in physical units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Smoothing {
@@ -126,6 +128,8 @@ pub struct TemporalProblem<'a> {
 pub struct TemporalStats {
     /// Newton iterations (over all linearisations).
     pub iterations: usize,
+    /// ADMM iterations of the fast start (linear puppets; 0 otherwise).
+    pub splitting_iterations: usize,
     /// The largest KKT violation at the end, relative to the gradient's scale.
     pub kkt: f64,
     /// The objective at the end.
@@ -262,12 +266,35 @@ impl<'a> TemporalProblem<'a> {
             .collect()
     }
 
+    /// The ADMM start of a linear puppet's solve from `w`, with its iterations.
+    fn splitting_start(
+        &self,
+        quads: &[Quadratic],
+        w: &[Vec<f64>],
+    ) -> Option<(Vec<Vec<f64>>, usize)> {
+        let mut a_bar = self.data.all_markers_hessian().clone();
+        for i in 0..a_bar.nrows() {
+            a_bar[(i, i)] += self.prior.alpha;
+        }
+        let started = std::time::Instant::now();
+        let out = splitting::admm_start(self, quads, &a_bar, w);
+        log::trace!("ADMM start: {:.3} s", started.elapsed().as_secs_f64());
+        out
+    }
+
     /// Solves from the feasible start `start` (e.g. the per-frame refinement).
     pub fn solve(&self, start: &[Vec<f64>]) -> (Vec<Vec<f64>>, TemporalStats) {
+        self.solve_with(start, true)
+    }
+
+    /// [`Self::solve`], with the ADMM start on a linear puppet or without.
+    fn solve_with(&self, start: &[Vec<f64>], splitting: bool) -> (Vec<Vec<f64>>, TemporalStats) {
         let mut w = start.to_vec();
         let mut iterations = 0;
+        let mut splitting_iterations = 0;
         let mut stats = TemporalStats {
             iterations: 0,
+            splitting_iterations: 0,
             kkt: 0.0,
             objective: self.objective(&w),
         };
@@ -287,7 +314,19 @@ impl<'a> TemporalProblem<'a> {
                 // Two steps settle most of the active set; the Huber pass finishes it.
                 max_iterations: 2,
             };
-            let (smooth, it0, _) = warm.minimise(&w);
+            // On a linear puppet ADMM gets there far cheaper (see `splitting`).
+            let fast =
+                (splitting && self.data.is_linear()).then(|| self.splitting_start(&warm.quads, &w));
+            let (smooth, it0) = match fast.flatten() {
+                Some((smooth, n)) => {
+                    splitting_iterations = n;
+                    (smooth, 0)
+                }
+                None => {
+                    let (smooth, it0, _) = warm.minimise(&w);
+                    (smooth, it0)
+                }
+            };
             let model = Model {
                 delta: self.delta,
                 max_iterations: 100,
@@ -299,6 +338,7 @@ impl<'a> TemporalProblem<'a> {
             if self.data.is_linear() {
                 stats = TemporalStats {
                     iterations,
+                    splitting_iterations,
                     kkt,
                     objective: f_next,
                 };
@@ -312,6 +352,7 @@ impl<'a> TemporalProblem<'a> {
             w = next;
             stats = TemporalStats {
                 iterations,
+                splitting_iterations,
                 kkt,
                 objective: f_next,
             };
@@ -1185,6 +1226,32 @@ mod tests {
             .map(|f| (w[f + 1][1] - 2.0 * w[f][1] + w[f - 1][1]).abs())
             .fold(0.0, f64::max);
         assert!(kink < 0.02, "kink {kink}");
+    }
+
+    #[test]
+    fn the_admm_start_ends_at_the_same_optimum_in_fewer_newton_steps() {
+        let p = puppet();
+        let data = DataTerm::new(&p, &[1.0; 4]);
+        // 24 fps: a blink of five frames, and the occlusion of frames 30-45.
+        let shot = blink_shot_of_width(&p, 2.5);
+        let (per_frame, problem) = blink_problem(&data, &shot, 24.0);
+        let problem = problem.with_event_weights(&per_frame);
+        let (fast, fast_stats) = problem.solve_with(&per_frame, true);
+        let (plain, plain_stats) = problem.solve_with(&per_frame, false);
+        assert!(fast_stats.splitting_iterations > 0 && plain_stats.splitting_iterations == 0);
+        assert!(fast_stats.kkt < 1e-12, "KKT {}", fast_stats.kkt);
+        let diff = fast
+            .iter()
+            .zip(&plain)
+            .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()))
+            .fold(0.0, f64::max);
+        assert!(diff < 1e-9, "the same optimum: {diff:.1e} apart");
+        assert!(
+            fast_stats.iterations < plain_stats.iterations,
+            "{} Newton steps after ADMM against {} alone",
+            fast_stats.iterations,
+            plain_stats.iterations
+        );
     }
 
     #[test]

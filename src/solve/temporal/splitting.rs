@@ -1,0 +1,427 @@
+//! The fast start of the temporal solve on a linear puppet: ADMM on the
+//! same objective, whose every linear solve is 53 scalar pentadiagonal ones.
+//!
+//! Split w = z₁ (the bounds) and D²w = z₂ (the Huber residuals). The
+//! w-update's system is blockdiag(2A_f + ρ₁) + ρ₂D²ᵀD². Every frame of a
+//! linear puppet shares one Hessian Ā (all markers seen) but the frames
+//! with occluded markers, whose A_f = Ā − E_f (E_f ⪰ 0). Adding the proximal
+//! term ‖w − wᵏ‖²_{2E} (semi-proximal ADMM, still convergent to the
+//! optimum) makes the system blockdiag(2Ā + ρ₁) + ρ₂D²ᵀD² on every frame;
+//! in the eigenvectors of 2Ā it falls apart into one pentadiagonal system
+//! per eigenvector, factored once. An iteration costs two T×C×C products,
+//! where a Newton step of the exact solve costs a block-banded
+//! factorisation (~30× more).
+//!
+//! ADMM converges only linearly, so it is a start, not the answer: it runs
+//! until the bound and Huber regions have settled, and the projected Newton
+//! method of the parent module finishes from there to the exact optimum,
+//! typically in one or two steps instead of ~25 (sh060).
+
+use nalgebra::{DMatrix, SymmetricEigen};
+
+use super::{gemm_into, TemporalProblem};
+use crate::solve::refine::Quadratic;
+
+/// ρ₁ is √(e_min·e_max) of the eigenvalues of 2Ā (the geometric middle of
+/// the data term's curvatures); ρ₂ = this × ρ₁. Validated on sh010, sh040
+/// and sh060: the regions settle in 100–150 iterations for 0.1, 2–3× slower
+/// for 0.03 or 1.
+const RHO_HUBER: f64 = 0.1;
+/// Over-relaxation (1.5–1.8 is the usual range).
+const RELAX: f64 = 1.6;
+/// Iterations between checks of the regions.
+const CHECK_EVERY: usize = 10;
+/// The most iterations: past this the Newton finish does the rest anyway.
+const MAX_ITERATIONS: usize = 400;
+
+/// The LDLᵀ factors of the pentadiagonal systems (e_k + ρ₁)I + ρ₂D²ᵀD², one
+/// per eigenvector k, stored frame-major (frame f, system k at f·K + k) so
+/// that one solve runs all K systems side by side: the substitutions are a
+/// chain in f, and K independent chains vectorise where one would stall.
+struct Pentadiagonals {
+    k: usize,
+    /// L_{f,f−1}, L_{f,f−2} and the pivots' reciprocals.
+    l1: Vec<f64>,
+    l2: Vec<f64>,
+    inv_d: Vec<f64>,
+}
+
+impl Pentadiagonals {
+    /// Factors shift_k·I + `band` for every shift (`band`: per frame the
+    /// main, first and second diagonals of a symmetric positive semidefinite
+    /// matrix; every shift positive).
+    fn factor(shifts: &[f64], band: &[[f64; 3]]) -> Pentadiagonals {
+        let (t, k) = (band.len(), shifts.len());
+        let (mut l1, mut l2, mut d) = (vec![0.0; t * k], vec![0.0; t * k], vec![0.0; t * k]);
+        for f in 0..t {
+            for (j, &shift) in shifts.iter().enumerate() {
+                let i = f * k + j;
+                if f >= 2 {
+                    l2[i] = band[f - 2][2] / d[i - 2 * k];
+                }
+                if f >= 1 {
+                    let mut v = band[f - 1][1];
+                    if f >= 2 {
+                        v -= l2[i] * l1[i - k] * d[i - 2 * k];
+                    }
+                    l1[i] = v / d[i - k];
+                }
+                let mut v = shift + band[f][0];
+                if f >= 1 {
+                    v -= l1[i] * l1[i] * d[i - k];
+                }
+                if f >= 2 {
+                    v -= l2[i] * l2[i] * d[i - 2 * k];
+                }
+                d[i] = v;
+            }
+        }
+        let inv_d = d.iter().map(|v| 1.0 / v).collect();
+        Pentadiagonals { k, l1, l2, inv_d }
+    }
+
+    /// Solves every system in place: `y` frame-major like the factors.
+    fn solve(&self, y: &mut [f64]) {
+        let k = self.k;
+        let t = y.len() / k;
+        for f in 1..t {
+            let (done, row) = y.split_at_mut(f * k);
+            let row = &mut row[..k];
+            let prev = &done[(f - 1) * k..];
+            let (l1, l2) = (&self.l1[f * k..(f + 1) * k], &self.l2[f * k..(f + 1) * k]);
+            if f >= 2 {
+                let prev2 = &done[(f - 2) * k..(f - 1) * k];
+                for j in 0..k {
+                    row[j] -= l1[j] * prev[j] + l2[j] * prev2[j];
+                }
+            } else {
+                for j in 0..k {
+                    row[j] -= l1[j] * prev[j];
+                }
+            }
+        }
+        for (v, inv) in y.iter_mut().zip(&self.inv_d) {
+            *v *= inv;
+        }
+        for f in (0..t.saturating_sub(1)).rev() {
+            let (row, later) = y.split_at_mut((f + 1) * k);
+            let row = &mut row[f * k..];
+            let l1 = &self.l1[(f + 1) * k..(f + 2) * k];
+            if f + 2 < t {
+                let l2 = &self.l2[(f + 2) * k..(f + 3) * k];
+                for j in 0..k {
+                    row[j] -= l1[j] * later[j] + l2[j] * later[k + j];
+                }
+            } else {
+                for j in 0..k {
+                    row[j] -= l1[j] * later[j];
+                }
+            }
+        }
+    }
+}
+
+/// The fixed parts of the splitting: the eigenvectors of 2Ā, one
+/// pentadiagonal factor per eigenvector, and every per-residual constant,
+/// column-major (channel c, frame f at c·T + f) like the iterates.
+struct Splitting<'p, 'a> {
+    p: &'p TemporalProblem<'a>,
+    t: usize,
+    d: usize,
+    rho1: f64,
+    rho2: f64,
+    v: DMatrix<f64>,
+    factors: Pentadiagonals,
+    /// 2E_f = 2(Ā − A_f) on the frames with occluded markers.
+    deficit: Vec<(usize, DMatrix<f64>)>,
+    /// The frames whose second difference is penalised.
+    linked: Vec<usize>,
+    b2: Vec<f64>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    /// The Huber prox per residual: z = shrink·v inside δ, v ∓ shift beyond.
+    shrink: Vec<f64>,
+    shift: Vec<f64>,
+}
+
+/// The ADMM iterates: w, the splits z₁ = w and z₂ = D²w, their scaled duals.
+struct Iterates {
+    w: DMatrix<f64>,
+    z1: Vec<f64>,
+    u1: Vec<f64>,
+    z2: Vec<f64>,
+    u2: Vec<f64>,
+    rhs: DMatrix<f64>,
+    /// The right-hand side in the eigenvectors, transposed (K × T: frame-major).
+    y: DMatrix<f64>,
+}
+
+impl<'p, 'a> Splitting<'p, 'a> {
+    fn new(p: &'p TemporalProblem<'a>, quads: &[Quadratic], a_bar: &DMatrix<f64>) -> Option<Self> {
+        let (t, d) = (quads.len(), a_bar.nrows());
+        let eig = SymmetricEigen::new(a_bar * 2.0);
+        let (e_min, e_max) = eig
+            .eigenvalues
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
+                (lo.min(e), hi.max(e))
+            });
+        if e_min.is_nan() || e_min <= 1e-12 * e_max {
+            return None;
+        }
+        let rho1 = (e_min * e_max).sqrt();
+        let rho2 = RHO_HUBER * rho1;
+        let linked: Vec<usize> = (0..t).filter(|&f| p.link[f]).collect();
+        // ρ₂D²ᵀD², the same in every eigenvector: main, first and second diagonals.
+        let mut band = vec![[0.0; 3]; t];
+        for &f in &linked {
+            band[f - 1][0] += rho2;
+            band[f][0] += 4.0 * rho2;
+            band[f + 1][0] += rho2;
+            band[f - 1][1] -= 2.0 * rho2;
+            band[f][1] -= 2.0 * rho2;
+            band[f - 1][2] += rho2;
+        }
+        let shifts: Vec<f64> = eig.eigenvalues.iter().map(|&e| e + rho1).collect();
+        let factors = Pentadiagonals::factor(&shifts, &band);
+        let deficit = (0..t)
+            .filter_map(|f| {
+                let e = (a_bar - &quads[f].a) * 2.0;
+                (e.amax() > 1e-12 * a_bar.amax()).then_some((f, e))
+            })
+            .collect();
+        let column_major = |value: &dyn Fn(usize, usize) -> f64| -> Vec<f64> {
+            (0..d)
+                .flat_map(|c| (0..t).map(move |f| (c, f)))
+                .map(|(c, f)| value(f, c))
+                .collect()
+        };
+        let lam = |f: usize, c: usize| if p.link[f] { p.lam(f, c) } else { 0.0 };
+        Some(Splitting {
+            p,
+            t,
+            d,
+            rho1,
+            rho2,
+            v: eig.eigenvectors,
+            factors,
+            deficit,
+            linked,
+            b2: column_major(&|f, c| 2.0 * quads[f].b[c]),
+            lo: column_major(&|f, c| p.lo[f][c]),
+            hi: column_major(&|f, c| p.hi[f][c]),
+            shrink: column_major(&|f, c| rho2 / (2.0 * lam(f, c) + rho2)),
+            shift: column_major(&|f, c| 2.0 * lam(f, c) * p.delta / rho2),
+        })
+    }
+
+    /// D²w, column-major (0 where the residual does not exist).
+    fn second_difference(&self, w: &[f64]) -> Vec<f64> {
+        let t = self.t;
+        let mut out = vec![0.0; w.len()];
+        for c in 0..self.d {
+            let (col, dst) = (&w[c * t..(c + 1) * t], &mut out[c * t..(c + 1) * t]);
+            for &f in &self.linked {
+                dst[f] = col[f + 1] - 2.0 * col[f] + col[f - 1];
+            }
+        }
+        out
+    }
+
+    fn start(&self, start: &[Vec<f64>]) -> Iterates {
+        let (t, d) = (self.t, self.d);
+        let w = DMatrix::from_fn(t, d, |f, c| start[f][c]);
+        let z2 = self.second_difference(w.as_slice());
+        Iterates {
+            z1: w.as_slice().to_vec(),
+            u1: vec![0.0; t * d],
+            u2: vec![0.0; t * d],
+            z2,
+            w,
+            rhs: DMatrix::zeros(t, d),
+            y: DMatrix::zeros(d, t),
+        }
+    }
+
+    /// The w-update: its right-hand side, into the eigenvectors, one
+    /// pentadiagonal solve each, back.
+    fn update_w(&self, s: &mut Iterates) {
+        let t = self.t;
+        let rhs = s.rhs.as_mut_slice();
+        for (i, r) in rhs.iter_mut().enumerate() {
+            *r = self.b2[i] + self.rho1 * (s.z1[i] - s.u1[i]);
+        }
+        for c in 0..self.d {
+            let o = c * t;
+            for &f in &self.linked {
+                let v = self.rho2 * (s.z2[o + f] - s.u2[o + f]);
+                rhs[o + f - 1] += v;
+                rhs[o + f] -= 2.0 * v;
+                rhs[o + f + 1] += v;
+            }
+        }
+        // The proximal term: 2E_f wᵏ on the frames with occluded markers.
+        for (f, e) in &self.deficit {
+            let ew = e * s.w.row(*f).transpose();
+            for (c, v) in ew.iter().enumerate() {
+                rhs[c * t + f] += v;
+            }
+        }
+        // yᵀ = Vᵀ rhsᵀ, so that each frame's K values lie together.
+        gemm_into(&mut s.y, 0.0, (&self.v, true), (&s.rhs, true), 1.0);
+        self.factors.solve(s.y.as_mut_slice());
+        gemm_into(&mut s.w, 0.0, (&s.y, true), (&self.v, true), 1.0);
+    }
+
+    /// The relaxed updates of the two splits and their scaled duals.
+    fn update_splits(&self, s: &mut Iterates) {
+        let w = s.w.as_slice();
+        let bounds = self.lo.iter().zip(&self.hi);
+        for (((&w, z1), u1), (&lo, &hi)) in w.iter().zip(&mut s.z1).zip(&mut s.u1).zip(bounds) {
+            let w1 = RELAX * w + (1.0 - RELAX) * *z1;
+            let z = (w1 + *u1).clamp(lo, hi);
+            *u1 += w1 - z;
+            *z1 = z;
+        }
+        let dw = self.second_difference(w);
+        for c in 0..self.d {
+            for &f in &self.linked {
+                let i = c * self.t + f;
+                let w2 = RELAX * dw[i] + (1.0 - RELAX) * s.z2[i];
+                let z = huber_prox(w2 + s.u2[i], self.shrink[i], self.shift[i], self.p.delta);
+                s.u2[i] += w2 - z;
+                s.z2[i] = z;
+            }
+        }
+    }
+
+    /// The bound and Huber regions of z₁: which variables sit on a bound and
+    /// which residuals are in their linear part. ADMM stops once they hold.
+    fn regions(&self, z1: &[f64]) -> Vec<u8> {
+        let dz = self.second_difference(z1);
+        (0..z1.len())
+            .map(|i| {
+                u8::from(z1[i] <= self.lo[i])
+                    + 2 * u8::from(z1[i] >= self.hi[i])
+                    + 4 * u8::from(dz[i].abs() > self.p.delta)
+            })
+            .collect()
+    }
+}
+
+/// Runs ADMM on `p` (a linear puppet: `quads` its frames' quadratics, prior
+/// included; `a_bar` the Hessian with every marker seen, prior included)
+/// from the feasible `start`. Returns a feasible point near the optimum and
+/// the iterations taken, or `None` where the data term is not positive
+/// definite (the Newton solve alone handles that).
+pub(super) fn admm_start(
+    p: &TemporalProblem,
+    quads: &[Quadratic],
+    a_bar: &DMatrix<f64>,
+    start: &[Vec<f64>],
+) -> Option<(Vec<Vec<f64>>, usize)> {
+    let split = Splitting::new(p, quads, a_bar)?;
+    let mut s = split.start(start);
+    let mut last = split.regions(&s.z1);
+    let mut steady = 0;
+    let mut it = 0;
+    while it < MAX_ITERATIONS {
+        it += 1;
+        split.update_w(&mut s);
+        split.update_splits(&mut s);
+        if it % CHECK_EVERY == 0 {
+            let now = split.regions(&s.z1);
+            steady = if now == last { steady + 1 } else { 0 };
+            last = now;
+            // Two checks in a row with the same regions: the Newton finish
+            // has the right active set (it fixes what is left if not).
+            if steady >= 2 {
+                break;
+            }
+        }
+    }
+    let t = split.t;
+    let out = (0..t)
+        .map(|f| (0..split.d).map(|c| s.z1[c * t + f]).collect())
+        .collect();
+    Some((out, it))
+}
+
+/// argmin_z λ·H_δ(z) + ρ/2 (z − v)², with H_δ(z) = z² inside δ and
+/// 2δ|z| − δ² beyond, from its two constants: `shrink` = ρ/(2λ + ρ) and
+/// `shift` = 2λδ/ρ.
+fn huber_prox(v: f64, shrink: f64, shift: f64, delta: f64) -> f64 {
+    let inside = shrink * v;
+    if inside.abs() <= delta {
+        inside
+    } else {
+        v - shift * v.signum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pentadiagonal_factor_solves_its_system() {
+        // A random-ish SPD pentadiagonal system: compare with a dense solve.
+        let t = 9;
+        let band: Vec<[f64; 3]> = (0..t)
+            .map(|i| [6.0 + i as f64 * 0.1, -1.5 + 0.05 * i as f64, 0.4])
+            .collect();
+        let shift = 0.7;
+        let mut dense = DMatrix::zeros(t, t);
+        for i in 0..t {
+            dense[(i, i)] = shift + band[i][0];
+            if i + 1 < t {
+                dense[(i, i + 1)] = band[i][1];
+                dense[(i + 1, i)] = band[i][1];
+            }
+            if i + 2 < t {
+                dense[(i, i + 2)] = band[i][2];
+                dense[(i + 2, i)] = band[i][2];
+            }
+        }
+        let rhs: Vec<f64> = (0..t).map(|i| (i as f64 * 0.7).sin()).collect();
+        // Three systems side by side (shifts 0.7, 1.7, 2.7), frame-major.
+        let shifts = [shift, shift + 1.0, shift + 2.0];
+        let mut x: Vec<f64> = rhs.iter().flat_map(|&r| [r, 2.0 * r, -r]).collect();
+        Pentadiagonals::factor(&shifts, &band).solve(&mut x);
+        for (j, scale) in [1.0, 2.0, -1.0].into_iter().enumerate() {
+            let mut m = dense.clone();
+            for i in 0..t {
+                m[(i, i)] += j as f64;
+            }
+            let b = nalgebra::DVector::from_iterator(t, rhs.iter().map(|r| scale * r));
+            let want = m.cholesky().unwrap().solve(&b);
+            for i in 0..t {
+                let got = x[i * 3 + j];
+                assert!(
+                    (got - want[i]).abs() < 1e-12,
+                    "system {j}, {i}: {got} vs {}",
+                    want[i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn huber_prox_is_the_minimiser() {
+        let (lam, delta, rho) = (3.0, 0.2, 2.0);
+        for v in [-2.0, -0.5, -0.1, 0.0, 0.05, 0.3, 1.7] {
+            let z = huber_prox(v, rho / (2.0 * lam + rho), 2.0 * lam * delta / rho, delta);
+            let cost = |z: f64| {
+                let h = if z.abs() <= delta {
+                    z * z
+                } else {
+                    2.0 * delta * z.abs() - delta * delta
+                };
+                lam * h + 0.5 * rho * (z - v) * (z - v)
+            };
+            for dz in [-1e-4, 1e-4] {
+                assert!(cost(z) <= cost(z + dz) + 1e-12, "v {v}: z {z}");
+            }
+        }
+    }
+}
