@@ -163,7 +163,6 @@ pub fn solve(
     let tol = 1e-12 * (g.amax().max(mean_diag) + 1e-300);
     let value = |w: &DVector<f64>| 0.5 * w.dot(&(h * w)) - g.dot(w);
     let mut w = DVector::from_iterator(n, (0..n).map(|i| w0[i].clamp(lo[i], hi[i])));
-    let mut f0 = value(&w);
     let mut optimum_of: Option<Vec<usize>> = None;
     let mut iterations = 0;
     loop {
@@ -191,12 +190,12 @@ pub fn solve(
         let z = subspace_optimum(h, g, &w, &state, &free, ridge);
         if free.iter().all(|&i| z[i] >= lo[i] && z[i] <= hi[i]) {
             // Inside the box: the subspace optimum itself.
-            f0 = value(&z);
             w = z;
             optimum_of = Some(free);
             continue;
         }
         optimum_of = None;
+        let f0 = value(&w);
         let mut t = 1.0;
         let moved = loop {
             let wt = DVector::from_iterator(
@@ -205,7 +204,7 @@ pub fn solve(
             );
             let ft = value(&wt);
             if ft < f0 {
-                (w, f0) = (wt, ft);
+                w = wt;
                 break true;
             }
             t *= 0.5;
@@ -218,6 +217,27 @@ pub fn solve(
         }
     }
     active_set(h, g, (lo, hi), w, (ridge, tol), iterations)
+}
+
+/// The primal active-set method alone from the warm start `w0` (clamped
+/// into the box): cheaper than [`solve`] where the start's active set is
+/// right or one variable off, as a neighbouring frame's solution is for the
+/// matching solve (sh010: 27,400 frames/s against 24,400), whose H = BᵀB is
+/// barely regularised, so a projected Newton step over many freed
+/// variables tends to overshoot.
+pub fn solve_active_set(
+    h: &DMatrix<f64>,
+    g: &DVector<f64>,
+    lo: &[f64],
+    hi: &[f64],
+    w0: &[f64],
+) -> BoxQpResult {
+    let n = g.len();
+    let mean_diag = (0..n).map(|i| h[(i, i)]).sum::<f64>() / n.max(1) as f64;
+    let ridge = 1e-9 * mean_diag.max(1e-300);
+    let tol = 1e-12 * (g.amax().max(mean_diag) + 1e-300);
+    let w = DVector::from_iterator(n, (0..n).map(|i| w0[i].clamp(lo[i], hi[i])));
+    active_set(h, g, (lo, hi), w, (ridge, tol), 0)
 }
 
 /// The primal active-set method from the feasible `w`: each iteration

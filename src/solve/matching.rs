@@ -121,8 +121,9 @@ impl<'a> MatchingSolver<'a> {
         warm: &[f64],
         bounds: (&[f64], &[f64]),
     ) -> Vec<f64> {
-        // ½wᵀAw − bᵀw has the minimiser of wᵀAw − 2bᵀw.
-        let w: Vec<f64> = boxqp::solve(&q.a, &q.b, bounds.0, bounds.1, warm)
+        // ½wᵀAw − bᵀw has the minimiser of wᵀAw − 2bᵀw. Warm-started from
+        // the previous frame, the active-set method alone is the fastest.
+        let w: Vec<f64> = boxqp::solve_active_set(&q.a, &q.b, bounds.0, bounds.1, warm)
             .w
             .iter()
             .copied()
