@@ -158,11 +158,8 @@ pub fn solve(
     w0: &[f64],
 ) -> BoxQpResult {
     let n = g.len();
-    let mean_diag = (0..n).map(|i| h[(i, i)]).sum::<f64>() / n.max(1) as f64;
-    let ridge = 1e-9 * mean_diag.max(1e-300);
-    let tol = 1e-12 * (g.amax().max(mean_diag) + 1e-300);
+    let (mut w, ridge, tol) = start(h, g, (lo, hi), w0);
     let value = |w: &DVector<f64>| 0.5 * w.dot(&(h * w)) - g.dot(w);
-    let mut w = DVector::from_iterator(n, (0..n).map(|i| w0[i].clamp(lo[i], hi[i])));
     let mut optimum_of: Option<Vec<usize>> = None;
     let mut iterations = 0;
     loop {
@@ -232,12 +229,24 @@ pub fn solve_active_set(
     hi: &[f64],
     w0: &[f64],
 ) -> BoxQpResult {
+    let (w, ridge, tol) = start(h, g, (lo, hi), w0);
+    active_set(h, g, (lo, hi), w, (ridge, tol), 0)
+}
+
+/// The warm start `w0` clamped into the box, the ridge that keeps a
+/// singular H factorable (1e-9 of its mean diagonal) and the KKT tolerance.
+fn start(
+    h: &DMatrix<f64>,
+    g: &DVector<f64>,
+    (lo, hi): (&[f64], &[f64]),
+    w0: &[f64],
+) -> (DVector<f64>, f64, f64) {
     let n = g.len();
     let mean_diag = (0..n).map(|i| h[(i, i)]).sum::<f64>() / n.max(1) as f64;
     let ridge = 1e-9 * mean_diag.max(1e-300);
     let tol = 1e-12 * (g.amax().max(mean_diag) + 1e-300);
     let w = DVector::from_iterator(n, (0..n).map(|i| w0[i].clamp(lo[i], hi[i])));
-    active_set(h, g, (lo, hi), w, (ridge, tol), 0)
+    (w, ridge, tol)
 }
 
 /// The primal active-set method from the feasible `w`: each iteration
