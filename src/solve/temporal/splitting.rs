@@ -23,10 +23,12 @@ use super::{gemm_into, TemporalProblem};
 use crate::solve::refine::Quadratic;
 
 /// ρ₁ is √(e_min·e_max) of the eigenvalues of 2Ā (the geometric middle of
-/// the data term's curvatures); ρ₂ = this × ρ₁. Validated on sh010, sh040
-/// and sh060: the regions settle in 100–150 iterations for 0.1, 2–3× slower
-/// for 0.03 or 1.
-const RHO_HUBER: f64 = 0.1;
+/// the data term's curvatures); ρ₂ = this × √(2λρ₁), between the Huber
+/// term's curvature 2λ and the data's. Validated on the sh010, sh040 and
+/// sh060 problems (λ 168 and 2,628) and on sh060 smoothed over 1 s (λ
+/// 216,000): a fixed ρ₂ = 0.1ρ₁, as good on sh060, left a quarter more of
+/// the bounds unsettled on the 1 s one and settled sh010's 1.5× slower.
+const RHO_HUBER: f64 = 0.07;
 /// Over-relaxation (1.5–1.8 is the usual range).
 const RELAX: f64 = 1.6;
 /// Iterations between checks of the regions.
@@ -170,7 +172,7 @@ impl<'p, 'a> Splitting<'p, 'a> {
             return None;
         }
         let rho1 = (e_min * e_max).sqrt();
-        let rho2 = RHO_HUBER * rho1;
+        let rho2 = RHO_HUBER * (2.0 * p.lambda * rho1).sqrt();
         let linked: Vec<usize> = (0..t).filter(|&f| p.link[f]).collect();
         // ρ₂D²ᵀD², the same in every eigenvector: main, first and second diagonals.
         let mut band = vec![[0.0; 3]; t];
