@@ -349,9 +349,8 @@ mod tests {
             let r2 = solve(&h, &g, &lo, &hi, &vec![1.0; n]);
             assert!((&r.w - &r2.w).amax() < 1e-7);
             // So does the active-set method alone, the projected Newton steps' fallback.
-            let tol = 1e-12 * g.amax().max(h.diagonal().mean());
-            let ridge = 1e-9 * h.diagonal().mean();
-            let r3 = active_set(&h, &g, (&lo, &hi), DVector::zeros(n), (ridge, tol), 0);
+            let (w0, ridge, tol) = start(&h, &g, (&lo, &hi), &vec![0.0; n]);
+            let r3 = active_set(&h, &g, (&lo, &hi), w0, (ridge, tol), 0);
             assert!((&r.w - &r3.w).amax() < 1e-7, "trial {trial}");
         }
     }

@@ -344,7 +344,7 @@ pub fn refine_track(
 /// [`refine_track`] started from `start` (e.g. the last round's solution
 /// after the markers were re-stabilised): the same optimum, since each
 /// frame's problem is strictly convex, but its active set is nearly known,
-/// so it takes a few active-set steps instead of ~14.
+/// so it takes two or three box QP steps a frame instead of ~14.
 pub fn refine_track_from(
     data: &DataTerm,
     x: &[Vec<Option<[f64; 3]>>],

@@ -16,9 +16,12 @@
 //! regions and the variables on their bounds, solves the remaining quadratic
 //! exactly (its Hessian is block-pentadiagonal in time, factored by a block
 //! banded Cholesky), and takes the best projected step on the true
-//! objective; it stops when the KKT conditions hold to rounding. Puppets
-//! with in-betweens or correctives are relinearised around each solution
-//! (Gauss-Newton) and stop when the true objective no longer drops.
+//! objective; it stops when the KKT conditions hold to rounding. On a linear
+//! puppet it starts where ADMM leaves off (`splitting`), which settles
+//! the regions at a fraction of a Newton step's cost, so Newton finishes in
+//! one step. Puppets with in-betweens or correctives are relinearised around
+//! each solution (Gauss-Newton) and stop when the true objective no longer
+//! drops.
 //!
 //! λ and δ are per frame; [`Smoothing`] derives them from a time scale and
 //! a curvature so the same setting behaves alike at 24 and 60 fps.
