@@ -239,6 +239,18 @@ impl ResidualMlp {
     pub fn infer(&self, x: Vec<f32>, jaw: Option<&[f32]>, rows: usize) -> Result<Vec<f32>> {
         let dev = self.input.w.device().clone();
         let (f, j) = (self.shape.inputs, self.shape.jaw_inputs);
+        if dev.is_cpu() && super::kernel::available() {
+            if x.len() != rows * f
+                || jaw.is_some_and(|z| z.len() < rows * j)
+                || (j > 0 && jaw.is_none())
+            {
+                candle_core::bail!(
+                    "infer: {rows} rows of {f} features and {j} jaw weights expected"
+                );
+            }
+            let packed = super::kernel::PackedMlp::new(self)?;
+            return Ok(packed.infer(&x, jaw.map(|z| &z[..rows * j])));
+        }
         let xt = Tensor::from_vec(x, (rows, f), &dev)?;
         let zt = match jaw {
             Some(z) if j > 0 => Some(Tensor::from_slice(&z[..rows * j], (rows, j), &dev)?),

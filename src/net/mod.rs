@@ -3,6 +3,7 @@
 //!
 //! - [`regions`]: which channels and markers each region owns.
 //! - [`mlp`]: the residual MLP with its hand-written backward pass.
+//! - [`kernel`]: its fused, blocked forward pass for AVX-512 CPUs (solves).
 //! - [`device`]: the CPU or a CUDA GPU (`--device`).
 //! - [`adamw`]: the fused optimiser step.
 //! - [`train`]: the training loop.
@@ -17,6 +18,7 @@ pub mod adamw;
 pub mod config;
 pub mod develop;
 pub mod device;
+pub mod kernel;
 pub mod mlp;
 pub mod regions;
 pub mod train;
@@ -62,6 +64,9 @@ pub struct RegionModel {
     pub curve: Vec<EpochStats>,
     /// The epoch it was kept from.
     pub best_epoch: usize,
+    /// `net` packed for the fused CPU kernel, on the first solve that runs
+    /// it (so change `net` only before solving).
+    pub packed: std::sync::OnceLock<kernel::PackedMlp>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -367,6 +372,7 @@ impl Model {
                 net,
                 curve: rm.curve.clone(),
                 best_epoch: rm.best_epoch,
+                packed: Default::default(),
             });
         }
         Ok(Model { manifest, regions })
@@ -437,6 +443,9 @@ impl Model {
         neutral: &[[f32; 3]],
         jaw: Option<&[f32]>,
     ) -> Result<Vec<f32>> {
+        if kernel::available() && r.net.input.w.device().is_cpu() {
+            return run_region_fused(r, poses, neutral, jaw);
+        }
         let mut x = r.spec.compute_batch(poses, neutral);
         r.norm.apply(&mut x);
         Ok(r.net.infer(x, jaw, poses.len())?)
@@ -487,4 +496,55 @@ impl Model {
         }
         Ok(out)
     }
+}
+
+/// A region's outputs through the fused kernel: blocks of frames in
+/// parallel, each taking its features, normalisation and the whole network
+/// in one worker's cache (no shot-sized feature matrix).
+fn run_region_fused(
+    r: &RegionModel,
+    poses: &[Vec<[f32; 3]>],
+    neutral: &[[f32; 3]],
+    jaw: Option<&[f32]>,
+) -> Result<Vec<f32>> {
+    use rayon::prelude::*;
+    let packed = match r.packed.get() {
+        Some(p) => p,
+        None => {
+            let p = kernel::PackedMlp::new(&r.net)
+                .with_context(|| format!("region {}: cannot pack its network", r.region.name()))?;
+            r.packed.get_or_init(|| p)
+        }
+    };
+    let (f, o, j, b) = (
+        r.spec.len(),
+        r.channels.len(),
+        r.net.shape.jaw_inputs,
+        kernel::BLOCK_ROWS,
+    );
+    if j > 0 && jaw.is_none_or(|z| z.len() != poses.len() * j) {
+        bail!(
+            "region {}: needs {j} jaw weights per frame",
+            r.region.name()
+        );
+    }
+    let mut y = vec![0.0f32; poses.len() * o];
+    y.par_chunks_mut(b * o)
+        .zip(poses.par_chunks(b))
+        .enumerate()
+        .for_each_init(
+            || (packed.scratch(), vec![0.0f32; b * f]),
+            |(s, x), (blk, (yb, pb))| {
+                let x = &mut x[..pb.len() * f];
+                for (row, pose) in x.chunks_exact_mut(f).zip(pb) {
+                    r.spec.compute(pose, neutral, row);
+                }
+                r.norm.apply(x);
+                let z = jaw
+                    .filter(|_| j > 0)
+                    .map(|z| &z[blk * b * j..][..pb.len() * j]);
+                packed.forward_block(x, z, yb, s);
+            },
+        );
+    Ok(y)
 }

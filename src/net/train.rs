@@ -400,6 +400,7 @@ fn finish(mut s: RegionState) -> Result<RegionModel> {
         net: s.net,
         curve: s.curve,
         best_epoch: s.best_epoch,
+        packed: Default::default(),
     })
 }
 

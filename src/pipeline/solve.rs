@@ -17,7 +17,7 @@ use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
 use crate::report;
 use crate::rig::animation::WeightAnimation;
-use crate::solve::learned::{jaw_override, predict_track};
+use crate::solve::learned::{jaw_override, predict_track, predict_weights};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
 use crate::solve::refine::{refine_track, refine_track_from, DataTerm, Prior};
@@ -618,14 +618,13 @@ impl Refiner<'_> {
         track: &crate::capture::AlignedTrack,
         rows: &JawRows,
     ) -> Result<Vec<Vec<f64>>> {
-        let raw = predict_track(
+        predict_weights(
             &self.prep.marker_puppet,
             track,
             self.model,
             rows.as_deref(),
             false,
-        )?;
-        Ok(raw.into_iter().map(|s| s.weights).collect())
+        )
     }
 
     /// One block: networks and the per-frame refinement; the rigid

@@ -58,13 +58,13 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
 /// §4.4): occluded markers imputed, then the region networks, jaw first.
 /// `jaw_rows` (from [`jaw_override`]) replace the predicted jaw where given;
 /// `jaw_only` is the jaw pass (every other channel 0).
-pub fn predict_track(
+pub fn predict_weights(
     marker_puppet: &Puppet,
     track: &AlignedTrack,
     model: &Model,
     jaw_rows: Option<&[Option<Vec<f32>>]>,
     jaw_only: bool,
-) -> Result<Vec<FrameSolve>> {
+) -> Result<Vec<Vec<f64>>> {
     let t0 = std::time::Instant::now();
     let (poses, filled) = impute(marker_puppet, &track.x);
     log::debug!("imputation: {:.3} s", t0.elapsed().as_secs_f64());
@@ -80,11 +80,23 @@ pub fn predict_track(
     };
     let poses32: Vec<Vec<[f32; 3]>> = poses.iter().map(|r| to32(r)).collect();
     let neutral = to32(&marker_puppet.rest);
-    let weights = if jaw_only {
-        model.predict_jaw(&poses32, &neutral)?
+    if jaw_only {
+        model.predict_jaw(&poses32, &neutral)
     } else {
-        model.predict(&poses32, &neutral, jaw_rows)?
-    };
+        model.predict(&poses32, &neutral, jaw_rows)
+    }
+}
+
+/// [`predict_weights`] with each frame's marker residual: the raw solve's
+/// frames.
+pub fn predict_track(
+    marker_puppet: &Puppet,
+    track: &AlignedTrack,
+    model: &Model,
+    jaw_rows: Option<&[Option<Vec<f32>>]>,
+    jaw_only: bool,
+) -> Result<Vec<FrameSolve>> {
+    let weights = predict_weights(marker_puppet, track, model, jaw_rows, jaw_only)?;
     Ok(track
         .frames
         .iter()

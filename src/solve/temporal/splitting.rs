@@ -136,8 +136,9 @@ struct Splitting<'p, 'a> {
     factors: Pentadiagonals,
     /// 2E_f = 2(Ā − A_f) on the frames with occluded markers.
     deficit: Vec<(usize, DMatrix<f64>)>,
-    /// The frames whose second difference is penalised.
-    linked: Vec<usize>,
+    /// 1 on the frames whose second difference is penalised, else 0: the
+    /// loops run over every frame (and vectorise) instead of a frame list.
+    linked: Vec<f64>,
     b2: Vec<f64>,
     lo: Vec<f64>,
     hi: Vec<f64>,
@@ -156,6 +157,9 @@ struct Iterates {
     rhs: DMatrix<f64>,
     /// The right-hand side in the eigenvectors, transposed (K × T: frame-major).
     y: DMatrix<f64>,
+    /// D²w, and one channel's ρ₂(z₂ − u₂) padded by a zero each side.
+    dw: Vec<f64>,
+    v: Vec<f64>,
 }
 
 impl<'p, 'a> Splitting<'p, 'a> {
@@ -173,10 +177,10 @@ impl<'p, 'a> Splitting<'p, 'a> {
         }
         let rho1 = (e_min * e_max).sqrt();
         let rho2 = RHO_HUBER * (2.0 * p.lambda * rho1).sqrt();
-        let linked: Vec<usize> = (0..t).filter(|&f| p.link[f]).collect();
+        let linked: Vec<f64> = (0..t).map(|f| f64::from(u8::from(p.link[f]))).collect();
         // ρ₂D²ᵀD², the same in every eigenvector: main, first and second diagonals.
         let mut band = vec![[0.0; 3]; t];
-        for &f in &linked {
+        for f in (0..t).filter(|&f| p.link[f]) {
             band[f - 1][0] += rho2;
             band[f][0] += 4.0 * rho2;
             band[f + 1][0] += rho2;
@@ -217,23 +221,23 @@ impl<'p, 'a> Splitting<'p, 'a> {
         })
     }
 
-    /// D²w, column-major (0 where the residual does not exist).
-    fn second_difference(&self, w: &[f64]) -> Vec<f64> {
+    /// D²w into `out`, column-major (0 where the residual does not exist).
+    fn second_difference(&self, w: &[f64], out: &mut [f64]) {
         let t = self.t;
-        let mut out = vec![0.0; w.len()];
-        for c in 0..self.d {
-            let (col, dst) = (&w[c * t..(c + 1) * t], &mut out[c * t..(c + 1) * t]);
-            for &f in &self.linked {
-                dst[f] = col[f + 1] - 2.0 * col[f] + col[f - 1];
+        for (col, dst) in w.chunks_exact(t).zip(out.chunks_exact_mut(t)) {
+            dst[0] = 0.0;
+            dst[t - 1] = 0.0;
+            for f in 1..t - 1 {
+                dst[f] = self.linked[f] * (col[f + 1] - 2.0 * col[f] + col[f - 1]);
             }
         }
-        out
     }
 
     fn start(&self, start: &[Vec<f64>]) -> Iterates {
         let (t, d) = (self.t, self.d);
         let w = DMatrix::from_fn(t, d, |f, c| start[f][c]);
-        let z2 = self.second_difference(w.as_slice());
+        let mut z2 = vec![0.0; t * d];
+        self.second_difference(w.as_slice(), &mut z2);
         Iterates {
             z1: w.as_slice().to_vec(),
             u1: vec![0.0; t * d],
@@ -242,6 +246,8 @@ impl<'p, 'a> Splitting<'p, 'a> {
             w,
             rhs: DMatrix::zeros(t, d),
             y: DMatrix::zeros(d, t),
+            dw: vec![0.0; t * d],
+            v: vec![0.0; t + 2],
         }
     }
 
@@ -250,16 +256,19 @@ impl<'p, 'a> Splitting<'p, 'a> {
     fn update_w(&self, s: &mut Iterates) {
         let t = self.t;
         let rhs = s.rhs.as_mut_slice();
-        for (i, r) in rhs.iter_mut().enumerate() {
-            *r = self.b2[i] + self.rho1 * (s.z1[i] - s.u1[i]);
-        }
-        for c in 0..self.d {
+        let v = &mut s.v;
+        for (c, r) in rhs.chunks_exact_mut(t).enumerate() {
+            // ρ₁(z₁ − u₁) + ρ₂D²ᵀ(z₂ − u₂): D²ᵀ's stencil gathered per frame
+            // (v[f + 1] holds frame f's residual term, zero where unlinked).
             let o = c * t;
-            for &f in &self.linked {
-                let v = self.rho2 * (s.z2[o + f] - s.u2[o + f]);
-                rhs[o + f - 1] += v;
-                rhs[o + f] -= 2.0 * v;
-                rhs[o + f + 1] += v;
+            let (z2, u2) = (&s.z2[o..o + t], &s.u2[o..o + t]);
+            for f in 0..t {
+                v[f + 1] = self.linked[f] * self.rho2 * (z2[f] - u2[f]);
+            }
+            let (b2, z1, u1) = (&self.b2[o..o + t], &s.z1[o..o + t], &s.u1[o..o + t]);
+            for f in 0..t {
+                // Summed in the order the scatter form would (same bits).
+                r[f] = b2[f] + self.rho1 * (z1[f] - u1[f]) + v[f] - 2.0 * v[f + 1] + v[f + 2];
             }
         }
         // The proximal term: 2E_f wᵏ on the frames with occluded markers.
@@ -285,22 +294,25 @@ impl<'p, 'a> Splitting<'p, 'a> {
             *u1 += w1 - z;
             *z1 = z;
         }
-        let dw = self.second_difference(w);
-        for c in 0..self.d {
-            for &f in &self.linked {
-                let i = c * self.t + f;
-                let w2 = RELAX * dw[i] + (1.0 - RELAX) * s.z2[i];
-                let z = huber_prox(w2 + s.u2[i], self.shrink[i], self.shift[i], self.p.delta);
-                s.u2[i] += w2 - z;
-                s.z2[i] = z;
-            }
+        self.second_difference(w, &mut s.dw);
+        // Every residual, linked or not: an unlinked one has D²w = z₂ = u₂ =
+        // 0 and a prox that keeps 0 (shrink 1, shift 0), so it stays 0.
+        let consts = self.shrink.iter().zip(&self.shift);
+        for (((&dw, z2), u2), (&shrink, &shift)) in
+            s.dw.iter().zip(&mut s.z2).zip(&mut s.u2).zip(consts)
+        {
+            let w2 = RELAX * dw + (1.0 - RELAX) * *z2;
+            let z = huber_prox(w2 + *u2, shrink, shift, self.p.delta);
+            *u2 += w2 - z;
+            *z2 = z;
         }
     }
 
     /// The bound and Huber regions of z₁: which variables sit on a bound and
     /// which residuals are in their linear part. ADMM stops once they hold.
     fn regions(&self, z1: &[f64]) -> Vec<u8> {
-        let dz = self.second_difference(z1);
+        let mut dz = vec![0.0; z1.len()];
+        self.second_difference(z1, &mut dz);
         (0..z1.len())
             .map(|i| {
                 u8::from(z1[i] <= self.lo[i])
@@ -352,12 +364,14 @@ pub(super) fn admm_start(
 /// argmin_z λ·H_δ(z) + ρ/2 (z − v)², with H_δ(z) = z² inside δ and
 /// 2δ|z| − δ² beyond, from its two constants: `shrink` = ρ/(2λ + ρ) and
 /// `shift` = 2λδ/ρ.
+/// (Both branches computed, one kept: the loop over residuals vectorises.)
 fn huber_prox(v: f64, shrink: f64, shift: f64, delta: f64) -> f64 {
     let inside = shrink * v;
+    let beyond = v - shift * v.signum();
     if inside.abs() <= delta {
         inside
     } else {
-        v - shift * v.signum()
+        beyond
     }
 }
 

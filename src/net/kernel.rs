@@ -1,0 +1,360 @@
+//! The region networks' forward pass on the CPU, fused and blocked: what a
+//! solve runs when the CPU has AVX-512 (detected at run time). Elsewhere (an
+//! AVX2-only node, a GPU, or `FDLS_CPU_KERNEL=candle`) candle runs
+//! [`ResidualMlp::forward`](super::mlp::ResidualMlp::forward) instead; both
+//! give the same outputs to float rounding (tested).
+//!
+//! Why not candle's products here: each layer there is one product over all
+//! frames, and its activations (20,000 frames × 192 floats, 15 MB) leave the
+//! caches between the product, the bias, the ReLU and the residual add.
+//! Here a block of [`BLOCK_ROWS`] frames goes through the whole network with
+//! its activations in L1/L2; bias, ReLU, residual add and clamp are applied
+//! in the product's registers; and the weights are packed once into panels
+//! of [`NR`] columns that the micro-kernel reads in order.
+
+use super::mlp::ResidualMlp;
+
+/// Columns per weight panel: three 16-float AVX-512 vectors.
+pub const NR: usize = 48;
+/// Rows per micro-tile: 8 rows × 3 vectors = 24 accumulators, which with
+/// the three panel vectors and a broadcast fit the 32 vector registers.
+const MR: usize = 8;
+/// Frames per block: one block's activations stay in a core's L2.
+pub const BLOCK_ROWS: usize = 64;
+
+/// Whether this process runs the fused kernel: the CPU has AVX-512F and the
+/// user has not asked for candle's path (`FDLS_CPU_KERNEL=candle`, e.g. to
+/// compare the two).
+pub fn available() -> bool {
+    static CHOICE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *CHOICE.get_or_init(|| {
+        let forced_off = std::env::var("FDLS_CPU_KERNEL").is_ok_and(|v| v.trim() == "candle");
+        !forced_off && cpu_has_avx512()
+    })
+}
+
+fn cpu_has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// One layer's weights in column panels: panel `p` holds columns
+/// `p·NR .. p·NR + NR` of W (in × out) as `k` rows of `NR` floats, the
+/// columns past `n` zero; the bias likewise.
+struct Panels {
+    k: usize,
+    n: usize,
+    w: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+impl Panels {
+    /// Packs a row-major `k × n` weight matrix and its bias.
+    fn pack(w: &[f32], bias: &[f32], k: usize, n: usize) -> Panels {
+        assert_eq!(w.len(), k * n, "weights are not {k} × {n}");
+        assert_eq!(bias.len(), n, "bias is not {n} long");
+        let panels = n.div_ceil(NR);
+        let mut pw = vec![0.0f32; panels * k * NR];
+        let mut pb = vec![0.0f32; panels * NR];
+        for p in 0..panels {
+            let cols = (n - p * NR).min(NR);
+            for kk in 0..k {
+                let src = &w[kk * n + p * NR..][..cols];
+                pw[(p * k + kk) * NR..][..cols].copy_from_slice(src);
+            }
+            pb[p * NR..][..cols].copy_from_slice(&bias[p * NR..][..cols]);
+        }
+        Panels {
+            k,
+            n,
+            w: pw,
+            bias: pb,
+        }
+    }
+
+    fn from_linear(l: &super::mlp::Linear) -> candle_core::Result<Panels> {
+        let (k, n) = l.w.dims2()?;
+        let w = l.w.flatten_all()?.to_vec1::<f32>()?;
+        let b = l.b.flatten_all()?.to_vec1::<f32>()?;
+        Ok(Panels::pack(&w, &b, k, n))
+    }
+}
+
+/// What a layer does with its product before storing it.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Epilogue {
+    /// relu(a W + b).
+    Relu,
+    /// c + a W + b (the residual add).
+    Residual,
+    /// clamp(a W + b, 0, 1) (the networks' outputs).
+    Clamp01,
+}
+
+/// A [`ResidualMlp`] packed for the fused kernel.
+pub struct PackedMlp {
+    inputs: usize,
+    hidden: usize,
+    jaw: usize,
+    outputs: usize,
+    input: Panels,
+    blocks: Vec<(Panels, Panels)>,
+    head: Panels,
+    out: Panels,
+}
+
+/// One worker's activations for a block of frames (reused across blocks).
+pub struct Scratch {
+    h: Vec<f32>,
+    u: Vec<f32>,
+}
+
+impl PackedMlp {
+    /// Packs a network whose weights are on the CPU.
+    pub fn new(net: &ResidualMlp) -> candle_core::Result<PackedMlp> {
+        let s = net.shape;
+        Ok(PackedMlp {
+            inputs: s.inputs,
+            hidden: s.hidden,
+            jaw: s.jaw_inputs,
+            outputs: s.outputs,
+            input: Panels::from_linear(&net.input)?,
+            blocks: net
+                .blocks
+                .iter()
+                .map(|(a, b)| Ok((Panels::from_linear(a)?, Panels::from_linear(b)?)))
+                .collect::<candle_core::Result<_>>()?,
+            head: Panels::from_linear(&net.head)?,
+            out: Panels::from_linear(&net.out)?,
+        })
+    }
+
+    /// Empty activations for blocks of up to [`BLOCK_ROWS`] frames.
+    pub fn scratch(&self) -> Scratch {
+        Scratch {
+            h: vec![0.0; BLOCK_ROWS * (self.hidden + self.jaw)],
+            u: vec![0.0; BLOCK_ROWS * self.hidden],
+        }
+    }
+
+    /// The clamped outputs `y` (rows × outputs) of up to [`BLOCK_ROWS`]
+    /// frames of normalised features `x` (rows × inputs) and jaw weights
+    /// (rows × jaw inputs, for jaw-conditioned networks). Only call this
+    /// when [`available`] says so.
+    pub fn forward_block(&self, x: &[f32], jaw: Option<&[f32]>, y: &mut [f32], s: &mut Scratch) {
+        let rows = x.len() / self.inputs;
+        assert!(
+            rows <= BLOCK_ROWS && x.len() == rows * self.inputs && y.len() == rows * self.outputs,
+            "forward_block: {} features and {} outputs are not one block",
+            x.len(),
+            y.len()
+        );
+        assert!(available(), "forward_block needs AVX-512F");
+        if rows == 0 {
+            return;
+        }
+        let (hd, ldh) = (self.hidden, self.hidden + self.jaw);
+        let (h, u) = (&mut s.h[..rows * ldh], &mut s.u[..rows * hd]);
+        layer(x, self.inputs, &self.input, h, ldh, Epilogue::Relu);
+        for (fc1, fc2) in &self.blocks {
+            layer(h, ldh, fc1, u, hd, Epilogue::Relu);
+            layer(u, hd, fc2, h, ldh, Epilogue::Residual);
+        }
+        if self.jaw > 0 {
+            let z = jaw.expect("a jaw-conditioned network needs the jaw weights");
+            assert_eq!(z.len(), rows * self.jaw, "forward_block: jaw rows");
+            for (hr, zr) in h.chunks_exact_mut(ldh).zip(z.chunks_exact(self.jaw)) {
+                hr[hd..].copy_from_slice(zr);
+            }
+        }
+        layer(h, ldh, &self.head, u, hd, Epilogue::Relu);
+        layer(u, hd, &self.out, y, self.outputs, Epilogue::Clamp01);
+    }
+}
+
+impl PackedMlp {
+    /// The clamped outputs (rows × outputs) of every row of normalised
+    /// features `x` (rows × inputs), blocks of rows in parallel.
+    pub fn infer(&self, x: &[f32], jaw: Option<&[f32]>) -> Vec<f32> {
+        use rayon::prelude::*;
+        let (b, o, j) = (BLOCK_ROWS, self.outputs, self.jaw);
+        let mut y = vec![0.0f32; x.len() / self.inputs * o];
+        y.par_chunks_mut(b * o)
+            .zip(x.par_chunks(b * self.inputs))
+            .enumerate()
+            .for_each_init(
+                || self.scratch(),
+                |s, (blk, (yb, xb))| {
+                    let z = jaw
+                        .filter(|_| j > 0)
+                        .map(|z| &z[blk * b * j..][..yb.len() / o * j]);
+                    self.forward_block(xb, z, yb, s);
+                },
+            );
+        y
+    }
+}
+
+/// `c = epilogue(a W + b)` for the rows of `a` (row stride `lda`, its first
+/// `p.k` columns read) into the first `p.n` columns of `c` (row stride `ldc`).
+fn layer(a: &[f32], lda: usize, p: &Panels, c: &mut [f32], ldc: usize, epi: Epilogue) {
+    let rows = a.len() / lda;
+    assert!(
+        p.k <= lda && p.n <= ldc && a.len() == rows * lda && c.len() == rows * ldc,
+        "layer: operand shapes do not chain"
+    );
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `available()` (checked by the only caller) found AVX-512F; the
+    // asserts above keep every row pointer and column range inside `a`/`c`.
+    unsafe {
+        avx512::layer(a.as_ptr(), lda, rows, p, c.as_mut_ptr(), ldc, epi)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    unreachable!("the fused kernel is x86-64 only; available() is false here");
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{Epilogue, Panels, MR, NR};
+    use std::arch::x86_64::*;
+
+    /// Every panel, every tile of `MR` rows. A short last tile repeats its
+    /// last row (same inputs, same stores), so the tile code has no tail.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn layer(
+        a: *const f32,
+        lda: usize,
+        rows: usize,
+        p: &Panels,
+        c: *mut f32,
+        ldc: usize,
+        epi: Epilogue,
+    ) {
+        for panel in 0..p.n.div_ceil(NR) {
+            let cols = (p.n - panel * NR).min(NR);
+            let masks: [__mmask16; 3] = std::array::from_fn(|v| {
+                let valid = cols.saturating_sub(16 * v).min(16);
+                ((1u32 << valid) - 1) as __mmask16
+            });
+            let w = p.w.as_ptr().add(panel * p.k * NR);
+            let bias = p.bias.as_ptr().add(panel * NR);
+            for t in (0..rows).step_by(MR) {
+                let ar: [*const f32; MR] =
+                    std::array::from_fn(|i| a.add((t + i).min(rows - 1) * lda));
+                let cr: [*mut f32; MR] =
+                    std::array::from_fn(|i| c.add((t + i).min(rows - 1) * ldc + panel * NR));
+                tile(&ar, p.k, w, bias, &cr, &masks, epi);
+            }
+        }
+    }
+
+    /// One `MR × NR` tile over the whole depth `k`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tile(
+        a: &[*const f32; MR],
+        k: usize,
+        w: *const f32,
+        bias: *const f32,
+        c: &[*mut f32; MR],
+        masks: &[__mmask16; 3],
+        epi: Epilogue,
+    ) {
+        let b: [__m512; 3] = std::array::from_fn(|v| _mm512_loadu_ps(bias.add(16 * v)));
+        let mut acc = [b; MR];
+        if epi == Epilogue::Residual {
+            for i in 0..MR {
+                for v in 0..3 {
+                    let old = _mm512_maskz_loadu_ps(masks[v], c[i].add(16 * v));
+                    acc[i][v] = _mm512_add_ps(acc[i][v], old);
+                }
+            }
+        }
+        for kk in 0..k {
+            let wk = w.add(kk * NR);
+            let w0 = _mm512_loadu_ps(wk);
+            let w1 = _mm512_loadu_ps(wk.add(16));
+            let w2 = _mm512_loadu_ps(wk.add(32));
+            for i in 0..MR {
+                let x = _mm512_set1_ps(*a[i].add(kk));
+                acc[i][0] = _mm512_fmadd_ps(x, w0, acc[i][0]);
+                acc[i][1] = _mm512_fmadd_ps(x, w1, acc[i][1]);
+                acc[i][2] = _mm512_fmadd_ps(x, w2, acc[i][2]);
+            }
+        }
+        let zero = _mm512_setzero_ps();
+        let one = _mm512_set1_ps(1.0);
+        for i in 0..MR {
+            for v in 0..3 {
+                let r = match epi {
+                    Epilogue::Relu => _mm512_max_ps(acc[i][v], zero),
+                    Epilogue::Residual => acc[i][v],
+                    Epilogue::Clamp01 => _mm512_min_ps(_mm512_max_ps(acc[i][v], zero), one),
+                };
+                _mm512_mask_storeu_ps(c[i].add(16 * v), masks[v], r);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::net::mlp::MlpShape;
+    use candle_core::{Device, Tensor};
+
+    /// The fused kernel against candle's forward pass on sizes that are no
+    /// multiple of the tile or panel (hidden 50, 5 outputs, 77 rows).
+    #[test]
+    fn the_fused_kernel_is_candles_forward_pass() {
+        if !available() {
+            eprintln!("no AVX-512F here: the fused kernel is not used on this CPU");
+            return;
+        }
+        let shape = MlpShape {
+            inputs: 37,
+            hidden: 50,
+            blocks: 2,
+            jaw_inputs: 3,
+            outputs: 5,
+        };
+        let net = ResidualMlp::new(shape, 11).unwrap();
+        let rows = 77;
+        let x: Vec<f32> = (0..rows * 37)
+            .map(|i| ((i * 37 % 101) as f32 / 25.0) - 2.0)
+            .collect();
+        let z: Vec<f32> = (0..rows * 3).map(|i| (i * 13 % 17) as f32 / 16.0).collect();
+        let xt = Tensor::from_slice(&x, (rows, 37), &Device::Cpu).unwrap();
+        let zt = Tensor::from_slice(&z, (rows, 3), &Device::Cpu).unwrap();
+        let want = net
+            .forward(&xt, Some(&zt))
+            .unwrap()
+            .clamp(0f32, 1f32)
+            .unwrap();
+        let want = want.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let packed = PackedMlp::new(&net).unwrap();
+        let mut s = packed.scratch();
+        let mut got = vec![f32::NAN; rows * 5];
+        for (b, (yb, xb)) in got
+            .chunks_mut(BLOCK_ROWS * 5)
+            .zip(x.chunks(BLOCK_ROWS * 37))
+            .enumerate()
+        {
+            let zb = &z[b * BLOCK_ROWS * 3..][..xb.len() / 37 * 3];
+            packed.forward_block(xb, Some(zb), yb, &mut s);
+        }
+        assert!(
+            want.iter().any(|&v| v > 0.0 && v < 1.0),
+            "a trivial test: every output clamped"
+        );
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-5, "kernel {a} vs candle {b}");
+        }
+    }
+}
