@@ -256,6 +256,35 @@ fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, 
         ys = run(xs);
         ours = ours.min(t.elapsed().as_secs_f64());
     }
+    // candle's path (AVX2 nodes and GPUs run it), on the same inputs.
+    let candle_run = || -> Vec<Vec<f32>> {
+        let dev = Device::Cpu;
+        let zt = Tensor::from_slice(&jaw, (frames, jaw_n), &dev).unwrap();
+        model
+            .regions
+            .iter()
+            .zip(&inputs)
+            .map(|(r, x)| {
+                let xt = Tensor::from_slice(x, (frames, r.spec.len()), &dev).unwrap();
+                let z = (r.net.shape.jaw_inputs > 0).then_some(&zt);
+                let y = r.net.forward(&xt, z).unwrap().clamp(0f32, 1f32).unwrap();
+                y.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            })
+            .collect()
+    };
+    let mut candle = f64::INFINITY;
+    let mut candle_diff = 0.0f32;
+    for _ in 0..3 {
+        let t = Instant::now();
+        let yc = candle_run();
+        candle = candle.min(t.elapsed().as_secs_f64());
+        candle_diff = ys
+            .iter()
+            .flatten()
+            .zip(yc.iter().flatten())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+    }
     let write = |name: &str, v: &[f32]| -> PathBuf {
         let p = tmp.path().join(name);
         write_f32(&p, v);
@@ -288,10 +317,19 @@ fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, 
     let job_path = tmp.path().join("job.json");
     std::fs::write(&job_path, job.to_string()).unwrap();
     println!("the seven region networks' forward pass, {frames} frames, {threads} threads:");
+    let path = if fdls::net::kernel::available() {
+        "fused AVX-512 kernel"
+    } else {
+        "candle: no AVX-512 here"
+    };
     println!(
-        "  fdls (candle)                 {:.3} s ({:.0} frames/s)",
+        "  fdls ({path})  {:.3} s ({:.0} frames/s)",
         ours,
         frames as f64 / ours
+    );
+    println!(
+        "  fdls through candle           {candle:.3} s ({:.2}x; outputs within {candle_diff:.1e})",
+        candle / ours
     );
     let reference = common::reference_json(
         Command::new(torch_py)
