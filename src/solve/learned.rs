@@ -23,24 +23,23 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
     let solver = MatchingSolver::new(marker_puppet);
     let rest = &marker_puppet.rest;
     let d = marker_puppet.channels.len();
-    let mut filled = 0;
-    let poses = x
-        .iter()
+    use rayon::prelude::*;
+    let rows: Vec<(Vec<[f64; 3]>, usize)> = x
+        .par_iter()
         .map(|row| {
             if row.iter().all(|p| p.is_some()) {
-                return row.iter().map(|p| p.unwrap()).collect();
+                return (row.iter().map(|p| p.unwrap()).collect(), 0);
             }
             let visible: Vec<usize> = (0..row.len()).filter(|&m| row[m].is_some()).collect();
             if visible.is_empty() {
-                return rest.clone();
+                return (rest.clone(), 0);
             }
             let s = solver.solve_frame(0.0, row, &vec![0.0; d]);
             let g = marker_puppet.evaluate(&s.weights);
-            (0..row.len())
+            let pose = (0..row.len())
                 .map(|m| match row[m] {
                     Some(p) => p,
                     None => {
-                        filled += 1;
                         let r = super::neighbour_mean(rest, &visible, m, |k| {
                             let x = row[k].unwrap();
                             [x[0] - g[k][0], x[1] - g[k][1], x[2] - g[k][2]]
@@ -48,9 +47,12 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
                         [g[m][0] + r[0], g[m][1] + r[1], g[m][2] + r[2]]
                     }
                 })
-                .collect()
+                .collect();
+            (pose, row.len() - visible.len())
         })
         .collect();
+    let filled = rows.iter().map(|(_, n)| n).sum();
+    let poses = rows.into_iter().map(|(p, _)| p).collect();
     (poses, filled)
 }
 
