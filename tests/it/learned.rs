@@ -438,8 +438,8 @@ fn ict_real_performance(ict: &Path, m: &Path, d: &Path) {
     let truth = ict.join("shots/sh060/truth_weights.usda");
     let shot = ict.join("shots/sh060/markers.usda");
     let mut figures = Vec::new();
-    for flags in [&[][..], &["--raw"][..]] {
-        let out = d.join("sh060.usda");
+    for (k, flags) in [&[][..], &["--raw"][..]].into_iter().enumerate() {
+        let out = d.join(format!("sh060_{k}.usda"));
         let mut args = vec![
             "solve",
             "--model",
@@ -459,6 +459,25 @@ fn ict_real_performance(ict: &Path, m: &Path, d: &Path) {
     }
     let (refined, raw) = (&figures[0], &figures[1]);
     let f = |e: &serde_json::Value, k: &str| e[k].as_f64().unwrap();
+    // candle's forward pass (what AVX2-only nodes run) gives the fused
+    // kernel's solve (what AVX-512 CPUs run) to float rounding.
+    let through_candle = d.join("sh060_candle.usda");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_fdls"))
+        .env("FDLS_CPU_KERNEL", "candle")
+        .args(["solve", "--model", s(m), "--shot", s(&shot)])
+        .args(["--neutral-frame", "1001", "--out", s(&through_candle)])
+        .output()
+        .expect("run fdls");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let paths = compare(&through_candle, &d.join("sh060_0.usda"));
+    assert!(
+        f(&paths, "max_abs") < 1e-4,
+        "candle vs fused kernel: {paths}"
+    );
     assert!(f(refined, "mae") <= 0.045, "sh060 MAE: {refined}");
     assert!(f(refined, "jitter") <= 0.0066, "sh060 jitter: {refined}");
     assert!(
