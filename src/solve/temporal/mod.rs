@@ -798,12 +798,13 @@ impl BlockBanded {
                 // − H_{f,f−2} Δ_{f−2}⁻¹ H_{f,f−2}ᵀ: a gather from Δ_{f−2}⁻¹.
                 let p = positions(free, f, f - 2);
                 let di = &dinv[f - 2];
+                // (The couplings looked up once per channel, not per pair.)
+                let h: Vec<f64> = cols.iter().map(|&c| m(f - 2, 2, c)).collect();
                 for (i, pi) in p.iter().enumerate() {
                     let Some(pi) = *pi else { continue };
-                    let hi = m(f - 2, 2, cols[i]);
                     for (j, pj) in p.iter().enumerate() {
                         if let Some(pj) = *pj {
-                            delta[(i, j)] -= hi * m(f - 2, 2, cols[j]) * di[(pi, pj)];
+                            delta[(i, j)] -= h[i] * h[j] * di[(pi, pj)];
                         }
                     }
                 }

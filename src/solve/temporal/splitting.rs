@@ -157,7 +157,7 @@ struct Iterates {
     rhs: DMatrix<f64>,
     /// The right-hand side in the eigenvectors, transposed (K × T: frame-major).
     y: DMatrix<f64>,
-    /// D²w, and one channel's ρ₂(z₂ − u₂) padded by a zero each side.
+    /// One channel's D²w, and its ρ₂(z₂ − u₂) padded by a zero each side.
     dw: Vec<f64>,
     v: Vec<f64>,
 }
@@ -246,32 +246,36 @@ impl<'p, 'a> Splitting<'p, 'a> {
             w,
             rhs: DMatrix::zeros(t, d),
             y: DMatrix::zeros(d, t),
-            dw: vec![0.0; t * d],
+            dw: vec![0.0; t],
             v: vec![0.0; t + 2],
         }
     }
 
-    /// The w-update: its right-hand side, into the eigenvectors, one
-    /// pentadiagonal solve each, back.
+    /// Column c of the w-update's right-hand side from the splits and their
+    /// duals: b₂ + ρ₁(z₁ − u₁) + ρ₂D²ᵀ(z₂ − u₂), D²ᵀ's stencil gathered per
+    /// frame (v[f + 1] holds frame f's residual term, zero where unlinked).
+    fn column_rhs(&self, c: usize, s: &mut Iterates) {
+        let (t, o) = (self.t, c * self.t);
+        let (z2, u2) = (&s.z2[o..o + t], &s.u2[o..o + t]);
+        let v = &mut s.v;
+        for f in 0..t {
+            v[f + 1] = self.linked[f] * self.rho2 * (z2[f] - u2[f]);
+        }
+        let (b2, z1, u1) = (&self.b2[o..o + t], &s.z1[o..o + t], &s.u1[o..o + t]);
+        let r = &mut s.rhs.as_mut_slice()[o..o + t];
+        for f in 0..t {
+            // Summed in the order the scatter form would (same bits).
+            r[f] = b2[f] + self.rho1 * (z1[f] - u1[f]) + v[f] - 2.0 * v[f + 1] + v[f + 2];
+        }
+    }
+
+    /// The w-update from its right-hand side (built by [`Self::update_splits`]):
+    /// the proximal term, into the eigenvectors, one pentadiagonal solve
+    /// each, back.
     fn update_w(&self, s: &mut Iterates) {
         let t = self.t;
-        let rhs = s.rhs.as_mut_slice();
-        let v = &mut s.v;
-        for (c, r) in rhs.chunks_exact_mut(t).enumerate() {
-            // ρ₁(z₁ − u₁) + ρ₂D²ᵀ(z₂ − u₂): D²ᵀ's stencil gathered per frame
-            // (v[f + 1] holds frame f's residual term, zero where unlinked).
-            let o = c * t;
-            let (z2, u2) = (&s.z2[o..o + t], &s.u2[o..o + t]);
-            for f in 0..t {
-                v[f + 1] = self.linked[f] * self.rho2 * (z2[f] - u2[f]);
-            }
-            let (b2, z1, u1) = (&self.b2[o..o + t], &s.z1[o..o + t], &s.u1[o..o + t]);
-            for f in 0..t {
-                // Summed in the order the scatter form would (same bits).
-                r[f] = b2[f] + self.rho1 * (z1[f] - u1[f]) + v[f] - 2.0 * v[f + 1] + v[f + 2];
-            }
-        }
         // The proximal term: 2E_f wᵏ on the frames with occluded markers.
+        let rhs = s.rhs.as_mut_slice();
         for (f, e) in &self.deficit {
             let ew = e * s.w.row(*f).transpose();
             for (c, v) in ew.iter().enumerate() {
@@ -284,27 +288,35 @@ impl<'p, 'a> Splitting<'p, 'a> {
         gemm_into(&mut s.w, 0.0, (&s.y, true), (&self.v, true), 1.0);
     }
 
-    /// The relaxed updates of the two splits and their scaled duals.
+    /// The relaxed updates of the two splits and their scaled duals, and the
+    /// next w-update's right-hand side: a channel at a time, so its columns
+    /// (a few KB each) stay in L1 through all three; the 13 shot-sized
+    /// arrays of the iteration are past L2 on long windows.
     fn update_splits(&self, s: &mut Iterates) {
-        let w = s.w.as_slice();
-        let bounds = self.lo.iter().zip(&self.hi);
-        for (((&w, z1), u1), (&lo, &hi)) in w.iter().zip(&mut s.z1).zip(&mut s.u1).zip(bounds) {
-            let w1 = RELAX * w + (1.0 - RELAX) * *z1;
-            let z = (w1 + *u1).clamp(lo, hi);
-            *u1 += w1 - z;
-            *z1 = z;
-        }
-        self.second_difference(w, &mut s.dw);
-        // Every residual, linked or not: an unlinked one has D²w = z₂ = u₂ =
-        // 0 and a prox that keeps 0 (shrink 1, shift 0), so it stays 0.
-        let consts = self.shrink.iter().zip(&self.shift);
-        for (((&dw, z2), u2), (&shrink, &shift)) in
-            s.dw.iter().zip(&mut s.z2).zip(&mut s.u2).zip(consts)
-        {
-            let w2 = RELAX * dw + (1.0 - RELAX) * *z2;
-            let z = huber_prox(w2 + *u2, shrink, shift, self.p.delta);
-            *u2 += w2 - z;
-            *z2 = z;
+        let t = self.t;
+        for c in 0..self.d {
+            let o = c * t;
+            let w = &s.w.as_slice()[o..o + t];
+            let bounds = self.lo[o..o + t].iter().zip(&self.hi[o..o + t]);
+            let splits = s.z1[o..o + t].iter_mut().zip(&mut s.u1[o..o + t]);
+            for ((&w, (z1, u1)), (&lo, &hi)) in w.iter().zip(splits).zip(bounds) {
+                let w1 = RELAX * w + (1.0 - RELAX) * *z1;
+                let z = (w1 + *u1).clamp(lo, hi);
+                *u1 += w1 - z;
+                *z1 = z;
+            }
+            self.second_difference(w, &mut s.dw);
+            // Every residual, linked or not: an unlinked one has D²w = z₂ =
+            // u₂ = 0 and a prox that keeps 0 (shrink 1, shift 0), so it stays 0.
+            let consts = self.shrink[o..o + t].iter().zip(&self.shift[o..o + t]);
+            let splits = s.z2[o..o + t].iter_mut().zip(&mut s.u2[o..o + t]);
+            for ((&dw, (z2, u2)), (&shrink, &shift)) in s.dw.iter().zip(splits).zip(consts) {
+                let w2 = RELAX * dw + (1.0 - RELAX) * *z2;
+                let z = huber_prox(w2 + *u2, shrink, shift, self.p.delta);
+                *u2 += w2 - z;
+                *z2 = z;
+            }
+            self.column_rhs(c, s);
         }
     }
 
@@ -336,6 +348,9 @@ pub(super) fn admm_start(
 ) -> Option<(Vec<Vec<f64>>, usize)> {
     let split = Splitting::new(p, quads, a_bar)?;
     let mut s = split.start(start);
+    for c in 0..split.d {
+        split.column_rhs(c, &mut s);
+    }
     let mut last = split.regions(&s.z1);
     let mut steady = 0;
     let mut it = 0;
