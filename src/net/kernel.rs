@@ -178,26 +178,63 @@ impl PackedMlp {
     }
 }
 
+/// Where the fused pass takes each block's normalised features from.
+pub trait BlockFeatures: Sync {
+    /// The features (frames × inputs) of `frames`: computed into `scratch`
+    /// (exactly that long), or borrowed from features computed before.
+    fn block<'s>(&'s self, frames: std::ops::Range<usize>, scratch: &'s mut [f32]) -> &'s [f32];
+}
+
+/// Features already computed: rows × `inputs`, row-major.
+struct Computed<'a> {
+    x: &'a [f32],
+    inputs: usize,
+}
+
+impl BlockFeatures for Computed<'_> {
+    fn block<'s>(&'s self, frames: std::ops::Range<usize>, _: &'s mut [f32]) -> &'s [f32] {
+        &self.x[frames.start * self.inputs..frames.end * self.inputs]
+    }
+}
+
 impl PackedMlp {
-    /// The clamped outputs (rows × outputs) of every row of normalised
-    /// features `x` (rows × inputs), blocks of rows in parallel.
-    pub fn infer(&self, x: &[f32], jaw: Option<&[f32]>) -> Vec<f32> {
+    /// The clamped outputs (rows × outputs) of `rows` frames, blocks of
+    /// frames in parallel, each taking its features from `features` and the
+    /// whole network in one worker's cache. `jaw`: rows × jaw inputs, for
+    /// jaw-conditioned networks.
+    pub fn infer_blocks(
+        &self,
+        rows: usize,
+        jaw: Option<&[f32]>,
+        features: &dyn BlockFeatures,
+    ) -> candle_core::Result<Vec<f32>> {
         use rayon::prelude::*;
-        let (b, o, j) = (BLOCK_ROWS, self.outputs, self.jaw);
-        let mut y = vec![0.0f32; x.len() / self.inputs * o];
-        y.par_chunks_mut(b * o)
-            .zip(x.par_chunks(b * self.inputs))
-            .enumerate()
-            .for_each_init(
-                || self.scratch(),
-                |s, (blk, (yb, xb))| {
-                    let z = jaw
-                        .filter(|_| j > 0)
-                        .map(|z| &z[blk * b * j..][..yb.len() / o * j]);
-                    self.forward_block(xb, z, yb, s);
-                },
-            );
-        y
+        let (b, f, o, j) = (BLOCK_ROWS, self.inputs, self.outputs, self.jaw);
+        if j > 0 && jaw.is_none_or(|z| z.len() != rows * j) {
+            candle_core::bail!("{rows} frames need {j} jaw weights each");
+        }
+        let mut y = vec![0.0f32; rows * o];
+        y.par_chunks_mut(b * o).enumerate().for_each_init(
+            || (self.scratch(), vec![0.0f32; b * f]),
+            |(s, x), (blk, yb)| {
+                let frames = blk * b..blk * b + yb.len() / o;
+                let x = features.block(frames.clone(), &mut x[..frames.len() * f]);
+                let z = jaw
+                    .filter(|_| j > 0)
+                    .map(|z| &z[frames.start * j..frames.end * j]);
+                self.forward_block(x, z, yb, s);
+            },
+        );
+        Ok(y)
+    }
+
+    /// [`Self::infer_blocks`] of features already computed (rows × inputs).
+    pub fn infer(&self, x: &[f32], jaw: Option<&[f32]>) -> candle_core::Result<Vec<f32>> {
+        let rows = Computed {
+            x,
+            inputs: self.inputs,
+        };
+        self.infer_blocks(x.len() / self.inputs, jaw, &rows)
     }
 }
 
@@ -310,7 +347,7 @@ mod tests {
     use candle_core::{Device, Tensor};
 
     /// The fused kernel against candle's forward pass on sizes that are no
-    /// multiple of the tile or panel (hidden 50, 5 outputs, 77 rows).
+    /// multiple of the tile, panel or block (hidden 50, 5 outputs, 77 rows).
     #[test]
     fn the_fused_kernel_is_candles_forward_pass() {
         if !available() {
@@ -326,29 +363,18 @@ mod tests {
         };
         let net = ResidualMlp::new(shape, 11).unwrap();
         let rows = 77;
-        let x: Vec<f32> = (0..rows * 37)
-            .map(|i| ((i * 37 % 101) as f32 / 25.0) - 2.0)
-            .collect();
-        let z: Vec<f32> = (0..rows * 3).map(|i| (i * 13 % 17) as f32 / 16.0).collect();
+        let (x, z) = crate::net::mlp::sample_inputs(rows, &shape);
         let xt = Tensor::from_slice(&x, (rows, 37), &Device::Cpu).unwrap();
         let zt = Tensor::from_slice(&z, (rows, 3), &Device::Cpu).unwrap();
-        let want = net
-            .forward(&xt, Some(&zt))
+        let want = net.forward(&xt, Some(&zt)).unwrap().clamp(0f32, 1f32);
+        let want = want
             .unwrap()
-            .clamp(0f32, 1f32)
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
             .unwrap();
-        let want = want.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let packed = PackedMlp::new(&net).unwrap();
-        let mut s = packed.scratch();
-        let mut got = vec![f32::NAN; rows * 5];
-        for (b, (yb, xb)) in got
-            .chunks_mut(BLOCK_ROWS * 5)
-            .zip(x.chunks(BLOCK_ROWS * 37))
-            .enumerate()
-        {
-            let zb = &z[b * BLOCK_ROWS * 3..][..xb.len() / 37 * 3];
-            packed.forward_block(xb, Some(zb), yb, &mut s);
-        }
+        let got = PackedMlp::new(&net).unwrap().infer(&x, Some(&z)).unwrap();
+        assert_eq!(got.len(), want.len());
         assert!(
             want.iter().any(|&v| v > 0.0 && v < 1.0),
             "a trivial test: every output clamped"

@@ -249,7 +249,7 @@ impl ResidualMlp {
                 );
             }
             let packed = super::kernel::PackedMlp::new(self)?;
-            return Ok(packed.infer(&x, jaw.map(|z| &z[..rows * j])));
+            return packed.infer(&x, jaw.map(|z| &z[..rows * j]));
         }
         let xt = Tensor::from_vec(x, (rows, f), &dev)?;
         let zt = match jaw {
@@ -342,6 +342,19 @@ impl ResidualMlp {
     }
 }
 
+/// Deterministic features in [−2, 2) and jaw weights in [0, 1] for `rows`
+/// frames of a network of `shape` (the inference tests' inputs).
+#[cfg(test)]
+pub(crate) fn sample_inputs(rows: usize, shape: &MlpShape) -> (Vec<f32>, Vec<f32>) {
+    let x = (0..rows * shape.inputs)
+        .map(|i| ((i * 37 % 101) as f32 / 25.0) - 2.0)
+        .collect();
+    let z = (0..rows * shape.jaw_inputs)
+        .map(|i| (i * 13 % 17) as f32 / 16.0)
+        .collect();
+    (x, z)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -369,10 +382,7 @@ mod tests {
         };
         let net = ResidualMlp::new(shape, 5).unwrap();
         let rows = 300;
-        let x: Vec<f32> = (0..rows * 7)
-            .map(|i| ((i * 37 % 101) as f32 / 25.0) - 2.0)
-            .collect();
-        let z: Vec<f32> = (0..rows * 3).map(|i| (i * 13 % 17) as f32 / 16.0).collect();
+        let (x, z) = sample_inputs(rows, &shape);
         let got = net.infer(x.clone(), Some(&z), rows).unwrap();
         let xt = Tensor::from_slice(&x, (rows, 7), &Device::Cpu).unwrap();
         let zt = Tensor::from_slice(&z, (rows, 3), &Device::Cpu).unwrap();

@@ -498,53 +498,42 @@ impl Model {
     }
 }
 
-/// A region's outputs through the fused kernel: blocks of frames in
-/// parallel, each taking its features, normalisation and the whole network
-/// in one worker's cache (no shot-sized feature matrix).
+/// A region's features, computed and normalised a block of frames at a time
+/// (no shot-sized feature matrix).
+struct RegionFeatures<'a> {
+    r: &'a RegionModel,
+    poses: &'a [Vec<[f32; 3]>],
+    neutral: &'a [[f32; 3]],
+}
+
+impl kernel::BlockFeatures for RegionFeatures<'_> {
+    fn block<'s>(&'s self, frames: std::ops::Range<usize>, x: &'s mut [f32]) -> &'s [f32] {
+        let f = self.r.spec.len();
+        for (row, pose) in x.chunks_exact_mut(f).zip(&self.poses[frames]) {
+            self.r.spec.compute(pose, self.neutral, row);
+        }
+        self.r.norm.apply(x);
+        x
+    }
+}
+
+/// A region's outputs through the fused kernel, its network packed on first use.
 fn run_region_fused(
     r: &RegionModel,
     poses: &[Vec<[f32; 3]>],
     neutral: &[[f32; 3]],
     jaw: Option<&[f32]>,
 ) -> Result<Vec<f32>> {
-    use rayon::prelude::*;
+    let name = r.region.name();
     let packed = match r.packed.get() {
         Some(p) => p,
         None => {
             let p = kernel::PackedMlp::new(&r.net)
-                .with_context(|| format!("region {}: cannot pack its network", r.region.name()))?;
+                .with_context(|| format!("region {name}: cannot pack its network"))?;
             r.packed.get_or_init(|| p)
         }
     };
-    let (f, o, j, b) = (
-        r.spec.len(),
-        r.channels.len(),
-        r.net.shape.jaw_inputs,
-        kernel::BLOCK_ROWS,
-    );
-    if j > 0 && jaw.is_none_or(|z| z.len() != poses.len() * j) {
-        bail!(
-            "region {}: needs {j} jaw weights per frame",
-            r.region.name()
-        );
-    }
-    let mut y = vec![0.0f32; poses.len() * o];
-    y.par_chunks_mut(b * o)
-        .zip(poses.par_chunks(b))
-        .enumerate()
-        .for_each_init(
-            || (packed.scratch(), vec![0.0f32; b * f]),
-            |(s, x), (blk, (yb, pb))| {
-                let x = &mut x[..pb.len() * f];
-                for (row, pose) in x.chunks_exact_mut(f).zip(pb) {
-                    r.spec.compute(pose, neutral, row);
-                }
-                r.norm.apply(x);
-                let z = jaw
-                    .filter(|_| j > 0)
-                    .map(|z| &z[blk * b * j..][..pb.len() * j]);
-                packed.forward_block(x, z, yb, s);
-            },
-        );
-    Ok(y)
+    let features = RegionFeatures { r, poses, neutral };
+    let y = packed.infer_blocks(poses.len(), jaw, &features);
+    y.with_context(|| format!("region {name}"))
 }

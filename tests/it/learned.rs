@@ -438,7 +438,11 @@ fn ict_real_performance(ict: &Path, m: &Path, d: &Path) {
     let truth = ict.join("shots/sh060/truth_weights.usda");
     let shot = ict.join("shots/sh060/markers.usda");
     let mut figures = Vec::new();
-    for (k, flags) in [&[][..], &["--raw"][..]].into_iter().enumerate() {
+    // The default solve, `--raw`, and the default through candle's forward
+    // pass (what AVX2-only nodes run; AVX-512 CPUs run the fused kernel).
+    let (none, candle) = (&[][..], &[("FDLS_CPU_KERNEL", "candle")][..]);
+    let runs = [(&[][..], none), (&["--raw"][..], none), (&[][..], candle)];
+    for (k, (flags, vars)) in runs.into_iter().enumerate() {
         let out = d.join(format!("sh060_{k}.usda"));
         let mut args = vec![
             "solve",
@@ -452,28 +456,15 @@ fn ict_real_performance(ict: &Path, m: &Path, d: &Path) {
             s(&out),
         ];
         args.extend_from_slice(flags);
-        fdls_ok(&args);
+        fdls_ok_with_env(vars, &args);
         let e = compare(&out, &truth);
-        eprintln!("sh060 {flags:?}: {e}");
+        eprintln!("sh060 {flags:?} {vars:?}: {e}");
         figures.push(e);
     }
     let (refined, raw) = (&figures[0], &figures[1]);
     let f = |e: &serde_json::Value, k: &str| e[k].as_f64().unwrap();
-    // candle's forward pass (what AVX2-only nodes run) gives the fused
-    // kernel's solve (what AVX-512 CPUs run) to float rounding.
-    let through_candle = d.join("sh060_candle.usda");
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_fdls"))
-        .env("FDLS_CPU_KERNEL", "candle")
-        .args(["solve", "--model", s(m), "--shot", s(&shot)])
-        .args(["--neutral-frame", "1001", "--out", s(&through_candle)])
-        .output()
-        .expect("run fdls");
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let paths = compare(&through_candle, &d.join("sh060_0.usda"));
+    // Both forward passes give the same solve to float rounding.
+    let paths = compare(&d.join("sh060_2.usda"), &d.join("sh060_0.usda"));
     assert!(
         f(&paths, "max_abs") < 1e-4,
         "candle vs fused kernel: {paths}"

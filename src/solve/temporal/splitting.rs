@@ -238,7 +238,7 @@ impl<'p, 'a> Splitting<'p, 'a> {
         let w = DMatrix::from_fn(t, d, |f, c| start[f][c]);
         let mut z2 = vec![0.0; t * d];
         self.second_difference(w.as_slice(), &mut z2);
-        Iterates {
+        let mut s = Iterates {
             z1: w.as_slice().to_vec(),
             u1: vec![0.0; t * d],
             u2: vec![0.0; t * d],
@@ -248,7 +248,12 @@ impl<'p, 'a> Splitting<'p, 'a> {
             y: DMatrix::zeros(d, t),
             dw: vec![0.0; t],
             v: vec![0.0; t + 2],
+        };
+        // The first w-update's right-hand side (later ones come with the splits).
+        for c in 0..d {
+            self.column_rhs(c, &mut s);
         }
+        s
     }
 
     /// Column c of the w-update's right-hand side from the splits and their
@@ -348,9 +353,6 @@ pub(super) fn admm_start(
 ) -> Option<(Vec<Vec<f64>>, usize)> {
     let split = Splitting::new(p, quads, a_bar)?;
     let mut s = split.start(start);
-    for c in 0..split.d {
-        split.column_rhs(c, &mut s);
-    }
     let mut last = split.regions(&s.z1);
     let mut steady = 0;
     let mut it = 0;
@@ -379,14 +381,12 @@ pub(super) fn admm_start(
 /// argmin_z λ·H_δ(z) + ρ/2 (z − v)², with H_δ(z) = z² inside δ and
 /// 2δ|z| − δ² beyond, from its two constants: `shrink` = ρ/(2λ + ρ) and
 /// `shift` = 2λδ/ρ.
-/// (Both branches computed, one kept: the loop over residuals vectorises.)
 fn huber_prox(v: f64, shrink: f64, shift: f64, delta: f64) -> f64 {
     let inside = shrink * v;
-    let beyond = v - shift * v.signum();
     if inside.abs() <= delta {
         inside
     } else {
-        beyond
+        v - shift * v.signum()
     }
 }
 

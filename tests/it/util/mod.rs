@@ -35,7 +35,16 @@ pub fn fdls_ok_in(cwd: &Path, args: &[&str]) -> (String, String) {
 
 /// Runs fdls and asserts success, returning stdout.
 pub fn fdls_ok(args: &[&str]) -> String {
-    let out = fdls(args);
+    fdls_ok_with_env(&[], args)
+}
+
+/// [`fdls_ok`] with these environment variables set.
+pub fn fdls_ok_with_env(vars: &[(&str, &str)], args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_fdls"))
+        .envs(vars.iter().copied())
+        .args(args)
+        .output()
+        .expect("run fdls");
     assert!(
         out.status.success(),
         "fdls {:?} failed:\n{}",
