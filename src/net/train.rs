@@ -305,17 +305,18 @@ fn region_epoch(
 ) -> Result<()> {
     let f = s.spec.len();
     let jaw_n = inp.jaw_channels.len();
-    let mut feats = s.spec.compute_batch(e.xs, &inp.neutral);
-    s.norm.apply(&mut feats);
     let mut train_loss = 0.0;
     let mut batches = 0;
     for chunk in e.order.chunks(cfg.batch_size) {
         crate::base::cancel::check_interrupted()?;
         let b = chunk.len();
-        let mut xb = Vec::with_capacity(b * f);
-        for &i in chunk {
-            xb.extend_from_slice(&feats[i * f..(i + 1) * f]);
+        // Features a batch at a time: an epoch's would be 70 MB per region
+        // (mapped, faulted in and copied from every epoch).
+        let mut xb = vec![0.0f32; b * f];
+        for (row, &i) in xb.chunks_exact_mut(f).zip(chunk) {
+            s.spec.compute(&e.xs[i], &inp.neutral, row);
         }
+        s.norm.apply(&mut xb);
         let dev = &inp.device;
         let x = to_tensor(xb, (b, f), dev)?;
         let rows = |cols: &[usize]| -> Vec<f32> {
