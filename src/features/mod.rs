@@ -35,29 +35,13 @@ impl FeatureSpec {
 
     /// Features of one pose into `out` (length `self.len()`).
     pub fn compute(&self, x: &[[f32; 3]], neutral: &[[f32; 3]], out: &mut [f32]) {
-        let n = self.markers.len();
-        let p = self.pairs();
-        let (dist, rest) = out.split_at_mut(p);
-        let (dir, delta) = rest.split_at_mut(3 * p);
-        let mut k = 0;
-        for a in 0..n {
-            let xa = x[self.markers[a]];
-            for b in a + 1..n {
-                let xb = x[self.markers[b]];
-                let d = [xa[0] - xb[0], xa[1] - xb[1], xa[2] - xb[2]];
-                let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-9);
-                dist[k] = l;
-                dir[3 * k] = d[0] / l;
-                dir[3 * k + 1] = d[1] / l;
-                dir[3 * k + 2] = d[2] / l;
-                k += 1;
-            }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            unsafe { features_avx512(&self.markers, x, neutral, out) };
+            return;
         }
-        for (a, &m) in self.markers.iter().enumerate() {
-            for c in 0..3 {
-                delta[3 * a + c] = x[m][c] - neutral[m][c];
-            }
-        }
+        features(&self.markers, x, neutral, out);
     }
 
     /// Features of many poses, row-major (poses × features).
@@ -70,6 +54,79 @@ impl FeatureSpec {
             .for_each(|(row, x)| self.compute(x, neutral, row));
         out
     }
+}
+
+/// The features of one pose. The markers are gathered into one array per
+/// axis first, so that each marker's pairs with the later ones are a
+/// contiguous loop that vectorises (the square root and the three divisions
+/// per pair dominate); every value is computed as written, in this order.
+#[inline(always)]
+fn features(markers: &[usize], x: &[[f32; 3]], neutral: &[[f32; 3]], out: &mut [f32]) {
+    const ON_STACK: usize = 64;
+    let n = markers.len();
+    let p = n * n.saturating_sub(1) / 2;
+    let (mut stack, mut heap) = ([[0.0f32; ON_STACK]; 3], Vec::new());
+    let axes: [&mut [f32]; 3] = if n <= ON_STACK {
+        let [a, b, c] = &mut stack;
+        [&mut a[..n], &mut b[..n], &mut c[..n]]
+    } else {
+        heap.resize(3 * n, 0.0);
+        let (a, rest) = heap.split_at_mut(n);
+        let (b, c) = rest.split_at_mut(n);
+        [a, b, c]
+    };
+    let [px, py, pz] = axes;
+    for (i, &m) in markers.iter().enumerate() {
+        [px[i], py[i], pz[i]] = x[m];
+    }
+    let (dist, rest) = out.split_at_mut(p);
+    let (dir, delta) = rest.split_at_mut(3 * p);
+    // One marker's unit directions to the later ones, per axis; interleaved after.
+    let mut unit = [[0.0f32; ON_STACK]; 3];
+    let mut k = 0;
+    for a in 0..n {
+        let later = n - a - 1;
+        let (xa, ya, za) = (px[a], py[a], pz[a]);
+        let dist = &mut dist[k..k + later];
+        for start in (0..later).step_by(ON_STACK) {
+            let len = (later - start).min(ON_STACK);
+            let (b0, b1) = (a + 1 + start, a + 1 + start + len);
+            let others = px[b0..b1].iter().zip(&py[b0..b1]).zip(&pz[b0..b1]);
+            let [ux, uy, uz] = &mut unit;
+            let units = ux[..len].iter_mut().zip(&mut uy[..len]).zip(&mut uz[..len]);
+            let lengths = dist[start..start + len].iter_mut();
+            for ((((&xb, &yb), &zb), l_out), ((ux, uy), uz)) in others.zip(lengths).zip(units) {
+                let d = [xa - xb, ya - yb, za - zb];
+                let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-9);
+                *l_out = l;
+                *ux = d[0] / l;
+                *uy = d[1] / l;
+                *uz = d[2] / l;
+            }
+            let dir = dir[3 * (k + start)..3 * (k + start + len)].chunks_exact_mut(3);
+            for (j, dir) in dir.enumerate() {
+                dir.copy_from_slice(&[unit[0][j], unit[1][j], unit[2][j]]);
+            }
+        }
+        k += later;
+    }
+    for (a, &m) in markers.iter().enumerate() {
+        for c in 0..3 {
+            delta[3 * a + c] = x[m][c] - neutral[m][c];
+        }
+    }
+}
+
+/// [`features`] compiled for AVX-512 (the same operations, so the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn features_avx512(
+    markers: &[usize],
+    x: &[[f32; 3]],
+    neutral: &[[f32; 3]],
+    out: &mut [f32],
+) {
+    features(markers, x, neutral, out)
 }
 
 /// Per-feature mean and standard deviation of the training features.
@@ -152,6 +209,46 @@ mod tests {
         let mut g = vec![0.0; sub.len()];
         sub.compute(&x, &neutral, &mut g);
         assert_eq!(g[0], 5.0);
+    }
+
+    #[test]
+    fn every_pair_is_computed_as_written_on_any_count_of_markers() {
+        // 1, 2, 29 (a region) and 70 markers (past the stack arrays), in a
+        // scattered order: against the pairwise loop written plainly.
+        let pose: Vec<[f32; 3]> = (0..80)
+            .map(|i| [0, 1, 2].map(|c| ((i * 7 + c * 3) as f32 * 0.61).sin() * 4.0))
+            .collect();
+        let neutral: Vec<[f32; 3]> = pose
+            .iter()
+            .map(|p| [p[0] * 0.9, p[1], p[2] + 0.1])
+            .collect();
+        for n in [1usize, 2, 29, 70] {
+            let markers: Vec<usize> = (0..n).map(|i| (i * 37) % 80).collect();
+            let spec = FeatureSpec {
+                markers: markers.clone(),
+            };
+            let mut got = vec![f32::NAN; spec.len()];
+            spec.compute(&pose, &neutral, &mut got);
+            let (mut dist, mut dir, mut delta) = (Vec::new(), Vec::new(), Vec::new());
+            for a in 0..n {
+                for b in a + 1..n {
+                    let (p, q) = (pose[markers[a]], pose[markers[b]]);
+                    let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+                    let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-9);
+                    dist.push(l);
+                    dir.extend([d[0] / l, d[1] / l, d[2] / l]);
+                }
+            }
+            for &m in &markers {
+                delta.extend((0..3).map(|c| pose[m][c] - neutral[m][c]));
+            }
+            let want: Vec<f32> = [dist, dir, delta].concat();
+            assert_eq!(got, want, "{n} markers");
+            // The baseline build's loop too (what `compute` runs without AVX-512).
+            let mut baseline = vec![f32::NAN; spec.len()];
+            features(&markers, &pose, &neutral, &mut baseline);
+            assert_eq!(baseline, want, "{n} markers, baseline");
+        }
     }
 
     #[test]

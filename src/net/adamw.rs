@@ -84,16 +84,53 @@ impl InplaceOp2 for Update<'_> {
         let (b1, b2, eps) = (self.b1, self.b2, self.eps);
         // Bias corrections folded into two constants; zipped slices so the
         // loop has no bounds checks and vectorises.
-        let step = self.lr / self.c1;
-        let inv_sqrt_c2 = 1.0 / self.c2.sqrt();
-        let shrink = 1.0 - self.lr * self.decay;
-        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p = shrink * *p - step * *m / (v.sqrt() * inv_sqrt_c2 + eps);
+        let c = Constants {
+            b1,
+            b2,
+            eps,
+            step: self.lr / self.c1,
+            inv_sqrt_c2: 1.0 / self.c2.sqrt(),
+            shrink: 1.0 - self.lr * self.decay,
+        };
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            unsafe { update_avx512(&c, p, g, m, v) };
+            return Ok(());
         }
+        update(&c, p, g, m, v);
         Ok(())
     }
+}
+
+/// One step's constants, the bias corrections folded in.
+struct Constants {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    step: f32,
+    inv_sqrt_c2: f32,
+    shrink: f32,
+}
+
+/// The update over one tensor: zipped slices, so the loop has no bounds
+/// checks and vectorises.
+#[inline(always)]
+fn update(c: &Constants, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
+        *m = c.b1 * *m + (1.0 - c.b1) * g;
+        *v = c.b2 * *v + (1.0 - c.b2) * g * g;
+        *p = c.shrink * *p - c.step * *m / (v.sqrt() * c.inv_sqrt_c2 + c.eps);
+    }
+}
+
+/// [`update`] compiled for AVX-512: 16 lanes where the baseline build has 4,
+/// the same IEEE operations in the same order (same bits). The square root
+/// and the division bound the loop (8 % of a training before).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn update_avx512(c: &Constants, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    update(c, p, g, m, v)
 }
 
 impl AdamW {
