@@ -485,9 +485,22 @@ impl Model {
                 jaw[f * jaw_idx.len() + k] = out[f][c] as f32;
             }
         }
-        for r in self.regions.iter().filter(|r| r.region != Region::Jaw) {
-            let z = r.region.jaw_conditioned().then_some(jaw.as_slice());
-            let y = self.run_region(r, poses, neutral, z)?;
+        // The other regions side by side (each also splits its frames into
+        // blocks): on a short shot one region's blocks leave cores idle.
+        use rayon::prelude::*;
+        let others: Vec<&RegionModel> = self
+            .regions
+            .iter()
+            .filter(|r| r.region != Region::Jaw)
+            .collect();
+        let outputs: Vec<Vec<f32>> = others
+            .par_iter()
+            .map(|r| {
+                let z = r.region.jaw_conditioned().then_some(jaw.as_slice());
+                self.run_region(r, poses, neutral, z)
+            })
+            .collect::<Result<_>>()?;
+        for (r, y) in others.into_iter().zip(outputs) {
             for f in 0..n {
                 for (k, &c) in r.channels.iter().enumerate() {
                     out[f][c] = y[f * r.channels.len() + k] as f64;

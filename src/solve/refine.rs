@@ -153,24 +153,24 @@ impl<'a> DataTerm<'a> {
         let d = self.channels();
         let rest = &self.puppet.rest;
         let mut a = self.h_all.clone();
-        let mut b = DVector::zeros(d);
+        // b = Bᵀ S⁻²(x − rest): one product over the basis's contiguous
+        // columns (a row of B per coordinate was a strided walk).
+        let mut r = DVector::zeros(3 * x.len());
         let mut c = 0.0;
         for (m, p) in x.iter().enumerate() {
             match p {
                 Some(p) => {
                     for k in 0..3 {
                         let t = p[k] - rest[m][k];
-                        b.axpy(
-                            t * self.inv_s2[m],
-                            &self.basis.row(3 * m + k).transpose(),
-                            1.0,
-                        );
+                        r[3 * m + k] = t * self.inv_s2[m];
                         c += t * t * self.inv_s2[m];
                     }
                 }
                 None => a -= &self.h_marker[m],
             }
         }
+        debug_assert_eq!(self.basis.ncols(), d);
+        let b = self.basis.tr_mul(&r);
         Quadratic { a, b, c }
     }
 }

@@ -752,8 +752,8 @@ struct BlockBanded {
     dinv: Vec<DMatrix<f64>>,
     /// L_{f+1,f} (n_{f+1} × n_f).
     sub1: Vec<DMatrix<f64>>,
-    /// L_{f+2,f} (n_{f+2} × n_f).
-    sub2: Vec<DMatrix<f64>>,
+    /// L_{f+2,f}ᵀ (n_f × n_{f+2}): its columns are columns of Δ_f⁻¹, scaled.
+    sub2t: Vec<DMatrix<f64>>,
 }
 
 /// Where each free channel of frame `to` sits among the free channels of
@@ -776,7 +776,7 @@ impl BlockBanded {
         let t = quads.len();
         let mut dinv: Vec<DMatrix<f64>> = Vec::with_capacity(t);
         let mut sub1: Vec<DMatrix<f64>> = Vec::with_capacity(t);
-        let mut sub2: Vec<DMatrix<f64>> = Vec::with_capacity(t);
+        let mut sub2t: Vec<DMatrix<f64>> = Vec::with_capacity(t);
         // M_{f+1,f} = H_{f+1,f} − L_{f+1,f−1} Δ_{f−1} L_{f,f−1}ᵀ, whose product
         // with Δ_f⁻¹ is L_{f+1,f}; kept for Δ_{f+1}.
         let mut m_prev: Option<DMatrix<f64>> = None;
@@ -841,25 +841,28 @@ impl BlockBanded {
                 sub1.push(DMatrix::zeros(0, cols.len()));
             }
             if f + 2 < t {
-                // L_{f+2,f} = H_{f+2,f} Δ_f⁻¹: rows of Δ_f⁻¹, scaled.
+                // L_{f+2,f} = H_{f+2,f} Δ_f⁻¹: rows of Δ_f⁻¹, scaled; stored
+                // transposed, so each is a contiguous column of the symmetric
+                // Δ_f⁻¹ (row by row it was a strided gather, a third of the
+                // factorisation's time).
                 let rows = &free[f + 2];
                 let p2 = positions(free, f + 2, f);
-                let mut l2 = DMatrix::zeros(rows.len(), cols.len());
+                let mut l2t = DMatrix::zeros(cols.len(), rows.len());
                 for (i, pi) in p2.iter().enumerate() {
                     if let Some(pi) = *pi {
                         let h = m(f, 2, rows[i]);
-                        for j in 0..cols.len() {
-                            l2[(i, j)] = h * di[(pi, j)];
+                        for (dst, &v) in l2t.column_mut(i).iter_mut().zip(di.column(pi).iter()) {
+                            *dst = h * v;
                         }
                     }
                 }
-                sub2.push(l2);
+                sub2t.push(l2t);
             } else {
-                sub2.push(DMatrix::zeros(0, cols.len()));
+                sub2t.push(DMatrix::zeros(cols.len(), 0));
             }
             dinv.push(di);
         }
-        BlockBanded { dinv, sub1, sub2 }
+        BlockBanded { dinv, sub1, sub2t }
     }
 
     /// Solves H z = rhs (rhs on all variables; only the free ones are used).
@@ -872,7 +875,7 @@ impl BlockBanded {
                 r -= &self.sub1[f - 1] * &z[f - 1];
             }
             if f >= 2 {
-                r -= &self.sub2[f - 2] * &z[f - 2];
+                r -= self.sub2t[f - 2].tr_mul(&z[f - 2]);
             }
             z.push(r);
         }
@@ -883,7 +886,7 @@ impl BlockBanded {
                 u -= self.sub1[f].tr_mul(&x[f + 1]);
             }
             if f + 2 < t {
-                u -= self.sub2[f].tr_mul(&x[f + 2]);
+                u -= &self.sub2t[f] * &x[f + 2];
             }
             x[f] = u;
         }
