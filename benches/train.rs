@@ -77,6 +77,8 @@ fn epoch_seconds(
 }
 
 fn main() {
+    // What the fdls binary does at its start.
+    fdls::net::device::fix_cpu_thread_count();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let shape = MlpShape {
         inputs: 3240,

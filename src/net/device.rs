@@ -20,6 +20,29 @@ pub enum ComputeDevice {
     Cuda(usize),
 }
 
+/// Fixes candle's CPU thread count for the process, once, at its start
+/// (before any other thread runs: it sets `RAYON_NUM_THREADS`).
+///
+/// Without that variable candle works its count out anew at every matrix
+/// product, parsing /proc/cpuinfo each time: 10–15 % of an ICT training
+/// (86 s → 68–73 s on 2 cores). Its answer (the physical cores) goes into
+/// the variable, and rayon's pool is built first with rayon's own default
+/// (every logical CPU), so neither count changes. A value already set wins.
+pub fn fix_cpu_thread_count() {
+    const VAR: &str = "RAYON_NUM_THREADS";
+    if std::env::var_os(VAR).is_some() {
+        return;
+    }
+    let logical = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let candle = candle_core::utils::get_num_threads();
+    // The caller's promise: no other thread reads the environment meanwhile.
+    std::env::set_var(VAR, candle.to_string());
+    // Fails only if a pool exists already: then it keeps its size.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(logical)
+        .build_global();
+}
+
 /// Whether this build has the CUDA backend (the `cuda` cargo feature).
 pub const CUDA_BUILT: bool = cfg!(feature = "cuda");
 

@@ -19,7 +19,8 @@ fn main() -> ExitCode {
     if !matches!(cli.command, Command::Train(_)) {
         shorten_candle_spin();
     }
-    fix_candle_thread_count();
+    // Still single-threaded: see its doc.
+    fdls::net::device::fix_cpu_thread_count();
     logging::init_logging(cli.verbose, cli.quiet);
     cancel::install_signal_handlers();
     progress::set_openjd(cli.progress == ProgressMode::Openjd);
@@ -48,26 +49,6 @@ fn shorten_candle_spin() {
         // Still single-threaded here: nothing reads the environment meanwhile.
         std::env::set_var(VAR, "1000");
     }
-}
-
-/// candle asks how many threads to use at every matrix product, and without
-/// `RAYON_NUM_THREADS` that means parsing /proc/cpuinfo each time: 10–15 % of
-/// a training (86 s → 73 s on 2 cores). Its answer is fixed once here, and
-/// rayon's pool is built with rayon's own default size (every logical CPU),
-/// so neither changes. A value the user set wins.
-fn fix_candle_thread_count() {
-    const VAR: &str = "RAYON_NUM_THREADS";
-    if std::env::var_os(VAR).is_some() {
-        return;
-    }
-    let candle = candle_core::utils::get_num_threads();
-    // Still single-threaded here: nothing reads the environment meanwhile.
-    std::env::set_var(VAR, candle.to_string());
-    let logical = std::thread::available_parallelism().map_or(1, |n| n.get());
-    // Fails only if a pool exists already: then it keeps its size.
-    let _ = rayon::ThreadPoolBuilder::new()
-        .num_threads(logical)
-        .build_global();
 }
 
 /// Prints an outcome: JSON on stdout with `--json`, else its data on stdout;
