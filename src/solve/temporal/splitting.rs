@@ -190,7 +190,10 @@ impl<'p, 'a> Splitting<'p, 'a> {
         }
         let shifts: Vec<f64> = eig.eigenvalues.iter().map(|&e| e + rho1).collect();
         let factors = Pentadiagonals::factor(&shifts, &band);
+        // Only a frame with an occluded marker can differ from Ā (a frame
+        // that sees every marker has Ā itself, to the bit).
         let deficit = (0..t)
+            .filter(|&f| p.x[f].iter().any(|m| m.is_none()))
             .filter_map(|f| {
                 let e = (a_bar - &quads[f].a) * 2.0;
                 (e.amax() > 1e-12 * a_bar.amax()).then_some((f, e))
