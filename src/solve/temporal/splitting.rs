@@ -15,11 +15,14 @@
 //! ADMM converges only linearly, so it is a start, not the answer: it runs
 //! until the bound and Huber regions have settled, and the projected Newton
 //! method of the parent module finishes from there to the exact optimum,
-//! typically in one or two steps instead of ~25 (sh060).
+//! typically in one or two steps instead of ~25 (sh060). Being a start, it
+//! iterates in f32 (twice the lanes, half the memory traffic): the Newton
+//! finish solves exactly on the regions it finds, in f64, so the solution
+//! does not depend on the start's last digits.
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
-use super::{gemm_into, TemporalProblem};
+use super::TemporalProblem;
 use crate::solve::refine::Quadratic;
 
 /// ρ₁ is √(e_min·e_max) of the eigenvalues of 2Ā (the geometric middle of
@@ -30,7 +33,7 @@ use crate::solve::refine::Quadratic;
 /// the bounds unsettled on the 1 s one and settled sh010's 1.5× slower.
 const RHO_HUBER: f64 = 0.07;
 /// Over-relaxation (1.5–1.8 is the usual range).
-const RELAX: f64 = 1.6;
+const RELAX: f32 = 1.6;
 /// Iterations between checks of the regions.
 const CHECK_EVERY: usize = 10;
 /// The most iterations: past this the Newton finish does the rest anyway.
@@ -42,10 +45,10 @@ const MAX_ITERATIONS: usize = 400;
 /// chain in f, and K independent chains vectorise where one would stall.
 struct Pentadiagonals {
     k: usize,
-    /// L_{f,f−1}, L_{f,f−2} and the pivots' reciprocals.
-    l1: Vec<f64>,
-    l2: Vec<f64>,
-    inv_d: Vec<f64>,
+    /// L_{f,f−1}, L_{f,f−2} and the pivots' reciprocals (factored in f64).
+    l1: Vec<f32>,
+    l2: Vec<f32>,
+    inv_d: Vec<f32>,
 }
 
 impl Pentadiagonals {
@@ -78,12 +81,18 @@ impl Pentadiagonals {
                 d[i] = v;
             }
         }
-        let inv_d = d.iter().map(|v| 1.0 / v).collect();
-        Pentadiagonals { k, l1, l2, inv_d }
+        let single = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|x| x as f32).collect() };
+        let inv_d = d.iter().map(|v| (1.0 / v) as f32).collect();
+        Pentadiagonals {
+            k,
+            l1: single(l1),
+            l2: single(l2),
+            inv_d,
+        }
     }
 
     /// Solves every system in place: `y` frame-major like the factors.
-    fn solve(&self, y: &mut [f64]) {
+    fn solve(&self, y: &mut [f32]) {
         let k = self.k;
         let t = y.len() / k;
         for f in 1..t {
@@ -126,45 +135,90 @@ impl Pentadiagonals {
 /// The fixed parts of the splitting: the eigenvectors of 2Ā, one
 /// pentadiagonal factor per eigenvector, and every per-residual constant,
 /// column-major (channel c, frame f at c·T + f) like the iterates.
-struct Splitting<'p, 'a> {
-    p: &'p TemporalProblem<'a>,
+struct Splitting {
     t: usize,
     d: usize,
-    rho1: f64,
-    rho2: f64,
-    v: DMatrix<f64>,
+    rho1: f32,
+    rho2: f32,
+    delta: f32,
+    /// The eigenvectors of 2Ā (d × d, column-major).
+    v: Vec<f32>,
     factors: Pentadiagonals,
-    /// 2E_f = 2(Ā − A_f) on the frames with occluded markers.
-    deficit: Vec<(usize, DMatrix<f64>)>,
+    /// 2E_f = 2(Ā − A_f) on the frames with occluded markers (d × d, column-major).
+    deficit: Vec<(usize, Vec<f32>)>,
     /// 1 on the frames whose second difference is penalised, else 0: the
     /// loops run over every frame (and vectorise) instead of a frame list.
-    linked: Vec<f64>,
-    b2: Vec<f64>,
-    lo: Vec<f64>,
-    hi: Vec<f64>,
+    linked: Vec<f32>,
+    b2: Vec<f32>,
+    lo: Vec<f32>,
+    hi: Vec<f32>,
     /// The Huber prox per residual: z = shrink·v inside δ, v ∓ shift beyond.
-    shrink: Vec<f64>,
-    shift: Vec<f64>,
+    shrink: Vec<f32>,
+    shift: Vec<f32>,
 }
 
-/// The ADMM iterates: w, the splits z₁ = w and z₂ = D²w, their scaled duals.
+/// The ADMM iterates: w, the splits z₁ = w and z₂ = D²w, their scaled duals;
+/// every shot-sized array column-major (channel c, frame f at c·T + f).
 struct Iterates {
-    w: DMatrix<f64>,
-    z1: Vec<f64>,
-    u1: Vec<f64>,
-    z2: Vec<f64>,
-    u2: Vec<f64>,
-    rhs: DMatrix<f64>,
+    w: Vec<f32>,
+    z1: Vec<f32>,
+    u1: Vec<f32>,
+    z2: Vec<f32>,
+    u2: Vec<f32>,
+    rhs: Vec<f32>,
     /// The right-hand side in the eigenvectors, transposed (K × T: frame-major).
-    y: DMatrix<f64>,
+    y: Vec<f32>,
     /// One channel's D²w, and its ρ₂(z₂ − u₂) padded by a zero each side.
-    dw: Vec<f64>,
-    v: Vec<f64>,
+    dw: Vec<f32>,
+    v: Vec<f32>,
 }
 
-impl<'p, 'a> Splitting<'p, 'a> {
-    fn new(p: &'p TemporalProblem<'a>, quads: &[Quadratic], a_bar: &DMatrix<f64>) -> Option<Self> {
+/// `dst ← a′b′` in f32 (m × n, column-major) by the `gemm` crate's kernels:
+/// `a` is m × k and `b` k × n, each given by its row and column strides.
+fn product(
+    dst: &mut [f32],
+    (m, n, k): (usize, usize, usize),
+    (a, a_rs, a_cs): (&[f32], usize, usize),
+    (b, b_rs, b_cs): (&[f32], usize, usize),
+) {
+    let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
+    assert!(
+        dst.len() == m * n && a.len() > last(m, k, a_rs, a_cs) && b.len() > last(k, n, b_rs, b_cs),
+        "product: shapes do not fit their storage"
+    );
+    // SAFETY: the assertion keeps every index inside its slice; dst does not
+    // alias a or b (a `&mut` cannot alias the `&`s).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            m as isize,
+            1,
+            false,
+            a.as_ptr(),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+impl Splitting {
+    fn new(p: &TemporalProblem, quads: &[Quadratic], a_bar: &DMatrix<f64>) -> Option<Self> {
         let (t, d) = (quads.len(), a_bar.nrows());
+        if t < 3 || d == 0 {
+            return None;
+        }
         let eig = SymmetricEigen::new(a_bar * 2.0);
         let (e_min, e_max) = eig
             .eigenvalues
@@ -177,7 +231,7 @@ impl<'p, 'a> Splitting<'p, 'a> {
         }
         let rho1 = (e_min * e_max).sqrt();
         let rho2 = RHO_HUBER * (2.0 * p.lambda * rho1).sqrt();
-        let linked: Vec<f64> = (0..t).map(|f| f64::from(u8::from(p.link[f]))).collect();
+        let linked: Vec<f32> = (0..t).map(|f| f32::from(u8::from(p.link[f]))).collect();
         // ρ₂D²ᵀD², the same in every eigenvector: main, first and second diagonals.
         let mut band = vec![[0.0; 3]; t];
         for f in (0..t).filter(|&f| p.link[f]) {
@@ -190,29 +244,30 @@ impl<'p, 'a> Splitting<'p, 'a> {
         }
         let shifts: Vec<f64> = eig.eigenvalues.iter().map(|&e| e + rho1).collect();
         let factors = Pentadiagonals::factor(&shifts, &band);
+        let single = |m: &DMatrix<f64>| -> Vec<f32> { m.iter().map(|&x| x as f32).collect() };
         // Only a frame with an occluded marker can differ from Ā (a frame
         // that sees every marker has Ā itself, to the bit).
         let deficit = (0..t)
             .filter(|&f| p.x[f].iter().any(|m| m.is_none()))
             .filter_map(|f| {
                 let e = (a_bar - &quads[f].a) * 2.0;
-                (e.amax() > 1e-12 * a_bar.amax()).then_some((f, e))
+                (e.amax() > 1e-12 * a_bar.amax()).then(|| (f, single(&e)))
             })
             .collect();
-        let column_major = |value: &dyn Fn(usize, usize) -> f64| -> Vec<f64> {
+        let column_major = |value: &dyn Fn(usize, usize) -> f64| -> Vec<f32> {
             (0..d)
                 .flat_map(|c| (0..t).map(move |f| (c, f)))
-                .map(|(c, f)| value(f, c))
+                .map(|(c, f)| value(f, c) as f32)
                 .collect()
         };
         let lam = |f: usize, c: usize| if p.link[f] { p.lam(f, c) } else { 0.0 };
         Some(Splitting {
-            p,
             t,
             d,
-            rho1,
-            rho2,
-            v: eig.eigenvectors,
+            rho1: rho1 as f32,
+            rho2: rho2 as f32,
+            delta: p.delta as f32,
+            v: single(&eig.eigenvectors),
             factors,
             deficit,
             linked,
@@ -225,7 +280,7 @@ impl<'p, 'a> Splitting<'p, 'a> {
     }
 
     /// D²w into `out`, column-major (0 where the residual does not exist).
-    fn second_difference(&self, w: &[f64], out: &mut [f64]) {
+    fn second_difference(&self, w: &[f32], out: &mut [f32]) {
         let t = self.t;
         for (col, dst) in w.chunks_exact(t).zip(out.chunks_exact_mut(t)) {
             dst[0] = 0.0;
@@ -238,17 +293,19 @@ impl<'p, 'a> Splitting<'p, 'a> {
 
     fn start(&self, start: &[Vec<f64>]) -> Iterates {
         let (t, d) = (self.t, self.d);
-        let w = DMatrix::from_fn(t, d, |f, c| start[f][c]);
+        let w: Vec<f32> = (0..d)
+            .flat_map(|c| (0..t).map(move |f| start[f][c] as f32))
+            .collect();
         let mut z2 = vec![0.0; t * d];
-        self.second_difference(w.as_slice(), &mut z2);
+        self.second_difference(&w, &mut z2);
         let mut s = Iterates {
-            z1: w.as_slice().to_vec(),
+            z1: w.clone(),
             u1: vec![0.0; t * d],
             u2: vec![0.0; t * d],
             z2,
             w,
-            rhs: DMatrix::zeros(t, d),
-            y: DMatrix::zeros(d, t),
+            rhs: vec![0.0; t * d],
+            y: vec![0.0; d * t],
             dw: vec![0.0; t],
             v: vec![0.0; t + 2],
         };
@@ -270,9 +327,8 @@ impl<'p, 'a> Splitting<'p, 'a> {
             v[f + 1] = self.linked[f] * self.rho2 * (z2[f] - u2[f]);
         }
         let (b2, z1, u1) = (&self.b2[o..o + t], &s.z1[o..o + t], &s.u1[o..o + t]);
-        let r = &mut s.rhs.as_mut_slice()[o..o + t];
+        let r = &mut s.rhs[o..o + t];
         for f in 0..t {
-            // Summed in the order the scatter form would (same bits).
             r[f] = b2[f] + self.rho1 * (z1[f] - u1[f]) + v[f] - 2.0 * v[f + 1] + v[f + 2];
         }
     }
@@ -281,19 +337,22 @@ impl<'p, 'a> Splitting<'p, 'a> {
     /// the proximal term, into the eigenvectors, one pentadiagonal solve
     /// each, back.
     fn update_w(&self, s: &mut Iterates) {
-        let t = self.t;
+        let (t, d) = (self.t, self.d);
         // The proximal term: 2E_f wᵏ on the frames with occluded markers.
-        let rhs = s.rhs.as_mut_slice();
         for (f, e) in &self.deficit {
-            let ew = e * s.w.row(*f).transpose();
-            for (c, v) in ew.iter().enumerate() {
-                rhs[c * t + f] += v;
+            for (j, col) in e.chunks_exact(d).enumerate() {
+                let wj = s.w[j * t + f];
+                for (c, &v) in col.iter().enumerate() {
+                    s.rhs[c * t + f] += v * wj;
+                }
             }
         }
-        // yᵀ = Vᵀ rhsᵀ, so that each frame's K values lie together.
-        gemm_into(&mut s.y, 0.0, (&self.v, true), (&s.rhs, true), 1.0);
-        self.factors.solve(s.y.as_mut_slice());
-        gemm_into(&mut s.w, 0.0, (&s.y, true), (&self.v, true), 1.0);
+        // yᵀ = Vᵀ rhsᵀ (d × t), so that each frame's K values lie together:
+        // Vᵀ's (i, k) is V's (k, i); rhsᵀ's (k, f) is rhs's (f, k).
+        product(&mut s.y, (d, t, d), (&self.v, d, 1), (&s.rhs, t, 1));
+        self.factors.solve(&mut s.y);
+        // w = y Vᵀ (t × d): yᵀ's (f, k) is y's (k, f); Vᵀ's (k, c) is V's (c, k).
+        product(&mut s.w, (t, d, d), (&s.y, d, 1), (&self.v, d, 1));
     }
 
     /// The relaxed updates of the two splits and their scaled duals, and the
@@ -304,7 +363,7 @@ impl<'p, 'a> Splitting<'p, 'a> {
         let t = self.t;
         for c in 0..self.d {
             let o = c * t;
-            let w = &s.w.as_slice()[o..o + t];
+            let w = &s.w[o..o + t];
             let bounds = self.lo[o..o + t].iter().zip(&self.hi[o..o + t]);
             let splits = s.z1[o..o + t].iter_mut().zip(&mut s.u1[o..o + t]);
             for ((&w, (z1, u1)), (&lo, &hi)) in w.iter().zip(splits).zip(bounds) {
@@ -320,7 +379,7 @@ impl<'p, 'a> Splitting<'p, 'a> {
             let splits = s.z2[o..o + t].iter_mut().zip(&mut s.u2[o..o + t]);
             for ((&dw, (z2, u2)), (&shrink, &shift)) in s.dw.iter().zip(splits).zip(consts) {
                 let w2 = RELAX * dw + (1.0 - RELAX) * *z2;
-                let z = huber_prox(w2 + *u2, shrink, shift, self.p.delta);
+                let z = huber_prox(w2 + *u2, shrink, shift, self.delta);
                 *u2 += w2 - z;
                 *z2 = z;
             }
@@ -330,14 +389,14 @@ impl<'p, 'a> Splitting<'p, 'a> {
 
     /// The bound and Huber regions of z₁: which variables sit on a bound and
     /// which residuals are in their linear part. ADMM stops once they hold.
-    fn regions(&self, z1: &[f64]) -> Vec<u8> {
+    fn regions(&self, z1: &[f32]) -> Vec<u8> {
         let mut dz = vec![0.0; z1.len()];
         self.second_difference(z1, &mut dz);
         (0..z1.len())
             .map(|i| {
                 u8::from(z1[i] <= self.lo[i])
                     + 2 * u8::from(z1[i] >= self.hi[i])
-                    + 4 * u8::from(dz[i].abs() > self.p.delta)
+                    + 4 * u8::from(dz[i].abs() > self.delta)
             })
             .collect()
     }
@@ -375,8 +434,13 @@ pub(super) fn admm_start(
         }
     }
     let t = split.t;
+    // Back in f64, inside the exact bounds (a pinned value is not an f32).
     let out = (0..t)
-        .map(|f| (0..split.d).map(|c| s.z1[c * t + f]).collect())
+        .map(|f| {
+            (0..split.d)
+                .map(|c| (s.z1[c * t + f] as f64).clamp(p.lo[f][c], p.hi[f][c]))
+                .collect()
+        })
         .collect();
     Some((out, it))
 }
@@ -384,7 +448,7 @@ pub(super) fn admm_start(
 /// argmin_z λ·H_δ(z) + ρ/2 (z − v)², with H_δ(z) = z² inside δ and
 /// 2δ|z| − δ² beyond, from its two constants: `shrink` = ρ/(2λ + ρ) and
 /// `shift` = 2λδ/ρ.
-fn huber_prox(v: f64, shrink: f64, shift: f64, delta: f64) -> f64 {
+fn huber_prox(v: f32, shrink: f32, shift: f32, delta: f32) -> f32 {
     let inside = shrink * v;
     if inside.abs() <= delta {
         inside
@@ -420,7 +484,11 @@ mod tests {
         let rhs: Vec<f64> = (0..t).map(|i| (i as f64 * 0.7).sin()).collect();
         // Three systems side by side (shifts 0.7, 1.7, 2.7), frame-major.
         let shifts = [shift, shift + 1.0, shift + 2.0];
-        let mut x: Vec<f64> = rhs.iter().flat_map(|&r| [r, 2.0 * r, -r]).collect();
+        let mut x: Vec<f32> = rhs
+            .iter()
+            .flat_map(|&r| [r, 2.0 * r, -r])
+            .map(|v| v as f32)
+            .collect();
         Pentadiagonals::factor(&shifts, &band).solve(&mut x);
         for (j, scale) in [1.0, 2.0, -1.0].into_iter().enumerate() {
             let mut m = dense.clone();
@@ -430,9 +498,10 @@ mod tests {
             let b = nalgebra::DVector::from_iterator(t, rhs.iter().map(|r| scale * r));
             let want = m.cholesky().unwrap().solve(&b);
             for i in 0..t {
-                let got = x[i * 3 + j];
+                // Factored in f64, solved in f32.
+                let got = x[i * 3 + j] as f64;
                 assert!(
-                    (got - want[i]).abs() < 1e-12,
+                    (got - want[i]).abs() < 1e-6,
                     "system {j}, {i}: {got} vs {}",
                     want[i]
                 );
@@ -442,10 +511,10 @@ mod tests {
 
     #[test]
     fn huber_prox_is_the_minimiser() {
-        let (lam, delta, rho) = (3.0, 0.2, 2.0);
-        for v in [-2.0, -0.5, -0.1, 0.0, 0.05, 0.3, 1.7] {
+        let (lam, delta, rho) = (3.0f32, 0.2f32, 2.0f32);
+        for v in [-2.0f32, -0.5, -0.1, 0.0, 0.05, 0.3, 1.7] {
             let z = huber_prox(v, rho / (2.0 * lam + rho), 2.0 * lam * delta / rho, delta);
-            let cost = |z: f64| {
+            let cost = |z: f32| {
                 let h = if z.abs() <= delta {
                     z * z
                 } else {
@@ -453,8 +522,8 @@ mod tests {
                 };
                 lam * h + 0.5 * rho * (z - v) * (z - v)
             };
-            for dz in [-1e-4, 1e-4] {
-                assert!(cost(z) <= cost(z + dz) + 1e-12, "v {v}: z {z}");
+            for dz in [-1e-3, 1e-3] {
+                assert!(cost(z) <= cost(z + dz) + 1e-6, "v {v}: z {z}");
             }
         }
     }
