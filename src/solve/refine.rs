@@ -336,9 +336,30 @@ pub fn refine_track(
     x: &[Vec<Option<[f64; 3]>>],
     w_net: &[Vec<f64>],
     prior: &Prior,
-    bounds: (&[Vec<f64>], &[Vec<f64>]),
+    (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
 ) -> Vec<Vec<f64>> {
-    refine_track_from(data, x, w_net, w_net, prior, bounds)
+    // Runs of frames in parallel, each frame started from the last one's
+    // solution (the first from its network output): neighbours share most
+    // of their active set, which the network output does not know.
+    const RUN: usize = 16;
+    let frames: Vec<usize> = (0..x.len()).collect();
+    frames
+        .par_chunks(RUN)
+        .flat_map_iter(|run| {
+            let mut last: Option<Vec<f64>> = None;
+            run.iter()
+                .map(|&f| {
+                    let from = last.as_deref().unwrap_or(&w_net[f]);
+                    let start: Vec<f64> = (0..from.len())
+                        .map(|c| from[c].clamp(lo[f][c], hi[f][c]))
+                        .collect();
+                    let w = refine_frame(data, &x[f], &w_net[f], &start, prior, (&lo[f], &hi[f]));
+                    last = Some(w.clone());
+                    w
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect()
 }
 
 /// [`refine_track`] started from `start` (e.g. the last round's solution
