@@ -103,7 +103,51 @@ pub struct Cache {
 }
 
 fn relu_grad(d: &Tensor, pre: &Tensor) -> Result<Tensor> {
+    let fused = [d, pre]
+        .iter()
+        .all(|t| t.device().is_cpu() && t.dtype() == DType::F32 && t.is_contiguous());
+    if fused {
+        return d.apply_op2_no_bwd(pre, &ReluGrad);
+    }
     d.mul(&pre.gt(0f32)?.to_dtype(DType::F32)?)
+}
+
+/// [`relu_grad`] on the CPU in one pass: d·[pre > 0], the same product as
+/// the tensor ops' (so the same bits, −0 and NaN included), without their
+/// mask tensor, its conversion and a third pass (three of a training step's
+/// elementwise passes, four times a step).
+struct ReluGrad;
+
+impl candle_core::CustomOp2 for ReluGrad {
+    fn name(&self) -> &'static str {
+        "fdls-relu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        d: &candle_core::CpuStorage,
+        dl: &candle_core::Layout,
+        pre: &candle_core::CpuStorage,
+        pl: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        use candle_core::CpuStorage;
+        let (CpuStorage::F32(d), CpuStorage::F32(pre)) = (d, pre) else {
+            candle_core::bail!("relu_grad: f32 tensors only")
+        };
+        if dl.shape() != pl.shape() {
+            candle_core::bail!("relu_grad: shapes {:?} and {:?}", dl.shape(), pl.shape());
+        }
+        let (Some((d0, d1)), Some((p0, p1))) = (dl.contiguous_offsets(), pl.contiguous_offsets())
+        else {
+            candle_core::bail!("relu_grad: contiguous tensors only")
+        };
+        let out: Vec<f32> = d[d0..d1]
+            .iter()
+            .zip(&pre[p0..p1])
+            .map(|(&g, &p)| g * if p > 0.0 { 1.0 } else { 0.0 })
+            .collect();
+        Ok((CpuStorage::F32(out), dl.shape().clone()))
+    }
 }
 
 /// `aᵀ b`. Measured on candle 0.11's CPU gemm, the strided transpose is
@@ -369,6 +413,39 @@ mod tests {
             .unwrap()
             .to_scalar::<f32>()
             .unwrap() as f64
+    }
+
+    #[test]
+    fn the_fused_relu_gradient_is_the_tensor_ops_bit_for_bit() {
+        let dev = Device::Cpu;
+        let d: Vec<f32> = vec![1.5, -2.0, 0.0, -0.0, f32::NAN, 3.0, -1.0, 7.0];
+        let pre: Vec<f32> = vec![0.5, 1.0, -1.0, 2.0, 1.0, 0.0, -0.0, f32::NAN];
+        let (d, pre) = (
+            Tensor::from_vec(d, (2, 4), &dev).unwrap(),
+            Tensor::from_vec(pre, (2, 4), &dev).unwrap(),
+        );
+        let bits = |t: Tensor| -> Vec<u32> {
+            t.flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        let fused = bits(relu_grad(&d, &pre).unwrap());
+        let ops = bits(
+            d.mul(&pre.gt(0f32).unwrap().to_dtype(DType::F32).unwrap())
+                .unwrap(),
+        );
+        assert_eq!(fused, ops);
+        // −2·1 kept, −1·0 = −0 (as the product gives it), NaN·1 = NaN.
+        assert_eq!(fused[1], (-2.0f32).to_bits());
+        assert_eq!(fused[6], (-0.0f32).to_bits());
+        assert!(f32::from_bits(fused[4]).is_nan());
+        // A strided view takes the tensor ops' path and agrees.
+        let strided = relu_grad(&d.t().unwrap(), &pre.t().unwrap()).unwrap();
+        assert_eq!(bits(strided.t().unwrap()), ops);
     }
 
     #[test]
