@@ -50,7 +50,14 @@ impl Linear {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.matmul(&self.w)?.broadcast_add(&self.b)
+        let y = x.matmul(&self.w)?;
+        if y.device().is_cpu() && y.dtype() == DType::F32 && self.b.is_contiguous() {
+            // The product is a fresh contiguous tensor: its bias added in
+            // place (the same sums as broadcast_add's, without its copy).
+            y.inplace_op2(&self.b, &AddBias)?;
+            return Ok(y);
+        }
+        y.broadcast_add(&self.b)
     }
 
     fn to_device(&self, dev: &Device) -> Result<Linear> {
@@ -110,6 +117,43 @@ fn relu_grad(d: &Tensor, pre: &Tensor) -> Result<Tensor> {
         return d.apply_op2_no_bwd(pre, &ReluGrad);
     }
     d.mul(&pre.gt(0f32)?.to_dtype(DType::F32)?)
+}
+
+/// Adds a (1 × n) bias to every row of a contiguous (rows × n) f32 tensor, in place.
+struct AddBias;
+
+impl candle_core::InplaceOp2 for AddBias {
+    fn name(&self) -> &'static str {
+        "fdls-add-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        y: &mut candle_core::CpuStorage,
+        yl: &candle_core::Layout,
+        b: &candle_core::CpuStorage,
+        bl: &candle_core::Layout,
+    ) -> Result<()> {
+        use candle_core::CpuStorage;
+        let (CpuStorage::F32(y), CpuStorage::F32(b)) = (y, b) else {
+            candle_core::bail!("add_bias: f32 tensors only")
+        };
+        let n = bl.shape().elem_count();
+        let (Some((y0, y1)), Some((b0, b1))) = (yl.contiguous_offsets(), bl.contiguous_offsets())
+        else {
+            candle_core::bail!("add_bias: contiguous tensors only")
+        };
+        if yl.dims().last() != Some(&n) {
+            candle_core::bail!("add_bias: rows of {:?}, bias of {n}", yl.dims());
+        }
+        let b = &b[b0..b1];
+        for row in y[y0..y1].chunks_exact_mut(n) {
+            for (v, &bias) in row.iter_mut().zip(b) {
+                *v += bias;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// [`relu_grad`] on the CPU in one pass: d·[pre > 0], the same product as
