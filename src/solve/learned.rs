@@ -20,49 +20,42 @@ use crate::rig::{animation, Puppet};
 
 /// Fills occluded markers of every frame; returns complete poses and how many were filled.
 pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[f64; 3]>>, usize) {
-    // Runs of frames in parallel; within a run each occluded frame's solve
-    // starts from the last one's weights (an occlusion lasts frames, and a
-    // cold start of the active set cost ~15 steps a frame where a warm one
-    // takes two or three: the same optimum, the problem being strictly convex).
-    const RUN: usize = 16;
+    // Each occluded frame's solve starts from the last one's weights (an
+    // occlusion lasts frames): the same optimum, the problem being strictly
+    // convex, in two or three steps where a cold start took ~15.
     let solver = MatchingSolver::new(marker_puppet);
     let rest = &marker_puppet.rest;
     let d = marker_puppet.channels.len();
-    use rayon::prelude::*;
-    let rows: Vec<(Vec<[f64; 3]>, usize)> = x
-        .par_chunks(RUN)
-        .flat_map_iter(|run| {
-            let mut warm = vec![0.0; d];
-            run.iter()
-                .map(|row| {
-                    if row.iter().all(|p| p.is_some()) {
-                        return (row.iter().map(|p| p.unwrap()).collect(), 0);
+    let rows: Vec<(Vec<[f64; 3]>, usize)> = super::in_warm_runs(
+        x.len(),
+        || vec![0.0; d],
+        |f, warm| {
+            let row = &x[f];
+            if row.iter().all(|p| p.is_some()) {
+                return (row.iter().map(|p| p.unwrap()).collect(), 0);
+            }
+            let visible: Vec<usize> = (0..row.len()).filter(|&m| row[m].is_some()).collect();
+            if visible.is_empty() {
+                return (rest.clone(), 0);
+            }
+            let s = solver.solve_frame(0.0, row, warm);
+            let g = marker_puppet.evaluate(&s.weights);
+            *warm = s.weights;
+            let pose = (0..row.len())
+                .map(|m| match row[m] {
+                    Some(p) => p,
+                    None => {
+                        let r = super::neighbour_mean(rest, &visible, m, |k| {
+                            let x = row[k].unwrap();
+                            [x[0] - g[k][0], x[1] - g[k][1], x[2] - g[k][2]]
+                        });
+                        [g[m][0] + r[0], g[m][1] + r[1], g[m][2] + r[2]]
                     }
-                    let visible: Vec<usize> =
-                        (0..row.len()).filter(|&m| row[m].is_some()).collect();
-                    if visible.is_empty() {
-                        return (rest.clone(), 0);
-                    }
-                    let s = solver.solve_frame(0.0, row, &warm);
-                    let g = marker_puppet.evaluate(&s.weights);
-                    warm = s.weights;
-                    let pose = (0..row.len())
-                        .map(|m| match row[m] {
-                            Some(p) => p,
-                            None => {
-                                let r = super::neighbour_mean(rest, &visible, m, |k| {
-                                    let x = row[k].unwrap();
-                                    [x[0] - g[k][0], x[1] - g[k][1], x[2] - g[k][2]]
-                                });
-                                [g[m][0] + r[0], g[m][1] + r[1], g[m][2] + r[2]]
-                            }
-                        })
-                        .collect();
-                    (pose, row.len() - visible.len())
                 })
-                .collect::<Vec<_>>()
-        })
-        .collect();
+                .collect();
+            (pose, row.len() - visible.len())
+        },
+    );
     let filled = rows.iter().map(|(_, n)| n).sum();
     let poses = rows.into_iter().map(|(p, _)| p).collect();
     (poses, filled)

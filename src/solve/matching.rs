@@ -9,7 +9,6 @@
 //! true g(w), each step a box QP, accepted only when the true cost drops.
 
 use nalgebra::{DMatrix, DVector};
-use rayon::prelude::*;
 
 use super::boxqp;
 use super::priors::Priors;
@@ -60,25 +59,18 @@ impl<'a> MatchingSolver<'a> {
         track: &AlignedTrack,
         progress: Option<&indicatif::ProgressBar>,
     ) -> Vec<FrameSolve> {
-        const RUN: usize = 16;
-        let idx: Vec<usize> = (0..track.frames.len()).collect();
-        idx.par_chunks(RUN)
-            .flat_map_iter(|chunk| {
-                let mut warm = vec![0.0; self.lo.len()];
-                let out: Vec<FrameSolve> = chunk
-                    .iter()
-                    .map(|&f| {
-                        let s = self.solve_frame(track.frames[f], &track.x[f], &warm);
-                        warm.clone_from(&s.weights);
-                        s
-                    })
-                    .collect();
+        super::in_warm_runs(
+            track.frames.len(),
+            || vec![0.0; self.lo.len()],
+            |f, warm| {
+                let s = self.solve_frame(track.frames[f], &track.x[f], warm);
+                warm.clone_from(&s.weights);
                 if let Some(p) = progress {
-                    p.inc(chunk.len() as u64);
+                    p.inc(1);
                 }
-                out
-            })
-            .collect()
+                s
+            },
+        )
     }
 
     /// Adds priors (none: the plain matching solve); `mm` is millimetres per puppet unit.

@@ -30,6 +30,31 @@ pub struct FrameSolve {
     pub markers_used: usize,
 }
 
+/// Frames per run of [`in_warm_runs`].
+pub const WARM_RUN: usize = 16;
+
+/// `solve(f, state)` for every frame `0..frames`, in order: runs of
+/// [`WARM_RUN`] frames in parallel, each run in frame order with its own
+/// state from `init`, which each frame's call may leave for the next. How a
+/// per-frame solve starts from its neighbour's answer: neighbouring frames
+/// share most of their active set, and a cold start costs several times the
+/// steps.
+pub fn in_warm_runs<S, R: Send>(
+    frames: usize,
+    init: impl Fn() -> S + Sync,
+    solve: impl Fn(usize, &mut S) -> R + Sync,
+) -> Vec<R> {
+    use rayon::prelude::*;
+    (0..frames.div_ceil(WARM_RUN))
+        .into_par_iter()
+        .flat_map_iter(|run| {
+            let mut state = init();
+            let frames = run * WARM_RUN..((run + 1) * WARM_RUN).min(frames);
+            frames.map(|f| solve(f, &mut state)).collect::<Vec<_>>()
+        })
+        .collect()
+}
+
 /// The mean of `value` over the (up to) four markers of `known` nearest to
 /// marker `m` on the neutral pose `rest`: how a value missing at one marker is
 /// borrowed from its neighbours (alignment offsets, imputation residuals),

@@ -150,7 +150,6 @@ impl<'a> DataTerm<'a> {
     /// and correctives left out): precomputed blocks, the occluded markers'
     /// subtracted.
     pub fn basis_quadratic(&self, x: &[Option<[f64; 3]>]) -> Quadratic {
-        let d = self.channels();
         let rest = &self.puppet.rest;
         let mut a = self.h_all.clone();
         // b = Bᵀ S⁻²(x − rest): one product over the basis's contiguous
@@ -169,7 +168,6 @@ impl<'a> DataTerm<'a> {
                 None => a -= &self.h_marker[m],
             }
         }
-        debug_assert_eq!(self.basis.ncols(), d);
         let b = self.basis.tr_mul(&r);
         Quadratic { a, b, c }
     }
@@ -338,28 +336,24 @@ pub fn refine_track(
     prior: &Prior,
     (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
 ) -> Vec<Vec<f64>> {
-    // Runs of frames in parallel, each frame started from the last one's
-    // solution (the first from its network output): neighbours share most
-    // of their active set, which the network output does not know.
-    const RUN: usize = 16;
-    let frames: Vec<usize> = (0..x.len()).collect();
-    frames
-        .par_chunks(RUN)
-        .flat_map_iter(|run| {
-            let mut last: Option<Vec<f64>> = None;
-            run.iter()
-                .map(|&f| {
-                    let from = last.as_deref().unwrap_or(&w_net[f]);
-                    let start: Vec<f64> = (0..from.len())
-                        .map(|c| from[c].clamp(lo[f][c], hi[f][c]))
-                        .collect();
-                    let w = refine_frame(data, &x[f], &w_net[f], &start, prior, (&lo[f], &hi[f]));
-                    last = Some(w.clone());
-                    w
-                })
-                .collect::<Vec<_>>()
-        })
-        .collect()
+    // Each frame started from the last one's solution (the first of a run
+    // from its network output): neighbours share most of their active set,
+    // which the network output does not know.
+    super::in_warm_runs(
+        x.len(),
+        || None::<Vec<f64>>,
+        |f, last| {
+            let start = clamped(last.as_deref().unwrap_or(&w_net[f]), &lo[f], &hi[f]);
+            let w = refine_frame(data, &x[f], &w_net[f], &start, prior, (&lo[f], &hi[f]));
+            *last = Some(w.clone());
+            w
+        },
+    )
+}
+
+/// `w` clamped into [lo, hi].
+fn clamped(w: &[f64], lo: &[f64], hi: &[f64]) -> Vec<f64> {
+    (0..w.len()).map(|c| w[c].clamp(lo[c], hi[c])).collect()
 }
 
 /// [`refine_track`] started from `start` (e.g. the last round's solution
@@ -377,9 +371,7 @@ pub fn refine_track_from(
     (0..x.len())
         .into_par_iter()
         .map(|f| {
-            let start: Vec<f64> = (0..start[f].len())
-                .map(|c| start[f][c].clamp(lo[f][c], hi[f][c]))
-                .collect();
+            let start = clamped(&start[f], &lo[f], &hi[f]);
             refine_frame(data, &x[f], &w_net[f], &start, prior, (&lo[f], &hi[f]))
         })
         .collect()
