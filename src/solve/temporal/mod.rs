@@ -908,8 +908,8 @@ fn gemm_into(
     let (m, n) = dst.shape();
     let k = if at { a.nrows() } else { a.ncols() };
     // Column-major: (i, j) at i + j·nrows; a transposed view swaps the strides.
-    let strides = |x: &DMatrix<f64>, t: bool| -> (isize, isize) {
-        let ld = x.nrows() as isize;
+    let strides = |x: &DMatrix<f64>, t: bool| -> (usize, usize) {
+        let ld = x.nrows();
         if t {
             (1, ld)
         } else {
@@ -939,9 +939,44 @@ fn gemm_into(
         *dst *= keep;
         return;
     }
-    // SAFETY: the shapes are checked above; every stride stays inside its
-    // matrix's column-major storage, and dst does not alias a or b (a
-    // `&mut` cannot alias the `&`s).
+    let keep = (keep != 0.0).then_some(keep);
+    strided_product(
+        dst.as_mut_slice(),
+        (m, n, k),
+        keep,
+        (a.as_slice(), a_rs, a_cs),
+        (b.as_slice(), b_rs, b_cs),
+        scale,
+    );
+}
+
+/// `dst ← keep·dst + scale·a′b′` (`keep` None: dst not read) by the `gemm`
+/// crate's kernels, for f64 or f32: dst m × n column-major (leading
+/// dimension m), a′ m × k and b′ k × n given by their row and column
+/// strides into their storage. The temporal factor's f64 blocks and ADMM's
+/// f32 products both come here.
+pub(super) fn strided_product<T: Copy + 'static>(
+    dst: &mut [T],
+    (m, n, k): (usize, usize, usize),
+    keep: Option<T>,
+    (a, a_rs, a_cs): (&[T], usize, usize),
+    (b, b_rs, b_cs): (&[T], usize, usize),
+    scale: T,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        k > 0,
+        "strided_product: an empty sum (the caller scales dst)"
+    );
+    let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
+    assert!(
+        dst.len() == m * n && a.len() > last(m, k, a_rs, a_cs) && b.len() > last(k, n, b_rs, b_cs),
+        "strided_product: shapes do not fit their storage"
+    );
+    // SAFETY: the assertion keeps every index inside its slice; dst does not
+    // alias a or b (a `&mut` cannot alias the `&`s).
     unsafe {
         gemm::gemm(
             m,
@@ -950,14 +985,14 @@ fn gemm_into(
             dst.as_mut_ptr(),
             m as isize,
             1,
-            keep != 0.0,
+            keep.is_some(),
             a.as_ptr(),
-            a_cs,
-            a_rs,
+            a_cs as isize,
+            a_rs as isize,
             b.as_ptr(),
-            b_cs,
-            b_rs,
-            keep,
+            b_cs as isize,
+            b_rs as isize,
+            keep.unwrap_or(scale),
             scale,
             false,
             false,

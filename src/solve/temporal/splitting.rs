@@ -22,7 +22,7 @@
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
-use super::TemporalProblem;
+use super::{strided_product, TemporalProblem};
 use crate::solve::refine::Quadratic;
 
 /// ρ₁ is √(e_min·e_max) of the eigenvalues of 2Ā (the geometric middle of
@@ -173,46 +173,6 @@ struct Iterates {
     v: Vec<f32>,
 }
 
-/// `dst ← a′b′` in f32 (m × n, column-major) by the `gemm` crate's kernels:
-/// `a` is m × k and `b` k × n, each given by its row and column strides.
-fn product(
-    dst: &mut [f32],
-    (m, n, k): (usize, usize, usize),
-    (a, a_rs, a_cs): (&[f32], usize, usize),
-    (b, b_rs, b_cs): (&[f32], usize, usize),
-) {
-    let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
-    assert!(
-        dst.len() == m * n && a.len() > last(m, k, a_rs, a_cs) && b.len() > last(k, n, b_rs, b_cs),
-        "product: shapes do not fit their storage"
-    );
-    // SAFETY: the assertion keeps every index inside its slice; dst does not
-    // alias a or b (a `&mut` cannot alias the `&`s).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            m as isize,
-            1,
-            false,
-            a.as_ptr(),
-            a_cs as isize,
-            a_rs as isize,
-            b.as_ptr(),
-            b_cs as isize,
-            b_rs as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
 impl Splitting {
     fn new(p: &TemporalProblem, quads: &[Quadratic], a_bar: &DMatrix<f64>) -> Option<Self> {
         let (t, d) = (quads.len(), a_bar.nrows());
@@ -349,10 +309,24 @@ impl Splitting {
         }
         // yᵀ = Vᵀ rhsᵀ (d × t), so that each frame's K values lie together:
         // Vᵀ's (i, k) is V's (k, i); rhsᵀ's (k, f) is rhs's (f, k).
-        product(&mut s.y, (d, t, d), (&self.v, d, 1), (&s.rhs, t, 1));
+        strided_product(
+            &mut s.y,
+            (d, t, d),
+            None,
+            (&self.v, d, 1),
+            (&s.rhs, t, 1),
+            1.0,
+        );
         self.factors.solve(&mut s.y);
         // w = y Vᵀ (t × d): yᵀ's (f, k) is y's (k, f); Vᵀ's (k, c) is V's (c, k).
-        product(&mut s.w, (t, d, d), (&s.y, d, 1), (&self.v, d, 1));
+        strided_product(
+            &mut s.w,
+            (t, d, d),
+            None,
+            (&s.y, d, 1),
+            (&self.v, d, 1),
+            1.0,
+        );
     }
 
     /// The relaxed updates of the two splits and their scaled duals, and the
