@@ -20,7 +20,7 @@ impl FeatureSpec {
     /// Unordered marker pairs.
     pub fn pairs(&self) -> usize {
         let n = self.markers.len();
-        n * (n - 1) / 2
+        n * n.saturating_sub(1) / 2
     }
 
     /// Feature-vector length.
@@ -38,10 +38,10 @@ impl FeatureSpec {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F.
-            unsafe { features_avx512(&self.markers, x, neutral, out) };
+            unsafe { features_avx512(self, x, neutral, out) };
             return;
         }
-        features(&self.markers, x, neutral, out);
+        features(self, x, neutral, out);
     }
 
     /// Features of many poses, row-major (poses × features).
@@ -61,10 +61,10 @@ impl FeatureSpec {
 /// contiguous loop that vectorises (the square root and the three divisions
 /// per pair dominate); every value is computed as written, in this order.
 #[inline(always)]
-fn features(markers: &[usize], x: &[[f32; 3]], neutral: &[[f32; 3]], out: &mut [f32]) {
+fn features(spec: &FeatureSpec, x: &[[f32; 3]], neutral: &[[f32; 3]], out: &mut [f32]) {
     const ON_STACK: usize = 64;
-    let n = markers.len();
-    let p = n * n.saturating_sub(1) / 2;
+    let markers = &spec.markers;
+    let (n, p) = (markers.len(), spec.pairs());
     let (mut stack, mut heap) = ([[0.0f32; ON_STACK]; 3], Vec::new());
     let axes: [&mut [f32]; 3] = if n <= ON_STACK {
         let [a, b, c] = &mut stack;
@@ -121,12 +121,12 @@ fn features(markers: &[usize], x: &[[f32; 3]], neutral: &[[f32; 3]], out: &mut [
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn features_avx512(
-    markers: &[usize],
+    spec: &FeatureSpec,
     x: &[[f32; 3]],
     neutral: &[[f32; 3]],
     out: &mut [f32],
 ) {
-    features(markers, x, neutral, out)
+    features(spec, x, neutral, out)
 }
 
 /// Per-feature mean and standard deviation of the training features.
@@ -246,7 +246,7 @@ mod tests {
             assert_eq!(got, want, "{n} markers");
             // The baseline build's loop too (what `compute` runs without AVX-512).
             let mut baseline = vec![f32::NAN; spec.len()];
-            features(&markers, &pose, &neutral, &mut baseline);
+            features(&spec, &pose, &neutral, &mut baseline);
             assert_eq!(baseline, want, "{n} markers, baseline");
         }
     }
