@@ -416,6 +416,15 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         None => (0..prep.track.frames.len()).collect(),
     };
     let refine = refinement.enabled && !*jaw_only;
+    let occluded: usize = want
+        .iter()
+        .map(|&i| prep.track.x[i].iter().filter(|p| p.is_none()).count())
+        .sum();
+    if occluded > 0 {
+        log::info!(
+            "{occluded} occluded marker position(s) imputed from the puppet before the forward pass"
+        );
+    }
     let t = Instant::now();
     let frames = if refine {
         refined_frames(

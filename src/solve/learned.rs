@@ -74,12 +74,12 @@ pub fn predict_weights(
 ) -> Result<Vec<Vec<f64>>> {
     let t0 = std::time::Instant::now();
     let (poses, filled) = impute(marker_puppet, &track.x);
-    log::debug!("imputation: {:.3} s", t0.elapsed().as_secs_f64());
-    if filled > 0 {
-        log::info!(
-            "imputed {filled} occluded marker position(s) from the puppet before the forward pass"
-        );
-    }
+    // Per pass at debug level: a refined solve runs the networks twice per
+    // temporal block; the solve reports the shot's count once.
+    log::debug!(
+        "imputation of {filled} occluded marker position(s): {:.3} s",
+        t0.elapsed().as_secs_f64()
+    );
     let to32 = |r: &[[f64; 3]]| -> Vec<[f32; 3]> {
         r.iter()
             .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
