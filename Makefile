@@ -4,7 +4,7 @@ CARGO_FLAGS := --release --ignore-rust-version
 PYTHON ?= python3
 VENV := .venv
 
-.PHONY: demo test lint bench build venv browser clean fuzz
+.PHONY: demo test lint bench build venv browser clean fuzz validate
 
 build:
 	cargo build $(CARGO_FLAGS)
@@ -46,6 +46,17 @@ lint:
 # large download, installed once into .venv-bench), PyAlembic-written archives.
 bench: venv $(VENV)-bench/.installed
 	FDLS_PYTHON=$(abspath $(VENV))/bin/python FDLS_TORCH_PYTHON=$(abspath $(VENV))-bench/bin/python cargo bench --ignore-rust-version
+
+# Accuracy on real-like shots made from the ICT sample (benches/variants.py:
+# other identities, mirrored, time-warped, 24 fps), for choosing settings
+# that hold beyond the shared shots. Needs ../shared, so not a test:
+#   make validate MODEL=<model dir> [SOLVE_FLAGS="--prior-weight 30"]
+SHARED ?= ../shared/ict-face
+VARIANTS := target/variants
+validate: venv build
+	@test -n "$(MODEL)" || { echo "usage: make validate MODEL=<model dir> [SOLVE_FLAGS=...]"; exit 2; }
+	@test -f $(VARIANTS)/.generated || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated; }
+	$(VENV)/bin/python benches/variants.py evaluate --dir $(VARIANTS) --model $(MODEL) -- $(SOLVE_FLAGS)
 
 $(VENV)-bench/.installed:
 	$(PYTHON) -m venv $(VENV)-bench

@@ -1,0 +1,216 @@
+"""Real-like validation shots made from the ICT sample, and fdls's accuracy on them.
+
+fdls is measured on captures that are not in ../shared, so a setting chosen
+on the shared shots alone proves nothing. This makes other performances of
+the same kind: a shot's truth curves replayed through the ICT puppet by
+another actor (an identity from actor_identity.npz, each expression up to
+12 % stronger or weaker, the paint mask landing up to 0.5 mm off, per-marker
+jitter, a slow rigid stabilisation wander, one marker occluded), optionally
+mirrored left/right, time-warped or resampled to another rate. They are for
+validation only: never for tests (they need ../shared) or training.
+
+    variants.py generate --shared ../shared/ict-face --out target/variants
+    variants.py evaluate --dir target/variants --model M [--fdls target/release/fdls] [-- solve flags]
+
+`evaluate` solves every variant with `fdls solve --model M` and prints each
+one's `fdls compare` figures and their means.
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+# name, source shot, seed, identity scale, time warp, mirrored, output fps (0: the shot's)
+VARIANTS = [
+    ("v1-sh060-identity", "sh060", 11, 1.0, 0.0, False, 0),
+    ("v2-sh060-mirrored", "sh060", 12, 1.3, 0.0, True, 0),
+    ("v3-sh060-warped", "sh060", 13, 1.1, 0.15, False, 0),
+    ("v4-sh060-24fps", "sh060", 14, 1.2, 0.0, False, 24),
+    ("v5-sh010-mirrored", "sh010", 15, 1.0, 0.0, True, 0),
+    ("v6-sh040-warped", "sh040", 16, 1.2, 0.1, False, 0),
+    ("v7-sh060-mirrored-warped-24fps", "sh060", 17, 1.0, 0.1, True, 24),
+]
+START = 1001
+
+
+def weight_curves(path):
+    """(channel names, time codes, weights per frame, fps) of a weight layer."""
+    stage = Usd.Stage.Open(path)
+    for prim in stage.TraverseAll():
+        a = prim.GetAttribute("blendShapeWeights")
+        if a.IsValid() and a.GetTimeSamples():
+            names = list(prim.GetAttribute("blendShapes").Get())
+            ts = a.GetTimeSamples()
+            return names, np.array(ts), np.array([list(a.Get(t)) for t in ts]), stage.GetTimeCodesPerSecond()
+    sys.exit(f"{path}: no time-sampled blendShapeWeights")
+
+
+class Puppet:
+    """The ICT puppet's neutral points and blend shape offsets."""
+
+    def __init__(self, shared):
+        stage = Usd.Stage.Open(os.path.join(shared, "puppet.usdc"))
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Head"))
+        self.points = np.array(mesh.GetPointsAttr().Get(), dtype=float)
+        binding = UsdSkel.BindingAPI(mesh.GetPrim())
+        self.shapes = {}
+        for name, target in zip(binding.GetBlendShapesAttr().Get(), binding.GetBlendShapeTargetsRel().GetTargets()):
+            shape = UsdSkel.BlendShape(stage.GetPrimAtPath(target))
+            offsets = np.array(shape.GetOffsetsAttr().Get(), dtype=float)
+            idx = shape.GetPointIndicesAttr().Get()
+            full = np.zeros_like(self.points)
+            if idx is not None and len(idx):
+                full[np.array(idx)] = offsets
+            else:
+                full[:] = offsets
+            self.shapes[name] = full
+        ident = np.load(os.path.join(shared, "actor_identity.npz"))
+        self.marker_vertices = ident["marker_vertices"]
+        self.marker_names = [str(n) for n in ident["marker_names"]]
+        self.identity = ident["identity"].astype(float)
+
+
+def mirrored(name):
+    for a, b in (("_L", "_R"), ("_R", "_L"), ("Left", "Right"), ("Right", "Left")):
+        if name.endswith(a):
+            return name[: -len(a)] + b
+    return name
+
+
+def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out):
+    rng = np.random.default_rng(seed)
+    names, ts, w, fps = weight_curves(truth)
+    if mirror:
+        w = w[:, [names.index(mirrored(n)) for n in names]]
+    t = (ts - ts[0]) / fps
+    length = t[-1]
+    # A smooth time warp: the performance runs at 1 ± warp of its speed.
+    warped = t + warp * length / (2 * np.pi) * np.sin(2 * np.pi * t / length) if warp else t
+    fps_out = fps_out or fps
+    t_out = np.arange(int(np.floor(length * fps_out)) + 1) / fps_out
+    source_t = np.interp(t_out, warped, t)
+    w_out = np.stack([np.interp(source_t, t, w[:, c]) for c in range(w.shape[1])], 1)
+    n_out = len(t_out)
+
+    mv, mnames = puppet.marker_vertices, puppet.marker_names
+    offset = np.tensordot(rng.normal(size=len(puppet.identity)), puppet.identity, 1)
+    offset *= identity * 0.18 / np.sqrt((offset[mv] ** 2).sum(1).mean())  # ~1.8 mm RMS at the markers
+    actor = puppet.points + offset
+    strength = 1 + 0.12 * (2 * rng.random(len(names)) - 1)
+    shift = rng.normal(size=3)
+    shift *= 0.05 / np.linalg.norm(shift)  # the mask lands 0.5 mm off
+    paint = []
+    for v in mv:
+        d = np.linalg.norm(puppet.points - (puppet.points[v] + shift), axis=1)
+        near = np.argsort(d)[:3]
+        k = 1 / (d[near] + 1e-4)
+        paint.append((near, k / k.sum()))
+    deltas = np.stack([puppet.shapes[n] for n in names])  # channels × points × 3
+    rest = np.array([(k[:, None] * actor[near]).sum(0) for near, k in paint])
+    basis = np.stack([(k[None, :, None] * deltas[:, near]).sum(1) for near, k in paint], 1)  # channels × markers × 3
+    sigma = np.array([
+        0.015 if n.startswith(("forehead", "noseBridge", "brow")) else
+        0.05 if n.startswith("pupil") else
+        0.045 if n.startswith(("lip", "chin", "jaw")) else 0.03
+        for n in mnames])
+    phase, freq = rng.random(6) * 2 * np.pi, 0.05 + 0.25 * rng.random(6)
+    occluded = int(rng.integers(0, len(mnames) - 2))
+    o0 = int(rng.integers(0, max(1, n_out - 30)))
+    centre = rest.mean(0)
+
+    os.makedirs(out, exist_ok=True)
+    layer = Sdf.Layer.CreateNew(os.path.join(out, "markers.usda"))
+    stage = Usd.Stage.Open(layer)
+    stage.SetMetadata("metersPerUnit", 0.01)
+    UsdGeom.SetStageUpAxis(stage, "Y")
+    stage.SetStartTimeCode(START)
+    stage.SetEndTimeCode(START + n_out - 1)
+    stage.SetTimeCodesPerSecond(fps_out)
+    stage.SetDefaultPrim(stage.DefinePrim("/Shot"))
+    points = UsdGeom.Points.Define(stage, "/Shot/Markers")
+    points.GetPrim().CreateAttribute(
+        "markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform
+    ).Set(mnames)
+    for f in range(n_out):
+        x = rest + np.tensordot(strength * w_out[f], basis, 1)
+        x += rng.normal(size=x.shape) * sigma[:, None]
+        a = np.degrees(np.radians(0.3) * np.sin(2 * np.pi * freq[:3] * t_out[f] + phase[:3]))
+        move = 0.05 * np.sin(2 * np.pi * freq[3:] * t_out[f] + phase[3:])
+        r = np.array(Gf.Matrix3d(
+            Gf.Rotation(Gf.Vec3d(1, 0, 0), a[0]) * Gf.Rotation(Gf.Vec3d(0, 1, 0), a[1]) * Gf.Rotation(Gf.Vec3d(0, 0, 1), a[2])))
+        x = (x - centre) @ r.T + centre + move
+        ids = [i for i in range(len(mnames)) if not (i == occluded and o0 <= f < o0 + 20)]
+        points.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, x[i])) for i in ids]), START + f)
+        points.GetIdsAttr().Set(Vt.Int64Array(ids), START + f)
+    layer.Save()
+
+    tlayer = Sdf.Layer.CreateNew(os.path.join(out, "truth_weights.usda"))
+    tstage = Usd.Stage.Open(tlayer)
+    tstage.SetMetadata("metersPerUnit", 0.01)
+    tstage.SetStartTimeCode(START)
+    tstage.SetEndTimeCode(START + n_out - 1)
+    tstage.SetTimeCodesPerSecond(fps_out)
+    anim = tstage.OverridePrim("/Face/Skel/Anim")
+    anim.CreateAttribute("blendShapes", Sdf.ValueTypeNames.TokenArray, variability=Sdf.VariabilityUniform).Set(names)
+    weights = anim.CreateAttribute("blendShapeWeights", Sdf.ValueTypeNames.FloatArray)
+    for f in range(n_out):
+        weights.Set(Vt.FloatArray([float(v) for v in w_out[f]]), START + f)
+    tlayer.Save()
+    # The most neutral frame, for --neutral-frame (as the shared shots name theirs).
+    neutral = START + int(np.abs(w_out).sum(1).argmin())
+    meta = {"source": truth, "seed": seed, "identity": identity, "warp": warp, "mirrored": mirror,
+            "fps": fps_out, "frames": n_out, "neutral_frame": neutral,
+            "occluded": [mnames[occluded], START + o0, START + o0 + 19]}
+    with open(os.path.join(out, "meta.json"), "w") as f:
+        json.dump(meta, f, indent=1)
+
+
+def compare(fdls, solve, truth):
+    out = subprocess.run([fdls, "compare", "--json", "--solve", solve, "--truth", truth],
+                         check=True, capture_output=True, text=True).stdout
+    return json.loads(out)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("generate")
+    g.add_argument("--shared", default="../shared/ict-face")
+    g.add_argument("--out", required=True)
+    e = sub.add_parser("evaluate")
+    e.add_argument("--dir", required=True)
+    e.add_argument("--model", required=True)
+    e.add_argument("--fdls", default="target/release/fdls")
+    e.add_argument("solve_flags", nargs="*")
+    args = ap.parse_args()
+    if args.cmd == "generate":
+        if not os.path.exists(os.path.join(args.shared, "puppet.usdc")):
+            sys.exit(f"{args.shared}: not the ICT sample (no puppet.usdc)")
+        puppet = Puppet(args.shared)
+        for name, shot, seed, identity, warp, mirror, fps in VARIANTS:
+            truth = os.path.join(args.shared, "shots", shot, "truth_weights.usda")
+            generate(puppet, truth, os.path.join(args.out, name), seed, identity, warp, mirror, fps)
+            print("wrote", os.path.join(args.out, name))
+        return
+    rows = []
+    for name, *_ in VARIANTS:
+        d = os.path.join(args.dir, name)
+        meta = json.load(open(os.path.join(d, "meta.json")))
+        solve = os.path.join(d, "solve.usdc")
+        subprocess.run([args.fdls, "solve", "-q", "--model", args.model, "--shot", os.path.join(d, "markers.usda"),
+                        "--neutral-frame", str(meta["neutral_frame"]), "--out", solve, *args.solve_flags],
+                       check=True)
+        c = compare(args.fdls, solve, os.path.join(d, "truth_weights.usda"))
+        rows.append((name, c["mae"], c["jitter"], c["truth_jitter"], c.get("blink_peak_error")))
+        blink = "—" if rows[-1][4] is None else f"{rows[-1][4]:.3f}"
+        print(f"{name:32s} MAE {c['mae']:.4f}  jitter {c['jitter']:.4f} (truth {c['truth_jitter']:.4f})  blink-peak {blink}")
+    blinks = [r[4] for r in rows if r[4] is not None]
+    print(f"{'mean':32s} MAE {np.mean([r[1] for r in rows]):.4f}  blink-peak {np.mean(blinks):.3f}")
+
+
+if __name__ == "__main__":
+    main()
