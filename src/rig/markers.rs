@@ -141,10 +141,11 @@ impl MarkerSet {
         }
         let conv = UnitConversion::new(neutral.units, puppet.units);
         use rayon::prelude::*;
+        let surface = Surface::new(&puppet.rest, &puppet.triangles);
         let attachments: Vec<Attachment> = neutral
             .positions
             .par_iter()
-            .map(|&p| closest_on_mesh(&puppet.rest, &puppet.triangles, conv.apply(p)))
+            .map(|&p| surface.closest(conv.apply(p)))
             .collect();
         // A neutral marker far from the surface means the marker file does not
         // belong to this puppet (or its units are wrong): say so.
@@ -303,13 +304,91 @@ fn interp(points: &[[f64; 3]], a: &Attachment) -> [f64; 3] {
     p
 }
 
-fn closest_on_mesh(points: &[[f64; 3]], tris: &[[u32; 3]], p: [f64; 3]) -> Attachment {
+/// A triangle mesh prepared for closest-point queries. Testing every
+/// triangle (~50,000 on a production head) for each marker was a fifth of a
+/// short solve's time; the surface passes through the closest vertex, so
+/// only triangles whose bounding box is no farther than that vertex can hold
+/// a closer point, and only those are tested, in the same order: the same
+/// attachment as testing them all.
+struct Surface<'a> {
+    points: &'a [[f64; 3]],
+    tris: &'a [[u32; 3]],
+    /// Per triangle, its bounding box: min then max per axis.
+    boxes: Vec<[f64; 6]>,
+    /// The vertices some triangle uses (a stray point is not on the surface).
+    used: Vec<u32>,
+    /// Rounding slack for the box test, puppet units.
+    slack: f64,
+}
+
+impl<'a> Surface<'a> {
+    fn new(points: &'a [[f64; 3]], tris: &'a [[u32; 3]]) -> Surface<'a> {
+        let boxes: Vec<[f64; 6]> = tris
+            .iter()
+            .map(|t| {
+                let v = t.map(|i| points[i as usize]);
+                let lo = [0, 1, 2].map(|d| v[0][d].min(v[1][d]).min(v[2][d]));
+                let hi = [0, 1, 2].map(|d| v[0][d].max(v[1][d]).max(v[2][d]));
+                [lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]]
+            })
+            .collect();
+        let mut used: Vec<u32> = tris.iter().flatten().copied().collect();
+        used.sort_unstable();
+        used.dedup();
+        let extent = boxes
+            .iter()
+            .flatten()
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        Surface {
+            points,
+            tris,
+            boxes,
+            used,
+            slack: 1e-12 * extent.max(1e-300),
+        }
+    }
+
+    /// The point of the surface closest to `p`.
+    fn closest(&self, p: [f64; 3]) -> Attachment {
+        let dist = |q: [f64; 3]| {
+            ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()
+        };
+        let reach = self
+            .used
+            .iter()
+            .map(|&i| dist(self.points[i as usize]))
+            .fold(f64::INFINITY, f64::min);
+        let reach = reach * (1.0 + 1e-9) + self.slack;
+        if !reach.is_finite() {
+            return closest_on_mesh(self.points, self.tris, p, |_| true);
+        }
+        let r2 = reach * reach;
+        closest_on_mesh(self.points, self.tris, p, |t| {
+            let b = &self.boxes[t];
+            let gap = |d: usize| (b[d] - p[d]).max(p[d] - b[d + 3]).max(0.0);
+            gap(0).powi(2) + gap(1).powi(2) + gap(2).powi(2) <= r2
+        })
+    }
+}
+
+/// The closest point to `p` on the triangles `keep` lets through, in order
+/// (the first of equally close ones).
+fn closest_on_mesh(
+    points: &[[f64; 3]],
+    tris: &[[u32; 3]],
+    p: [f64; 3],
+    keep: impl Fn(usize) -> bool,
+) -> Attachment {
     let mut best = Attachment {
         triangle: tris[0],
         barycentric: [1.0, 0.0, 0.0],
         distance: f64::INFINITY,
     };
-    for t in tris {
+    for (i, t) in tris.iter().enumerate() {
+        if !keep(i) {
+            continue;
+        }
         let (a, b, c) = (
             points[t[0] as usize],
             points[t[1] as usize],
@@ -395,5 +474,48 @@ mod tests {
         );
         let e = closest_on_triangle([0.5, -2.0, 0.0], a, b, c);
         assert!((e[1] - 0.5).abs() < 1e-12 && e[2] == 0.0);
+    }
+
+    #[test]
+    fn the_surface_search_finds_what_testing_every_triangle_finds() {
+        // A wavy 30 × 30 grid of triangles, a stray point far off, and a
+        // degenerate triangle; queries on vertices, near and far.
+        let n = 30;
+        let mut points: Vec<[f64; 3]> = (0..n * n)
+            .map(|k| {
+                let (i, j) = ((k % n) as f64, (k / n) as f64);
+                [i, j, (0.7 * i).sin() + (0.4 * j).cos()]
+            })
+            .collect();
+        let mut tris = Vec::new();
+        for j in 0..n - 1 {
+            for i in 0..n - 1 {
+                let k = (j * n + i) as u32;
+                tris.push([k, k + 1, k + n as u32]);
+                tris.push([k + 1, k + n as u32 + 1, k + n as u32]);
+            }
+        }
+        tris.push([5, 5, 6]);
+        points.push([14.0, 14.0, 0.2]); // used by no triangle
+        let surface = Surface::new(&points, &tris);
+        let mut s = 7u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut queries: Vec<[f64; 3]> =
+            vec![points[0], points[37], points[n * n], [-5.0, 40.0, 9.0]];
+        for _ in 0..300 {
+            queries.push([rnd() * 34.0 - 2.0, rnd() * 34.0 - 2.0, rnd() * 6.0 - 3.0]);
+        }
+        for q in queries {
+            let fast = surface.closest(q);
+            let all = closest_on_mesh(&points, &tris, q, |_| true);
+            assert_eq!(fast.triangle, all.triangle, "at {q:?}");
+            assert_eq!(fast.barycentric, all.barycentric);
+            assert_eq!(fast.distance, all.distance);
+        }
     }
 }
