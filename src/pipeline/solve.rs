@@ -454,6 +454,12 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
     };
     let manifest = dir.join("manifest.json");
     let weights = dir.join("model.safetensors");
+    // The loaded weights were checked against this hash: it is what the
+    // solve used, without hashing the file a second time.
+    let weights_hash = match &model.manifest.weights_sha256 {
+        Some(h) => h.clone(),
+        None => provenance::file_hash(&weights)?,
+    };
     let mut provenance = prep
         .provenance
         .clone()
@@ -465,11 +471,7 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
             }
         })
         .input(Role::Model, &manifest, &provenance::file_hash(&manifest)?)
-        .input(
-            Role::ModelWeights,
-            &weights,
-            &provenance::file_hash(&weights)?,
-        );
+        .input(Role::ModelWeights, &weights, &weights_hash);
     if let Some(j) = jaw {
         provenance = provenance.input(Role::Jaw, j, &provenance::file_hash(j)?);
     }
