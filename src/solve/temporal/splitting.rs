@@ -92,6 +92,7 @@ impl Pentadiagonals {
     }
 
     /// Solves every system in place: `y` frame-major like the factors.
+    #[inline(always)]
     fn solve(&self, y: &mut [f32]) {
         let k = self.k;
         let t = y.len() / k;
@@ -171,6 +172,9 @@ struct Iterates {
     /// One channel's D²w, and its ρ₂(z₂ − u₂) padded by a zero each side.
     dw: Vec<f32>,
     v: Vec<f32>,
+    /// One frame's w and right-hand side, gathered from their columns.
+    frame_w: Vec<f32>,
+    frame_rhs: Vec<f32>,
 }
 
 impl Splitting {
@@ -240,6 +244,7 @@ impl Splitting {
     }
 
     /// D²w into `out`, column-major (0 where the residual does not exist).
+    #[inline(always)]
     fn second_difference(&self, w: &[f32], out: &mut [f32]) {
         let t = self.t;
         for (col, dst) in w.chunks_exact(t).zip(out.chunks_exact_mut(t)) {
@@ -268,6 +273,8 @@ impl Splitting {
             y: vec![0.0; d * t],
             dw: vec![0.0; t],
             v: vec![0.0; t + 2],
+            frame_w: vec![0.0; d],
+            frame_rhs: vec![0.0; d],
         };
         // The first w-update's right-hand side (later ones come with the splits).
         for c in 0..d {
@@ -279,6 +286,7 @@ impl Splitting {
     /// Column c of the w-update's right-hand side from the splits and their
     /// duals: b₂ + ρ₁(z₁ − u₁) + ρ₂D²ᵀ(z₂ − u₂), D²ᵀ's stencil gathered per
     /// frame (v[f + 1] holds frame f's residual term, zero where unlinked).
+    #[inline(always)]
     fn column_rhs(&self, c: usize, s: &mut Iterates) {
         let (t, o) = (self.t, c * self.t);
         let (z2, u2) = (&s.z2[o..o + t], &s.u2[o..o + t]);
@@ -296,15 +304,25 @@ impl Splitting {
     /// The w-update from its right-hand side (built by [`Self::update_splits`]):
     /// the proximal term, into the eigenvectors, one pentadiagonal solve
     /// each, back.
+    #[inline(always)]
     fn update_w(&self, s: &mut Iterates) {
         let (t, d) = (self.t, self.d);
-        // The proximal term: 2E_f wᵏ on the frames with occluded markers.
+        // The proximal term: 2E_f wᵏ on the frames with occluded markers,
+        // the frame's values gathered from their columns (stride t) so that
+        // each of E_f's columns is one contiguous axpy; the same sums in the
+        // same order as adding into the columns directly.
         for (f, e) in &self.deficit {
-            for (j, col) in e.chunks_exact(d).enumerate() {
-                let wj = s.w[j * t + f];
-                for (c, &v) in col.iter().enumerate() {
-                    s.rhs[c * t + f] += v * wj;
+            for c in 0..d {
+                s.frame_w[c] = s.w[c * t + f];
+                s.frame_rhs[c] = s.rhs[c * t + f];
+            }
+            for (col, &wj) in e.chunks_exact(d).zip(&s.frame_w) {
+                for (r, &v) in s.frame_rhs.iter_mut().zip(col) {
+                    *r += v * wj;
                 }
+            }
+            for c in 0..d {
+                s.rhs[c * t + f] = s.frame_rhs[c];
             }
         }
         // yᵀ = Vᵀ rhsᵀ (d × t), so that each frame's K values lie together:
@@ -333,6 +351,7 @@ impl Splitting {
     /// next w-update's right-hand side: a channel at a time, so its columns
     /// (a few KB each) stay in L1 through all three; the 13 shot-sized
     /// arrays of the iteration are past L2 on long windows.
+    #[inline(always)]
     fn update_splits(&self, s: &mut Iterates) {
         let t = self.t;
         for c in 0..self.d {
@@ -342,7 +361,16 @@ impl Splitting {
             let splits = s.z1[o..o + t].iter_mut().zip(&mut s.u1[o..o + t]);
             for ((&w, (z1, u1)), (&lo, &hi)) in w.iter().zip(splits).zip(bounds) {
                 let w1 = RELAX * w + (1.0 - RELAX) * *z1;
-                let z = (w1 + *u1).clamp(lo, hi);
+                // f32::clamp, written as selects: its check of the bounds
+                // kept this loop from vectorising.
+                let v = w1 + *u1;
+                let z = if v < lo {
+                    lo
+                } else if v > hi {
+                    hi
+                } else {
+                    v
+                };
                 *u1 += w1 - z;
                 *z1 = z;
             }
@@ -359,6 +387,32 @@ impl Splitting {
             }
             self.column_rhs(c, s);
         }
+    }
+
+    /// One ADMM iteration: the w-update, then the splits. Compiled for
+    /// AVX-512 where the CPU has it (the same operations on wider lanes, so
+    /// the same bits): built for the baseline x86-64, its frame and channel
+    /// loops ran four lanes wide or scalar.
+    fn iterate(&self, s: &mut Iterates) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            unsafe { self.iterate_avx512(s) };
+            return;
+        }
+        self.iterate_with(s);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn iterate_avx512(&self, s: &mut Iterates) {
+        self.iterate_with(s);
+    }
+
+    #[inline(always)]
+    fn iterate_with(&self, s: &mut Iterates) {
+        self.update_w(s);
+        self.update_splits(s);
     }
 
     /// The bound and Huber regions of z₁: which variables sit on a bound and
@@ -394,8 +448,7 @@ pub(super) fn admm_start(
     let mut it = 0;
     while it < MAX_ITERATIONS {
         it += 1;
-        split.update_w(&mut s);
-        split.update_splits(&mut s);
+        split.iterate(&mut s);
         if it % CHECK_EVERY == 0 {
             let now = split.regions(&s.z1);
             steady = if now == last { steady + 1 } else { 0 };
@@ -422,6 +475,7 @@ pub(super) fn admm_start(
 /// argmin_z λ·H_δ(z) + ρ/2 (z − v)², with H_δ(z) = z² inside δ and
 /// 2δ|z| − δ² beyond, from its two constants: `shrink` = ρ/(2λ + ρ) and
 /// `shift` = 2λδ/ρ.
+#[inline(always)]
 fn huber_prox(v: f32, shrink: f32, shift: f32, delta: f32) -> f32 {
     let inside = shrink * v;
     if inside.abs() <= delta {
