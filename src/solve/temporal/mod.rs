@@ -758,6 +758,7 @@ struct BlockBanded {
 
 /// Where each free channel of frame `to` sits among the free channels of
 /// frame `from` (None: not free there).
+#[inline(always)]
 fn positions(free: &FreeSets, to: usize, from: usize) -> Vec<Option<usize>> {
     free[to]
         .iter()
@@ -768,7 +769,33 @@ fn positions(free: &FreeSets, to: usize, from: usize) -> Vec<Option<usize>> {
 impl BlockBanded {
     /// Assembles and factors H restricted to `free`: frame blocks 2A_f plus
     /// the temporal coupling `m(f, k, c)` of channel c between f and f+k.
+    /// Compiled for AVX-512 where the CPU has it (the same operations, so
+    /// the same bits): the block inverses and gathers ran two lanes wide.
     fn assemble(
+        quads: &[Quadratic],
+        free: &FreeSets,
+        m: &dyn Fn(usize, usize, usize) -> f64,
+    ) -> BlockBanded {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            return unsafe { Self::assemble_avx512(quads, free, m) };
+        }
+        Self::assemble_with(quads, free, m)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn assemble_avx512(
+        quads: &[Quadratic],
+        free: &FreeSets,
+        m: &dyn Fn(usize, usize, usize) -> f64,
+    ) -> BlockBanded {
+        Self::assemble_with(quads, free, m)
+    }
+
+    #[inline(always)]
+    fn assemble_with(
         quads: &[Quadratic],
         free: &FreeSets,
         m: &dyn Fn(usize, usize, usize) -> f64,
@@ -1005,6 +1032,7 @@ pub(super) fn strided_product<T: Copy + 'static>(
 /// The inverse of a lower-triangular matrix (lower-triangular): column j
 /// solves L x = e_j by forward substitution, each step an axpy down a
 /// contiguous column of L (column-major), which vectorises.
+#[inline(always)]
 fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
     let n = l.nrows();
     let mut inv = DMatrix::zeros(n, n);
@@ -1028,6 +1056,7 @@ fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
 /// The lower Cholesky factor of a symmetric positive semidefinite block,
 /// with a tiny ridge where it is singular (several channels moving one
 /// marker the same way).
+#[inline(always)]
 fn cholesky_lower(mut s: DMatrix<f64>) -> DMatrix<f64> {
     let n = s.nrows();
     if n == 0 {
