@@ -320,6 +320,41 @@ fn a_shot_in_millimetres_solves_like_the_same_shot_in_centimetres() {
     );
 }
 
+/// `--quiet` is errors only: not even the solve's summary line; the layer
+/// is still written, and an error still says what went wrong.
+#[test]
+fn quiet_prints_errors_only() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (layer, err) = solve(d, &d.join("shot/markers.usda"), "q.usda", &["-q"]);
+    assert!(err.is_empty(), "--quiet printed: {err}");
+    assert!(layer.exists());
+    let (_, err) = solve(d, &d.join("shot/markers.usda"), "v.usda", &[]);
+    assert!(
+        err.contains("fdls: solved"),
+        "the summary is gone without --quiet: {err}"
+    );
+    let markers = d.join("markers_neutral.usda");
+    fdls_fails(
+        &[
+            "-q",
+            "solve",
+            "--method",
+            "qp",
+            "--puppet",
+            "missing.usda",
+            "--markers",
+            s(&markers),
+            "--shot",
+            s(&d.join("shot/markers.usda")),
+            "--out",
+            s(&d.join("y.usda")),
+        ],
+        &["missing.usda"],
+    );
+}
+
 #[test]
 fn frame_ranges_select_frames() {
     let dir = tmp();

@@ -52,14 +52,14 @@ fn shorten_candle_spin() {
 }
 
 /// Prints an outcome: JSON on stdout with `--json`, else its data on stdout;
-/// its summary on stderr.
+/// its summary on stderr, at the info level (`--quiet`: errors only).
 fn emit<O: Outcome>(outcome: O, json: bool) -> Result<()> {
     if json {
         println!("{}", serde_json::to_string(&outcome)?);
     } else if let Some(d) = outcome.data() {
         println!("{d}");
     }
-    if outcome.log_summary() {
+    if outcome.log_summary() && log::log_enabled!(log::Level::Info) {
         eprintln!("{outcome}");
     }
     Ok(())
