@@ -47,16 +47,17 @@ lint:
 bench: venv $(VENV)-bench/.installed
 	FDLS_PYTHON=$(abspath $(VENV))/bin/python FDLS_TORCH_PYTHON=$(abspath $(VENV))-bench/bin/python cargo bench --ignore-rust-version
 
-# Accuracy on real-like shots made from the ICT sample (benches/variants.py:
-# other identities, mirrored, time-warped, 24 fps), for choosing settings
-# that hold beyond the shared shots. Needs ../shared, so not a test:
+# Accuracy on the ICT sample's shots and on real-like shots made from it
+# (benches/variants.py: other identities, mirrored, time-warped, 24 fps), for
+# choosing settings that hold beyond the shared shots. Needs ../shared, so
+# not a test:
 #   make validate MODEL=<model dir> [SOLVE_FLAGS="--prior-weight 30"]
 SHARED ?= ../shared/ict-face
 VARIANTS := target/variants
 validate: venv build
 	@test -n "$(MODEL)" || { echo "usage: make validate MODEL=<model dir> [SOLVE_FLAGS=...]"; exit 2; }
 	@test -f $(VARIANTS)/.generated || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated; }
-	$(VENV)/bin/python benches/variants.py evaluate --dir $(VARIANTS) --model $(MODEL) -- $(SOLVE_FLAGS)
+	$(VENV)/bin/python benches/variants.py evaluate --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) -- $(SOLVE_FLAGS)
 
 $(VENV)-bench/.installed:
 	$(PYTHON) -m venv $(VENV)-bench

@@ -10,10 +10,13 @@ mirrored left/right, time-warped or resampled to another rate. They are for
 validation only: never for tests (they need ../shared) or training.
 
     variants.py generate --shared ../shared/ict-face --out target/variants
-    variants.py evaluate --dir target/variants --model M [--fdls target/release/fdls] [-- solve flags]
+    variants.py evaluate --dir target/variants --model M [--shared ../shared/ict-face]
+                         [--fdls target/release/fdls] [-- solve flags]
 
 `evaluate` solves every variant with `fdls solve --model M` and prints each
-one's `fdls compare` figures and their means.
+one's `fdls compare` figures and their means; with `--shared`, the shared
+shots sh010-sh070 first (their README's neutral frames; sh070 aligned on its
+calibration take and stabilised).
 """
 import argparse
 import json
@@ -35,6 +38,16 @@ VARIANTS = [
     ("v7-sh060-mirrored-warped-24fps", "sh060", 17, 1.0, 0.1, True, 24),
 ]
 START = 1001
+# The shared shots and their neutral frames (sh070 aligns on its calibration take).
+SHARED_SHOTS = [
+    ("sh010", ["--neutral-frame", "1001"]),
+    ("sh020", ["--neutral-frame", "1001"]),
+    ("sh030", ["--neutral-frame", "1001"]),
+    ("sh040", ["--neutral-frame", "1023"]),
+    ("sh050", ["--neutral-frame", "1224"]),
+    ("sh060", ["--neutral-frame", "1001"]),
+    ("sh070", []),
+]
 
 
 def weight_curves(path):
@@ -183,6 +196,7 @@ def main():
     g.add_argument("--out", required=True)
     e = sub.add_parser("evaluate")
     e.add_argument("--dir", required=True)
+    e.add_argument("--shared", help="also solve the shared shots sh010-sh070 of this ICT sample")
     e.add_argument("--model", required=True)
     e.add_argument("--fdls", default="target/release/fdls")
     e.add_argument("solve_flags", nargs="*")
@@ -196,20 +210,42 @@ def main():
             generate(puppet, truth, os.path.join(args.out, name), seed, identity, warp, mirror, fps)
             print("wrote", os.path.join(args.out, name))
         return
+    if args.shared:
+        print("shared shots:")
+        for name, extra in SHARED_SHOTS:
+            d = os.path.join(args.shared, "shots", name)
+            shot = os.path.join(d, "markers.usda")
+            if not os.path.exists(shot):
+                shot = os.path.join(d, "markers.abc")
+            if name == "sh070":
+                shot = os.path.join(d, "markers.c3d")
+                extra = ["--calibration", os.path.join(d, "calib_neutral.c3d"), "--stabilise"]
+            solve = os.path.join(args.dir, name + ".usdc")
+            os.makedirs(args.dir, exist_ok=True)
+            subprocess.run([args.fdls, "-q", "solve", "--model", args.model, "--shot", shot, "--out", solve,
+                            *extra, *args.solve_flags], check=True)
+            print(line(name, compare(args.fdls, solve, os.path.join(d, "truth_weights.usda"))))
+        print("variants:")
     rows = []
     for name, *_ in VARIANTS:
         d = os.path.join(args.dir, name)
         meta = json.load(open(os.path.join(d, "meta.json")))
         solve = os.path.join(d, "solve.usdc")
-        subprocess.run([args.fdls, "solve", "-q", "--model", args.model, "--shot", os.path.join(d, "markers.usda"),
+        subprocess.run([args.fdls, "-q", "solve", "--model", args.model, "--shot", os.path.join(d, "markers.usda"),
                         "--neutral-frame", str(meta["neutral_frame"]), "--out", solve, *args.solve_flags],
                        check=True)
         c = compare(args.fdls, solve, os.path.join(d, "truth_weights.usda"))
-        rows.append((name, c["mae"], c["jitter"], c["truth_jitter"], c.get("blink_peak_error")))
-        blink = "—" if rows[-1][4] is None else f"{rows[-1][4]:.3f}"
-        print(f"{name:32s} MAE {c['mae']:.4f}  jitter {c['jitter']:.4f} (truth {c['truth_jitter']:.4f})  blink-peak {blink}")
-    blinks = [r[4] for r in rows if r[4] is not None]
+        rows.append((name, c["mae"], c.get("blink_peak_error")))
+        print(line(name, c))
+    blinks = [r[2] for r in rows if r[2] is not None]
     print(f"{'mean':32s} MAE {np.mean([r[1] for r in rows]):.4f}  blink-peak {np.mean(blinks):.3f}")
+
+
+def line(name, c):
+    """One solve's figures, as `fdls compare` reports them."""
+    blink = "—" if c.get("blink_peak_error") is None else f"{c['blink_peak_error']:.3f}"
+    return (f"{name:32s} MAE {c['mae']:.4f}  jitter {c['jitter']:.4f} (truth {c['truth_jitter']:.4f})"
+            f"  blink-peak {blink}")
 
 
 if __name__ == "__main__":
