@@ -38,15 +38,16 @@ VARIANTS = [
     ("v7-sh060-mirrored-warped-24fps", "sh060", 17, 1.0, 0.1, True, 24),
 ]
 START = 1001
-# The shared shots and their neutral frames (sh070 aligns on its calibration take).
+# The shared shots: track file and neutral frame (None: sh070 aligns on its
+# calibration take and is stabilised, as a world-space C3D).
 SHARED_SHOTS = [
-    ("sh010", ["--neutral-frame", "1001"]),
-    ("sh020", ["--neutral-frame", "1001"]),
-    ("sh030", ["--neutral-frame", "1001"]),
-    ("sh040", ["--neutral-frame", "1023"]),
-    ("sh050", ["--neutral-frame", "1224"]),
-    ("sh060", ["--neutral-frame", "1001"]),
-    ("sh070", []),
+    ("sh010", "markers.usda", 1001),
+    ("sh020", "markers.abc", 1001),
+    ("sh030", "markers.abc", 1001),
+    ("sh040", "markers.usda", 1023),
+    ("sh050", "markers.usda", 1224),
+    ("sh060", "markers.usda", 1001),
+    ("sh070", "markers.c3d", None),
 ]
 
 
@@ -182,10 +183,15 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out):
         json.dump(meta, f, indent=1)
 
 
-def compare(fdls, solve, truth):
-    out = subprocess.run([fdls, "compare", "--json", "--solve", solve, "--truth", truth],
+def solve_and_compare(args, shot, align, out, shot_dir):
+    """`fdls solve --model` of `shot` into `out`, then `fdls compare` against
+    the truth_weights.usda beside it: the compare outcome."""
+    subprocess.run([args.fdls, "-q", "solve", "--model", args.model, "--shot", shot, "--out", out,
+                    *align, *args.solve_flags], check=True)
+    truth = os.path.join(shot_dir, "truth_weights.usda")
+    res = subprocess.run([args.fdls, "compare", "--json", "--solve", out, "--truth", truth],
                          check=True, capture_output=True, text=True).stdout
-    return json.loads(out)
+    return json.loads(res)
 
 
 def main():
@@ -212,29 +218,20 @@ def main():
         return
     if args.shared:
         print("shared shots:")
-        for name, extra in SHARED_SHOTS:
+        os.makedirs(args.dir, exist_ok=True)
+        for name, track, neutral in SHARED_SHOTS:
             d = os.path.join(args.shared, "shots", name)
-            shot = os.path.join(d, "markers.usda")
-            if not os.path.exists(shot):
-                shot = os.path.join(d, "markers.abc")
-            if name == "sh070":
-                shot = os.path.join(d, "markers.c3d")
-                extra = ["--calibration", os.path.join(d, "calib_neutral.c3d"), "--stabilise"]
-            solve = os.path.join(args.dir, name + ".usdc")
-            os.makedirs(args.dir, exist_ok=True)
-            subprocess.run([args.fdls, "-q", "solve", "--model", args.model, "--shot", shot, "--out", solve,
-                            *extra, *args.solve_flags], check=True)
-            print(line(name, compare(args.fdls, solve, os.path.join(d, "truth_weights.usda"))))
+            align = (["--neutral-frame", str(neutral)] if neutral is not None else
+                     ["--calibration", os.path.join(d, "calib_neutral.c3d"), "--stabilise"])
+            c = solve_and_compare(args, os.path.join(d, track), align, os.path.join(args.dir, name + ".usdc"), d)
+            print(line(name, c))
         print("variants:")
     rows = []
     for name, *_ in VARIANTS:
         d = os.path.join(args.dir, name)
         meta = json.load(open(os.path.join(d, "meta.json")))
-        solve = os.path.join(d, "solve.usdc")
-        subprocess.run([args.fdls, "-q", "solve", "--model", args.model, "--shot", os.path.join(d, "markers.usda"),
-                        "--neutral-frame", str(meta["neutral_frame"]), "--out", solve, *args.solve_flags],
-                       check=True)
-        c = compare(args.fdls, solve, os.path.join(d, "truth_weights.usda"))
+        align = ["--neutral-frame", str(meta["neutral_frame"])]
+        c = solve_and_compare(args, os.path.join(d, "markers.usda"), align, os.path.join(d, "solve.usdc"), d)
         rows.append((name, c["mae"], c.get("blink_peak_error")))
         print(line(name, c))
     blinks = [r[2] for r in rows if r[2] is not None]
