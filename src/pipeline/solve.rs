@@ -557,6 +557,20 @@ fn blocks_for(prep: &PreparedShot, want: &[usize]) -> Vec<Block> {
         .collect()
 }
 
+/// Seconds spent in a block's stages (networks, per-frame refinement,
+/// re-stabilisation), for `-v`.
+#[derive(Default)]
+struct StageTimes([f64; 3]);
+
+impl StageTimes {
+    fn time<T>(&mut self, stage: usize, f: impl FnOnce() -> T) -> T {
+        let started = Instant::now();
+        let out = f();
+        self.0[stage] += started.elapsed().as_secs_f64();
+        out
+    }
+}
+
 /// What every block of a refined solve shares.
 struct Refiner<'a> {
     prep: &'a PreparedShot,
@@ -653,22 +667,35 @@ impl Refiner<'_> {
         let original = self.prep.track.select_indices(&idx);
         let rows = jaw_rows(self.jaw, self.model, &original.frames, self.prep)?;
         let (lo, hi) = bounds(self.data.channels(), &self.jaw_idx, &rows, idx.len());
-        let mut w_net = self.networks(&original, &rows)?;
+        let mut stages = StageTimes::default();
+        let mut w_net = stages.time(0, || self.networks(&original, &rows))?;
         let mut track = original.clone();
-        let mut w = refine_track(&self.data, &track.x, &w_net, &self.r.prior, (&lo, &hi));
+        let mut w = stages.time(1, || {
+            refine_track(&self.data, &track.x, &w_net, &self.r.prior, (&lo, &hi))
+        });
         let fps = self.prep.meta.time_codes_per_second;
         if self.r.restabilise {
             for round in 0..2 {
                 check_interrupted()?;
-                track = self
-                    .restabiliser
-                    .apply(&self.prep.marker_puppet, &original, &w, fps);
+                track = stages.time(2, || {
+                    self.restabiliser
+                        .apply(&self.prep.marker_puppet, &original, &w, fps)
+                });
                 if round == 0 {
-                    w_net = self.networks(&track, &rows)?;
+                    w_net = stages.time(0, || self.networks(&track, &rows))?;
                 }
-                w = refine_track_from(&self.data, &track.x, &w_net, &w, &self.r.prior, (&lo, &hi));
+                w = stages.time(1, || {
+                    refine_track_from(&self.data, &track.x, &w_net, &w, &self.r.prior, (&lo, &hi))
+                });
             }
         }
+        log::debug!(
+            "block of {} frames: networks {:.3} s, per-frame refinement {:.3} s, re-stabilisation {:.3} s",
+            idx.len(),
+            stages.0[0],
+            stages.0[1],
+            stages.0[2]
+        );
         let (lambda, delta) = self.r.smoothing.per_frame(fps);
         let per_frame = w.clone();
         check_interrupted()?;

@@ -22,7 +22,8 @@
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
-use super::{strided_product, TemporalProblem};
+use super::banded::strided_product;
+use super::TemporalProblem;
 use crate::solve::refine::Quadratic;
 
 /// ρ₁ is √(e_min·e_max) of the eigenvalues of 2Ā (the geometric middle of
