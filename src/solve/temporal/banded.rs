@@ -70,6 +70,30 @@ struct Taken {
     next: Option<DMatrix<f64>>,
 }
 
+/// The Hessian of Σ_{f,c} q(f, c)·(w_{f+1,c} − 2w_{f,c} + w_{f−1,c})² as
+/// couplings: `[k][c]` of frame f is channel c's between f and f+k (k = 0,
+/// 1, 2), `q` zero outside the frames.
+pub(super) fn second_difference_coupling(
+    t: usize,
+    d: usize,
+    q: impl Fn(isize, usize) -> f64,
+) -> Vec<[Vec<f64>; 3]> {
+    (0..t as isize)
+        .map(|f| {
+            let row = |k: usize| -> Vec<f64> {
+                (0..d)
+                    .map(|c| match k {
+                        0 => q(f - 1, c) + 4.0 * q(f, c) + q(f + 1, c),
+                        1 => -2.0 * q(f, c) - 2.0 * q(f + 1, c),
+                        _ => q(f + 1, c),
+                    })
+                    .collect()
+            };
+            [row(0), row(1), row(2)]
+        })
+        .collect()
+}
+
 /// Where each free channel of frame `to` sits among the free channels of
 /// frame `from` (None: not free there).
 #[inline(always)]
@@ -663,21 +687,7 @@ mod tests {
                 0.0
             }
         };
-        let table = (0..t as isize)
-            .map(|f| {
-                let row = |k: usize| -> Vec<f64> {
-                    (0..d)
-                        .map(|c| match k {
-                            0 => qd(f - 1, c) + 4.0 * qd(f, c) + qd(f + 1, c),
-                            1 => -2.0 * qd(f, c) - 2.0 * qd(f + 1, c),
-                            _ => qd(f + 1, c),
-                        })
-                        .collect()
-                };
-                [row(0), row(1), row(2)]
-            })
-            .collect();
-        (quads, free, table)
+        (quads, free, second_difference_coupling(t, d, qd))
     }
 
     #[test]

@@ -668,20 +668,7 @@ impl Model<'_, '_> {
             }
         };
         // Temporal Hessian of channel c between frames f and f+k (k = 0, 1, 2), tabled.
-        let table: Vec<[Vec<f64>; 3]> = (0..t as isize)
-            .map(|f| {
-                let row = |k: usize| -> Vec<f64> {
-                    (0..d)
-                        .map(|c| match k {
-                            0 => qd(f - 1, c) + 4.0 * qd(f, c) + qd(f + 1, c),
-                            1 => -2.0 * qd(f, c) - 2.0 * qd(f + 1, c),
-                            _ => qd(f + 1, c),
-                        })
-                        .collect()
-                };
-                [row(0), row(1), row(2)]
-            })
-            .collect();
+        let table = banded::second_difference_coupling(t, d, qd);
         let m = |f: usize, k: usize, c: usize| -> f64 { table[f][k][c] };
         // Right-hand side: the model's linear term, less the coupling to fixed variables.
         let mut rhs: Vec<Vec<f64>> = self
