@@ -557,18 +557,20 @@ fn blocks_for(prep: &PreparedShot, want: &[usize]) -> Vec<Block> {
         .collect()
 }
 
-/// Seconds spent in a block's stages (networks, per-frame refinement,
-/// re-stabilisation), for `-v`.
+/// Seconds spent in a block's stages, for `-v`.
 #[derive(Default)]
-struct StageTimes([f64; 3]);
+struct StageTimes {
+    networks: f64,
+    refinement: f64,
+    restabilisation: f64,
+}
 
-impl StageTimes {
-    fn time<T>(&mut self, stage: usize, f: impl FnOnce() -> T) -> T {
-        let started = Instant::now();
-        let out = f();
-        self.0[stage] += started.elapsed().as_secs_f64();
-        out
-    }
+/// `f()`, its seconds added to `total`.
+fn timed<T>(total: &mut f64, f: impl FnOnce() -> T) -> T {
+    let started = Instant::now();
+    let out = f();
+    *total += started.elapsed().as_secs_f64();
+    out
 }
 
 /// What every block of a refined solve shares.
@@ -668,23 +670,23 @@ impl Refiner<'_> {
         let rows = jaw_rows(self.jaw, self.model, &original.frames, self.prep)?;
         let (lo, hi) = bounds(self.data.channels(), &self.jaw_idx, &rows, idx.len());
         let mut stages = StageTimes::default();
-        let mut w_net = stages.time(0, || self.networks(&original, &rows))?;
+        let mut w_net = timed(&mut stages.networks, || self.networks(&original, &rows))?;
         let mut track = original.clone();
-        let mut w = stages.time(1, || {
+        let mut w = timed(&mut stages.refinement, || {
             refine_track(&self.data, &track.x, &w_net, &self.r.prior, (&lo, &hi))
         });
         let fps = self.prep.meta.time_codes_per_second;
         if self.r.restabilise {
             for round in 0..2 {
                 check_interrupted()?;
-                track = stages.time(2, || {
+                track = timed(&mut stages.restabilisation, || {
                     self.restabiliser
                         .apply(&self.prep.marker_puppet, &original, &w, fps)
                 });
                 if round == 0 {
-                    w_net = stages.time(0, || self.networks(&track, &rows))?;
+                    w_net = timed(&mut stages.networks, || self.networks(&track, &rows))?;
                 }
-                w = stages.time(1, || {
+                w = timed(&mut stages.refinement, || {
                     refine_track_from(&self.data, &track.x, &w_net, &w, &self.r.prior, (&lo, &hi))
                 });
             }
@@ -692,9 +694,9 @@ impl Refiner<'_> {
         log::debug!(
             "block of {} frames: networks {:.3} s, per-frame refinement {:.3} s, re-stabilisation {:.3} s",
             idx.len(),
-            stages.0[0],
-            stages.0[1],
-            stages.0[2]
+            stages.networks,
+            stages.refinement,
+            stages.restabilisation
         );
         let (lambda, delta) = self.r.smoothing.per_frame(fps);
         let per_frame = w.clone();

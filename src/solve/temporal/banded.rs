@@ -186,19 +186,7 @@ impl Chain {
             );
         }
         if p >= 2 {
-            // − H_{p,p−2} Δ_{p−2}⁻¹ H_{p,p−2}ᵀ: a gather from Δ_{p−2}⁻¹.
-            let pos = self.positions(sys, p, p - 2);
-            let di = &self.dinv[p - 2];
-            // (The couplings looked up once per channel, not per pair.)
-            let h: Vec<f64> = cols.iter().map(|&c| self.h(sys, p - 2, 2, c)).collect();
-            for (i, pi) in pos.iter().enumerate() {
-                let Some(pi) = *pi else { continue };
-                for (j, pj) in pos.iter().enumerate() {
-                    if let Some(pj) = *pj {
-                        delta[(i, j)] -= h[i] * h[j] * di[(pi, pj)];
-                    }
-                }
-            }
+            self.add_two_back(sys, &mut delta, p, -1.0);
         }
         if let Some(taken) = taken {
             delta -= &taken.diag;
@@ -217,15 +205,8 @@ impl Chain {
                 }
             }
             if p >= 1 {
-                // − L_{p+1,p−1} Δ_{p−1} L_{p,p−1}ᵀ = − H_{p+1,p−1} L_{p,p−1}ᵀ.
-                let pos = self.positions(sys, p + 1, p - 1);
-                for (i, pi) in pos.iter().enumerate() {
-                    let Some(pi) = *pi else { continue };
-                    let hi = self.h(sys, p - 1, 2, rows[i]);
-                    for j in 0..cols.len() {
-                        mf[(i, j)] -= hi * self.sub1[p - 1][(j, pi)];
-                    }
-                }
+                // − L_{p+1,p−1} Δ_{p−1} L_{p,p−1}ᵀ.
+                self.add_across(sys, &mut mf, p, -1.0);
             }
             if let Some(next) = taken.and_then(|t| t.next.as_ref()) {
                 mf -= next;
@@ -260,6 +241,45 @@ impl Chain {
         self.dinv.push(di);
     }
 
+    /// `u += sign · H_{p,p−2} Δ_{p−2}⁻¹ H_{p,p−2}ᵀ` (n_p × n_p): what
+    /// eliminating position p−2 takes from p's block, a gather from
+    /// Δ_{p−2}⁻¹ since H_{p,p−2} is diagonal in the channels.
+    #[inline(always)]
+    fn add_two_back(&self, sys: &System, u: &mut DMatrix<f64>, p: usize, sign: f64) {
+        let pos = self.positions(sys, p, p - 2);
+        let di = &self.dinv[p - 2];
+        // (The couplings looked up once per channel, not per pair.)
+        let h: Vec<f64> = self
+            .cols(sys, p)
+            .iter()
+            .map(|&c| self.h(sys, p - 2, 2, c))
+            .collect();
+        for (i, pi) in pos.iter().enumerate() {
+            let Some(pi) = *pi else { continue };
+            for (j, pj) in pos.iter().enumerate() {
+                if let Some(pj) = *pj {
+                    u[(i, j)] += sign * (h[i] * h[j] * di[(pi, pj)]);
+                }
+            }
+        }
+    }
+
+    /// `u += sign · H_{p+1,p−1} L_{p,p−1}ᵀ` (n_{p+1} × n_p), which is
+    /// L_{p+1,p−1} Δ_{p−1} L_{p,p−1}ᵀ: what eliminating position p−1 takes
+    /// from the coupling of p+1 to p.
+    #[inline(always)]
+    fn add_across(&self, sys: &System, u: &mut DMatrix<f64>, p: usize, sign: f64) {
+        let rows = self.cols(sys, p + 1);
+        let l = &self.sub1[p - 1];
+        for (i, pi) in self.positions(sys, p + 1, p - 1).iter().enumerate() {
+            let Some(pi) = *pi else { continue };
+            let hi = self.h(sys, p - 1, 2, rows[i]);
+            for j in 0..u.ncols() {
+                u[(i, j)] += sign * (hi * l[(j, pi)]);
+            }
+        }
+    }
+
     /// After every position but the last two (the frames met) is
     /// eliminated: what the elimination has taken from those two, as the
     /// other half's [`Taken`] of each, the nearer first.
@@ -279,32 +299,13 @@ impl Chain {
             (mp, true),
             1.0,
         );
-        let gather = |u: &mut DMatrix<f64>, to: usize, from: usize, cols: &[usize]| {
-            let pos = self.positions(sys, to, from);
-            let di = &self.dinv[from];
-            let h: Vec<f64> = cols.iter().map(|&c| self.h(sys, from, 2, c)).collect();
-            for (i, pi) in pos.iter().enumerate() {
-                let Some(pi) = *pi else { continue };
-                for (j, pj) in pos.iter().enumerate() {
-                    if let Some(pj) = *pj {
-                        u[(i, j)] += h[i] * h[j] * di[(pi, pj)];
-                    }
-                }
-            }
-        };
-        gather(&mut u_near, q, q - 2, near);
+        self.add_two_back(sys, &mut u_near, q, 1.0);
         // The farther: H_{q+1,q−1} Δ_{q−1}⁻¹ H_{q+1,q−1}ᵀ; and its coupling
         // to the nearer, H_{q+1,q−1} L_{q,q−1}ᵀ (n_{q+1} × n_q).
         let mut u_far = DMatrix::zeros(far.len(), far.len());
-        gather(&mut u_far, q + 1, q - 1, far);
+        self.add_two_back(sys, &mut u_far, q + 1, 1.0);
         let mut u_cross = DMatrix::zeros(far.len(), near.len());
-        for (i, pi) in self.positions(sys, q + 1, q - 1).iter().enumerate() {
-            let Some(pi) = *pi else { continue };
-            let hi = self.h(sys, q - 1, 2, far[i]);
-            for j in 0..near.len() {
-                u_cross[(i, j)] = hi * self.sub1[q - 1][(j, pi)];
-            }
-        }
+        self.add_across(sys, &mut u_cross, q, 1.0);
         // In the meeting chain the farther frame comes first, and its
         // coupling runs to the nearer: the transpose.
         [
