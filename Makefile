@@ -37,6 +37,7 @@ test: venv browser
 lint:
 	cargo clippy --ignore-rust-version --all-targets -- -D warnings
 	cargo fmt --check
+	RUSTDOCFLAGS="-D warnings" cargo doc --ignore-rust-version --no-deps
 	@# The GPU build needs the CUDA toolkit; where it is installed, it must compile too.
 	@if command -v nvcc >/dev/null; then cargo check --ignore-rust-version --features cuda --all-targets; \
 	  else echo "no CUDA toolkit (nvcc): cargo check --features cuda skipped"; fi

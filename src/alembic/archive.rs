@@ -1,8 +1,8 @@
 //! The Alembic object model over Ogawa (AbcCoreOgawa's layout).
 //!
-//! Archive root group: [0] archive version, [1] library version, [2] the top
-//! object, [3] archive metadata, [4] time samplings, [5] indexed metadata.
-//! Object group: [0] its property compound, [1..n] child objects, last the
+//! Archive root group: \[0\] archive version, \[1\] library version, \[2\] the top
+//! object, \[3\] archive metadata, \[4\] time samplings, \[5\] indexed metadata.
+//! Object group: \[0\] its property compound, \[1..n\] child objects, last the
 //! child object headers (with 32 bytes of hashes at the end). Compound
 //! property group: one group per property, last the property headers. A
 //! scalar property's group holds one data block per stored sample; an array

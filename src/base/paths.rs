@@ -30,7 +30,7 @@ fn normalise(p: &Path) -> PathBuf {
     }
 }
 
-/// `p` made absolute against the working directory and [`normalise`]d.
+/// `p` made absolute against the working directory and normalised (`.` and `..` taken out).
 pub fn lexical_absolute(p: &Path) -> PathBuf {
     if p.is_absolute() {
         normalise(p)
@@ -74,7 +74,7 @@ pub fn record_in(p: &Path, dir: &Path) -> PathBuf {
 }
 
 /// A path recorded by a file in folder `dir`, as a path to open from here:
-/// absolute ones as they are, others joined to `dir` and [`normalise`]d.
+/// absolute ones as they are, others joined to `dir` and normalised.
 pub fn resolve_from(recorded: &Path, dir: &Path) -> PathBuf {
     if recorded.is_absolute() {
         recorded.to_path_buf()

@@ -50,7 +50,7 @@ pub struct TrainRequest {
     /// inputs (content hashes), config, seed and fdls version.
     #[arg(long)]
     pub skip_if_current: bool,
-    /// Where the networks train: cpu, or cuda[:N] (a build with the `cuda` feature).
+    /// Where the networks train: cpu, or `cuda[:N]` (a build with the `cuda` feature).
     #[arg(long, default_value = "cpu")]
     pub device: crate::net::device::ComputeDevice,
 }

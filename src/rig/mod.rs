@@ -112,7 +112,7 @@ impl Puppet {
         self.channels.iter().position(|c| c.name == name)
     }
 
-    /// Whether g(w) is exactly linear in w on [0,1] (no in-betweens, no correctives).
+    /// Whether g(w) is exactly linear in w on \[0, 1\] (no in-betweens, no correctives).
     pub fn is_linear(&self) -> bool {
         self.correctives.is_empty()
             && self

@@ -6,7 +6,7 @@
 //! slightly off the puppet's markers, every marker jitters, and one lip marker
 //! is occluded for a few frames. `fdls demo` solves it.
 //!
-//! One module per file: [`face`] (the procedural geometry), `puppet`,
+//! One module per file: `face` (the procedural geometry), `puppet`,
 //! `markers`, `shot` (the track, truth and ROM) and `sequence`.
 
 mod face;
