@@ -655,8 +655,8 @@ impl Refiner<'_> {
     }
 
     /// One block: networks and the per-frame refinement; the rigid
-    /// re-stabilisation (twice: the second round on the networks' reading of
-    /// the corrected markers); then the temporal solve. Returns the weights
+    /// re-stabilisation, then the networks and the refinement again on the
+    /// corrected markers; then the temporal solve. Returns the weights
     /// and the markers they were fitted to, on every frame of the window.
     fn block(
         &self,
@@ -677,19 +677,19 @@ impl Refiner<'_> {
         });
         let fps = self.prep.meta.time_codes_per_second;
         if self.r.restabilise {
-            for round in 0..2 {
-                check_interrupted()?;
-                track = timed(&mut stages.restabilisation, || {
-                    self.restabiliser
-                        .apply(&self.prep.marker_puppet, &original, &w, fps)
-                });
-                if round == 0 {
-                    w_net = timed(&mut stages.networks, || self.networks(&track, &rows))?;
-                }
-                w = timed(&mut stages.refinement, || {
-                    refine_track_from(&self.data, &track.x, &w_net, &w, &self.r.prior, (&lo, &hi))
-                });
-            }
+            // One round: a second (the head re-fitted to the networks'
+            // second reading, and the fit again) moved sh010-sh070's and the
+            // validation variants' MAE by under 0.0005 either way, for about
+            // 6 % of the solve's time.
+            check_interrupted()?;
+            track = timed(&mut stages.restabilisation, || {
+                self.restabiliser
+                    .apply(&self.prep.marker_puppet, &original, &w, fps)
+            });
+            w_net = timed(&mut stages.networks, || self.networks(&track, &rows))?;
+            w = timed(&mut stages.refinement, || {
+                refine_track_from(&self.data, &track.x, &w_net, &w, &self.r.prior, (&lo, &hi))
+            });
         }
         log::debug!(
             "block of {} frames: networks {:.3} s, per-frame refinement {:.3} s, re-stabilisation {:.3} s",

@@ -52,8 +52,17 @@ def frame_cost(w, A, y, ws, wn, alpha, l1):
 
 
 def solve(prob):
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10, max_iter=400)
-    return prob.value
+    # Clarabel to 1e-10; where it stalls that tight (an interior-point method
+    # on a nearly singular frame), 1e-9 and then 1e-8 are still far inside
+    # the 1e-6 the tests hold fdls's objective to.
+    for tol in (1e-10, 1e-9, 1e-8):
+        try:
+            prob.solve(solver="CLARABEL", tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol, max_iter=400)
+        except cp.error.SolverError:
+            continue
+        if prob.status == cp.OPTIMAL:
+            return prob.value
+    raise SystemExit(f"Clarabel found no optimum even at 1e-8 (status {prob.status})")
 
 
 def check_block(doc, b):
