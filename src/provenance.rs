@@ -284,6 +284,13 @@ pub struct Settings {
     pub marker_error_mm: Option<f64>,
     /// The temporal term's time scale, ms (0: off).
     pub smooth_ms: Option<f64>,
+    /// Whether the learned solve re-stabilised the track rigidly against its
+    /// solved poses (`--no-restabilise`: false).
+    pub restabilise: Option<bool>,
+    /// Where the networks ran (`cpu`, `cuda:N`). Recorded, not compared:
+    /// chunks of one shot may run on different farm nodes, and the devices
+    /// agree to 1e-4 in weights.
+    pub device: Option<String>,
     /// Settings this fdls does not know, as text.
     pub other: BTreeMap<String, String>,
 }
@@ -312,6 +319,12 @@ impl Settings {
         put("priorAlpha", self.prior_alpha.map(|f| f.to_string()));
         put("markerErrorMm", self.marker_error_mm.map(|f| f.to_string()));
         put("smoothMs", self.smooth_ms.map(|f| f.to_string()));
+        put(
+            "restabilise",
+            self.restabilise
+                .map(|on| if on { "on" } else { "off" }.to_string()),
+        );
+        put("device", self.device.clone());
         v.extend(self.other.iter().map(|(k, s)| (k.clone(), s.clone())));
         v
     }
@@ -338,6 +351,8 @@ impl Settings {
                 "priorAlpha" if num.is_some() => s.prior_alpha = num,
                 "markerErrorMm" if num.is_some() => s.marker_error_mm = num,
                 "smoothMs" if num.is_some() => s.smooth_ms = num,
+                "restabilise" if t == "on" || t == "off" => s.restabilise = Some(t == "on"),
+                "device" => s.device = Some(t),
                 _ => {
                     s.other.insert(k, t);
                 }
@@ -346,8 +361,9 @@ impl Settings {
         s
     }
 
-    /// Whether two layers were made with the same settings, frames aside
-    /// (what chunks of one shot must share). Numbers compare as values.
+    /// Whether two layers were made with the same settings, frames and
+    /// device aside (what chunks of one shot must share). Numbers compare
+    /// as values.
     pub fn same_except_frames(&self, other: &Settings) -> bool {
         let close = |a: Option<f64>, b: Option<f64>| match (a, b) {
             (Some(a), Some(b)) => same_frame(a, b),
@@ -366,6 +382,7 @@ impl Settings {
             && close(self.prior_alpha, other.prior_alpha)
             && close(self.marker_error_mm, other.marker_error_mm)
             && close(self.smooth_ms, other.smooth_ms)
+            && self.restabilise == other.restabilise
             && self.other == other.other
     }
 }
@@ -710,13 +727,21 @@ mod tests {
             anchor_width_mm: Some(4.0),
             channels: Some(vec!["jawOpen".into(), "mouthClose".into()]),
             chunks: Some(3),
+            restabilise: Some(false),
+            device: Some("cuda:1".into()),
             ..Default::default()
         };
         let back = Settings::from_entries(s.entries());
         assert_eq!(back, s);
         let mut other = back.clone();
         other.frames = Some("1011-1020".into());
+        // Chunks may be solved on other devices (they agree to 1e-4)...
+        other.device = Some("cpu".into());
         assert!(s.same_except_frames(&other));
+        // ...but not with and without the re-stabilisation.
+        other.restabilise = Some(true);
+        assert!(!s.same_except_frames(&other));
+        other.restabilise = Some(false);
         other.neutral_frame = Some(1002.0);
         assert!(!s.same_except_frames(&other));
     }

@@ -397,7 +397,7 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         jaw,
         jaw_only,
         refinement,
-        ..
+        device,
     } = &req.method
     else {
         anyhow::bail!("the learned solve needs a model");
@@ -466,6 +466,7 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         .with(|s| {
             s.method = Some(method);
             s.frames = range.as_ref().map(|r| r.text.clone());
+            s.device = Some(device.to_string());
             if !*jaw_only {
                 record_refinement(s, refine, refinement);
             }
@@ -487,6 +488,7 @@ fn record_refinement(s: &mut crate::provenance::Settings, refine: bool, r: &Refi
     s.prior_alpha = Some(r.prior.alpha);
     s.marker_error_mm = Some(r.marker_error_mm);
     s.smooth_ms = Some(r.smoothing.time_s * 1000.0);
+    s.restabilise = Some(r.restabilise);
     if r.prior.l1 > 0.0 {
         s.other.insert("priorL1".into(), r.prior.l1.to_string());
     }

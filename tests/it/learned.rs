@@ -170,6 +170,17 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
         let v = r[f][idx("jawOpen")].as_f64().unwrap();
         assert!((v - 0.9).abs() < 1e-6, "frame {f}: refined jawOpen {v}");
     }
+    // The layer records, as usd-core reads it, where the networks ran and
+    // whether the track was re-stabilised (so chunks solved with and
+    // without it are not merged as one solve).
+    let settings =
+        |layer: &Path| json(&c3dref(&["layer-data", s(layer)]))["fdls"]["settings"].clone();
+    let on = settings(&refined);
+    assert_eq!(on["restabilise"], "on", "{on}");
+    assert_eq!(on["device"], "cpu", "{on}");
+    let fixed = d.join("no_restabilise.usda");
+    sample_learned_solve(&m, &shot, &["--no-restabilise"], &fixed);
+    assert_eq!(settings(&fixed)["restabilise"], "off");
 }
 
 #[test]
