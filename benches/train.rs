@@ -178,21 +178,28 @@ fn main() {
                 enabled,
                 ..Default::default()
             };
-            let fps = learned_fps(&ict, &req, &trained, (shot, neutral), refinement);
-            println!("ICT {shot} learned solve, {what}  {fps:.0} frames/s");
+            let (best, median) = learned_fps(&ict, &req, &trained, (shot, neutral), refinement);
+            println!(
+                "ICT {shot} learned solve, {what}  {best:.0} frames/s (median of {SOLVES} solves {median:.0})"
+            );
         }
     }
 }
 
-/// The best of three learned solves of an ICT shot, frames/s (solve time
-/// only: not reading or writing).
+/// Solves of each shot timed: a short shot's solve (~0.1 s) varies by 10–20 %
+/// on a noisy 2-core machine, so the best of several is the figure to
+/// compare, and the median says how noisy the run was.
+const SOLVES: usize = 9;
+
+/// The best and the median of [`SOLVES`] learned solves of an ICT shot,
+/// frames/s (solve time only: not reading or writing).
 fn learned_fps(
     ict: &Path,
     req: &fdls::pipeline::train::TrainRequest,
     trained: &fdls::net::Model,
     (shot, neutral): (&str, f64),
     refinement: fdls::pipeline::solve::Refinement,
-) -> f64 {
+) -> (f64, f64) {
     let solve = fdls::pipeline::solve::SolveRequest {
         inputs: fdls::solve::shot::ShotInputs {
             puppet: req.puppet.clone(),
@@ -214,14 +221,15 @@ fn learned_fps(
         stage: None,
         export_problem: None,
     };
-    let mut best = f64::INFINITY;
+    let mut times = Vec::with_capacity(SOLVES);
     let mut frames = 0;
-    for _ in 0..3 {
+    for _ in 0..SOLVES {
         let s = fdls::pipeline::solve::solve_learned(&solve, trained).unwrap();
-        best = best.min(s.solve_time.as_secs_f64());
+        times.push(s.solve_time.as_secs_f64());
         frames = s.frames.len();
     }
-    frames as f64 / best
+    times.sort_by(f64::total_cmp);
+    (frames as f64 / times[0], frames as f64 / times[SOLVES / 2])
 }
 
 /// The seven networks' forward pass on 20,000 frames, fdls against PyTorch
