@@ -682,7 +682,7 @@ impl Refiner<'_> {
             // One round: a second (the head re-fitted to the networks'
             // second reading, and the fit again) moved sh010-sh070's and the
             // validation variants' MAE by under 0.0005 either way, for about
-            // 6 % of the solve's time.
+            // 8 % of the solve's time (sh060, alternating runs).
             check_interrupted()?;
             track = timed(&mut stages.restabilisation, || {
                 self.restabiliser
