@@ -754,7 +754,7 @@ mod tests {
     }
 
     /// A three-channel linear puppet on four markers, 1 unit = 1 mm.
-    fn puppet() -> Puppet {
+    pub(super) fn puppet() -> Puppet {
         let shape = |o: Vec<[f64; 3]>| Shape {
             point_indices: None,
             offsets: o,
@@ -806,7 +806,7 @@ mod tests {
         ((*s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
     }
 
-    type Track = Vec<Vec<Option<[f64; 3]>>>;
+    pub(super) type Track = Vec<Vec<Option<[f64; 3]>>>;
 
     /// 120 frames at 60 fps of the test puppet: a slow smile, a held jaw and
     /// a blink at frame 60 (0 -> 1 -> 0 in 12 frames, 0.2 s, as real blinks
@@ -817,7 +817,7 @@ mod tests {
     }
 
     /// The same, with a blink of half-width `width` frames.
-    fn blink_shot_of_width(p: &Puppet, width: f64) -> (Vec<f64>, Track, Vec<Vec<f64>>) {
+    pub(super) fn blink_shot_of_width(p: &Puppet, width: f64) -> (Vec<f64>, Track, Vec<Vec<f64>>) {
         let t = 120;
         let frames: Vec<f64> = (0..t).map(|f| 1001.0 + f as f64).collect();
         let truth: Vec<Vec<f64>> = (0..t)
@@ -861,7 +861,7 @@ mod tests {
     };
 
     /// A blink shot's per-frame refinement and its temporal problem, smoothed for `fps`.
-    fn blink_problem<'a>(
+    pub(super) fn blink_problem<'a>(
         data: &'a DataTerm<'a>,
         (frames, x, w_net): &'a (Vec<f64>, Track, Vec<Vec<f64>>),
         fps: f64,

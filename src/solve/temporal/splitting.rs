@@ -19,6 +19,12 @@
 //! iterates in f32 (twice the lanes, half the memory traffic): the Newton
 //! finish solves exactly on the regions it finds, in f64, so the solution
 //! does not depend on the start's last digits.
+//!
+//! ADMM is serial within a window, so a long one runs as two overlapping
+//! halves on two workers ([`admm_start`]); being a start, it needs only
+//! agree with one run to a start's precision (it does to 1e-6).
+
+use std::ops::Range;
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
@@ -179,12 +185,21 @@ struct Iterates {
 }
 
 impl Splitting {
-    fn new(p: &TemporalProblem, quads: &[Quadratic], a_bar: &DMatrix<f64>) -> Option<Self> {
-        let (t, d) = (quads.len(), a_bar.nrows());
+    /// The splitting of frames `range` of `p` alone: residuals reaching
+    /// outside the range are dropped, as at a shot's ends.
+    fn new(
+        p: &TemporalProblem,
+        quads: &[Quadratic],
+        (a_bar, eig): (&DMatrix<f64>, &SymmetricEigen<f64, nalgebra::Dyn>),
+        range: Range<usize>,
+    ) -> Option<Self> {
+        let (t, d, a) = (range.len(), a_bar.nrows(), range.start);
         if t < 3 || d == 0 {
             return None;
         }
-        let eig = SymmetricEigen::new(a_bar * 2.0);
+        let link: Vec<bool> = (0..t)
+            .map(|f| f > 0 && f + 1 < t && p.link[a + f])
+            .collect();
         let (e_min, e_max) = eig
             .eigenvalues
             .iter()
@@ -196,10 +211,10 @@ impl Splitting {
         }
         let rho1 = (e_min * e_max).sqrt();
         let rho2 = RHO_HUBER * (2.0 * p.lambda * rho1).sqrt();
-        let linked: Vec<f32> = (0..t).map(|f| f32::from(u8::from(p.link[f]))).collect();
+        let linked: Vec<f32> = (0..t).map(|f| f32::from(u8::from(link[f]))).collect();
         // ρ₂D²ᵀD², the same in every eigenvector: main, first and second diagonals.
         let mut band = vec![[0.0; 3]; t];
-        for f in (0..t).filter(|&f| p.link[f]) {
+        for f in (0..t).filter(|&f| link[f]) {
             band[f - 1][0] += rho2;
             band[f][0] += 4.0 * rho2;
             band[f + 1][0] += rho2;
@@ -213,19 +228,19 @@ impl Splitting {
         // Only a frame with an occluded marker can differ from Ā (a frame
         // that sees every marker has Ā itself, to the bit).
         let deficit = (0..t)
-            .filter(|&f| p.x[f].iter().any(|m| m.is_none()))
+            .filter(|&f| p.x[a + f].iter().any(|m| m.is_none()))
             .filter_map(|f| {
-                let e = (a_bar - &quads[f].a) * 2.0;
+                let e = (a_bar - &quads[a + f].a) * 2.0;
                 (e.amax() > 1e-12 * a_bar.amax()).then(|| (f, single(&e)))
             })
             .collect();
         let column_major = |value: &dyn Fn(usize, usize) -> f64| -> Vec<f32> {
             (0..d)
                 .flat_map(|c| (0..t).map(move |f| (c, f)))
-                .map(|(c, f)| value(f, c) as f32)
+                .map(|(c, f)| value(a + f, c) as f32)
                 .collect()
         };
-        let lam = |f: usize, c: usize| if p.link[f] { p.lam(f, c) } else { 0.0 };
+        let lam = |f: usize, c: usize| if link[f - a] { p.lam(f, c) } else { 0.0 };
         Some(Splitting {
             t,
             d,
@@ -434,16 +449,64 @@ impl Splitting {
 /// Runs ADMM on `p` (a linear puppet: `quads` its frames' quadratics, prior
 /// included; `a_bar` the Hessian with every marker seen, prior included)
 /// from the feasible `start`. Returns a feasible point near the optimum and
-/// the iterations taken, or `None` where the data term is not positive
-/// definite (the Newton solve alone handles that).
+/// the iterations taken (the most of either half's), or `None` where the
+/// data term is not positive definite (the Newton solve alone handles that).
+///
+/// A long window is run as two overlapping halves side by side
+/// ([`halves`]): ADMM is serial within a window, and one window is all a
+/// shot under [`BLOCK_S`](super::BLOCK_S) has. Each half keeps the frames
+/// on its side of the middle, which lie further from its cut end than the
+/// smoother reaches, so the start is what one run gives to the precision a
+/// start needs; the Newton finish solves the whole window exactly from it.
 pub(super) fn admm_start(
     p: &TemporalProblem,
     quads: &[Quadratic],
     a_bar: &DMatrix<f64>,
     start: &[Vec<f64>],
 ) -> Option<(Vec<Vec<f64>>, usize)> {
-    let split = Splitting::new(p, quads, a_bar)?;
-    let mut s = split.start(start);
+    let t = quads.len();
+    let eig = SymmetricEigen::new(a_bar * 2.0);
+    let run = |range: Range<usize>| admm_range(p, quads, (a_bar, &eig), start, range);
+    let Some((first, second)) = halves(t, p.lambda) else {
+        return run(0..t);
+    };
+    let overlap = first.end - second.start;
+    let (a, b) = rayon::join(|| run(first.clone()), || run(second.clone()));
+    let ((mut w, ia), (wb, ib)) = (a?, b?);
+    // Each half's frames up to the middle of the overlap.
+    w.truncate(second.start + overlap / 2);
+    w.extend(wb.into_iter().skip(overlap / 2));
+    Some((w, ia.max(ib)))
+}
+
+/// Frames each half of a split window reaches past the other's first
+/// (last) frame, in units of the smoother's reach λ^⅓ (its time scale in
+/// frames, λ = (τ·fps)³).
+const OVERLAP_REACHES: f64 = 4.0;
+
+/// The two overlapping halves a window of `t` frames is run as, or `None`
+/// where each would be more than three quarters of the window (the
+/// overlap eats the gain).
+fn halves(t: usize, lambda: f64) -> Option<(Range<usize>, Range<usize>)> {
+    let reach = (OVERLAP_REACHES * lambda.max(0.0).cbrt()).ceil() as usize;
+    if reach == 0 || 4 * reach > t {
+        return None;
+    }
+    let mid = t / 2;
+    Some((0..mid + reach, mid - reach..t))
+}
+
+/// ADMM on frames `range` of the window alone, from `start` there.
+fn admm_range(
+    p: &TemporalProblem,
+    quads: &[Quadratic],
+    a_bar: (&DMatrix<f64>, &SymmetricEigen<f64, nalgebra::Dyn>),
+    start: &[Vec<f64>],
+    range: Range<usize>,
+) -> Option<(Vec<Vec<f64>>, usize)> {
+    let offset = range.start;
+    let split = Splitting::new(p, quads, a_bar, range.clone())?;
+    let mut s = split.start(&start[range]);
     let mut last = split.regions(&s.z1);
     let mut steady = 0;
     let mut it = 0;
@@ -465,8 +528,9 @@ pub(super) fn admm_start(
     // Back in f64, inside the exact bounds (a pinned value is not an f32).
     let out = (0..t)
         .map(|f| {
+            let g = offset + f;
             (0..split.d)
-                .map(|c| (s.z1[c * t + f] as f64).clamp(p.lo[f][c], p.hi[f][c]))
+                .map(|c| (s.z1[c * t + f] as f64).clamp(p.lo[g][c], p.hi[g][c]))
                 .collect()
         })
         .collect();
@@ -536,6 +600,38 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_long_window_runs_as_two_halves_that_meet_in_the_middle() {
+        assert_eq!(halves(120, 168.0), Some((0..83, 37..120)));
+        // Too short for the overlap (24 fps reach, 60 fps reach), or unsmoothed.
+        assert_eq!(halves(91, 168.0), None);
+        assert_eq!(halves(200, 2628.0), None);
+        assert_eq!(halves(1000, 0.0), None);
+        // The split start is the whole window's start to the precision a
+        // start needs (the Newton finish does the rest; see the parent's
+        // test of the same optimum).
+        use super::super::tests::{blink_problem, blink_shot_of_width, puppet};
+        let p = puppet();
+        let data = crate::solve::refine::DataTerm::new(&p, &[1.0; 4]);
+        let shot = blink_shot_of_width(&p, 2.5);
+        let (per_frame, problem) = blink_problem(&data, &shot, 24.0);
+        let quads = problem.quadratics(&per_frame);
+        let mut a_bar = data.all_markers_hessian().clone();
+        for i in 0..a_bar.nrows() {
+            a_bar[(i, i)] += problem.prior.alpha;
+        }
+        let eig = SymmetricEigen::new(&a_bar * 2.0);
+        let (split, _) = admm_start(&problem, &quads, &a_bar, &per_frame).unwrap();
+        let (whole, _) = admm_range(&problem, &quads, (&a_bar, &eig), &per_frame, 0..120).unwrap();
+        assert_eq!(split.len(), 120);
+        let worst = split
+            .iter()
+            .zip(&whole)
+            .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()))
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-5, "{worst:.1e} from the whole window's start");
     }
 
     #[test]
