@@ -17,7 +17,7 @@ use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
 use crate::report;
 use crate::rig::animation::WeightAnimation;
-use crate::solve::learned::{jaw_override, predict_track, predict_weights};
+use crate::solve::learned::{jaw_override, predict_track, predict_weights, Fill};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
 use crate::solve::refine::{refine_track, refine_track_from, DataTerm, Prior};
@@ -646,6 +646,7 @@ impl Refiner<'_> {
         &self,
         track: &crate::capture::AlignedTrack,
         rows: &JawRows,
+        fill: Fill,
     ) -> Result<Vec<Vec<f64>>> {
         predict_weights(
             &self.prep.marker_puppet,
@@ -653,6 +654,7 @@ impl Refiner<'_> {
             self.model,
             rows.as_deref(),
             false,
+            fill,
         )
     }
 
@@ -672,7 +674,9 @@ impl Refiner<'_> {
         let rows = jaw_rows(self.jaw, self.model, &original.frames, self.prep)?;
         let (lo, hi) = bounds(self.data.channels(), &self.jaw_idx, &rows, idx.len());
         let mut stages = StageTimes::default();
-        let mut w_net = timed(&mut stages.networks, || self.networks(&original, &rows))?;
+        let mut w_net = timed(&mut stages.networks, || {
+            self.networks(&original, &rows, Fill::MatchingSolve)
+        })?;
         let mut track = original.clone();
         let mut w = timed(&mut stages.refinement, || {
             refine_track(&self.data, &track.x, &w_net, &self.r.prior, (&lo, &hi))
@@ -688,7 +692,13 @@ impl Refiner<'_> {
                 self.restabiliser
                     .apply(&self.prep.marker_puppet, &original, &w, fps)
             });
-            w_net = timed(&mut stages.networks, || self.networks(&track, &rows))?;
+            // The occluded markers filled from the refined weights, not a
+            // second matching solve per frame: sh010's, sh060's and sh070's
+            // occluded frames moved by under 1.2e-4 MAE either way, and the
+            // solve is serial within an occlusion (2.5-6 ms on sh060).
+            w_net = timed(&mut stages.networks, || {
+                self.networks(&track, &rows, Fill::Weights(&w))
+            })?;
             w = timed(&mut stages.refinement, || {
                 refine_track_from(&self.data, &track.x, &w_net, &w, &self.r.prior, (&lo, &hi))
             });

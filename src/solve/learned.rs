@@ -5,7 +5,9 @@
 //! frame's matching solve on the markers it does have gives g(w) at the
 //! missing ones, shifted by the mean residual of their nearest visible
 //! neighbours. The networks then always see a complete, plausible face, so an
-//! occlusion costs accuracy near the hole rather than wrecking the frame.
+//! occlusion costs accuracy near the hole rather than wrecking the frame. A
+//! refined solve's second pass fills them from its first round's weights
+//! instead ([`Fill::Weights`]), which fit the same markers already.
 
 use std::path::Path;
 
@@ -18,12 +20,33 @@ use crate::capture::AlignedTrack;
 use crate::net::Model;
 use crate::rig::{animation, Puppet};
 
+/// Where the weights come from that fill a frame's occluded markers.
+#[derive(Debug, Clone, Copy)]
+pub enum Fill<'w> {
+    /// The frame's matching solve on the markers it does have.
+    MatchingSolve,
+    /// Weights already solved for these frames (a refined solve's first
+    /// round, fitted to the same markers): no second solve per occluded frame.
+    Weights(&'w [Vec<f64>]),
+}
+
 /// Fills occluded markers of every frame; returns complete poses and how many were filled.
-pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[f64; 3]>>, usize) {
+pub fn impute(
+    marker_puppet: &Puppet,
+    x: &[Vec<Option<[f64; 3]>>],
+    fill: Fill,
+) -> (Vec<Vec<[f64; 3]>>, usize) {
     // Each occluded frame's solve starts from the last one's weights (an
     // occlusion lasts frames): the same optimum, the problem being strictly
     // convex, in two or three steps where a cold start took ~15.
-    let solver = MatchingSolver::new(marker_puppet);
+    enum Source<'a, 'w> {
+        Solve(MatchingSolver<'a>),
+        Weights(&'w [Vec<f64>]),
+    }
+    let source = match fill {
+        Fill::MatchingSolve => Source::Solve(MatchingSolver::new(marker_puppet)),
+        Fill::Weights(w) => Source::Weights(w),
+    };
     let rest = &marker_puppet.rest;
     let d = marker_puppet.channels.len();
     let rows: Vec<(Vec<[f64; 3]>, usize)> = super::in_warm_runs(
@@ -38,9 +61,13 @@ pub fn impute(marker_puppet: &Puppet, x: &[Vec<Option<[f64; 3]>>]) -> (Vec<Vec<[
             if visible.is_empty() {
                 return (rest.clone(), 0);
             }
-            let s = solver.solve_frame(0.0, row, warm);
-            let g = marker_puppet.evaluate(&s.weights);
-            *warm = s.weights;
+            let g = match &source {
+                Source::Weights(w) => marker_puppet.evaluate(&w[f]),
+                Source::Solve(solver) => {
+                    *warm = solver.solve_frame(0.0, row, warm).weights;
+                    marker_puppet.evaluate(warm)
+                }
+            };
             let pose = (0..row.len())
                 .map(|m| match row[m] {
                     Some(p) => p,
@@ -71,9 +98,10 @@ pub fn predict_weights(
     model: &Model,
     jaw_rows: Option<&[Option<Vec<f32>>]>,
     jaw_only: bool,
+    fill: Fill,
 ) -> Result<Vec<Vec<f64>>> {
     let t0 = std::time::Instant::now();
-    let (poses, filled) = impute(marker_puppet, &track.x);
+    let (poses, filled) = impute(marker_puppet, &track.x, fill);
     // Per pass at debug level: a refined solve runs the networks twice per
     // temporal block; the solve reports the shot's count once.
     log::debug!(
@@ -103,7 +131,14 @@ pub fn predict_track(
     jaw_rows: Option<&[Option<Vec<f32>>]>,
     jaw_only: bool,
 ) -> Result<Vec<FrameSolve>> {
-    let weights = predict_weights(marker_puppet, track, model, jaw_rows, jaw_only)?;
+    let weights = predict_weights(
+        marker_puppet,
+        track,
+        model,
+        jaw_rows,
+        jaw_only,
+        Fill::MatchingSolve,
+    )?;
     Ok(track
         .frames
         .iter()
