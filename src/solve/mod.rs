@@ -45,8 +45,11 @@ pub fn in_warm_runs<S, R: Send>(
     solve: impl Fn(usize, &mut S) -> R + Sync,
 ) -> Vec<R> {
     use rayon::prelude::*;
+    // One job a run: the costly frames (an occlusion, a fast move) come in
+    // neighbouring runs, which rayon's default split would hand one worker.
     (0..frames.div_ceil(WARM_RUN))
         .into_par_iter()
+        .with_max_len(1)
         .flat_map_iter(|run| {
             let mut state = init();
             let frames = run * WARM_RUN..((run + 1) * WARM_RUN).min(frames);
