@@ -40,11 +40,11 @@ pub fn impute(
     // occlusion lasts frames): the same optimum, the problem being strictly
     // convex, in two or three steps where a cold start took ~15.
     enum Source<'a, 'w> {
-        Solve(MatchingSolver<'a>),
+        Solve(Box<MatchingSolver<'a>>),
         Weights(&'w [Vec<f64>]),
     }
     let source = match fill {
-        Fill::MatchingSolve => Source::Solve(MatchingSolver::new(marker_puppet)),
+        Fill::MatchingSolve => Source::Solve(Box::new(MatchingSolver::new(marker_puppet))),
         Fill::Weights(w) => Source::Weights(w),
     };
     let rest = &marker_puppet.rest;
