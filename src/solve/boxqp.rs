@@ -42,27 +42,37 @@ fn subspace_optimum(
     if free.is_empty() {
         return z;
     }
-    let n = g.len();
     let k = free.len();
-    let mut hff = DMatrix::zeros(k, k);
+    // Gathered column by column (both matrices column-major), and the
+    // bound variables' coupling summed over those alone, in the same order
+    // as a pass over every variable skipping the free ones: the same bits.
+    let bound: Vec<usize> = (0..g.len()).filter(|&j| state[j] != State::Free).collect();
     let mut rhs = DVector::zeros(k);
     for (a, &i) in free.iter().enumerate() {
         let mut r = g[i];
-        for j in 0..n {
-            if state[j] != State::Free {
-                r -= h[(i, j)] * w[j];
-            }
+        for &j in &bound {
+            r -= h[(i, j)] * w[j];
         }
         rhs[a] = r;
-        for (b, &j) in free.iter().enumerate() {
-            hff[(a, b)] = h[(i, j)];
-        }
-        hff[(a, a)] += ridge;
     }
-    let sol = match hff.clone().cholesky() {
+    let gather = || {
+        let mut hff = DMatrix::zeros(k, k);
+        for (b, &j) in free.iter().enumerate() {
+            let column = h.column(j);
+            for (a, &i) in free.iter().enumerate() {
+                hff[(a, b)] = column[i];
+            }
+            hff[(b, b)] += ridge;
+        }
+        hff
+    };
+    let sol = match gather().cholesky() {
         Some(c) => c.solve(&rhs),
         // Numerically indefinite after all: fall back to an LU solve.
-        None => hff.lu().solve(&rhs).unwrap_or_else(|| DVector::zeros(k)),
+        None => gather()
+            .lu()
+            .solve(&rhs)
+            .unwrap_or_else(|| DVector::zeros(k)),
     };
     for (a, &i) in free.iter().enumerate() {
         z[i] = sol[a];
