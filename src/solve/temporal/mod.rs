@@ -271,16 +271,23 @@ impl<'a> TemporalProblem<'a> {
             .collect()
     }
 
+    /// Ā: the data term's Hessian with every marker seen, prior included
+    /// (every frame's of a linear puppet, but for its occluded markers).
+    fn all_markers_hessian_with_prior(&self) -> nalgebra::DMatrix<f64> {
+        let mut a_bar = self.data.all_markers_hessian().clone();
+        for i in 0..a_bar.nrows() {
+            a_bar[(i, i)] += self.prior.alpha;
+        }
+        a_bar
+    }
+
     /// The ADMM start of a linear puppet's solve from `w`, with its iterations.
     fn splitting_start(
         &self,
         quads: &[Quadratic],
         w: &[Vec<f64>],
     ) -> Option<(Vec<Vec<f64>>, usize)> {
-        let mut a_bar = self.data.all_markers_hessian().clone();
-        for i in 0..a_bar.nrows() {
-            a_bar[(i, i)] += self.prior.alpha;
-        }
+        let a_bar = self.all_markers_hessian_with_prior();
         let started = std::time::Instant::now();
         let out = splitting::admm_start(self, quads, &a_bar, w);
         log::debug!("ADMM start: {:.3} s", started.elapsed().as_secs_f64());
@@ -808,6 +815,14 @@ mod tests {
 
     pub(super) type Track = Vec<Vec<Option<[f64; 3]>>>;
 
+    /// The largest |a − b| over two tracks of weights.
+    pub(super) fn max_abs_diff(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+        a.iter()
+            .zip(b)
+            .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()))
+            .fold(0.0, f64::max)
+    }
+
     /// 120 frames at 60 fps of the test puppet: a slow smile, a held jaw and
     /// a blink at frame 60 (0 -> 1 -> 0 in 12 frames, 0.2 s, as real blinks
     /// take); markers with 0.3 mm jitter, marker 3 occluded on frames 30-45;
@@ -939,11 +954,7 @@ mod tests {
         let (plain, plain_stats) = problem.solve_with(&per_frame, false);
         assert!(fast_stats.splitting_iterations > 0 && plain_stats.splitting_iterations == 0);
         assert!(fast_stats.kkt < 1e-12, "KKT {}", fast_stats.kkt);
-        let diff = fast
-            .iter()
-            .zip(&plain)
-            .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()))
-            .fold(0.0, f64::max);
+        let diff = max_abs_diff(&fast, &plain);
         assert!(diff < 1e-9, "the same optimum: {diff:.1e} apart");
         assert!(
             fast_stats.iterations < plain_stats.iterations,

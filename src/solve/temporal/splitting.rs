@@ -21,8 +21,9 @@
 //! does not depend on the start's last digits.
 //!
 //! ADMM is serial within a window, so a long one runs as two overlapping
-//! halves on two workers ([`admm_start`]); being a start, it needs only
-//! agree with one run to a start's precision (it does to 1e-6).
+//! halves on two workers ([`admm_start`]); being a start, it need only
+//! agree with one run to a start's precision (4e-7 on the unit test's
+//! 24 fps shot).
 
 use std::ops::Range;
 
@@ -612,25 +613,18 @@ mod tests {
         // The split start is the whole window's start to the precision a
         // start needs (the Newton finish does the rest; see the parent's
         // test of the same optimum).
-        use super::super::tests::{blink_problem, blink_shot_of_width, puppet};
+        use super::super::tests::{blink_problem, blink_shot_of_width, max_abs_diff, puppet};
         let p = puppet();
         let data = crate::solve::refine::DataTerm::new(&p, &[1.0; 4]);
         let shot = blink_shot_of_width(&p, 2.5);
         let (per_frame, problem) = blink_problem(&data, &shot, 24.0);
         let quads = problem.quadratics(&per_frame);
-        let mut a_bar = data.all_markers_hessian().clone();
-        for i in 0..a_bar.nrows() {
-            a_bar[(i, i)] += problem.prior.alpha;
-        }
+        let a_bar = problem.all_markers_hessian_with_prior();
         let eig = SymmetricEigen::new(&a_bar * 2.0);
         let (split, _) = admm_start(&problem, &quads, &a_bar, &per_frame).unwrap();
         let (whole, _) = admm_range(&problem, &quads, (&a_bar, &eig), &per_frame, 0..120).unwrap();
         assert_eq!(split.len(), 120);
-        let worst = split
-            .iter()
-            .zip(&whole)
-            .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()))
-            .fold(0.0, f64::max);
+        let worst = max_abs_diff(&split, &whole);
         assert!(worst < 1e-5, "{worst:.1e} from the whole window's start");
     }
 
