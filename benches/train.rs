@@ -266,7 +266,7 @@ fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, 
         ys = run(xs);
         ours = ours.min(t.elapsed().as_secs_f64());
     }
-    // candle's path (AVX2 nodes and GPUs run it), on the same inputs.
+    // candle's path (GPUs and CPUs without AVX2 run it), on the same inputs.
     let candle_run = || -> Vec<Vec<f32>> {
         let dev = Device::Cpu;
         let zt = Tensor::from_slice(&jaw, (frames, jaw_n), &dev).unwrap();
@@ -327,10 +327,10 @@ fn forward_against_torch(model: &fdls::net::Model, dir: &Path, torch_py: &Path, 
     let job_path = tmp.path().join("job.json");
     std::fs::write(&job_path, job.to_string()).unwrap();
     println!("the seven region networks' forward pass, {frames} frames, {threads} threads:");
-    let path = if fdls::net::kernel::available() {
-        "fused AVX-512 kernel"
-    } else {
-        "candle: no AVX-512 here"
+    let path = match fdls::net::kernel::isa() {
+        Some(fdls::net::kernel::Isa::Avx512) => "fused AVX-512 kernel",
+        Some(fdls::net::kernel::Isa::Avx2) => "fused AVX2 kernel",
+        None => "candle: no AVX-512 or AVX2+FMA here",
     };
     println!(
         "  fdls ({path})  {:.3} s ({:.0} frames/s)",

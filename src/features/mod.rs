@@ -36,10 +36,15 @@ impl FeatureSpec {
     /// Features of one pose into `out` (length `self.len()`).
     pub fn compute(&self, x: &[[f32; 3]], neutral: &[[f32; 3]], out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F.
-            unsafe { features_avx512(self, x, neutral, out) };
-            return;
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F.
+                return unsafe { features_avx512(self, x, neutral, out) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2.
+                return unsafe { features_avx2(self, x, neutral, out) };
+            }
         }
         features(self, x, neutral, out);
     }
@@ -126,6 +131,13 @@ unsafe fn features_avx512(
     neutral: &[[f32; 3]],
     out: &mut [f32],
 ) {
+    features(spec, x, neutral, out)
+}
+
+/// [`features`] compiled for AVX2 (the same operations, so the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn features_avx2(spec: &FeatureSpec, x: &[[f32; 3]], neutral: &[[f32; 3]], out: &mut [f32]) {
     features(spec, x, neutral, out)
 }
 
@@ -244,10 +256,19 @@ mod tests {
             }
             let want: Vec<f32> = [dist, dir, delta].concat();
             assert_eq!(got, want, "{n} markers");
-            // The baseline build's loop too (what `compute` runs without AVX-512).
+            // The baseline build's loop too (what `compute` runs without
+            // AVX-512 or AVX2), and the AVX2 one where an AVX-512 CPU has
+            // `compute` run another.
             let mut baseline = vec![f32::NAN; spec.len()];
             features(&spec, &pose, &neutral, &mut baseline);
             assert_eq!(baseline, want, "{n} markers, baseline");
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                let mut avx2 = vec![f32::NAN; spec.len()];
+                // SAFETY: the CPU has AVX2.
+                unsafe { features_avx2(&spec, &pose, &neutral, &mut avx2) };
+                assert_eq!(avx2, want, "{n} markers, AVX2");
+            }
         }
     }
 

@@ -93,10 +93,17 @@ impl InplaceOp2 for Update<'_> {
             shrink: 1.0 - self.lr * self.decay,
         };
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F.
-            unsafe { update_avx512(&c, p, g, m, v) };
-            return Ok(());
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F.
+                unsafe { update_avx512(&c, p, g, m, v) };
+                return Ok(());
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2.
+                unsafe { update_avx2(&c, p, g, m, v) };
+                return Ok(());
+            }
         }
         update(&c, p, g, m, v);
         Ok(())
@@ -130,6 +137,13 @@ fn update(c: &Constants, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32])
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn update_avx512(c: &Constants, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    update(c, p, g, m, v)
+}
+
+/// [`update`] compiled for AVX2: 8 lanes, the same operations (same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn update_avx2(c: &Constants, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
     update(c, p, g, m, v)
 }
 

@@ -1,8 +1,10 @@
 //! The region networks' forward pass on the CPU, fused and blocked: what a
-//! solve runs when the CPU has AVX-512 (detected at run time). Elsewhere (an
-//! AVX2-only node, a GPU, or `FDLS_CPU_KERNEL=candle`) candle runs
+//! solve runs when the CPU has AVX-512, or AVX2 with FMA (detected at run
+//! time). Elsewhere (an older x86-64, another architecture, a GPU, or
+//! `FDLS_CPU_KERNEL=candle`) candle runs
 //! [`ResidualMlp::forward`](super::mlp::ResidualMlp::forward) instead; both
-//! give the same outputs to float rounding (tested).
+//! give the same outputs to float rounding (tested). The AVX-512 and AVX2
+//! tiles add the same products in the same order, so they give the same bits.
 //!
 //! Why not candle's products here: each layer there is one product over all
 //! frames, and its activations (20,000 frames × 192 floats, 15 MB) leave the
@@ -14,33 +16,65 @@
 
 use super::mlp::ResidualMlp;
 
-/// Columns per weight panel: three 16-float AVX-512 vectors.
+/// Columns per weight panel: three 16-float AVX-512 vectors (six AVX2 ones).
 pub const NR: usize = 48;
-/// Rows per micro-tile: 8 rows × 3 vectors = 24 accumulators, which with
-/// the three panel vectors and a broadcast fit the 32 vector registers.
-const MR: usize = 8;
 /// Frames per block: one block's activations stay in a core's L2.
 pub const BLOCK_ROWS: usize = 64;
 
-/// Whether this process runs the fused kernel: the CPU has AVX-512F and the
-/// user has not asked for candle's path (`FDLS_CPU_KERNEL=candle`, e.g. to
-/// compare the two).
-pub fn available() -> bool {
-    static CHOICE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+/// The instruction set the fused kernel runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Isa {
+    /// AVX-512F: 8-row × 48-column tiles in 32 registers.
+    Avx512,
+    /// AVX2 and FMA: 6-row × 16-column tiles in 16 registers.
+    Avx2,
+}
+
+/// The instruction set this process runs the fused kernel on: None where
+/// the CPU has neither AVX-512F nor AVX2+FMA, or the user has asked for
+/// candle's path (`FDLS_CPU_KERNEL=candle`, e.g. to compare the two).
+pub fn isa() -> Option<Isa> {
+    static CHOICE: std::sync::OnceLock<Option<Isa>> = std::sync::OnceLock::new();
     *CHOICE.get_or_init(|| {
         let forced_off = std::env::var("FDLS_CPU_KERNEL").is_ok_and(|v| v.trim() == "candle");
-        !forced_off && cpu_has_avx512()
+        if forced_off {
+            None
+        } else {
+            cpu_isa()
+        }
     })
 }
 
-fn cpu_has_avx512() -> bool {
+/// Whether this process runs the fused kernel (see [`isa`]).
+pub fn available() -> bool {
+    isa().is_some()
+}
+
+/// Whether the CPU can run the kernel on `isa` (every AVX-512 CPU has AVX2 and FMA).
+fn supported(isa: Isa) -> bool {
+    match cpu_isa() {
+        Some(Isa::Avx512) => true,
+        Some(Isa::Avx2) => isa == Isa::Avx2,
+        None => false,
+    }
+}
+
+fn cpu_isa() -> Option<Isa> {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx512f")
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            Some(Isa::Avx512)
+        } else if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            Some(Isa::Avx2)
+        } else {
+            None
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        false
+        None
     }
 }
 
@@ -148,6 +182,19 @@ impl PackedMlp {
     /// (rows × jaw inputs, for jaw-conditioned networks). Only call this
     /// when [`available`] says so.
     pub fn forward_block(&self, x: &[f32], jaw: Option<&[f32]>, y: &mut [f32], s: &mut Scratch) {
+        let isa = isa().expect("forward_block needs AVX-512F or AVX2+FMA");
+        self.forward_block_on(isa, x, jaw, y, s)
+    }
+
+    /// [`Self::forward_block`] on a given instruction set, which the CPU must have.
+    fn forward_block_on(
+        &self,
+        isa: Isa,
+        x: &[f32],
+        jaw: Option<&[f32]>,
+        y: &mut [f32],
+        s: &mut Scratch,
+    ) {
         let rows = x.len() / self.inputs;
         assert!(
             rows <= BLOCK_ROWS && x.len() == rows * self.inputs && y.len() == rows * self.outputs,
@@ -155,16 +202,19 @@ impl PackedMlp {
             x.len(),
             y.len()
         );
-        assert!(available(), "forward_block needs AVX-512F");
+        assert!(
+            supported(isa),
+            "the fused kernel on {isa:?}: this CPU lacks it"
+        );
         if rows == 0 {
             return;
         }
         let (hd, ldh) = (self.hidden, self.hidden + self.jaw);
         let (h, u) = (&mut s.h[..rows * ldh], &mut s.u[..rows * hd]);
-        layer(x, self.inputs, &self.input, h, ldh, Epilogue::Relu);
+        layer(isa, x, self.inputs, &self.input, h, ldh, Epilogue::Relu);
         for (fc1, fc2) in &self.blocks {
-            layer(h, ldh, fc1, u, hd, Epilogue::Relu);
-            layer(u, hd, fc2, h, ldh, Epilogue::Residual);
+            layer(isa, h, ldh, fc1, u, hd, Epilogue::Relu);
+            layer(isa, u, hd, fc2, h, ldh, Epilogue::Residual);
         }
         if self.jaw > 0 {
             let z = jaw.expect("a jaw-conditioned network needs the jaw weights");
@@ -173,8 +223,8 @@ impl PackedMlp {
                 hr[hd..].copy_from_slice(zr);
             }
         }
-        layer(h, ldh, &self.head, u, hd, Epilogue::Relu);
-        layer(u, hd, &self.out, y, self.outputs, Epilogue::Clamp01);
+        layer(isa, h, ldh, &self.head, u, hd, Epilogue::Relu);
+        layer(isa, u, hd, &self.out, y, self.outputs, Epilogue::Clamp01);
     }
 }
 
@@ -240,26 +290,33 @@ impl PackedMlp {
 
 /// `c = epilogue(a W + b)` for the rows of `a` (row stride `lda`, its first
 /// `p.k` columns read) into the first `p.n` columns of `c` (row stride `ldc`).
-fn layer(a: &[f32], lda: usize, p: &Panels, c: &mut [f32], ldc: usize, epi: Epilogue) {
+fn layer(isa: Isa, a: &[f32], lda: usize, p: &Panels, c: &mut [f32], ldc: usize, epi: Epilogue) {
     let rows = a.len() / lda;
     assert!(
         p.k <= lda && p.n <= ldc && a.len() == rows * lda && c.len() == rows * ldc,
         "layer: operand shapes do not chain"
     );
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: `available()` (checked by the only caller) found AVX-512F; the
-    // asserts above keep every row pointer and column range inside `a`/`c`.
+    // SAFETY: the only caller checked that the CPU has `isa`; the asserts
+    // above keep every row pointer and column range inside `a`/`c`.
     unsafe {
-        avx512::layer(a.as_ptr(), lda, rows, p, c.as_mut_ptr(), ldc, epi)
+        match isa {
+            Isa::Avx512 => avx512::layer(a.as_ptr(), lda, rows, p, c.as_mut_ptr(), ldc, epi),
+            Isa::Avx2 => avx2::layer(a.as_ptr(), lda, rows, p, c.as_mut_ptr(), ldc, epi),
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    unreachable!("the fused kernel is x86-64 only; available() is false here");
+    unreachable!("the fused kernel is x86-64 only; {isa:?} is never chosen here");
 }
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{Epilogue, Panels, MR, NR};
+    use super::{Epilogue, Panels, NR};
     use std::arch::x86_64::*;
+
+    /// Rows per micro-tile: 8 rows × 3 vectors = 24 accumulators, which with
+    /// the three panel vectors and a broadcast fit the 32 vector registers.
+    const MR: usize = 8;
 
     /// Every panel, every tile of `MR` rows. A short last tile repeats its
     /// last row (same inputs, same stores), so the tile code has no tail.
@@ -340,6 +397,104 @@ mod avx512 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{Epilogue, Panels, NR};
+    use std::arch::x86_64::*;
+
+    /// Rows per micro-tile: 6 rows × 2 vectors = 12 accumulators, which with
+    /// two weight vectors and a broadcast fit the 16 vector registers.
+    const MR: usize = 6;
+    /// Columns per micro-tile: a third of a panel.
+    const NC: usize = 16;
+
+    /// Every panel, every tile of `MR` rows, the panel's three 16-column
+    /// strips in turn while the tile's rows are in L1. A short last tile
+    /// repeats its last row (same inputs, same stores), so the tile code has
+    /// no tail; a strip past the panel's last column is skipped.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn layer(
+        a: *const f32,
+        lda: usize,
+        rows: usize,
+        p: &Panels,
+        c: *mut f32,
+        ldc: usize,
+        epi: Epilogue,
+    ) {
+        for panel in 0..p.n.div_ceil(NR) {
+            let cols = (p.n - panel * NR).min(NR);
+            let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            let masks: [[__m256i; 2]; NR / NC] = std::array::from_fn(|strip| {
+                std::array::from_fn(|v| {
+                    let valid = cols.saturating_sub(NC * strip + 8 * v).min(8) as i32;
+                    _mm256_cmpgt_epi32(_mm256_set1_epi32(valid), lanes)
+                })
+            });
+            let w = p.w.as_ptr().add(panel * p.k * NR);
+            let bias = p.bias.as_ptr().add(panel * NR);
+            for t in (0..rows).step_by(MR) {
+                let ar: [*const f32; MR] =
+                    std::array::from_fn(|i| a.add((t + i).min(rows - 1) * lda));
+                for (strip, masks) in masks.iter().enumerate().take(cols.div_ceil(NC)) {
+                    let col = panel * NR + strip * NC;
+                    let cr: [*mut f32; MR] =
+                        std::array::from_fn(|i| c.add((t + i).min(rows - 1) * ldc + col));
+                    let (ws, bs) = (w.add(strip * NC), bias.add(strip * NC));
+                    tile(&ar, p.k, ws, bs, &cr, masks, epi);
+                }
+            }
+        }
+    }
+
+    /// One `MR × NC` tile over the whole depth `k`; `w` walks the panel's
+    /// rows (stride `NR`) at the strip's columns.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile(
+        a: &[*const f32; MR],
+        k: usize,
+        w: *const f32,
+        bias: *const f32,
+        c: &[*mut f32; MR],
+        masks: &[__m256i; 2],
+        epi: Epilogue,
+    ) {
+        let b: [__m256; 2] = std::array::from_fn(|v| _mm256_loadu_ps(bias.add(8 * v)));
+        let mut acc = [b; MR];
+        if epi == Epilogue::Residual {
+            for i in 0..MR {
+                for v in 0..2 {
+                    let old = _mm256_maskload_ps(c[i].add(8 * v), masks[v]);
+                    acc[i][v] = _mm256_add_ps(acc[i][v], old);
+                }
+            }
+        }
+        for kk in 0..k {
+            let wk = w.add(kk * NR);
+            let w0 = _mm256_loadu_ps(wk);
+            let w1 = _mm256_loadu_ps(wk.add(8));
+            for i in 0..MR {
+                let x = _mm256_broadcast_ss(&*a[i].add(kk));
+                acc[i][0] = _mm256_fmadd_ps(x, w0, acc[i][0]);
+                acc[i][1] = _mm256_fmadd_ps(x, w1, acc[i][1]);
+            }
+        }
+        let zero = _mm256_setzero_ps();
+        let one = _mm256_set1_ps(1.0);
+        for i in 0..MR {
+            for v in 0..2 {
+                let r = match epi {
+                    Epilogue::Relu => _mm256_max_ps(acc[i][v], zero),
+                    Epilogue::Residual => acc[i][v],
+                    Epilogue::Clamp01 => _mm256_min_ps(_mm256_max_ps(acc[i][v], zero), one),
+                };
+                _mm256_maskstore_ps(c[i].add(8 * v), masks[v], r);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -347,11 +502,18 @@ mod tests {
     use candle_core::{Device, Tensor};
 
     /// The fused kernel against candle's forward pass on sizes that are no
-    /// multiple of the tile, panel or block (hidden 50, 5 outputs, 77 rows).
+    /// multiple of the tile, panel or block (hidden 50, 5 outputs, 77 rows),
+    /// on every instruction set this CPU has; AVX2 and AVX-512 to the bit.
     #[test]
     fn the_fused_kernel_is_candles_forward_pass() {
-        if !available() {
-            eprintln!("no AVX-512F here: the fused kernel is not used on this CPU");
+        let isas: Vec<Isa> = [Isa::Avx512, Isa::Avx2]
+            .into_iter()
+            .filter(|&i| supported(i))
+            .collect();
+        if isas.is_empty() {
+            eprintln!(
+                "neither AVX-512F nor AVX2+FMA here: the fused kernel is not used on this CPU"
+            );
             return;
         }
         let shape = MlpShape {
@@ -373,14 +535,41 @@ mod tests {
             .unwrap()
             .to_vec1::<f32>()
             .unwrap();
-        let got = PackedMlp::new(&net).unwrap().infer(&x, Some(&z)).unwrap();
-        assert_eq!(got.len(), want.len());
         assert!(
             want.iter().any(|&v| v > 0.0 && v < 1.0),
             "a trivial test: every output clamped"
         );
-        for (a, b) in got.iter().zip(&want) {
-            assert!((a - b).abs() < 1e-5, "kernel {a} vs candle {b}");
+        let packed = PackedMlp::new(&net).unwrap();
+        let outputs: Vec<Vec<f32>> = isas
+            .iter()
+            .map(|&isa| {
+                let mut s = packed.scratch();
+                let mut y = vec![0.0f32; rows * shape.outputs];
+                for (blk, yb) in y.chunks_mut(BLOCK_ROWS * shape.outputs).enumerate() {
+                    let r = blk * BLOCK_ROWS..blk * BLOCK_ROWS + yb.len() / shape.outputs;
+                    let xb = &x[r.start * shape.inputs..r.end * shape.inputs];
+                    let zb = &z[r.start * 3..r.end * 3];
+                    packed.forward_block_on(isa, xb, Some(zb), yb, &mut s);
+                }
+                y
+            })
+            .collect();
+        for (isa, got) in isas.iter().zip(&outputs) {
+            assert_eq!(got.len(), want.len());
+            for (a, b) in got.iter().zip(&want) {
+                assert!((a - b).abs() < 1e-5, "{isa:?} kernel {a} vs candle {b}");
+            }
         }
+        if let [a, b] = &outputs[..] {
+            assert!(
+                a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "the AVX-512 and AVX2 kernels differ"
+            );
+        }
+        assert_eq!(
+            PackedMlp::new(&net).unwrap().infer(&x, Some(&z)).unwrap(),
+            outputs[0],
+            "infer runs the best kernel the CPU has"
+        );
     }
 }

@@ -3,7 +3,7 @@
 //!
 //! - [`regions`]: which channels and markers each region owns.
 //! - [`mlp`]: the residual MLP with its hand-written backward pass.
-//! - [`kernel`]: its fused, blocked forward pass for AVX-512 CPUs (solves).
+//! - [`kernel`]: its fused, blocked forward pass for AVX-512 and AVX2 CPUs (solves).
 //! - [`device`]: the CPU or a CUDA GPU (`--device`).
 //! - [`adamw`]: the fused optimiser step.
 //! - [`train`]: the training loop.

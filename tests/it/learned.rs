@@ -450,7 +450,7 @@ fn ict_real_performance(ict: &Path, m: &Path, d: &Path) {
     let shot = ict.join("shots/sh060/markers.usda");
     let mut figures = Vec::new();
     // The default solve, `--raw`, and the default through candle's forward
-    // pass (what AVX2-only nodes run; AVX-512 CPUs run the fused kernel).
+    // pass (what CPUs without AVX2 run; AVX-512 and AVX2 ones run the fused kernel).
     let (none, candle) = (&[][..], &[("FDLS_CPU_KERNEL", "candle")][..]);
     let runs = [(&[][..], none), (&["--raw"][..], none), (&[][..], candle)];
     for (k, (flags, vars)) in runs.into_iter().enumerate() {

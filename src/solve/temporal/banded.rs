@@ -144,15 +144,27 @@ impl Chain {
     }
 
     /// Eliminates the next position, less what `taken` says the other half
-    /// has eliminated from it. Compiled for AVX-512 where the CPU has it
-    /// (the same operations, so the same bits): the block inverses and
-    /// gathers ran two lanes wide.
+    /// has eliminated from it. Compiled for AVX-512 or AVX2 where the CPU
+    /// has them (the same operations, so the same bits): the block inverses
+    /// and gathers ran two lanes wide.
     fn step(&mut self, sys: &System, taken: Option<&Taken>) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F.
-            return unsafe { self.step_avx512(sys, taken) };
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F.
+                return unsafe { self.step_avx512(sys, taken) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2.
+                return unsafe { self.step_avx2(sys, taken) };
+            }
         }
+        self.step_with(sys, taken)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn step_avx2(&mut self, sys: &System, taken: Option<&Taken>) {
         self.step_with(sys, taken)
     }
 

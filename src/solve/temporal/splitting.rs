@@ -407,16 +407,27 @@ impl Splitting {
     }
 
     /// One ADMM iteration: the w-update, then the splits. Compiled for
-    /// AVX-512 where the CPU has it (the same operations on wider lanes, so
-    /// the same bits): built for the baseline x86-64, its frame and channel
-    /// loops ran four lanes wide or scalar.
+    /// AVX-512 or AVX2 where the CPU has them (the same operations on wider
+    /// lanes, so the same bits): built for the baseline x86-64, its frame
+    /// and channel loops ran four lanes wide or scalar.
     fn iterate(&self, s: &mut Iterates) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F.
-            unsafe { self.iterate_avx512(s) };
-            return;
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F.
+                return unsafe { self.iterate_avx512(s) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2.
+                return unsafe { self.iterate_avx2(s) };
+            }
         }
+        self.iterate_with(s);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn iterate_avx2(&self, s: &mut Iterates) {
         self.iterate_with(s);
     }
 
