@@ -112,8 +112,21 @@ impl Panels {
         }
     }
 
+    /// Packs a layer, read in place where its weights are contiguous CPU
+    /// floats (as loaded): a solve process packs every network once, and a
+    /// copy of each first doubled the fresh memory that costs.
     fn from_linear(l: &super::mlp::Linear) -> candle_core::Result<Panels> {
+        use candle_core::{CpuStorage, Storage};
         let (k, n) = l.w.dims2()?;
+        let ((ws, wl), (bs, bl)) = (l.w.storage_and_layout(), l.b.storage_and_layout());
+        if let (Storage::Cpu(CpuStorage::F32(w)), Storage::Cpu(CpuStorage::F32(b))) = (&*ws, &*bs) {
+            if wl.is_contiguous() && bl.is_contiguous() {
+                let w = &w[wl.start_offset()..][..k * n];
+                let b = &b[bl.start_offset()..][..n];
+                return Ok(Panels::pack(w, b, k, n));
+            }
+        }
+        drop((ws, bs));
         let w = l.w.flatten_all()?.to_vec1::<f32>()?;
         let b = l.b.flatten_all()?.to_vec1::<f32>()?;
         Ok(Panels::pack(&w, &b, k, n))

@@ -64,9 +64,9 @@ pub struct RegionModel {
     pub curve: Vec<EpochStats>,
     /// The epoch it was kept from.
     pub best_epoch: usize,
-    /// `net` packed for the fused CPU kernel, on the first solve that runs
-    /// it (so change `net` only before solving).
-    pub packed: std::sync::OnceLock<kernel::PackedMlp>,
+    /// `net` packed for the fused CPU kernel (or why it could not be), on
+    /// the first solve that runs it (so change `net` only before solving).
+    pub packed: std::sync::OnceLock<std::result::Result<kernel::PackedMlp, String>>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -417,6 +417,23 @@ impl Model {
         Ok(())
     }
 
+    /// Packs every CPU network for the fused kernel now, side by side, where
+    /// this CPU runs it (else nothing). A solve calls it while it reads the
+    /// shot: packing touches ~14 MB of fresh memory, about 10 ms in a new
+    /// process, which the first forward pass would otherwise wait for. A
+    /// network that cannot be packed says so when it is run.
+    pub fn pack_for_cpu_kernel(&self) {
+        use rayon::prelude::*;
+        if kernel::available() {
+            self.regions
+                .par_iter()
+                .filter(|r| r.net.input.w.device().is_cpu())
+                .for_each(|r| {
+                    let _ = packed_network(r);
+                });
+        }
+    }
+
     /// The jaw pass (paper §5.2): only the jaw network; every other channel
     /// is 0, so the puppet shows the jaw alone for the artist to check.
     pub fn predict_jaw(
@@ -530,6 +547,16 @@ impl kernel::BlockFeatures for RegionFeatures<'_> {
     }
 }
 
+/// A region's network packed for the fused kernel: packed once, and a second
+/// caller (another temporal block solved at the same time, or
+/// [`Model::pack_for_cpu_kernel`]) waits for it rather than packing it again.
+fn packed_network(r: &RegionModel) -> Result<&kernel::PackedMlp> {
+    r.packed
+        .get_or_init(|| kernel::PackedMlp::new(&r.net).map_err(|e| e.to_string()))
+        .as_ref()
+        .map_err(|e| anyhow::anyhow!("region {}: cannot pack its network: {e}", r.region.name()))
+}
+
 /// A region's outputs through the fused kernel, its network packed on first use.
 fn run_region_fused(
     r: &RegionModel,
@@ -538,14 +565,7 @@ fn run_region_fused(
     jaw: Option<&[f32]>,
 ) -> Result<Vec<f32>> {
     let name = r.region.name();
-    let packed = match r.packed.get() {
-        Some(p) => p,
-        None => {
-            let p = kernel::PackedMlp::new(&r.net)
-                .with_context(|| format!("region {name}: cannot pack its network"))?;
-            r.packed.get_or_init(|| p)
-        }
-    };
+    let packed = packed_network(r)?;
     let features = RegionFeatures { r, poses, neutral };
     let y = packed.infer_blocks(poses.len(), jaw, &features);
     y.with_context(|| format!("region {name}"))

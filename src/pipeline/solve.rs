@@ -405,7 +405,11 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
     // Every frame is prepared: the temporal term needs the frames around those asked for.
     let mut opts = req.opts.clone();
     let range = opts.frames.take();
-    let mut prep = prepare(&req.inputs, &opts, Stage::Solve)?;
+    // The networks are packed for the CPU kernel while the shot is read.
+    let mut prep = std::thread::scope(|s| {
+        s.spawn(|| model.pack_for_cpu_kernel());
+        prepare(&req.inputs, &opts, Stage::Solve)
+    })?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, dir)?;
     let want: Vec<usize> = match &range {
         Some(r) => r
