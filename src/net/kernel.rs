@@ -271,6 +271,20 @@ impl PackedMlp {
         jaw: Option<&[f32]>,
         features: &dyn BlockFeatures,
     ) -> candle_core::Result<Vec<f32>> {
+        let Some(isa) = isa() else {
+            candle_core::bail!("the fused kernel needs AVX-512F or AVX2+FMA, and this process has neither (or FDLS_CPU_KERNEL=candle)");
+        };
+        self.infer_blocks_on(isa, rows, jaw, features)
+    }
+
+    /// [`Self::infer_blocks`] on a given instruction set, which the CPU must have.
+    fn infer_blocks_on(
+        &self,
+        isa: Isa,
+        rows: usize,
+        jaw: Option<&[f32]>,
+        features: &dyn BlockFeatures,
+    ) -> candle_core::Result<Vec<f32>> {
         use rayon::prelude::*;
         let (b, f, o, j) = (BLOCK_ROWS, self.inputs, self.outputs, self.jaw);
         if j > 0 && jaw.is_none_or(|z| z.len() != rows * j) {
@@ -285,7 +299,7 @@ impl PackedMlp {
                 let z = jaw
                     .filter(|_| j > 0)
                     .map(|z| &z[frames.start * j..frames.end * j]);
-                self.forward_block(x, z, yb, s);
+                self.forward_block_on(isa, x, z, yb, s);
             },
         );
         Ok(y)
@@ -298,6 +312,16 @@ impl PackedMlp {
             inputs: self.inputs,
         };
         self.infer_blocks(x.len() / self.inputs, jaw, &rows)
+    }
+
+    /// [`Self::infer`] on a given instruction set, which the CPU must have.
+    #[cfg(test)]
+    fn infer_on(&self, isa: Isa, x: &[f32], jaw: Option<&[f32]>) -> candle_core::Result<Vec<f32>> {
+        let rows = Computed {
+            x,
+            inputs: self.inputs,
+        };
+        self.infer_blocks_on(isa, x.len() / self.inputs, jaw, &rows)
     }
 }
 
@@ -555,17 +579,7 @@ mod tests {
         let packed = PackedMlp::new(&net).unwrap();
         let outputs: Vec<Vec<f32>> = isas
             .iter()
-            .map(|&isa| {
-                let mut s = packed.scratch();
-                let mut y = vec![0.0f32; rows * shape.outputs];
-                for (blk, yb) in y.chunks_mut(BLOCK_ROWS * shape.outputs).enumerate() {
-                    let r = blk * BLOCK_ROWS..blk * BLOCK_ROWS + yb.len() / shape.outputs;
-                    let xb = &x[r.start * shape.inputs..r.end * shape.inputs];
-                    let zb = &z[r.start * 3..r.end * 3];
-                    packed.forward_block_on(isa, xb, Some(zb), yb, &mut s);
-                }
-                y
-            })
+            .map(|&isa| packed.infer_on(isa, &x, Some(&z)).unwrap())
             .collect();
         for (isa, got) in isas.iter().zip(&outputs) {
             assert_eq!(got.len(), want.len());

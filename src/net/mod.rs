@@ -424,14 +424,12 @@ impl Model {
     /// network that cannot be packed says so when it is run.
     pub fn pack_for_cpu_kernel(&self) {
         use rayon::prelude::*;
-        if kernel::available() {
-            self.regions
-                .par_iter()
-                .filter(|r| r.net.input.w.device().is_cpu())
-                .for_each(|r| {
-                    let _ = packed_network(r);
-                });
-        }
+        self.regions
+            .par_iter()
+            .filter(|r| runs_fused(r))
+            .for_each(|r| {
+                let _ = packed_network(r);
+            });
     }
 
     /// The jaw pass (paper §5.2): only the jaw network; every other channel
@@ -460,7 +458,7 @@ impl Model {
         neutral: &[[f32; 3]],
         jaw: Option<&[f32]>,
     ) -> Result<Vec<f32>> {
-        if kernel::available() && r.net.input.w.device().is_cpu() {
+        if runs_fused(r) {
             return run_region_fused(r, poses, neutral, jaw);
         }
         let mut x = r.spec.compute_batch(poses, neutral);
@@ -545,6 +543,12 @@ impl kernel::BlockFeatures for RegionFeatures<'_> {
         self.r.norm.apply(x);
         x
     }
+}
+
+/// Whether a region's network runs through the fused kernel: on the CPU,
+/// where this process runs the kernel at all.
+fn runs_fused(r: &RegionModel) -> bool {
+    kernel::available() && r.net.input.w.device().is_cpu()
 }
 
 /// A region's network packed for the fused kernel: packed once, and a second
