@@ -12,6 +12,11 @@
 //! - a background of weak activations on many channels;
 //! - mirror pairs (`_L`/`_R`, `Left`/`Right`) set together most of the time,
 //!   with a small asymmetry;
+//! - one gaze for both eyes (where the puppet has ARKit's eye-look
+//!   channels): eyes always point somewhere, and they turn together, so the
+//!   left eye looking in goes with the right eye looking out, never with the
+//!   right eye looking in (the lid markers are all the networks see of the
+//!   gaze, and a gaze drawn per eye taught them to read a small one as none);
 //! - opposing pairs (one motion in opposite directions, found on the
 //!   puppet's own shapes) never both on: the weaker is zeroed.
 //!
@@ -21,7 +26,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Beta, Distribution, Poisson};
+use rand_distr::{Beta, Distribution, Poisson, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::rig::Puppet;
@@ -47,6 +52,12 @@ pub struct DenseConfig {
     pub symmetric: f64,
     /// Relative left/right difference of a symmetric pair (standard deviation).
     pub asymmetry: f64,
+    /// Chance that a mixture's eyes share one drawn gaze direction (puppets
+    /// with eye-look channels; otherwise the gaze channels are drawn as a region).
+    pub gaze_share: f64,
+    /// Standard deviation of the shared gaze's vertical and horizontal parts,
+    /// in channel weight.
+    pub gaze_spread: f64,
 }
 
 impl Default for DenseConfig {
@@ -60,6 +71,8 @@ impl Default for DenseConfig {
             background_level: 0.6,
             symmetric: 0.75,
             asymmetry: 0.08,
+            gaze_share: 1.0,
+            gaze_spread: 0.3,
         }
     }
 }
@@ -71,9 +84,11 @@ impl DenseConfig {
         if !(unit(self.rom_share)
             && unit(self.background_share)
             && unit(self.background_level)
-            && unit(self.symmetric))
+            && unit(self.symmetric)
+            && unit(self.gaze_share)
+            && unit(self.gaze_spread))
         {
-            anyhow::bail!("dense: rom_share, background_share, background_level and symmetric must be in [0, 1]");
+            anyhow::bail!("dense: rom_share, background_share, background_level, symmetric, gaze_share and gaze_spread must be in [0, 1]");
         }
         if !(self.strong_per_region.is_finite()
             && (0.0..=20.0).contains(&self.strong_per_region)
@@ -98,24 +113,72 @@ pub struct ChannelGroups {
     pub mirrors: Vec<(usize, usize)>,
     /// Opposing pairs (a, b), a < b: never both active.
     pub opposing: Vec<(usize, usize)>,
+    /// The eye-look channels, when the puppet has all eight.
+    pub gaze: Option<GazeChannels>,
+}
+
+/// The eye-look channels of both eyes, `[left, right]` per direction, from
+/// which one gaze shared by both eyes is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GazeChannels {
+    /// Looking up.
+    pub up: [usize; 2],
+    /// Looking down.
+    pub down: [usize; 2],
+    /// Looking towards the nose.
+    pub inward: [usize; 2],
+    /// Looking away from the nose.
+    pub outward: [usize; 2],
+}
+
+impl GazeChannels {
+    /// The channels named as ARKit names them, `eyeLook{Up,Down,In,Out}`
+    /// with a side suffix (`_L`/`_R`, `Left`/`Right`; any prefix, any
+    /// case); None unless all eight are there.
+    pub fn find(names: &[String]) -> Option<GazeChannels> {
+        let find = |dir: &str| -> Option<[usize; 2]> {
+            let mut out = [None, None];
+            for (i, n) in names.iter().enumerate() {
+                if let Some((stem, side, _)) = split_side(n) {
+                    if stem.to_lowercase().ends_with(&format!("eyelook{dir}")) {
+                        out[side] = Some(i);
+                    }
+                }
+            }
+            Some([out[0]?, out[1]?])
+        };
+        Some(GazeChannels {
+            up: find("up")?,
+            down: find("down")?,
+            inward: find("in")?,
+            outward: find("out")?,
+        })
+    }
+
+    /// Whether channel `c` turns an eye sideways (in or out).
+    fn sideways(&self, c: usize) -> bool {
+        self.inward.contains(&c) || self.outward.contains(&c)
+    }
+}
+
+/// Side suffixes: (left, right).
+const SIDES: [(&str, &str); 3] = [("_L", "_R"), ("_l", "_r"), ("Left", "Right")];
+
+/// A channel name's stem, side (0 left, 1 right) and its suffix pair, if
+/// it has a side suffix.
+fn split_side(name: &str) -> Option<(&str, usize, [&'static str; 2])> {
+    SIDES.iter().find_map(|&(l, r)| {
+        [(l, 0), (r, 1)]
+            .into_iter()
+            .find_map(|(suffix, side)| name.strip_suffix(suffix).map(|stem| (stem, side, [l, r])))
+    })
 }
 
 /// The name of a channel's mirror partner (`eyeBlink_L` → `eyeBlink_R`,
 /// `mouthSmileLeft` → `mouthSmileRight`), if the name says it has one.
 pub fn mirror_name(name: &str) -> Option<String> {
-    for (a, b) in [
-        ("_L", "_R"),
-        ("_R", "_L"),
-        ("_l", "_r"),
-        ("_r", "_l"),
-        ("Left", "Right"),
-        ("Right", "Left"),
-    ] {
-        if let Some(stem) = name.strip_suffix(a) {
-            return Some(format!("{stem}{b}"));
-        }
-    }
-    None
+    let (stem, side, pair) = split_side(name)?;
+    Some(format!("{stem}{}", pair[1 - side]))
 }
 
 /// The mirror pairs (a, b), a < b, among channel names (by [`mirror_name`]).
@@ -134,10 +197,19 @@ pub fn mirror_pairs(names: &[String]) -> Vec<(usize, usize)> {
 impl ChannelGroups {
     /// The groups of a marker-restricted puppet, with its channels' regions.
     pub fn of(marker_puppet: &Puppet, regions: Vec<Vec<usize>>) -> ChannelGroups {
+        let names = marker_puppet.channel_names();
+        let gaze = GazeChannels::find(&names);
+        let mut mirrors = mirror_pairs(&names);
+        if let Some(g) = &gaze {
+            // Both eyes in (or out) is crossing them: the shared gaze pairs
+            // one eye's in with the other's out instead.
+            mirrors.retain(|&(a, b)| !g.sideways(a) && !g.sideways(b));
+        }
         ChannelGroups {
             regions,
-            mirrors: mirror_pairs(&marker_puppet.channel_names()),
+            mirrors,
             opposing: opposing_pairs(marker_puppet),
+            gaze,
         }
     }
 }
@@ -235,6 +307,11 @@ fn one(
             w[c] = rng.random::<f64>().powf(0.7);
         }
     }
+    if let Some(g) = &groups.gaze {
+        if rng.random::<f64>() < cfg.gaze_share {
+            shared_gaze(g, cfg, &mut w, rng);
+        }
+    }
     for &(a, b) in &groups.mirrors {
         if rng.random::<f64>() < cfg.symmetric {
             let v = if rng.random::<bool>() {
@@ -242,7 +319,7 @@ fn one(
             } else {
                 0.5 * (w[a] + w[b])
             };
-            let e: f64 = rand_distr::StandardNormal.sample(rng);
+            let e: f64 = StandardNormal.sample(rng);
             let asym = cfg.asymmetry * e;
             w[a] = v * (1.0 + asym);
             w[b] = v * (1.0 - asym);
@@ -261,6 +338,33 @@ fn one(
     w
 }
 
+/// Replaces the eye-look weights with one gaze direction for both eyes:
+/// vertical and horizontal parts normal with sd `gaze_spread`, the left
+/// eye's share of each scaled by the pair asymmetry (vergence and tracking
+/// error) and the right eye's by its inverse. Looking to the actor's left
+/// is the left eye out and the right eye in.
+fn shared_gaze(g: &GazeChannels, cfg: &DenseConfig, w: &mut [f64], rng: &mut ChaCha8Rng) {
+    let (nv, nh): (f64, f64) = (StandardNormal.sample(rng), StandardNormal.sample(rng));
+    let (vertical, horizontal) = (cfg.gaze_spread * nv, cfg.gaze_spread * nh);
+    for pair in [g.up, g.down, g.inward, g.outward] {
+        for c in pair {
+            w[c] = 0.0;
+        }
+    }
+    let e: f64 = StandardNormal.sample(rng);
+    let asym = (1.0 + cfg.asymmetry * e).max(0.5);
+    let (l, r) = (0, 1);
+    let (v, h) = (vertical.abs(), horizontal.abs());
+    let ud = if vertical > 0.0 { g.up } else { g.down };
+    (w[ud[l]], w[ud[r]]) = (v * asym, v / asym);
+    let (left, right) = if horizontal > 0.0 {
+        (g.outward[l], g.inward[r])
+    } else {
+        (g.inward[l], g.outward[r])
+    };
+    (w[left], w[right]) = (h * asym, h / asym);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -273,6 +377,110 @@ mod tests {
             Some("mouthSmileLeft")
         );
         assert_eq!(mirror_name("jawOpen"), None);
+        assert_eq!(mirror_name("brow_l").as_deref(), Some("brow_r"));
+    }
+
+    #[test]
+    fn gaze_channels_are_found_by_arkit_name() {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let ict = names(&[
+            "eyeBlink_L",
+            "eyeLookDown_L",
+            "eyeLookDown_R",
+            "eyeLookIn_L",
+            "eyeLookIn_R",
+            "eyeLookOut_L",
+            "eyeLookOut_R",
+            "eyeLookUp_L",
+            "eyeLookUp_R",
+        ]);
+        assert_eq!(
+            GazeChannels::find(&ict),
+            Some(GazeChannels {
+                up: [7, 8],
+                down: [1, 2],
+                inward: [3, 4],
+                outward: [5, 6]
+            })
+        );
+        // Apple's spelling (and a namespace prefix), in any order.
+        let apple = names(&[
+            "face:eyeLookOutRight",
+            "face:eyeLookInLeft",
+            "face:eyeLookUpLeft",
+            "face:eyeLookDownRight",
+            "face:eyeLookInRight",
+            "face:eyeLookOutLeft",
+            "face:eyeLookDownLeft",
+            "face:eyeLookUpRight",
+        ]);
+        let g = GazeChannels::find(&apple).expect("all eight");
+        assert_eq!(
+            (g.inward, g.outward, g.up, g.down),
+            ([1, 4], [5, 0], [2, 7], [6, 3])
+        );
+        // One missing: no shared gaze.
+        assert_eq!(GazeChannels::find(&ict[..8]), None);
+    }
+
+    #[test]
+    fn both_eyes_share_one_gaze() {
+        // Channels 0..8: up L/R, down L/R, in L/R, out L/R; 8 a lid channel.
+        let g = GazeChannels {
+            up: [0, 1],
+            down: [2, 3],
+            inward: [4, 5],
+            outward: [6, 7],
+        };
+        let groups = ChannelGroups {
+            regions: vec![(0..8).collect(), vec![8]],
+            mirrors: vec![],
+            opposing: vec![],
+            gaze: Some(g),
+        };
+        let cfg = DenseConfig {
+            asymmetry: 0.0,
+            ..Default::default()
+        };
+        let a = sample(&groups, 9, &[], &cfg, 500, 7);
+        let (mut up, mut left) = (0, 0);
+        let same = |a: f64, b: f64| (a - b).abs() < 1e-15;
+        for w in &a {
+            // One vertical and one horizontal direction, the same size in both eyes.
+            assert!(w[0] == 0.0 || w[2] == 0.0, "up and down: {w:?}");
+            assert!(
+                same(w[0], w[1]) && same(w[2], w[3]),
+                "both eyes together: {w:?}"
+            );
+            if w[6] > 0.0 {
+                // Looking to the actor's left: left eye out, right eye in.
+                assert!(w[4] == 0.0 && w[7] == 0.0 && same(w[6], w[5]), "{w:?}");
+                left += 1;
+            } else {
+                assert!(w[5] == 0.0 && same(w[4], w[7]), "{w:?}");
+            }
+            up += usize::from(w[0] > 0.0);
+        }
+        // Every mixture has a gaze, in every direction about half the time.
+        assert!(
+            (200..300).contains(&up) && (200..300).contains(&left),
+            "{up} {left}"
+        );
+        let spread = a.iter().map(|w| w[0] + w[2]).sum::<f64>() / 500.0;
+        assert!((0.2..0.28).contains(&spread), "mean |vertical| {spread}");
+        // gaze_share = 0: the region's own draws, eyes independent.
+        let off = sample(
+            &groups,
+            9,
+            &[],
+            &DenseConfig {
+                gaze_share: 0.0,
+                ..cfg
+            },
+            500,
+            7,
+        );
+        assert!(off.iter().any(|w| w[4] > 0.0 && w[5] > 0.0));
     }
 
     #[test]
@@ -282,6 +490,7 @@ mod tests {
             regions: vec![vec![0, 1], vec![2, 3], vec![4, 5]],
             mirrors: vec![(0, 1)],
             opposing: vec![(2, 3)],
+            gaze: None,
         };
         let cfg = DenseConfig {
             symmetric: 1.0,

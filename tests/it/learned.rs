@@ -329,6 +329,12 @@ fn ict_learned_solve_beats_the_matching_solve() {
         s(&m),
     ]);
     eprintln!("ICT training took {:.0} s", t.elapsed().as_secs_f64());
+    // The ICT puppet has ARKit's eye-look channels: its dense mixtures draw
+    // one gaze for both eyes, so eyeLookIn/Out are not mirror pairs (22 less 2).
+    let man = json(&std::fs::read_to_string(m.join("manifest.json")).unwrap());
+    let dense = &man["samples"]["dense"];
+    assert_eq!(dense["shared_gaze"], true, "{dense}");
+    assert_eq!(dense["mirror_pairs"], 20, "{dense}");
     // (shot, file, anchor frame, matching-solve MAE and jitter (scipy reference / fdls qp), bound)
     for (shot, file, frame, qp_mae, qp_jitter, bound) in [
         ("sh010", "markers.usda", "1001", 0.052, 0.063, 0.04),
