@@ -194,20 +194,40 @@ pub fn mirror_pairs(names: &[String]) -> Vec<(usize, usize)> {
         .collect()
 }
 
+/// The mirror pairs but the eyes' sideways look: both eyes in (or out) is
+/// crossing them.
+fn mirrors_but_sideways_gaze(names: &[String], gaze: Option<&GazeChannels>) -> Vec<(usize, usize)> {
+    let mut pairs = mirror_pairs(names);
+    if let Some(g) = gaze {
+        pairs.retain(|&(a, b)| !g.sideways(a) && !g.sideways(b));
+    }
+    pairs
+}
+
+/// The left/right pairs that move alike on a symmetric face (the matching
+/// solve's symmetry prior): the mirror pairs, but where the puppet has
+/// ARKit's eye-look channels one eye looking in pairs with the other eye
+/// looking out, as eyes turn together.
+pub fn symmetry_pairs(names: &[String]) -> Vec<(usize, usize)> {
+    let gaze = GazeChannels::find(names);
+    let mut pairs = mirrors_but_sideways_gaze(names, gaze.as_ref());
+    if let Some(g) = gaze {
+        for (a, b) in [(g.inward[0], g.outward[1]), (g.outward[0], g.inward[1])] {
+            pairs.push((a.min(b), a.max(b)));
+        }
+    }
+    pairs
+}
+
 impl ChannelGroups {
     /// The groups of a marker-restricted puppet, with its channels' regions.
     pub fn of(marker_puppet: &Puppet, regions: Vec<Vec<usize>>) -> ChannelGroups {
         let names = marker_puppet.channel_names();
         let gaze = GazeChannels::find(&names);
-        let mut mirrors = mirror_pairs(&names);
-        if let Some(g) = &gaze {
-            // Both eyes in (or out) is crossing them: the shared gaze pairs
-            // one eye's in with the other's out instead.
-            mirrors.retain(|&(a, b)| !g.sideways(a) && !g.sideways(b));
-        }
         ChannelGroups {
             regions,
-            mirrors,
+            // The shared gaze pairs one eye's in with the other's out.
+            mirrors: mirrors_but_sideways_gaze(&names, gaze.as_ref()),
             opposing: opposing_pairs(marker_puppet),
             gaze,
         }
@@ -421,6 +441,11 @@ mod tests {
         );
         // One missing: no shared gaze.
         assert_eq!(GazeChannels::find(&ict[..8]), None);
+        // The symmetry prior's pairs: up and down mirrored, in with out.
+        let mut pairs = symmetry_pairs(&ict);
+        pairs.sort_unstable();
+        assert_eq!(pairs, vec![(1, 2), (3, 6), (4, 5), (7, 8)]);
+        assert_eq!(symmetry_pairs(&ict[..8]).len(), 3, "no gaze: plain mirrors");
     }
 
     #[test]

@@ -7,8 +7,9 @@
 //! (solve, zero the weaker channel of each pair where both are on, solve
 //! again) and per-channel multipliers and offsets applied to the result,
 //! w ↦ clamp(m·w + o). Mirror pairs (`_L`/`_R`, `Left`/`Right`) are the
-//! symmetry pairs; `exclusive = "auto"` takes the puppet's opposing pairs
-//! (see `dataset::dense`).
+//! symmetry pairs, except that one eye looking in pairs with the other
+//! looking out (eyes turn together); `exclusive = "auto"` takes the
+//! puppet's opposing pairs (see `dataset::dense`).
 //!
 //! A priors file (`fdls solve --method qp --priors P.toml`):
 //!
@@ -30,7 +31,7 @@ use anyhow::{bail, Context, Result};
 use nalgebra::DMatrix;
 use serde::Deserialize;
 
-use crate::dataset::dense::{mirror_pairs, opposing_pairs};
+use crate::dataset::dense::{opposing_pairs, symmetry_pairs};
 use crate::rig::Puppet;
 
 /// Exclusive pairs as written: the puppet's opposing pairs, or named pairs.
@@ -193,7 +194,7 @@ impl PriorsSpec {
             }
             Ok(v)
         };
-        let mirrors = mirror_pairs(&names);
+        let mirrors = symmetry_pairs(&names);
         Ok(Priors {
             l2: self.l2,
             l1: self.l1,
