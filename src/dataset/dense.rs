@@ -155,6 +155,22 @@ impl GazeChannels {
         })
     }
 
+    /// [`Self::find`], when the regions predict all eight: a config that
+    /// leaves them out of every region (eyes driven elsewhere) draws no gaze.
+    pub fn predicted(names: &[String], regions: &[Vec<usize>]) -> Option<GazeChannels> {
+        GazeChannels::find(names).filter(|g| {
+            g.all()
+                .iter()
+                .all(|c| regions.iter().flatten().any(|r| r == c))
+        })
+    }
+
+    /// All eight channels.
+    fn all(&self) -> [usize; 8] {
+        let (u, d, i, o) = (self.up, self.down, self.inward, self.outward);
+        [u[0], u[1], d[0], d[1], i[0], i[1], o[0], o[1]]
+    }
+
     /// Whether channel `c` turns an eye sideways (in or out).
     fn sideways(&self, c: usize) -> bool {
         self.inward.contains(&c) || self.outward.contains(&c)
@@ -223,7 +239,7 @@ impl ChannelGroups {
     /// The groups of a marker-restricted puppet, with its channels' regions.
     pub fn of(marker_puppet: &Puppet, regions: Vec<Vec<usize>>) -> ChannelGroups {
         let names = marker_puppet.channel_names();
-        let gaze = GazeChannels::find(&names);
+        let gaze = GazeChannels::predicted(&names, &regions);
         ChannelGroups {
             regions,
             // The shared gaze pairs one eye's in with the other's out.
@@ -441,6 +457,9 @@ mod tests {
         );
         // One missing: no shared gaze.
         assert_eq!(GazeChannels::find(&ict[..8]), None);
+        // Only where the networks predict all eight.
+        assert!(GazeChannels::predicted(&ict, &[vec![0], (1..9).collect()]).is_some());
+        assert_eq!(GazeChannels::predicted(&ict, &[(0..8).collect()]), None);
         // The symmetry prior's pairs: up and down mirrored, in with out.
         let mut pairs = symmetry_pairs(&ict);
         pairs.sort_unstable();

@@ -109,7 +109,7 @@ fn dense_source(d: &Development, membership: &regions::Membership) -> Option<tra
             cfg.gaze_spread
         ),
         Some(_) => "no shared gaze (gaze_share = 0)".to_string(),
-        None => "no shared gaze (the puppet lacks ARKit's eyeLook channels)".to_string(),
+        None => "no shared gaze (no ARKit eyeLook channels in the regions)".to_string(),
     };
     log::info!(
         "dense mixtures: {} fresh per epoch, {} for validation; {gaze}; {} mirror pairs, {} opposing pairs ({}), {} ROM frames to borrow from",
