@@ -113,7 +113,8 @@ pub struct ChannelGroups {
     pub mirrors: Vec<(usize, usize)>,
     /// Opposing pairs (a, b), a < b: never both active.
     pub opposing: Vec<(usize, usize)>,
-    /// The eye-look channels, when the puppet has all eight.
+    /// The eye-look channels, when the puppet has all eight and the regions
+    /// predict them ([`GazeChannels::predicted`]).
     pub gaze: Option<GazeChannels>,
 }
 
@@ -376,8 +377,8 @@ fn one(
 
 /// Replaces the eye-look weights with one gaze direction for both eyes:
 /// vertical and horizontal parts normal with sd `gaze_spread`, the left
-/// eye's share of each scaled by the pair asymmetry (vergence and tracking
-/// error) and the right eye's by its inverse. Looking to the actor's left
+/// eye's share of each scaled by the pair asymmetry (eyes never turn quite
+/// alike) and the right eye's by its inverse. Looking to the actor's left
 /// is the left eye out and the right eye in.
 fn shared_gaze(g: &GazeChannels, cfg: &DenseConfig, w: &mut [f64], rng: &mut ChaCha8Rng) {
     let (nv, nh): (f64, f64) = (StandardNormal.sample(rng), StandardNormal.sample(rng));
