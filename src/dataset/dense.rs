@@ -249,6 +249,11 @@ impl ChannelGroups {
             gaze,
         }
     }
+
+    /// Whether mixtures drawn with `cfg` give both eyes one gaze.
+    pub fn shares_gaze(&self, cfg: &DenseConfig) -> bool {
+        self.gaze.is_some() && cfg.gaze_share > 0.0
+    }
 }
 
 /// Channel pairs whose marker motions point against each other (cosine of

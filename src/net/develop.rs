@@ -102,14 +102,16 @@ fn dense_source(d: &Development, membership: &regions::Membership) -> Option<tra
             .collect();
         t.join(" ")
     };
-    let gaze = match &groups.gaze {
-        Some(_) if cfg.gaze_share > 0.0 => format!(
+    let gaze = if groups.shares_gaze(&cfg) {
+        format!(
             "one gaze for both eyes in {:.0} % of them (spread {})",
             100.0 * cfg.gaze_share,
             cfg.gaze_spread
-        ),
-        Some(_) => "no shared gaze (gaze_share = 0)".to_string(),
-        None => "no shared gaze (no ARKit eyeLook channels in the regions)".to_string(),
+        )
+    } else if groups.gaze.is_some() {
+        "no shared gaze (gaze_share = 0)".to_string()
+    } else {
+        "no shared gaze (no ARKit eyeLook channels in the regions)".to_string()
     };
     log::info!(
         "dense mixtures: {} fresh per epoch, {} for validation; {gaze}; {} mirror pairs, {} opposing pairs ({}), {} ROM frames to borrow from",
@@ -152,7 +154,7 @@ fn sample_counts(
                 "validation": ds.cfg.validation_samples,
                 "mirror_pairs": ds.groups.mirrors.len(),
                 "opposing_pairs": ds.groups.opposing.len(),
-                "shared_gaze": ds.groups.gaze.is_some() && ds.cfg.gaze_share > 0.0,
+                "shared_gaze": ds.groups.shares_gaze(&ds.cfg),
                 "rom_frames": ds.roms.len(),
             }),
         );
