@@ -241,8 +241,10 @@ def main():
 def line(name, c):
     """One solve's figures, as `fdls compare` reports them."""
     blink = "—" if c.get("blink_peak_error") is None else f"{c['blink_peak_error']:.3f}"
+    rmse = ("" if c.get("marker_rmse_mm") is None else
+            f"  markers {c['marker_rmse_mm']:.3f} mm (truth {c['truth_marker_rmse_mm']:.3f})")
     return (f"{name:32s} MAE {c['mae']:.4f}  jitter {c['jitter']:.4f} (truth {c['truth_jitter']:.4f})"
-            f"  blink-peak {blink}")
+            f"  blink-peak {blink}{rmse}")
 
 
 if __name__ == "__main__":

@@ -411,6 +411,9 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         prepare(&req.inputs, &opts, Stage::Solve)
     })?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, dir)?;
+    if let Some(r) = &range {
+        crate::solve::shot::check_range(r, &prep.track, &req.inputs.shot)?;
+    }
     let want: Vec<usize> = match &range {
         Some(r) => r
             .time_codes()

@@ -272,18 +272,7 @@ pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Resul
         );
     }
     if let Some(range) = &opts.frames {
-        let missing = range.missing_from(&track.frames);
-        if !missing.is_empty() {
-            bail!(
-                "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {}-{}",
-                inputs.shot.display(),
-                range.text,
-                missing.len(),
-                missing[0],
-                track.frames[0],
-                track.frames[track.frames.len() - 1]
-            );
-        }
+        check_range(range, &track, &inputs.shot)?;
     }
     let provenance = Provenance::new(stage)
         .input(Role::Puppet, &inputs.puppet, &puppet.content_hash)
@@ -555,4 +544,21 @@ fn shot_anchors(opts: &ShotOptions, puppet: &Puppet) -> Result<Vec<Anchor>> {
         (None, Some(f)) => Ok(vec![Anchor::neutral(f, puppet.channels.len())]),
         (None, None) => Ok(Vec::new()),
     }
+}
+
+/// That every frame `range` asks for is in `track`, the shot read from `shot`.
+pub fn check_range(range: &FrameRange, track: &AlignedTrack, shot: &Path) -> Result<()> {
+    let missing = range.missing_from(&track.frames);
+    if let (Some(first), Some(last)) = (track.frames.first(), track.frames.last()) {
+        if !missing.is_empty() {
+            bail!(
+                "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {first}-{last}",
+                shot.display(),
+                range.text,
+                missing.len(),
+                missing[0],
+            );
+        }
+    }
+    Ok(())
 }

@@ -389,6 +389,24 @@ fn ict_learned_solve_beats_the_matching_solve() {
                 eo["mae"].as_f64().unwrap() < 1.5 * mae + 0.005,
                 "occluded frames: {eo} vs {mae}"
             );
+            // Frames past the shot's end are refused, as by the matching
+            // solve, not quietly left out of the layer.
+            fdls_fails(
+                &[
+                    "solve",
+                    "--model",
+                    s(&m),
+                    "--shot",
+                    s(&ict.join("shots/sh010/markers.usda")),
+                    "--neutral-frame",
+                    "1001",
+                    "--frames",
+                    "1200-1300",
+                    "--out",
+                    s(&dir.path().join("past_end.usda")),
+                ],
+                &["markers.usda", "\"1200-1300\"", "60 frame(s)", "1001-1240"],
+            );
         }
     }
     ict_refinement_is_exact(&ict, &m, dir.path());
