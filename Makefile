@@ -57,7 +57,7 @@ SHARED ?= ../shared/ict-face
 VARIANTS := target/variants
 validate: venv build
 	@test -n "$(MODEL)" || { echo "usage: make validate MODEL=<model dir> [SOLVE_FLAGS=...]"; exit 2; }
-	@test -f $(VARIANTS)/.generated || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated; }
+	@test -f $(VARIANTS)/.generated-2 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-2; }
 	$(VENV)/bin/python benches/variants.py evaluate --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) -- $(SOLVE_FLAGS)
 
 $(VENV)-bench/.installed:

@@ -14,7 +14,8 @@ validation only: never for tests (they need ../shared) or training.
                          [--fdls target/release/fdls] [-- solve flags]
 
 `evaluate` solves every variant with `fdls solve --model M` and prints each
-one's `fdls compare` figures and their means; with `--shared`, the shared
+one's `fdls compare` figures and their means: the seven settings were chosen
+on, then six held out (other seeds and identities) to check a choice on; with `--shared`, the shared
 shots sh010-sh070 first (their README's neutral frames; sh070 aligned on its
 calibration take and stabilised).
 """
@@ -36,6 +37,17 @@ VARIANTS = [
     ("v5-sh010-mirrored", "sh010", 15, 1.0, 0.0, True, 0),
     ("v6-sh040-warped", "sh040", 16, 1.2, 0.1, False, 0),
     ("v7-sh060-mirrored-warped-24fps", "sh060", 17, 1.0, 0.1, True, 24),
+]
+# Made later, with other seeds and identities, to check a setting chosen on
+# the seven above (first used for the networks' width): kept apart so their
+# mean says whether a choice holds beyond the performances it was made on.
+HELD_OUT = [
+    ("h1-sh060-identity", "sh060", 31, 1.15, 0.0, False, 0),
+    ("h2-sh060-mirrored-warped", "sh060", 32, 0.9, 0.12, True, 0),
+    ("h3-sh060-30fps", "sh060", 33, 1.25, 0.0, False, 30),
+    ("h4-sh010-identity", "sh010", 34, 1.3, 0.0, False, 0),
+    ("h5-sh040-mirrored", "sh040", 35, 1.1, 0.0, True, 0),
+    ("h6-sh060-warped-24fps", "sh060", 36, 1.05, 0.2, False, 24),
 ]
 START = 1001
 # The shared shots: track file and neutral frame (None: sh070 aligns on its
@@ -211,7 +223,7 @@ def main():
         if not os.path.exists(os.path.join(args.shared, "puppet.usdc")):
             sys.exit(f"{args.shared}: not the ICT sample (no puppet.usdc)")
         puppet = Puppet(args.shared)
-        for name, shot, seed, identity, warp, mirror, fps in VARIANTS:
+        for name, shot, seed, identity, warp, mirror, fps in VARIANTS + HELD_OUT:
             truth = os.path.join(args.shared, "shots", shot, "truth_weights.usda")
             generate(puppet, truth, os.path.join(args.out, name), seed, identity, warp, mirror, fps)
             print("wrote", os.path.join(args.out, name))
@@ -226,16 +238,25 @@ def main():
             c = solve_and_compare(args, os.path.join(d, track), align, os.path.join(args.dir, name + ".usdc"), d)
             print(line(name, c))
         print("variants:")
+    evaluate_group(args, VARIANTS, "mean")
+    print("held out:")
+    evaluate_group(args, HELD_OUT, "held-out mean")
+
+
+def evaluate_group(args, group, label):
+    """Solves and prints each variant of `group`, then their means."""
     rows = []
-    for name, *_ in VARIANTS:
+    for name, *_ in group:
         d = os.path.join(args.dir, name)
+        if not os.path.exists(os.path.join(d, "meta.json")):
+            sys.exit(f"{d}: not generated; run `variants.py generate` again (or remove {args.dir})")
         meta = json.load(open(os.path.join(d, "meta.json")))
         align = ["--neutral-frame", str(meta["neutral_frame"])]
         c = solve_and_compare(args, os.path.join(d, "markers.usda"), align, os.path.join(d, "solve.usdc"), d)
         rows.append((name, c["mae"], c.get("blink_peak_error")))
         print(line(name, c))
     blinks = [r[2] for r in rows if r[2] is not None]
-    print(f"{'mean':32s} MAE {np.mean([r[1] for r in rows]):.4f}  blink-peak {np.mean(blinks):.3f}")
+    print(f"{label:32s} MAE {np.mean([r[1] for r in rows]):.4f}  blink-peak {np.mean(blinks):.3f}")
 
 
 def line(name, c):

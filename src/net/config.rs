@@ -15,7 +15,10 @@ use crate::dataset::salient::SalientConfig;
 #[serde(default, deny_unknown_fields)]
 /// The training config (see the module doc and the README).
 pub struct TrainConfig {
-    /// Hidden width of every region network.
+    /// Hidden width of every region network. 96 (two of the CPU kernel's
+    /// 48-column panels) generalised better than 192 on real-like
+    /// performances (three seeds, two sets of variants) at half the
+    /// training time; 64 was worse again.
     pub hidden: usize,
     /// Residual blocks per network.
     pub blocks: usize,
@@ -58,7 +61,7 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         TrainConfig {
-            hidden: 192,
+            hidden: 96,
             blocks: 2,
             max_epochs: 60,
             patience: 8,
