@@ -369,21 +369,23 @@ fn ict_learned_solve_beats_the_matching_solve() {
             "{shot}: learned jitter {jitter} not below the matching solve's {qp_jitter}"
         );
         if shot == "sh010" {
+            let sh010 = ict.join("shots/sh010/markers.usda");
+            // A solve of sh010's `frames` into `out`, as the command line has it.
+            fn frames_of<'a>(
+                m: &'a str,
+                shot: &'a str,
+                frames: &'a str,
+                out: &'a str,
+            ) -> [&'a str; 11] {
+                let n = "--neutral-frame";
+                [
+                    "solve", "--model", m, "--shot", shot, n, "1001", "--frames", frames, "--out",
+                    out,
+                ]
+            }
             // lipL_03 is occluded on 1100-1120: those frames stay accurate.
             let occ = dir.path().join("occ.usda");
-            fdls_ok(&[
-                "solve",
-                "--model",
-                s(&m),
-                "--shot",
-                s(&ict.join("shots/sh010/markers.usda")),
-                "--neutral-frame",
-                "1001",
-                "--frames",
-                "1100-1120",
-                "--out",
-                s(&occ),
-            ]);
+            fdls_ok(&frames_of(s(&m), s(&sh010), "1100-1120", s(&occ)));
             let eo = compare(&occ, &truth);
             assert!(
                 eo["mae"].as_f64().unwrap() < 1.5 * mae + 0.005,
@@ -392,19 +394,12 @@ fn ict_learned_solve_beats_the_matching_solve() {
             // Frames past the shot's end are refused, as by the matching
             // solve, not quietly left out of the layer.
             fdls_fails(
-                &[
-                    "solve",
-                    "--model",
+                &frames_of(
                     s(&m),
-                    "--shot",
-                    s(&ict.join("shots/sh010/markers.usda")),
-                    "--neutral-frame",
-                    "1001",
-                    "--frames",
+                    s(&sh010),
                     "1200-1300",
-                    "--out",
                     s(&dir.path().join("past_end.usda")),
-                ],
+                ),
                 &["markers.usda", "\"1200-1300\"", "60 frame(s)", "1001-1240"],
             );
         }
