@@ -7,7 +7,7 @@
 //! tiles add the same products in the same order, so they give the same bits.
 //!
 //! Why not candle's products here: each layer there is one product over all
-//! frames, and its activations (20,000 frames × 192 floats, 15 MB) leave the
+//! frames, and its activations (20,000 frames × 96 floats, 7.7 MB) leave the
 //! caches between the product, the bias, the ReLU and the residual add.
 //! Here a block of [`BLOCK_ROWS`] frames goes through the whole network with
 //! its activations in L1/L2; bias, ReLU, residual add and clamp are applied
