@@ -14,10 +14,10 @@ validation only: never for tests (they need ../shared) or training.
                          [--fdls target/release/fdls] [-- solve flags]
 
 `evaluate` solves every variant with `fdls solve --model M` and prints each
-one's `fdls compare` figures and their means: the seven settings were chosen
-on, then six held out (other seeds and identities) to check a choice on; with `--shared`, the shared
-shots sh010-sh070 first (their README's neutral frames; sh070 aligned on its
-calibration take and stabilised).
+one's `fdls compare` figures and their means: first the seven settings were
+chosen on, then six held out (other seeds and identities) to check a choice
+on. With `--shared`, the shared shots sh010-sh070 come first (their README's
+neutral frames; sh070 aligned on its calibration take and stabilised).
 """
 import argparse
 import json

@@ -388,10 +388,8 @@ fn one(
 fn shared_gaze(g: &GazeChannels, cfg: &DenseConfig, w: &mut [f64], rng: &mut ChaCha8Rng) {
     let (nv, nh): (f64, f64) = (StandardNormal.sample(rng), StandardNormal.sample(rng));
     let (vertical, horizontal) = (cfg.gaze_spread * nv, cfg.gaze_spread * nh);
-    for pair in [g.up, g.down, g.inward, g.outward] {
-        for c in pair {
-            w[c] = 0.0;
-        }
+    for c in g.all() {
+        w[c] = 0.0;
     }
     let e: f64 = StandardNormal.sample(rng);
     let asym = (1.0 + cfg.asymmetry * e).max(0.5);

@@ -549,16 +549,17 @@ fn shot_anchors(opts: &ShotOptions, puppet: &Puppet) -> Result<Vec<Anchor>> {
 /// That every frame `range` asks for is in `track`, the shot read from `shot`.
 pub fn check_range(range: &FrameRange, track: &AlignedTrack, shot: &Path) -> Result<()> {
     let missing = range.missing_from(&track.frames);
-    if let (Some(first), Some(last)) = (track.frames.first(), track.frames.last()) {
-        if !missing.is_empty() {
-            bail!(
-                "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {}); the shot has frames {first}-{last}",
-                shot.display(),
-                range.text,
-                missing.len(),
-                missing[0],
-            );
-        }
-    }
-    Ok(())
+    let Some(first_missing) = missing.first() else {
+        return Ok(());
+    };
+    let has = match (track.frames.first(), track.frames.last()) {
+        (Some(first), Some(last)) => format!("frames {first}-{last}"),
+        _ => "no frames".to_string(),
+    };
+    bail!(
+        "{}: frame range {:?} asks for {} frame(s) the shot does not have (e.g. {first_missing}); the shot has {has}",
+        shot.display(),
+        range.text,
+        missing.len(),
+    );
 }
