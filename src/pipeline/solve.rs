@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use serde::Serialize;
 
+use crate::base::names::NamePatterns;
 use crate::base::progress;
 use crate::capture::{AlignedTrack, MarkerFrame};
 use crate::layers;
@@ -20,7 +21,7 @@ use crate::rig::animation::WeightAnimation;
 use crate::solve::learned::{jaw_override, predict_track, predict_weights, Fill};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
-use crate::solve::refine::{refine_track, refine_track_from, DataTerm, Prior};
+use crate::solve::refine::{refine_track, DataTerm, Prior};
 use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions, Stabilise};
 use crate::solve::stabilise::{self, Restabiliser};
 use crate::solve::temporal::{self, Block, Smoothing, TemporalProblem};
@@ -55,12 +56,16 @@ pub enum SolveMethod {
 /// markers around it (`solve::refine`), then the temporal term over the shot
 /// (`solve::temporal`). The defaults were chosen for weight accuracy on
 /// real-like performances (see the README).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Refinement {
     /// Refine at all; false: the networks' raw output (`--raw`).
     pub enabled: bool,
-    /// The prior around the networks' output, and sparsity.
+    /// The prior around the networks' output, and sparsity (the same α on
+    /// every channel; `channel_prior` scales it on some).
     pub prior: Prior,
+    /// Channels whose prior is stronger or weaker (`--channel-prior`; None:
+    /// the same α on every channel).
+    pub channel_prior: Option<ChannelPrior>,
     /// The marker error expected beyond tracking jitter (the actor is not
     /// the puppet), mm: each marker's residual is weighed by
     /// 1 / (jitter² + this²).
@@ -75,10 +80,8 @@ impl Default for Refinement {
     fn default() -> Self {
         Refinement {
             enabled: true,
-            prior: Prior {
-                alpha: DEFAULT_PRIOR_ALPHA,
-                l1: 0.0,
-            },
+            prior: Prior::uniform(DEFAULT_PRIOR_ALPHA, 0.0),
+            channel_prior: None,
             marker_error_mm: 1.0,
             smoothing: Smoothing {
                 time_s: DEFAULT_SMOOTH_MS / 1000.0,
@@ -96,6 +99,7 @@ impl Refinement {
         smooth_ms: f64,
         (prior_weight, sparsity): (f64, f64),
         marker_error_mm: f64,
+        channel_prior: Option<ChannelPrior>,
     ) -> Result<Refinement> {
         let ok = |v: f64, max: f64| v.is_finite() && (0.0..=max).contains(&v);
         if !ok(smooth_ms, 10_000.0) {
@@ -118,6 +122,7 @@ impl Refinement {
         };
         r.prior.alpha = prior_weight;
         r.prior.l1 = sparsity;
+        r.channel_prior = channel_prior;
         r.smoothing.time_s = smooth_ms / 1000.0;
         Ok(r)
     }
@@ -125,11 +130,74 @@ impl Refinement {
 
 /// The default prior weight α of the refinement.
 pub const DEFAULT_PRIOR_ALPHA: f64 = 50.0;
+
 /// The default curvature (weight/s²) above which the temporal penalty turns
 /// linear: below a blink's (a 5-frame blink at 24 fps curves at ~170/s²).
 pub const DEFAULT_HUBER_PER_S2: f64 = 40.0;
 /// The default time scale of the temporal term, ms.
 pub const DEFAULT_SMOOTH_MS: f64 = 230.0;
+
+/// A factor on the prior weight α for some channels, as typed:
+/// `PATTERNS=FACTOR` (`--channel-prior 'eyeBlink*=5'`): for channels the
+/// networks read better than a fit to the markers does, or worse.
+///
+/// Which those are depends on the puppet and the marker layout, so none is
+/// the default. On the ICT puppet's painted markers a blink moves the lid
+/// markers only about 3 mm and the eye-look and squint channels move them
+/// too: there `eyeBlink*=5` took the validation variants' mean MAE 0.0305 ->
+/// 0.0303 and the held-out six's 0.0307 -> 0.0305 over three seeds
+/// (blink-peak error 0.229 -> 0.221). On the procedural sample puppet
+/// (`fdls sample`), whose lid markers see the blink clearly, the same
+/// setting cost 0.0313 -> 0.0325 and blink-peak error 0.062 -> 0.080.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelPrior {
+    /// The channels (comma-separated names and globs).
+    pub channels: NamePatterns,
+    /// The factor on α.
+    pub factor: f64,
+}
+
+impl std::str::FromStr for ChannelPrior {
+    type Err = anyhow::Error;
+    fn from_str(text: &str) -> Result<ChannelPrior> {
+        let Some((names, factor)) = text.rsplit_once('=') else {
+            anyhow::bail!("expected CHANNELS=FACTOR, e.g. 'eyeBlink*=5'");
+        };
+        let factor: f64 = factor
+            .trim()
+            .parse()
+            .map_err(|_| anyhow::anyhow!("{factor:?} is not a number"))?;
+        if !(factor.is_finite() && factor > 0.0 && factor <= 1e6) {
+            anyhow::bail!("the factor must be a positive number up to 1e6");
+        }
+        let channels: NamePatterns = names
+            .parse()
+            .map_err(|_| anyhow::anyhow!("no channel named before '='"))?;
+        Ok(ChannelPrior { channels, factor })
+    }
+}
+
+impl std::fmt::Display for ChannelPrior {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}={}", self.channels, self.factor)
+    }
+}
+
+impl ChannelPrior {
+    /// Per channel of `names`, the factor on α; a pattern that matches no
+    /// channel is an error (a typo must not leave the prior as it was).
+    pub fn factors(&self, names: &[String]) -> Result<Vec<f64>> {
+        let chosen = self
+            .channels
+            .select(names, "channel")
+            .map_err(|e| e.context("--channel-prior"))?;
+        let mut out = vec![1.0; names.len()];
+        for c in chosen {
+            out[c] = self.factor;
+        }
+        Ok(out)
+    }
+}
 
 impl SolveMethod {
     /// The plain matching solve, without priors.
@@ -499,6 +567,9 @@ fn record_refinement(s: &mut crate::provenance::Settings, refine: bool, r: &Refi
     if r.prior.l1 > 0.0 {
         s.other.insert("priorL1".into(), r.prior.l1.to_string());
     }
+    if let Some(c) = &r.channel_prior {
+        s.other.insert("channelPrior".into(), c.to_string());
+    }
 }
 
 /// Per frame, the jaw edit's jaw channels, if an edit is given.
@@ -589,6 +660,8 @@ struct Refiner<'a> {
     jaw: Option<&'a std::path::Path>,
     r: &'a Refinement,
     data: DataTerm<'a>,
+    /// The refinement's prior, its factor per channel resolved on the puppet.
+    prior: Prior,
     jaw_idx: Vec<usize>,
     /// The rigid re-stabilisation against the solved pose.
     restabiliser: Restabiliser,
@@ -602,13 +675,21 @@ impl Refiner<'_> {
         model: &'a Model,
         jaw: Option<&'a std::path::Path>,
         r: &'a Refinement,
-    ) -> Refiner<'a> {
-        Refiner {
+    ) -> Result<Refiner<'a>> {
+        let factors = match &r.channel_prior {
+            Some(c) => c.factors(&prep.puppet.channel_names())?,
+            None => Vec::new(),
+        };
+        Ok(Refiner {
             prep,
             model,
             jaw,
             r,
             data: DataTerm::new(&prep.marker_puppet, &marker_errors(prep, model, r)),
+            prior: Prior {
+                channel_factor: factors.into(),
+                ..r.prior.clone()
+            },
             jaw_idx: model
                 .manifest
                 .jaw_channels
@@ -617,7 +698,7 @@ impl Refiner<'_> {
                 .collect(),
             restabiliser: Restabiliser::new(&prep.marker_puppet, prep.mm_per_unit()),
             export: None,
-        }
+        })
     }
 
     /// Records a block's problems and solutions for `--export-problem`.
@@ -637,8 +718,9 @@ impl Refiner<'_> {
             "lo": lo,
             "hi": hi,
             "inv_s2": self.data.marker_weights(),
-            "alpha": self.r.prior.alpha,
-            "l1": self.r.prior.l1,
+            // α per channel.
+            "alpha": (0..self.data.channels()).map(|c| self.prior.alpha_of(c)).collect::<Vec<_>>(),
+            "l1": self.prior.l1,
             "lambda": lambda,
             // λ's factor per residual (frame, channel), lowered at fast events.
             "lambda_weights": event_weights,
@@ -665,9 +747,9 @@ impl Refiner<'_> {
         )
     }
 
-    /// One block: networks and the per-frame refinement; the rigid
-    /// re-stabilisation, then the networks and the refinement again on the
-    /// corrected markers; then the temporal solve. Returns the weights
+    /// One block: the networks; the rigid re-stabilisation against their
+    /// poses, then the networks again on the corrected markers; the
+    /// per-frame refinement; then the temporal solve. Returns the weights
     /// and the markers they were fitted to, on every frame of the window.
     fn block(
         &self,
@@ -685,31 +767,32 @@ impl Refiner<'_> {
             self.networks(&original, &rows, Fill::MatchingSolve)
         })?;
         let mut track = original.clone();
-        let mut w = timed(&mut stages.refinement, || {
-            refine_track(&self.data, &track.x, &w_net, &self.r.prior, (&lo, &hi))
-        });
         let fps = self.prep.meta.time_codes_per_second;
         if self.r.restabilise {
-            // One round: a second (the head re-fitted to the networks'
-            // second reading, and the fit again) moved sh010-sh070's and the
-            // validation variants' MAE by under 0.0005 either way, for about
-            // 8 % of the solve's time (sh060, alternating runs).
+            // The head is fitted to the networks' poses, not to the refined
+            // ones: the refinement has already bent the weights towards the
+            // wandering markers, so a head fitted to its poses finds less of
+            // the wander. Over three seeds the variants' mean MAE went
+            // 0.0306 -> 0.0305 and the held-out six's 0.0310 -> 0.0307 (all
+            // seven shared shots within 0.0005), and one per-frame refinement
+            // is saved. One round: a second moved sh010-sh070's and the
+            // validation variants' MAE by under 0.0005 either way (measured
+            // with the head fitted to the refined poses).
             check_interrupted()?;
             track = timed(&mut stages.restabilisation, || {
                 self.restabiliser
-                    .apply(&self.prep.marker_puppet, &original, &w, fps)
+                    .apply(&self.prep.marker_puppet, &original, &w_net, fps)
             });
-            // The occluded markers filled from the refined weights, not a
-            // second matching solve per frame: sh010's, sh060's and sh070's
-            // occluded frames moved by under 1.2e-4 MAE either way, and the
-            // solve is serial within an occlusion (2.5-6 ms on sh060).
+            // The occluded markers filled from the networks' first reading,
+            // not a second matching solve per frame (that solve is serial
+            // within an occlusion: 2.5-6 ms on sh060).
             w_net = timed(&mut stages.networks, || {
-                self.networks(&track, &rows, Fill::Weights(&w))
+                self.networks(&track, &rows, Fill::Weights(&w_net))
             })?;
-            w = timed(&mut stages.refinement, || {
-                refine_track_from(&self.data, &track.x, &w_net, &w, &self.r.prior, (&lo, &hi))
-            });
         }
+        let mut w = timed(&mut stages.refinement, || {
+            refine_track(&self.data, &track.x, &w_net, &self.prior, (&lo, &hi))
+        });
         log::debug!(
             "block of {} frames: networks {:.3} s, per-frame refinement {:.3} s, re-stabilisation {:.3} s",
             idx.len(),
@@ -727,17 +810,18 @@ impl Refiner<'_> {
                 &track.frames,
                 (&track.x, &w_net),
                 (lo.clone(), hi.clone()),
-                self.r.prior,
+                self.prior.clone(),
                 (lambda, delta),
             )
             .with_event_weights(&w);
             let started = Instant::now();
             let (smooth, stats) = problem.solve(&w);
             log::debug!(
-                "temporal solve of {} frames: {} ADMM + {} Newton iterations, KKT {:.1e}, {:.3} s",
+                "temporal solve of {} frames: {} ADMM + {} Newton iterations ({} factored), KKT {:.1e}, {:.3} s",
                 idx.len(),
                 stats.splitting_iterations,
                 stats.iterations,
+                stats.factorisations,
                 stats.kkt,
                 started.elapsed().as_secs_f64()
             );
@@ -777,7 +861,7 @@ fn refined_frames(
     r: &Refinement,
     want: &[usize],
 ) -> Result<Vec<FrameSolve>> {
-    let mut refiner = Refiner::new(prep, model, jaw, r);
+    let mut refiner = Refiner::new(prep, model, jaw, r)?;
     if export.is_some() {
         refiner.export = Some(Default::default());
     }

@@ -17,18 +17,36 @@
 //! chosen for weight accuracy, not marker fit (see the README's figures).
 
 use nalgebra::{DMatrix, DVector};
-use rayon::prelude::*;
 
 use super::boxqp;
 use crate::rig::Puppet;
 
 /// The prior and sparsity of the refinement.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Prior {
     /// α: weight of ‖w − w_net‖² (per unit weight², against the marker fit).
     pub alpha: f64,
     /// λ₁: weight of Σ w (sparsity; 0 = off).
     pub l1: f64,
+    /// Per channel, the factor on α (a channel past its end: 1), for the
+    /// channels where the networks read the markers better than a fit does.
+    pub channel_factor: std::sync::Arc<[f64]>,
+}
+
+impl Prior {
+    /// α and λ₁ the same on every channel.
+    pub fn uniform(alpha: f64, l1: f64) -> Prior {
+        Prior {
+            alpha,
+            l1,
+            channel_factor: std::sync::Arc::from(Vec::new()),
+        }
+    }
+
+    /// α of channel `c`.
+    pub fn alpha_of(&self, c: usize) -> f64 {
+        self.alpha * self.channel_factor.get(c).copied().unwrap_or(1.0)
+    }
 }
 
 /// The marker-fit term of a puppet: g(w) at the markers, each marker's
@@ -177,9 +195,10 @@ impl Quadratic {
     /// Adds the prior α‖w − w_net‖² + λ₁Σw.
     pub fn with_prior(mut self, w_net: &[f64], prior: &Prior) -> Quadratic {
         for (i, &wn) in w_net.iter().enumerate() {
-            self.a[(i, i)] += prior.alpha;
-            self.b[i] += prior.alpha * wn - 0.5 * prior.l1;
-            self.c += prior.alpha * wn * wn;
+            let alpha = prior.alpha_of(i);
+            self.a[(i, i)] += alpha;
+            self.b[i] += alpha * wn - 0.5 * prior.l1;
+            self.c += alpha * wn * wn;
         }
         self
     }
@@ -239,7 +258,8 @@ impl Prior {
     pub fn value(&self, w: &[f64], w_net: &[f64]) -> f64 {
         w.iter()
             .zip(w_net)
-            .map(|(a, b)| self.alpha * (a - b).powi(2) + self.l1 * a)
+            .enumerate()
+            .map(|(c, (a, b))| self.alpha_of(c) * (a - b).powi(2) + self.l1 * a)
             .sum()
     }
 }
@@ -354,25 +374,4 @@ pub fn refine_track(
 /// `w` clamped into [lo, hi].
 fn clamped(w: &[f64], lo: &[f64], hi: &[f64]) -> Vec<f64> {
     (0..w.len()).map(|c| w[c].clamp(lo[c], hi[c])).collect()
-}
-
-/// [`refine_track`] started from `start` (e.g. the last round's solution
-/// after the markers were re-stabilised): the same optimum, since each
-/// frame's problem is strictly convex, but its active set is nearly known,
-/// so it takes two or three box QP steps a frame instead of ~14.
-pub fn refine_track_from(
-    data: &DataTerm,
-    x: &[Vec<Option<[f64; 3]>>],
-    w_net: &[Vec<f64>],
-    start: &[Vec<f64>],
-    prior: &Prior,
-    (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
-) -> Vec<Vec<f64>> {
-    (0..x.len())
-        .into_par_iter()
-        .map(|f| {
-            let start = clamped(&start[f], &lo[f], &hi[f]);
-            refine_frame(data, &x[f], &w_net[f], &start, prior, (&lo[f], &hi[f]))
-        })
-        .collect()
 }

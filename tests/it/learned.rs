@@ -76,8 +76,15 @@ fn training_is_deterministic_for_a_seed() {
     );
 }
 
-/// The learned solve of the sample's shot aligned on 1001, with `flags`.
-fn sample_learned_solve(m: &Path, shot: &Path, flags: &[&str], out: &Path) {
+/// `fdls solve` of `shot` with the model `m`, aligned on `frame`, writing
+/// `out`, with `flags`.
+fn learned_solve_args<'a>(
+    m: &'a Path,
+    shot: &'a Path,
+    frame: &'a str,
+    out: &'a Path,
+    flags: &[&'a str],
+) -> Vec<&'a str> {
     let mut args = vec![
         "solve",
         "--model",
@@ -85,12 +92,17 @@ fn sample_learned_solve(m: &Path, shot: &Path, flags: &[&str], out: &Path) {
         "--shot",
         s(shot),
         "--neutral-frame",
-        "1001",
+        frame,
         "--out",
         s(out),
     ];
     args.extend_from_slice(flags);
-    fdls_ok(&args);
+    args
+}
+
+/// The learned solve of the sample's shot aligned on 1001, with `flags`.
+fn sample_learned_solve(m: &Path, shot: &Path, flags: &[&str], out: &Path) {
+    fdls_ok(&learned_solve_args(m, shot, "1001", out, flags));
 }
 
 #[test]
@@ -344,17 +356,8 @@ fn ict_learned_solve_beats_the_matching_solve() {
         ("sh030", "markers.abc", "1001", 0.069, 0.068, 0.045),
     ] {
         let out = dir.path().join(format!("{shot}.usda"));
-        fdls_ok(&[
-            "solve",
-            "--model",
-            s(&m),
-            "--shot",
-            s(&ict.join(format!("shots/{shot}/{file}"))),
-            "--neutral-frame",
-            frame,
-            "--out",
-            s(&out),
-        ]);
+        let track = ict.join(format!("shots/{shot}/{file}"));
+        fdls_ok(&learned_solve_args(&m, &track, frame, &out, &[]));
         let truth = ict.join(format!("shots/{shot}/truth_weights.usda"));
         let e = compare(&out, &truth);
         let (mae, jitter) = (e["mae"].as_f64().unwrap(), e["jitter"].as_f64().unwrap());
@@ -432,23 +435,41 @@ fn ict_optical_capture(ict: &Path, m: &Path, d: &Path) {
     assert!(e["mae"].as_f64().unwrap() <= 0.060, "sh070 learned: {e}");
 }
 
-/// The default learned solve's per-frame MAP fit and its temporal solve on
-/// sh040 against cvxpy/Clarabel, rebuilt from the puppet's basis.
+/// The learned solve's per-frame MAP fit and its temporal solve on sh040,
+/// with the blinks' prior 5× the others', against cvxpy/Clarabel, rebuilt
+/// from the puppet's basis.
 fn ict_refinement_is_exact(ict: &Path, m: &Path, d: &Path) {
-    let problem = d.join("refine.json");
-    fdls_ok(&[
-        "solve",
-        "--model",
-        s(m),
-        "--shot",
-        s(&ict.join("shots/sh040/markers.usda")),
-        "--neutral-frame",
+    let (problem, shot) = (d.join("refine.json"), ict.join("shots/sh040/markers.usda"));
+    let refined = d.join("refined.usda");
+    fdls_ok(&learned_solve_args(
+        m,
+        &shot,
         "1023",
-        "--out",
-        s(&d.join("refined.usda")),
-        "--export-problem",
-        s(&problem),
-    ]);
+        &refined,
+        &[
+            "--channel-prior",
+            "eyeBlink*=5",
+            "--export-problem",
+            s(&problem),
+        ],
+    ));
+    // The reference solves with the α per channel the solve used.
+    let doc = json(&std::fs::read_to_string(&problem).unwrap());
+    let names: Vec<&str> = doc["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap())
+        .collect();
+    let alpha = &doc["blocks"][0]["alpha"];
+    for (c, name) in names.iter().enumerate() {
+        let want = if name.starts_with("eyeBlink") {
+            250.0
+        } else {
+            50.0
+        };
+        assert_eq!(alpha[c].as_f64(), Some(want), "α of {name}: {alpha}");
+    }
     let r = qpref(&["check-refinement", s(&problem)]);
     eprintln!("sh040 refinement vs Clarabel: {r}");
     assert!(r["blocks"].as_u64().unwrap() >= 1, "{r}");
@@ -460,6 +481,19 @@ fn ict_refinement_is_exact(ict: &Path, m: &Path, d: &Path) {
         assert!(r[diff].as_f64().unwrap() < 1e-4, "{diff}: {r}");
     }
     assert!(r["kkt"].as_f64().unwrap() < 1e-6, "KKT: {r}");
+    // A channel prior naming no channel, or without its factor, is refused.
+    let refused = d.join("refused.usda");
+    for (prior, why) in [
+        ("eyeBlnk*=5", "\"eyeBlnk*\" matches none"),
+        ("eyeBlink*", "CHANNELS=FACTOR"),
+        ("eyeBlink*=-1", "positive"),
+    ] {
+        fdls_fails(
+            &learned_solve_args(m, &shot, "1023", &refused, &["--channel-prior", prior]),
+            &["--channel-prior", why],
+        );
+    }
+    assert!(!refused.exists());
 }
 
 /// sh060, the real actor's take: the default learned solve meets the figures
@@ -474,19 +508,7 @@ fn ict_real_performance(ict: &Path, m: &Path, d: &Path) {
     let runs = [(&[][..], none), (&["--raw"][..], none), (&[][..], candle)];
     for (k, (flags, vars)) in runs.into_iter().enumerate() {
         let out = d.join(format!("sh060_{k}.usda"));
-        let mut args = vec![
-            "solve",
-            "--model",
-            s(m),
-            "--shot",
-            s(&shot),
-            "--neutral-frame",
-            "1001",
-            "--out",
-            s(&out),
-        ];
-        args.extend_from_slice(flags);
-        fdls_ok_with_env(vars, &args);
+        fdls_ok_with_env(vars, &learned_solve_args(m, &shot, "1001", &out, flags));
         let e = compare(&out, &truth);
         eprintln!("sh060 {flags:?} {vars:?}: {e}");
         figures.push(e);

@@ -48,7 +48,13 @@ def frame_terms(basis, rest, inv_s2, x):
 
 
 def frame_cost(w, A, y, ws, wn, alpha, l1):
-    return cp.sum(cp.multiply(ws, cp.square(A @ w - y))) + alpha * cp.sum_squares(w - wn) + l1 * cp.sum(w)
+    # alpha: per channel (fdls's prior is stronger on some channels).
+    return cp.sum(cp.multiply(ws, cp.square(A @ w - y))) + cp.sum(cp.multiply(alpha, cp.square(w - wn))) + l1 * cp.sum(w)
+
+
+def channel_alpha(b, D):
+    """α per channel: a list, or one number for every channel."""
+    return np.broadcast_to(np.asarray(b["alpha"], dtype=float), (D,)).copy()
 
 
 def solve(prob):
@@ -74,7 +80,7 @@ def check_block(doc, b):
     terms = [frame_terms(basis, rest, inv_s2, b["x"][f]) for f in range(T)]
     wn = np.array(b["w_net"])
     lo, hi = np.array(b["lo"]), np.array(b["hi"])
-    alpha, l1 = b["alpha"], b["l1"]
+    alpha, l1 = channel_alpha(b, D), b["l1"]
     ours_pf = np.array(b["per_frame"])
     pf_diff, pf_gap = 0.0, 0.0
     for f in range(T):
@@ -115,7 +121,7 @@ def kkt(b, terms, w, linked):
     g = np.zeros_like(w)
     scale = 1.0
     for f, (A, y, ws) in enumerate(terms):
-        g[f] = 2 * A.T @ (ws * (A @ w[f] - y)) + 2 * b["alpha"] * (w[f] - wn[f]) + b["l1"]
+        g[f] = 2 * A.T @ (ws * (A @ w[f] - y)) + 2 * channel_alpha(b, w.shape[1]) * (w[f] - wn[f]) + b["l1"]
         scale = max(scale, float(np.abs(2 * A.T @ (ws * y)).max()))
     lam, d = b["lambda"], b["delta"]
     omega = residual_weights(b, *w.shape)

@@ -179,6 +179,10 @@ pub struct SolveArgs {
     /// With --model: keep the track's stabilisation as it is (no rigid re-stabilisation).
     #[arg(long)]
     no_restabilise: bool,
+    /// With --model: the prior weight of some channels as a multiple of
+    /// --prior-weight, CHANNELS=FACTOR, e.g. 'eyeBlink*=5' [default: none].
+    #[arg(long, value_name = "CHANNELS=FACTOR")]
+    channel_prior: Option<solve::ChannelPrior>,
     /// With --method qp: a priors file (TOML: l2, l1, symmetry, exclusive, multipliers, offsets).
     #[arg(long)]
     priors: Option<PathBuf>,
@@ -216,6 +220,7 @@ impl SolveArgs {
                     self.smooth_ms,
                     (self.prior_weight, self.sparsity),
                     self.marker_error_mm,
+                    self.channel_prior.clone(),
                 )?,
                 PriorsSpec::from_flags(self.priors.as_deref(), &self.prior)?,
             )?

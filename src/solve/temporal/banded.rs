@@ -333,18 +333,19 @@ impl Chain {
     }
 
     /// Forward substitution L y = r over positions `range` (y holds the
-    /// earlier positions), `extra(p, r)` subtracting couplings from outside.
+    /// earlier positions), `extra(p, r)` subtracting couplings from outside;
+    /// one column per right-hand side.
     fn forward(
         &self,
         free: &FreeSets,
-        rhs: &[Vec<f64>],
-        y: &mut Vec<DVector<f64>>,
+        rhs: &[&[Vec<f64>]],
+        y: &mut Vec<DMatrix<f64>>,
         range: std::ops::Range<usize>,
-        extra: impl Fn(usize, &mut DVector<f64>),
+        extra: impl Fn(usize, &mut DMatrix<f64>),
     ) {
         for p in range {
             let f = self.frame(p);
-            let mut r = DVector::from_iterator(free[f].len(), free[f].iter().map(|&c| rhs[f][c]));
+            let mut r = DMatrix::from_fn(free[f].len(), rhs.len(), |i, j| rhs[j][f][free[f][i]]);
             if p >= 1 {
                 r -= &self.sub1[p - 1] * &y[p - 1];
             }
@@ -361,18 +362,18 @@ impl Chain {
     /// (those past the chain come from `beyond`).
     fn backward(
         &self,
-        y: &[DVector<f64>],
-        x: &mut [DVector<f64>],
+        y: &[DMatrix<f64>],
+        x: &mut [DMatrix<f64>],
         range: std::ops::Range<usize>,
-        beyond: [Option<&DVector<f64>>; 2],
+        beyond: [Option<&DMatrix<f64>>; 2],
     ) {
         let n = self.dinv.len();
         fn at<'a>(
-            x: &'a [DVector<f64>],
-            beyond: [Option<&'a DVector<f64>>; 2],
+            x: &'a [DMatrix<f64>],
+            beyond: [Option<&'a DMatrix<f64>>; 2],
             n: usize,
             q: usize,
-        ) -> &'a DVector<f64> {
+        ) -> &'a DMatrix<f64> {
             if q < n {
                 &x[q]
             } else {
@@ -440,12 +441,24 @@ impl BlockBanded {
 
     /// Solves H z = rhs (rhs on all variables; only the free ones are used).
     pub(super) fn solve(&self, free: &FreeSets, rhs: &[Vec<f64>]) -> Vec<DVector<f64>> {
+        self.solve_columns(free, &[rhs])
+            .into_iter()
+            .map(|z| DVector::from_column_slice(z.as_slice()))
+            .collect()
+    }
+
+    /// Solves H Z = [rhs₁ rhs₂ …] at once: per frame, the solutions' free
+    /// variables as the columns of one matrix. The substitutions read every
+    /// factor once for all the columns, so a few right-hand sides cost
+    /// little more than one.
+    pub(super) fn solve_columns(&self, free: &FreeSets, rhs: &[&[Vec<f64>]]) -> Vec<DMatrix<f64>> {
+        let zeros = || DMatrix::zeros(0, 0);
         match self {
             BlockBanded::Chain(chain) => {
                 let t = chain.t;
                 let mut y = Vec::with_capacity(t);
                 chain.forward(free, rhs, &mut y, 0..t, |_, _| {});
-                let mut x = vec![DVector::zeros(0); t];
+                let mut x = vec![zeros(); t];
                 chain.backward(&y, &mut x, 0..t, [None, None]);
                 x
             }
@@ -475,10 +488,10 @@ impl BlockBanded {
                         *r -= tail.sub2t[n_tail - 2].tr_mul(&yt[n_tail - 2]);
                     }
                 });
-                let mut xh = vec![DVector::zeros(0); s + 2];
+                let mut xh = vec![zeros(); s + 2];
                 head.backward(&yh, &mut xh, s..s + 2, [None, None]);
                 let (x_s, x_s1) = (xh[s].clone(), xh[s + 1].clone());
-                let mut xt = vec![DVector::zeros(0); n_tail];
+                let mut xt = vec![zeros(); n_tail];
                 rayon::join(
                     || head.backward(&yh, &mut xh, 0..s, [None, None]),
                     // The tail's position n_tail is frame s+1, then frame s.

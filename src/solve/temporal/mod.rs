@@ -19,9 +19,11 @@
 //! objective; it stops when the KKT conditions hold to rounding. On a linear
 //! puppet it starts where ADMM leaves off (`splitting`), which settles
 //! the regions at a fraction of a Newton step's cost, so Newton finishes in
-//! one step. Puppets with in-betweens or correctives are relinearised around
-//! each solution (Gauss-Newton) and stop when the true objective no longer
-//! drops.
+//! one step, or in two where ADMM left a variable or two unsettled: the
+//! second is then solved on the first one's factors, updated for the
+//! change (Sherman–Morrison–Woodbury), not factored again. Puppets with
+//! in-betweens or correctives are relinearised around each solution
+//! (Gauss-Newton) and stop when the true objective no longer drops.
 //!
 //! λ and δ are per frame; [`Smoothing`] derives them from a time scale and
 //! a curvature so the same setting behaves alike at 24 and 60 fps.
@@ -31,6 +33,7 @@ use rayon::prelude::*;
 use super::refine::{DataTerm, Prior, Quadratic};
 use crate::base::frames::Frame;
 use crate::capture::MarkerFrame;
+use nalgebra::{DMatrix, DVector};
 
 mod banded;
 mod splitting;
@@ -126,6 +129,9 @@ pub struct TemporalProblem<'a> {
     /// per-frame solve shows a fast event ([`Self::with_event_weights`]).
     weight: Vec<Vec<f64>>,
     delta: f64,
+    /// Whether a Newton step may reuse an earlier step's factors (off only
+    /// in tests, to compare with factoring every step).
+    reuse_factors: bool,
 }
 
 /// How the solve ended.
@@ -133,6 +139,9 @@ pub struct TemporalProblem<'a> {
 pub struct TemporalStats {
     /// Newton iterations (over all linearisations).
     pub iterations: usize,
+    /// Newton steps that factored their system; the others were solved on
+    /// an earlier step's factors, updated for what changed.
+    pub factorisations: usize,
     /// ADMM iterations of the fast start (linear puppets; 0 otherwise).
     pub splitting_iterations: usize,
     /// The largest KKT violation at the end, relative to the gradient's scale.
@@ -185,6 +194,7 @@ impl<'a> TemporalProblem<'a> {
             lambda,
             weight: vec![vec![1.0; data.channels()]; t],
             delta: delta.max(1e-12),
+            reuse_factors: true,
         }
     }
 
@@ -276,7 +286,7 @@ impl<'a> TemporalProblem<'a> {
     fn all_markers_hessian_with_prior(&self) -> nalgebra::DMatrix<f64> {
         let mut a_bar = self.data.all_markers_hessian().clone();
         for i in 0..a_bar.nrows() {
-            a_bar[(i, i)] += self.prior.alpha;
+            a_bar[(i, i)] += self.prior.alpha_of(i);
         }
         a_bar
     }
@@ -304,8 +314,10 @@ impl<'a> TemporalProblem<'a> {
         let mut w = start.to_vec();
         let mut iterations = 0;
         let mut splitting_iterations = 0;
+        let mut factorisations = 0;
         let mut stats = TemporalStats {
             iterations: 0,
+            factorisations: 0,
             splitting_iterations: 0,
             kkt: 0.0,
             objective: self.objective(&w),
@@ -325,6 +337,7 @@ impl<'a> TemporalProblem<'a> {
                 scale,
                 // Two steps settle most of the active set; the Huber pass finishes it.
                 max_iterations: 2,
+                reuse_factors: self.reuse_factors,
             };
             // On a linear puppet ADMM gets there far cheaper (see `splitting`).
             let fast =
@@ -335,8 +348,9 @@ impl<'a> TemporalProblem<'a> {
                     (smooth, 0)
                 }
                 None => {
-                    let (smooth, it0, _) = warm.minimise(&w);
-                    (smooth, it0)
+                    let m = warm.minimise(&w);
+                    factorisations += m.factorisations;
+                    (m.w, m.iterations)
                 }
             };
             let model = Model {
@@ -344,12 +358,19 @@ impl<'a> TemporalProblem<'a> {
                 max_iterations: 100,
                 ..warm
             };
-            let (next, it, kkt) = model.minimise(&smooth);
+            let Minimised {
+                w: next,
+                iterations: it,
+                factorisations: fz,
+                kkt,
+            } = model.minimise(&smooth);
             iterations += it0 + it;
+            factorisations += fz;
             let f_next = self.objective(&next);
             if self.data.is_linear() {
                 stats = TemporalStats {
                     iterations,
+                    factorisations,
                     splitting_iterations,
                     kkt,
                     objective: f_next,
@@ -364,12 +385,14 @@ impl<'a> TemporalProblem<'a> {
             w = next;
             stats = TemporalStats {
                 iterations,
+                factorisations,
                 splitting_iterations,
                 kkt,
                 objective: f_next,
             };
         }
         stats.iterations = iterations;
+        stats.factorisations = factorisations;
         (w, stats)
     }
 }
@@ -408,6 +431,104 @@ fn channel_event_weights(curve: &[f64], moving: &[bool], link: &[bool], delta: f
         .collect()
 }
 
+/// `free` as a mask over `d` channels per frame.
+fn free_mask(free: &FreeSets, d: usize) -> Vec<Vec<bool>> {
+    free.iter()
+        .map(|fr| {
+            let mut m = vec![false; d];
+            for &c in fr {
+                m[c] = true;
+            }
+            m
+        })
+        .collect()
+}
+
+/// The variables (frame, channel) whose rows of the Newton system differ
+/// between `prev`'s and the system on `mask` with quadratic residuals
+/// `quad`: those freed or fixed, and the three of every residual that
+/// changed region.
+fn changed_variables(
+    prev: &Factored,
+    mask: &[Vec<bool>],
+    quad: &[Vec<bool>],
+    link: &[bool],
+) -> Vec<(usize, usize)> {
+    let d = mask.first().map_or(0, Vec::len);
+    let old = free_mask(&prev.free, d);
+    let mut touched: Vec<Vec<bool>> = old
+        .iter()
+        .zip(mask)
+        .map(|(a, b)| a.iter().zip(b).map(|(x, y)| x != y).collect())
+        .collect();
+    for f in (0..mask.len()).filter(|&f| link[f]) {
+        for c in 0..d {
+            if quad[f][c] != prev.quad[f][c] {
+                for row in &mut touched[f - 1..=f + 1] {
+                    row[c] = true;
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (f, row) in touched.iter().enumerate() {
+        out.extend(
+            row.iter()
+                .enumerate()
+                .filter(|(_, &v)| v)
+                .map(|(c, _)| (f, c)),
+        );
+    }
+    out
+}
+
+/// `v` with the entries outside `mask` zeroed.
+fn masked(v: &[Vec<f64>], mask: &[Vec<bool>]) -> Vec<Vec<f64>> {
+    v.iter()
+        .zip(mask)
+        .map(|(vf, mf)| {
+            vf.iter()
+                .zip(mf)
+                .map(|(&x, &m)| if m { x } else { 0.0 })
+                .collect()
+        })
+        .collect()
+}
+
+/// The dot product of two per-frame vectors.
+fn full_dot(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>())
+        .sum()
+}
+
+/// y += s·x, per frame.
+fn add_scaled(y: &mut [Vec<f64>], s: f64, x: &[Vec<f64>]) {
+    for (yf, xf) in y.iter_mut().zip(x) {
+        for (yc, xc) in yf.iter_mut().zip(xf) {
+            *yc += s * xc;
+        }
+    }
+}
+
+/// K₀⁻¹ of each column, K₀ `prev`'s system over every variable: its factors
+/// on the variables they cover, the identity on the rest.
+fn solve_on_factors(prev: &Factored, cols: &[&[Vec<f64>]]) -> Vec<Vec<Vec<f64>>> {
+    let z = prev.banded.solve_columns(&prev.free, cols);
+    (0..cols.len())
+        .map(|j| {
+            let mut out = cols[j].to_vec();
+            for (f, fr) in prev.free.iter().enumerate() {
+                for (i, &c) in fr.iter().enumerate() {
+                    out[f][c] = z[f][(i, j)];
+                }
+            }
+            out
+        })
+        .collect()
+}
+
 /// The problem with every frame's data term a fixed quadratic (exact for a
 /// linear puppet): what the Newton iterations minimise.
 struct Model<'p, 'a> {
@@ -419,7 +540,34 @@ struct Model<'p, 'a> {
     scale: f64,
     /// Newton iterations allowed.
     max_iterations: usize,
+    /// See [`TemporalProblem::reuse_factors`].
+    reuse_factors: bool,
 }
+
+/// What [`Model::minimise`] ends with.
+struct Minimised {
+    w: Vec<Vec<f64>>,
+    iterations: usize,
+    factorisations: usize,
+    kkt: f64,
+}
+
+/// A Newton step's factors, kept for the next step, with the free
+/// variables and the quadratic residuals (`quad[f][c]`) they were made for.
+struct Factored {
+    banded: BlockBanded,
+    free: FreeSets,
+    quad: Vec<Vec<bool>>,
+    /// The temporal coupling it was factored with.
+    table: Vec<[Vec<f64>; 3]>,
+}
+
+/// A step whose system differs from the factored one in at most this many
+/// variables (those freed or fixed, and the three of each residual that
+/// changed region) is solved on the old factors ([`Model::updated_point`]):
+/// its substitution has 2k + 1 right-hand sides, so its cost grows with k
+/// (sh060: a factorisation 22–29 ms, an updated step with k = 1 5–9 ms).
+const MAX_CHANGED: usize = 8;
 
 impl Model<'_, '_> {
     /// The frames' gradients at `w` (marker fit and prior): the part the
@@ -487,8 +635,15 @@ impl Model<'_, '_> {
     /// sign stops at 0. Newton on H_δ itself lets a residual in its linear
     /// region move without curvature and overshoot, so it needed short steps
     /// and ~40 % more iterations on real shots.
-    fn minimise(&self, start: &[Vec<f64>]) -> (Vec<Vec<f64>>, usize, f64) {
+    ///
+    /// The step after a factored one usually changes only a few free
+    /// variables or Huber regions (what ADMM left unsettled): it is solved
+    /// on the factored step's factors, updated for the change
+    /// ([`Self::updated_point`]), to the same KKT test.
+    fn minimise(&self, start: &[Vec<f64>]) -> Minimised {
         let mut w = start.to_vec();
+        let mut factored: Option<Factored> = None;
+        let mut factorisations = 0;
         let mut s = self.optimal_s(&w);
         let mut f0 = self.lifted_value(&w, &s);
         let mut kkt = f64::INFINITY;
@@ -506,12 +661,15 @@ impl Model<'_, '_> {
             let lifted = |f: usize, c: usize, r: f64| 2.0 * (r - s[f][c]);
             let free = self.free_sets(&w, &self.plus_temporal(gq, &w, lifted));
             let signs = self.lifted_signs(&w, &s);
-            let target = self.newton_point(&w, &free, &signs);
+            let (target, fresh) = self.newton_point(&w, &free, &signs, factored.as_ref());
+            if let Some(fresh) = fresh {
+                factorisations += 1;
+                factored = self.reuse_factors.then_some(fresh);
+            }
             let s_target = self.s_at(&target, &signs);
-            let mut t = 1.0;
-            let mut moved = false;
-            while t > 1e-10 {
-                let wt = self.project(&w, &target, t);
+            // The point at t along the projected path, an s that would
+            // change sign stopping at 0.
+            let along = |w: &[Vec<f64>], s: &[Vec<f64>], t: f64| {
                 let st: Vec<Vec<f64>> = (0..w.len())
                     .map(|f| {
                         (0..s[f].len())
@@ -522,6 +680,13 @@ impl Model<'_, '_> {
                             .collect()
                     })
                     .collect();
+                (self.project(w, &target, t), st)
+            };
+            let (w_was, s_was) = (w.clone(), s.clone());
+            let mut t = 1.0;
+            let mut moved = false;
+            while t > 1e-10 {
+                let (wt, st) = along(&w_was, &s_was, t);
                 let fv = self.lifted_value(&wt, &st);
                 if fv < f0 {
                     moved = f0 - fv > 1e-15 * (1.0 + f0.abs());
@@ -539,10 +704,25 @@ impl Model<'_, '_> {
             }
             if !moved {
                 kkt = self.kkt(&w, &self.gradient(&w));
+                if kkt >= 1e-10 {
+                    // What decrease is left is below the objective's
+                    // rounding, so the line search cannot see it: the full
+                    // step is taken where it meets the KKT conditions better.
+                    let (w1, _) = along(&w_was, &s_was, 1.0);
+                    let kkt1 = self.kkt(&w1, &self.gradient(&w1));
+                    if kkt1 < kkt {
+                        (w, kkt) = (w1, kkt1);
+                    }
+                }
                 break;
             }
         }
-        (w, it, kkt)
+        Minimised {
+            w,
+            iterations: it,
+            factorisations,
+            kkt,
+        }
     }
 
     /// Free variables: all but the pinned ones and those on a bound that
@@ -661,7 +841,15 @@ impl Model<'_, '_> {
     /// The minimiser of the quadratic model at `w` over the free variables,
     /// the others held where they are. `signs[f][c]` ≠ 0: the residual is in
     /// its linear region with that slope sign (no curvature); 0: quadratic.
-    fn newton_point(&self, w: &[Vec<f64>], free: &FreeSets, signs: &[Vec<i8>]) -> Vec<Vec<f64>> {
+    /// Solved on `previous`'s factors where the system has changed little
+    /// since, else factored (the factors returned).
+    fn newton_point(
+        &self,
+        w: &[Vec<f64>],
+        free: &FreeSets,
+        signs: &[Vec<i8>],
+        previous: Option<&Factored>,
+    ) -> (Vec<Vec<f64>>, Option<Factored>) {
         let t = w.len();
         let d = self.p.data.channels();
         let quad: Vec<Vec<bool>> = (0..t)
@@ -722,15 +910,255 @@ impl Model<'_, '_> {
                 rhs[f][c] -= v;
             }
         }
+        let mut out = w.to_vec();
+        if let Some(prev) = previous {
+            let mask = free_mask(free, d);
+            let changed = changed_variables(prev, &mask, &quad, &self.p.link);
+            if changed.len() <= MAX_CHANGED {
+                if let Some(x) = self.updated_point(prev, &mask, &table, &rhs, &changed) {
+                    for (f, fr) in free.iter().enumerate() {
+                        for &c in fr {
+                            out[f][c] = x[f][c];
+                        }
+                    }
+                    return (out, None);
+                }
+                log::debug!("the updated Newton step missed its residual test: factored instead");
+            }
+        }
         let banded = BlockBanded::assemble(&self.quads, free, &m);
         let z = banded.solve(free, &rhs);
-        let mut out = w.to_vec();
         for (f, fr) in free.iter().enumerate() {
             for (k, &c) in fr.iter().enumerate() {
                 out[f][c] = z[f][k];
             }
         }
-        out
+        let fresh = Factored {
+            banded,
+            free: free.clone(),
+            quad,
+            table,
+        };
+        (out, Some(fresh))
+    }
+
+    /// The Newton system on every variable (`mask[f][c]`: free) times `x`:
+    /// H on the free variables (frame blocks 2A_f and the temporal
+    /// coupling `table`), the identity on the rest.
+    fn system_times(
+        &self,
+        mask: &[Vec<bool>],
+        table: &[[Vec<f64>; 3]],
+        x: &[Vec<f64>],
+    ) -> Vec<Vec<f64>> {
+        let t = x.len();
+        let xm = masked(x, mask);
+        (0..t)
+            .into_par_iter()
+            .map(|f| {
+                let mut y = self.quads[f].a_times(&xm[f]);
+                for (c, yc) in y.iter_mut().enumerate() {
+                    if !mask[f][c] {
+                        *yc = x[f][c];
+                        continue;
+                    }
+                    let mut v = 2.0 * *yc + table[f][0][c] * xm[f][c];
+                    if f >= 1 {
+                        v += table[f - 1][1][c] * xm[f - 1][c];
+                    }
+                    if f + 1 < t {
+                        v += table[f][1][c] * xm[f + 1][c];
+                    }
+                    if f >= 2 {
+                        v += table[f - 2][2][c] * xm[f - 2][c];
+                    }
+                    if f + 2 < t {
+                        v += table[f][2][c] * xm[f + 2][c];
+                    }
+                    *yc = v;
+                }
+                y
+            })
+            .collect()
+    }
+
+    /// Column (f, c) of the system of [`Self::system_times`], as a full
+    /// vector: its nonzeros lie in frames f−2..f+2.
+    fn system_column(
+        &self,
+        mask: &[Vec<bool>],
+        table: &[[Vec<f64>; 3]],
+        (f, c): (usize, usize),
+    ) -> Vec<Vec<f64>> {
+        let (t, d) = (mask.len(), self.p.data.channels());
+        let mut col = vec![vec![0.0; d]; t];
+        if !mask[f][c] {
+            col[f][c] = 1.0;
+            return col;
+        }
+        let a = self.quads[f].a.as_slice();
+        for (r, v) in col[f].iter_mut().enumerate() {
+            if mask[f][r] {
+                *v = 2.0 * a[c * d + r];
+            }
+        }
+        col[f][c] += table[f][0][c];
+        let mut add = |g: usize, v: f64| {
+            if mask[g][c] {
+                col[g][c] += v;
+            }
+        };
+        if f >= 1 {
+            add(f - 1, table[f - 1][1][c]);
+        }
+        if f + 1 < t {
+            add(f + 1, table[f][1][c]);
+        }
+        if f >= 2 {
+            add(f - 2, table[f - 2][2][c]);
+        }
+        if f + 2 < t {
+            add(f + 2, table[f][2][c]);
+        }
+        col
+    }
+
+    /// The Newton point on `prev`'s factors, where the system over every
+    /// variable ([`Self::system_times`]; `b` its right-hand side on the free
+    /// ones) differs from the factored one only in the rows and columns of
+    /// the variables `changed`. With K₀ the factored system (the identity on
+    /// the variables it leaves out), D = K − K₀ and J the changed variables,
+    /// D = E_J Gᵀ + G E_Jᵀ with G = D E_J − ½E_J D_JJ, so K = K₀ + U Vᵀ for
+    /// U = [E_J G], V = [G E_J] (Sherman–Morrison–Woodbury):
+    ///
+    ///   K⁻¹b = y − Z (I + VᵀZ)⁻¹ Vᵀy,  y = K₀⁻¹b,  Z = K₀⁻¹U,
+    ///
+    /// one substitution with 2|J| + 1 right-hand sides and a 2|J|-square
+    /// solve in place of a factorisation. Checked like a direct solve: every
+    /// free variable's residual (the model's gradient there) within 1e-13 of
+    /// the gradient's scale, far inside the KKT test, after at most one step
+    /// of iterative refinement; `None` where it is not (the step is then
+    /// factored).
+    fn updated_point(
+        &self,
+        prev: &Factored,
+        mask: &[Vec<bool>],
+        table: &[[Vec<f64>; 3]],
+        b: &[Vec<f64>],
+        changed: &[(usize, usize)],
+    ) -> Option<Vec<Vec<f64>>> {
+        let (t, d, k) = (b.len(), self.p.data.channels(), changed.len());
+        let g = self.difference_columns(prev, mask, table, changed);
+        let units: Vec<Vec<Vec<f64>>> = changed
+            .iter()
+            .map(|&(f, c)| {
+                let mut e = vec![vec![0.0; d]; t];
+                e[f][c] = 1.0;
+                e
+            })
+            .collect();
+        // Non-free rows are the identity: their right-hand side is 0.
+        let b = masked(b, mask);
+        let mut cols: Vec<&[Vec<f64>]> = vec![&b];
+        cols.extend(units.iter().map(Vec::as_slice));
+        cols.extend(g.iter().map(Vec::as_slice));
+        let mut solved = solve_on_factors(prev, &cols);
+        let z = solved.split_off(1);
+        // Vᵀv = [Gᵀv; v_J].
+        let v_t = |v: &[Vec<f64>]| -> Vec<f64> {
+            g.iter()
+                .map(|gi| full_dot(gi, v))
+                .chain(changed.iter().map(|&(f, c)| v[f][c]))
+                .collect()
+        };
+        let mut capacitance = DMatrix::<f64>::identity(2 * k, 2 * k);
+        for (j, zj) in z.iter().enumerate() {
+            for (i, v) in v_t(zj).into_iter().enumerate() {
+                capacitance[(i, j)] += v;
+            }
+        }
+        let lu = capacitance.lu();
+        let woodbury = |mut y: Vec<Vec<f64>>| -> Option<Vec<Vec<f64>>> {
+            if k == 0 {
+                // The system is the factored one.
+                return Some(y);
+            }
+            let s = lu.solve(&DVector::from_vec(v_t(&y)))?;
+            for (sj, zj) in s.iter().zip(&z) {
+                add_scaled(&mut y, -sj, zj);
+            }
+            Some(y)
+        };
+        let mut x = woodbury(solved.pop()?)?;
+        let (r, fine) = self.free_residual(mask, table, &b, &x);
+        if fine {
+            return Some(x);
+        }
+        // One step of iterative refinement.
+        let dx = woodbury(solve_on_factors(prev, &[&r]).pop()?)?;
+        add_scaled(&mut x, 1.0, &dx);
+        self.free_residual(mask, table, &b, &x).1.then_some(x)
+    }
+
+    /// G of [`Self::updated_point`]: the columns at `changed` of the
+    /// system on `mask` less `prev`'s, less half of their block on the
+    /// changed rows.
+    fn difference_columns(
+        &self,
+        prev: &Factored,
+        mask: &[Vec<bool>],
+        table: &[[Vec<f64>; 3]],
+        changed: &[(usize, usize)],
+    ) -> Vec<Vec<Vec<f64>>> {
+        let old_mask = free_mask(&prev.free, self.p.data.channels());
+        let mut g: Vec<Vec<Vec<f64>>> = changed
+            .iter()
+            .map(|&v| {
+                let mut col = self.system_column(mask, table, v);
+                add_scaled(
+                    &mut col,
+                    -1.0,
+                    &self.system_column(&old_mask, &prev.table, v),
+                );
+                col
+            })
+            .collect();
+        let d_jj: Vec<Vec<f64>> = g
+            .iter()
+            .map(|col| changed.iter().map(|&(f, c)| col[f][c]).collect())
+            .collect();
+        for (j, col) in g.iter_mut().enumerate() {
+            for (i, &(f, c)) in changed.iter().enumerate() {
+                col[f][c] -= 0.5 * d_jj[j][i];
+            }
+        }
+        g
+    }
+
+    /// b − Kx on the free variables of `mask` (0 elsewhere), and whether
+    /// every entry is within 1e-13 of the gradient's scale.
+    fn free_residual(
+        &self,
+        mask: &[Vec<bool>],
+        table: &[[Vec<f64>; 3]],
+        b: &[Vec<f64>],
+        x: &[Vec<f64>],
+    ) -> (Vec<Vec<f64>>, bool) {
+        let tolerance = 1e-13 * self.scale;
+        let kx = self.system_times(mask, table, x);
+        let mut fine = true;
+        let r = (0..b.len())
+            .map(|f| {
+                (0..b[f].len())
+                    .map(|c| {
+                        let v = if mask[f][c] { b[f][c] - kx[f][c] } else { 0.0 };
+                        fine &= v.abs() <= tolerance;
+                        v
+                    })
+                    .collect()
+            })
+            .collect();
+        (r, fine)
     }
 }
 
@@ -866,10 +1294,9 @@ mod tests {
         (frames, x, w_net)
     }
 
-    const BLINK_PRIOR: Prior = Prior {
-        alpha: 50.0,
-        l1: 0.0,
-    };
+    fn blink_prior() -> Prior {
+        Prior::uniform(50.0, 0.0)
+    }
     const BLINK_SMOOTHING: Smoothing = Smoothing {
         time_s: 0.23,
         huber_per_s2: 40.0,
@@ -887,7 +1314,7 @@ mod tests {
             data,
             x,
             w_net,
-            &BLINK_PRIOR,
+            &blink_prior(),
             (&bounds.0, &bounds.1),
         );
         let problem = TemporalProblem::new(
@@ -895,7 +1322,7 @@ mod tests {
             frames,
             (x, w_net),
             bounds,
-            BLINK_PRIOR,
+            blink_prior(),
             BLINK_SMOOTHING.per_frame(fps),
         );
         (per_frame, problem)
@@ -965,6 +1392,28 @@ mod tests {
     }
 
     #[test]
+    fn newton_steps_on_updated_factors_end_where_factored_ones_do() {
+        let p = puppet();
+        let data = DataTerm::new(&p, &[1.0; 4]);
+        let shot = blink_shot_of_width(&p, 2.5);
+        let (per_frame, problem) = blink_problem(&data, &shot, 24.0);
+        let mut problem = problem.with_event_weights(&per_frame);
+        // Without the ADMM start Newton takes several steps, the later ones
+        // changing only a few variables: those are solved on updated factors.
+        let (updated, stats) = problem.solve_with(&per_frame, false);
+        problem.reuse_factors = false;
+        let (factored, plain) = problem.solve_with(&per_frame, false);
+        assert_eq!(plain.factorisations, plain.iterations - 1, "{plain:?}");
+        assert!(
+            stats.factorisations < plain.factorisations,
+            "updated steps: {stats:?} against {plain:?}"
+        );
+        assert!(stats.kkt < 1e-12, "KKT {}", stats.kkt);
+        let diff = max_abs_diff(&updated, &factored);
+        assert!(diff < 1e-9, "the same optimum: {diff:.1e} apart");
+    }
+
+    #[test]
     fn event_weights_step_back_at_a_blink_only_and_keep_more_of_its_peak() {
         let p = puppet();
         let data = DataTerm::new(&p, &[1.0; 4]);
@@ -1010,7 +1459,7 @@ mod tests {
             &frames,
             (&x, &w_net),
             (lo, hi),
-            BLINK_PRIOR,
+            blink_prior(),
             BLINK_SMOOTHING.per_frame(60.0),
         );
         let (wp, sp) = pinned.solve(&start);
