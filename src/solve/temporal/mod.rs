@@ -445,17 +445,17 @@ fn free_mask(free: &FreeSets, d: usize) -> Vec<Vec<bool>> {
 }
 
 /// The variables (frame, channel) whose rows of the Newton system differ
-/// between `prev`'s and the system on `mask` with quadratic residuals
-/// `quad`: those freed or fixed, and the three of every residual that
+/// between `prev`'s (free variables `old`) and the system on `mask` with
+/// quadratic residuals `quad`: those freed or fixed, and the three of every residual that
 /// changed region.
 fn changed_variables(
     prev: &Factored,
+    old: &[Vec<bool>],
     mask: &[Vec<bool>],
     quad: &[Vec<bool>],
     link: &[bool],
 ) -> Vec<(usize, usize)> {
     let d = mask.first().map_or(0, Vec::len);
-    let old = free_mask(&prev.free, d);
     let mut touched: Vec<Vec<bool>> = old
         .iter()
         .zip(mask)
@@ -480,6 +480,27 @@ fn changed_variables(
         );
     }
     out
+}
+
+/// `v` plus row (f, c) of the temporal coupling `table` (as
+/// [`banded::second_difference_coupling`] makes it) times `x`: channel c's
+/// terms to frames f−2..f+2.
+fn plus_coupling(v: f64, table: &[[Vec<f64>; 3]], x: &[Vec<f64>], (f, c): (usize, usize)) -> f64 {
+    let t = x.len();
+    let mut v = v + table[f][0][c] * x[f][c];
+    if f >= 1 {
+        v += table[f - 1][1][c] * x[f - 1][c];
+    }
+    if f + 1 < t {
+        v += table[f][1][c] * x[f + 1][c];
+    }
+    if f >= 2 {
+        v += table[f - 2][2][c] * x[f - 2][c];
+    }
+    if f + 2 < t {
+        v += table[f][2][c] * x[f + 2][c];
+    }
+    v
 }
 
 /// `v` with the entries outside `mask` zeroed.
@@ -894,28 +915,15 @@ impl Model<'_, '_> {
                 .map(|v| 2.0 * v)
                 .collect();
             for c in 0..d {
-                let mut v = hw[c] + m(f, 0, c) * fixed[f][c];
-                if f >= 1 {
-                    v += m(f - 1, 1, c) * fixed[f - 1][c];
-                }
-                if f + 1 < t {
-                    v += m(f, 1, c) * fixed[f + 1][c];
-                }
-                if f >= 2 {
-                    v += m(f - 2, 2, c) * fixed[f - 2][c];
-                }
-                if f + 2 < t {
-                    v += m(f, 2, c) * fixed[f + 2][c];
-                }
-                rhs[f][c] -= v;
+                rhs[f][c] -= plus_coupling(hw[c], &table, &fixed, (f, c));
             }
         }
         let mut out = w.to_vec();
         if let Some(prev) = previous {
-            let mask = free_mask(free, d);
-            let changed = changed_variables(prev, &mask, &quad, &self.p.link);
+            let (old, mask) = (free_mask(&prev.free, d), free_mask(free, d));
+            let changed = changed_variables(prev, &old, &mask, &quad, &self.p.link);
             if changed.len() <= MAX_CHANGED {
-                if let Some(x) = self.updated_point(prev, &mask, &table, &rhs, &changed) {
+                if let Some(x) = self.updated_point(prev, (&old, &mask), &table, &rhs, &changed) {
                     for (f, fr) in free.iter().enumerate() {
                         for &c in fr {
                             out[f][c] = x[f][c];
@@ -962,20 +970,7 @@ impl Model<'_, '_> {
                         *yc = x[f][c];
                         continue;
                     }
-                    let mut v = 2.0 * *yc + table[f][0][c] * xm[f][c];
-                    if f >= 1 {
-                        v += table[f - 1][1][c] * xm[f - 1][c];
-                    }
-                    if f + 1 < t {
-                        v += table[f][1][c] * xm[f + 1][c];
-                    }
-                    if f >= 2 {
-                        v += table[f - 2][2][c] * xm[f - 2][c];
-                    }
-                    if f + 2 < t {
-                        v += table[f][2][c] * xm[f + 2][c];
-                    }
-                    *yc = v;
+                    *yc = plus_coupling(2.0 * *yc, table, &xm, (f, c));
                 }
                 y
             })
@@ -1026,7 +1021,8 @@ impl Model<'_, '_> {
     /// The Newton point on `prev`'s factors, where the system over every
     /// variable ([`Self::system_times`]; `b` its right-hand side on the free
     /// ones) differs from the factored one only in the rows and columns of
-    /// the variables `changed`. With K₀ the factored system (the identity on
+    /// the variables `changed` (`old`: the free variables `prev` was
+    /// factored on, `mask` this system's). With K₀ the factored system (the identity on
     /// the variables it leaves out), D = K − K₀ and J the changed variables,
     /// D = E_J Gᵀ + G E_Jᵀ with G = D E_J − ½E_J D_JJ, so K = K₀ + U Vᵀ for
     /// U = [E_J G], V = [G E_J] (Sherman–Morrison–Woodbury):
@@ -1042,13 +1038,13 @@ impl Model<'_, '_> {
     fn updated_point(
         &self,
         prev: &Factored,
-        mask: &[Vec<bool>],
+        (old, mask): (&[Vec<bool>], &[Vec<bool>]),
         table: &[[Vec<f64>; 3]],
         b: &[Vec<f64>],
         changed: &[(usize, usize)],
     ) -> Option<Vec<Vec<f64>>> {
         let (t, d, k) = (b.len(), self.p.data.channels(), changed.len());
-        let g = self.difference_columns(prev, mask, table, changed);
+        let g = self.difference_columns(prev, (old, mask), table, changed);
         let units: Vec<Vec<Vec<f64>>> = changed
             .iter()
             .map(|&(f, c)| {
@@ -1101,25 +1097,20 @@ impl Model<'_, '_> {
     }
 
     /// G of [`Self::updated_point`]: the columns at `changed` of the
-    /// system on `mask` less `prev`'s, less half of their block on the
+    /// system on `mask` less `prev`'s (on `old`), less half of their block on the
     /// changed rows.
     fn difference_columns(
         &self,
         prev: &Factored,
-        mask: &[Vec<bool>],
+        (old, mask): (&[Vec<bool>], &[Vec<bool>]),
         table: &[[Vec<f64>; 3]],
         changed: &[(usize, usize)],
     ) -> Vec<Vec<Vec<f64>>> {
-        let old_mask = free_mask(&prev.free, self.p.data.channels());
         let mut g: Vec<Vec<Vec<f64>>> = changed
             .iter()
             .map(|&v| {
                 let mut col = self.system_column(mask, table, v);
-                add_scaled(
-                    &mut col,
-                    -1.0,
-                    &self.system_column(&old_mask, &prev.table, v),
-                );
+                add_scaled(&mut col, -1.0, &self.system_column(old, &prev.table, v));
                 col
             })
             .collect();
