@@ -1,11 +1,16 @@
 //! Repeats the default learned solve of one shot, for a profiler
 //! (`cargo run --release --example solve_profile -- MODEL PUPPET MARKERS SHOT NEUTRAL [N]`).
+//! `FDLS_PROFILE_VERBOSE=1` also prints each solve's time and stage lines (`-v`).
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 
 fn main() -> Result<()> {
     fdls::net::device::fix_cpu_thread_count();
+    let verbose = std::env::var_os("FDLS_PROFILE_VERBOSE").is_some();
+    if verbose {
+        fdls::base::logging::init_logging(true, false);
+    }
     let a: Vec<String> = std::env::args().collect();
     if !(6..=7).contains(&a.len()) {
         bail!("usage: solve_profile MODEL PUPPET MARKERS SHOT NEUTRAL_FRAME [REPEATS]");
@@ -49,6 +54,9 @@ fn main() -> Result<()> {
     for _ in 0..n {
         let s = fdls::pipeline::solve::solve_learned(&solve, &model)?;
         t.push(s.solve_time.as_secs_f64());
+        if verbose {
+            eprintln!("solve {:.1} ms", s.solve_time.as_secs_f64() * 1e3);
+        }
     }
     t.sort_by(f64::total_cmp);
     println!("best {:.1} ms, median {:.1} ms", t[0] * 1e3, t[n / 2] * 1e3);

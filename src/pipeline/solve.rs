@@ -747,6 +747,55 @@ impl Refiner<'_> {
         )
     }
 
+    /// The rigid re-stabilisation of a block's `original` track against the
+    /// networks' poses, and the networks' reading of the corrected markers.
+    fn restabilised(
+        &self,
+        original: &crate::capture::AlignedTrack,
+        rows: &JawRows,
+        fps: f64,
+        stages: &mut StageTimes,
+    ) -> Result<(crate::capture::AlignedTrack, Vec<Vec<f64>>)> {
+        // The head is fitted 30 times a second or more (the wander is
+        // slow): at 60 fps the networks' first reading runs on every other
+        // frame, and on every frame missing a marker (the second reading
+        // fills those from the first).
+        let sampled = head_fit_frames(original, fps);
+        let first = original.select_indices(&sampled);
+        let first_rows = rows
+            .as_ref()
+            .map(|r| sampled.iter().map(|&i| r[i].clone()).collect());
+        let w_first = timed(&mut stages.networks, || {
+            self.networks(&first, &first_rows, Fill::MatchingSolve)
+        })?;
+        // The head is fitted to the networks' poses, not to the refined
+        // ones: the refinement has already bent the weights towards the
+        // wandering markers, so a head fitted to its poses finds less of
+        // the wander. Over three seeds the variants' mean MAE went
+        // 0.0306 -> 0.0305 and the held-out six's 0.0310 -> 0.0307 (all
+        // seven shared shots within 0.0005), and one per-frame refinement
+        // is saved. One round: a second moved sh010-sh070's and the
+        // validation variants' MAE by under 0.0005 either way (measured
+        // with the head fitted to the refined poses).
+        crate::base::cancel::check_interrupted()?;
+        let track = timed(&mut stages.restabilisation, || {
+            self.restabiliser.apply_sampled(
+                &self.prep.marker_puppet,
+                original,
+                (&sampled, &w_first),
+                fps,
+            )
+        });
+        // The occluded markers filled from the networks' first reading,
+        // not a second matching solve per frame (that solve is serial
+        // within an occlusion: 2.5-6 ms on sh060).
+        let fill = every_frame(&sampled, w_first, original.frames.len());
+        let w_net = timed(&mut stages.networks, || {
+            self.networks(&track, rows, Fill::Weights(&fill))
+        })?;
+        Ok((track, w_net))
+    }
+
     /// One block: the networks; the rigid re-stabilisation against their
     /// poses, then the networks again on the corrected markers; the
     /// per-frame refinement; then the temporal solve. Returns the weights
@@ -763,33 +812,15 @@ impl Refiner<'_> {
         let rows = jaw_rows(self.jaw, self.model, &original.frames, self.prep)?;
         let (lo, hi) = bounds(self.data.channels(), &self.jaw_idx, &rows, idx.len());
         let mut stages = StageTimes::default();
-        let mut w_net = timed(&mut stages.networks, || {
-            self.networks(&original, &rows, Fill::MatchingSolve)
-        })?;
-        let mut track = original.clone();
         let fps = self.prep.meta.time_codes_per_second;
-        if self.r.restabilise {
-            // The head is fitted to the networks' poses, not to the refined
-            // ones: the refinement has already bent the weights towards the
-            // wandering markers, so a head fitted to its poses finds less of
-            // the wander. Over three seeds the variants' mean MAE went
-            // 0.0306 -> 0.0305 and the held-out six's 0.0310 -> 0.0307 (all
-            // seven shared shots within 0.0005), and one per-frame refinement
-            // is saved. One round: a second moved sh010-sh070's and the
-            // validation variants' MAE by under 0.0005 either way (measured
-            // with the head fitted to the refined poses).
-            check_interrupted()?;
-            track = timed(&mut stages.restabilisation, || {
-                self.restabiliser
-                    .apply(&self.prep.marker_puppet, &original, &w_net, fps)
-            });
-            // The occluded markers filled from the networks' first reading,
-            // not a second matching solve per frame (that solve is serial
-            // within an occlusion: 2.5-6 ms on sh060).
-            w_net = timed(&mut stages.networks, || {
-                self.networks(&track, &rows, Fill::Weights(&w_net))
+        let (track, w_net) = if self.r.restabilise {
+            self.restabilised(&original, &rows, fps, &mut stages)?
+        } else {
+            let w_net = timed(&mut stages.networks, || {
+                self.networks(&original, &rows, Fill::MatchingSolve)
             })?;
-        }
+            (original, w_net)
+        };
         let mut w = timed(&mut stages.refinement, || {
             refine_track(&self.data, &track.x, &w_net, &self.prior, (&lo, &hi))
         });
@@ -850,6 +881,37 @@ impl Refiner<'_> {
     }
 }
 
+/// The frames (indices into `track`) the head is fitted on: enough for 30
+/// fits a second, every frame with a marker missing, and the last.
+fn head_fit_frames(track: &crate::capture::AlignedTrack, fps: f64) -> Vec<usize> {
+    let stride = ((fps / HEAD_FITS_PER_SECOND).floor() as usize).max(1);
+    let n = track.frames.len();
+    (0..n)
+        .filter(|&i| i % stride == 0 || i + 1 == n || track.x[i].iter().any(|p| p.is_none()))
+        .collect()
+}
+
+/// The fewest head fits a second of the re-stabilisation: its smoothing
+/// over [`stabilise::RIGID_SMOOTH_S`] averages 7 or more of them.
+const HEAD_FITS_PER_SECOND: f64 = 30.0;
+
+/// Weights on every frame from weights on the frames `sampled` (ascending):
+/// each frame takes the last sampled frame's at or before it.
+fn every_frame(sampled: &[usize], weights: Vec<Vec<f64>>, frames: usize) -> Vec<Vec<f64>> {
+    if sampled.len() == frames {
+        return weights;
+    }
+    let mut out = Vec::with_capacity(frames);
+    let mut k = 0;
+    for i in 0..frames {
+        while k + 1 < sampled.len() && sampled[k + 1] <= i {
+            k += 1;
+        }
+        out.push(weights[k].clone());
+    }
+    out
+}
+
 /// The refined solve of the frames `want` (indices of the prepared track):
 /// each fixed temporal block holding them solved on its window (its frames
 /// and margins), its own frames kept. A frame's result does not depend on
@@ -899,16 +961,23 @@ fn refined_frames(
         });
         crate::atomic::write_file(path, serde_json::to_string(&doc)?.as_bytes())?;
     }
-    Ok(want
+    let frames: Vec<(usize, (Vec<f64>, MarkerFrame))> = want
         .iter()
         .map(|&i| {
-            let (w, x) = solved.remove(&i).expect("every wanted frame is in a block");
-            FrameSolve {
-                frame: prep.track.frames[i],
-                rmse: residual_rmse(&prep.marker_puppet, &w, &x),
-                markers_used: x.iter().filter(|p| p.is_some()).count(),
-                weights: w,
-            }
+            (
+                i,
+                solved.remove(&i).expect("every wanted frame is in a block"),
+            )
+        })
+        .collect();
+    // Each frame's residual evaluates the puppet: in parallel (2 ms serial on sh060).
+    Ok(frames
+        .into_par_iter()
+        .map(|(i, (w, x))| FrameSolve {
+            frame: prep.track.frames[i],
+            rmse: residual_rmse(&prep.marker_puppet, &w, &x),
+            markers_used: x.iter().filter(|p| p.is_some()).count(),
+            weights: w,
         })
         .collect())
 }
@@ -976,4 +1045,42 @@ fn export_problem(
         },
     });
     crate::atomic::write_file(path, serde_json::to_string(&doc)?.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn track(n: usize, occluded: &[usize]) -> crate::capture::AlignedTrack {
+        crate::capture::AlignedTrack {
+            frames: (0..n).map(|f| 1001.0 + f as f64).collect(),
+            x: (0..n)
+                .map(|f| vec![(!occluded.contains(&f)).then_some([0.0; 3]); 2])
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_head_is_fitted_thirty_times_a_second_and_wherever_a_marker_is_missing() {
+        let t = track(9, &[3]);
+        assert_eq!(head_fit_frames(&t, 60.0), vec![0, 2, 3, 4, 6, 8]);
+        assert_eq!(head_fit_frames(&track(8, &[]), 60.0), vec![0, 2, 4, 6, 7]);
+        assert_eq!(head_fit_frames(&t, 120.0), vec![0, 3, 4, 8]);
+        for fps in [24.0, 30.0, 48.0] {
+            assert_eq!(
+                head_fit_frames(&t, fps),
+                (0..9).collect::<Vec<_>>(),
+                "{fps}"
+            );
+        }
+    }
+
+    #[test]
+    fn sampled_weights_reach_every_frame_from_the_last_sampled_one() {
+        let w = |v: f64| vec![v];
+        let out = every_frame(&[0, 2, 3], vec![w(0.0), w(2.0), w(3.0)], 5);
+        assert_eq!(out, vec![w(0.0), w(0.0), w(2.0), w(3.0), w(3.0)]);
+        let all = vec![w(1.0), w(2.0)];
+        assert_eq!(every_frame(&[0, 1], all.clone(), 2), all);
+    }
 }

@@ -195,8 +195,31 @@ impl Restabiliser {
         weights: &[Vec<f64>],
         fps: f64,
     ) -> AlignedTrack {
-        let targets: Vec<Vec<[f64; 3]>> =
-            weights.iter().map(|w| marker_puppet.evaluate(w)).collect();
+        let sampled: Vec<usize> = (0..track.frames.len()).collect();
+        self.apply_sampled(marker_puppet, track, (&sampled, weights), fps)
+    }
+
+    /// [`apply`](Self::apply) with poses on some frames only: `weights[k]`
+    /// is the pose of frame `sampled[k]` (indices into `track`). Frames
+    /// between take the transform smoothed from the fits around them; the
+    /// wander is slow, so a head fitted 30 times a second loses nothing
+    /// that the smoothing over [`RIGID_SMOOTH_S`] keeps.
+    pub fn apply_sampled(
+        &self,
+        marker_puppet: &Puppet,
+        track: &AlignedTrack,
+        (sampled, weights): (&[usize], &[Vec<f64>]),
+        fps: f64,
+    ) -> AlignedTrack {
+        use rayon::prelude::*;
+        let mut targets: Vec<Option<Vec<[f64; 3]>>> = vec![None; track.frames.len()];
+        let poses: Vec<Vec<[f64; 3]>> = weights
+            .par_iter()
+            .map(|w| marker_puppet.evaluate(w))
+            .collect();
+        for (&f, pose) in sampled.iter().zip(poses) {
+            targets[f] = Some(pose);
+        }
         apply(
             track,
             &fit_track(track, &targets, &self.rigid, fps, &self.fit),
@@ -268,7 +291,7 @@ impl HeadStabiliser {
 
     /// Each frame's transform onto the neutral pose.
     pub fn fit(&self, marker_puppet: &Puppet, track: &AlignedTrack, fps: f64) -> HeadMotion {
-        let targets = vec![marker_puppet.rest.clone(); track.frames.len()];
+        let targets = vec![Some(marker_puppet.rest.clone()); track.frames.len()];
         fit_track(track, &targets, &self.rigid, fps, &self.fit)
     }
 
@@ -283,8 +306,10 @@ impl HeadStabiliser {
         weights: &[Vec<f64>],
         fps: f64,
     ) -> HeadMotion {
-        let targets: Vec<Vec<[f64; 3]>> =
-            weights.iter().map(|w| marker_puppet.evaluate(w)).collect();
+        let targets: Vec<Option<Vec<[f64; 3]>>> = weights
+            .iter()
+            .map(|w| Some(marker_puppet.evaluate(w)))
+            .collect();
         fit_track(track, &targets, &self.rigid, fps, &self.fit)
     }
 
@@ -381,11 +406,11 @@ pub struct RigidFit {
 
 /// Per-frame transforms mapping the track's `rigid` markers onto `targets`
 /// (per frame, per marker of the puppet), fitted robustly and smoothed over
-/// `fit.smooth_s` at `fps`. Frames with fewer than three rigid markers
-/// visible take their neighbours' smoothed transform.
+/// `fit.smooth_s` at `fps`. Frames without a target, or with fewer than
+/// three rigid markers visible, take their neighbours' smoothed transform.
 pub fn fit_track(
     track: &AlignedTrack,
-    targets: &[Vec<[f64; 3]>],
+    targets: &[Option<Vec<[f64; 3]>>],
     rigid: &[usize],
     fps: f64,
     fit: &RigidFit,
@@ -394,9 +419,10 @@ pub fn fit_track(
     let raw: Vec<Option<Rigid>> = (0..track.frames.len())
         .into_par_iter()
         .map(|f| {
+            let target = targets[f].as_ref()?;
             let (a, b): (Vec<[f64; 3]>, Vec<[f64; 3]>) = rigid
                 .iter()
-                .filter_map(|&m| Some((track.x[f][m]?, targets[f][m])))
+                .filter_map(|&m| Some((track.x[f][m]?, target[m])))
                 .unzip();
             (a.len() >= 3).then(|| robust_fit(&a, &b, fit.huber))
         })
