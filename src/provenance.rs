@@ -268,6 +268,8 @@ pub struct Settings {
     pub stabilise: Option<String>,
     /// The up axis a C3D, TRC or Alembic track was read with, when given.
     pub shot_up_axis: Option<String>,
+    /// The markers left out of the shot (`--exclude-markers`), as typed.
+    pub exclude_markers: Option<String>,
     /// Channels a fine-tune moved.
     pub channels: Option<Vec<String>>,
     /// Markers a fine-tune matched on.
@@ -311,6 +313,7 @@ impl Settings {
         put("calibrationFrames", self.calibration_frames.clone());
         put("stabilise", self.stabilise.clone());
         put("shotUpAxis", self.shot_up_axis.clone());
+        put("excludeMarkers", self.exclude_markers.clone());
         put("channels", self.channels.as_ref().map(|c| c.join(",")));
         put("markers", self.markers.as_ref().map(|c| c.join(",")));
         put("smoothness", self.smoothness.map(|f| f.to_string()));
@@ -343,6 +346,7 @@ impl Settings {
                 "calibrationFrames" => s.calibration_frames = Some(t),
                 "stabilise" => s.stabilise = Some(t),
                 "shotUpAxis" => s.shot_up_axis = Some(t),
+                "excludeMarkers" => s.exclude_markers = Some(t),
                 "channels" => s.channels = Some(list(&t)),
                 "markers" => s.markers = Some(list(&t)),
                 "smoothness" if num.is_some() => s.smoothness = num,

@@ -93,6 +93,9 @@ pub fn shot_change(
     if norm(settings.stabilise.as_deref()) != norm(stabilise.as_deref()) {
         reasons.push("stabilisation".into());
     }
+    if norm(settings.exclude_markers.as_deref()) != norm(shot.exclude_markers.as_deref()) {
+        reasons.push("excluded markers".into());
+    }
     if settings.calibration_frames != shot.calibration_frames.as_ref().map(|r| r.text.clone()) {
         reasons.push("calibration frames".into());
     }

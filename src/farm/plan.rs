@@ -126,6 +126,9 @@ fn shot_inputs(seq: &Sequence, shot: &ShotEntry) -> Vec<Arg> {
     if let Some(m) = &shot.rigid_markers {
         v.extend([t("--rigid-markers"), t(m.clone())]);
     }
+    if let Some(m) = &shot.exclude_markers {
+        v.extend([t("--exclude-markers"), t(m.clone())]);
+    }
     if let Some(a) = &shot.shot_up_axis {
         v.extend([t("--shot-up-axis"), t(a.clone())]);
     }

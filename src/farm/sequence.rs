@@ -51,6 +51,8 @@ pub struct ShotEntry {
     pub stabilise: bool,
     /// The markers that carry the head (names and globs); default: the puppet's choice.
     pub rigid_markers: Option<String>,
+    /// Markers (names and globs) left out of the shot (or the day's).
+    pub exclude_markers: Option<String>,
     /// Up axis of a C3D, TRC or Alembic track: "Y" or "Z".
     pub shot_up_axis: Option<String>,
 }
@@ -69,6 +71,9 @@ pub struct DayEntry {
     pub stabilise: bool,
     /// The markers that carry the head.
     pub rigid_markers: Option<String>,
+    /// Markers (names and globs) painted or tracked badly that day, left
+    /// out of its shots.
+    pub exclude_markers: Option<String>,
     /// Up axis of the day's C3D, TRC or Alembic tracks.
     pub shot_up_axis: Option<String>,
 }
@@ -155,6 +160,7 @@ fn take_day(
         }
         shot.stabilise |= day.stabilise;
         shot.rigid_markers = shot.rigid_markers.take().or(day.rigid_markers.clone());
+        shot.exclude_markers = shot.exclude_markers.take().or(day.exclude_markers.clone());
         shot.shot_up_axis = shot.shot_up_axis.take().or(day.shot_up_axis.clone());
     }
     if shot.calibration.is_some() && shot.neutral_frame.is_some() {

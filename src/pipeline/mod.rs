@@ -101,6 +101,7 @@ pub fn alignment_like(opts: ShotOptions, solve_layer: &Path) -> Result<ShotOptio
         frames: opts.frames,
         ignore_unknown_markers: opts.ignore_unknown_markers,
         stabilise: opts.stabilise.or(rec.stabilise.clone()),
+        exclude_markers: opts.exclude_markers.or(rec.exclude_markers.clone()),
         shot_up_axis: opts.shot_up_axis.or(rec.shot_up_axis),
         ..if given {
             ShotOptions {

@@ -27,6 +27,10 @@ pub struct AlignFlags {
     /// Skip track markers that the neutral set does not name instead of failing.
     #[arg(long)]
     pub ignore_unknown_markers: bool,
+    /// Leave these markers (names and globs) out of the whole shot, as if
+    /// occluded on every frame: for a marker painted or tracked badly that day.
+    #[arg(long)]
+    pub exclude_markers: Option<NamePatterns>,
     /// The capture day's neutral calibration take (any track format): its
     /// robust mean is the shot's global neutral anchor (replaces --neutral-frame).
     #[arg(long, conflicts_with = "neutral_frame")]
@@ -77,6 +81,7 @@ impl AlignFlags {
             anchors: self.anchors.clone(),
             anchor_width_mm: Some(self.anchor_width_mm),
             ignore_unknown_markers: self.ignore_unknown_markers,
+            exclude_markers: self.exclude_markers.clone(),
             calibration: self.calibration.clone().map(|take| Calibration {
                 take,
                 frames: self.calibration_frames.clone(),

@@ -67,7 +67,11 @@ pub fn anchor_offsets(
             continue;
         }
         d[m] = super::neighbour_mean(&marker_puppet.rest, &known, m, |k| d[k]);
-        filled.push(names[m].clone());
+        // A marker the shot never shows (left out with --exclude-markers)
+        // needs no offset, so it is not reported at every anchor.
+        if track.x.iter().any(|row| row[m].is_some()) {
+            filled.push(names[m].clone());
+        }
     }
     if !filled.is_empty() {
         log::warn!(

@@ -60,6 +60,9 @@ pub struct ShotOptions {
     pub anchor_width_mm: Option<f64>,
     /// Skip track markers the neutral set does not name instead of failing.
     pub ignore_unknown_markers: bool,
+    /// Markers left out of the whole shot (`--exclude-markers`): read as
+    /// occluded on every frame.
+    pub exclude_markers: Option<NamePatterns>,
     /// Rigid head stabilisation of a world-space track (`--stabilise`).
     pub stabilise: Option<Stabilise>,
     /// The capture day's neutral take (`--calibration`): the global anchor.
@@ -128,6 +131,9 @@ impl ShotOptions {
         }
         if let Some(c) = &self.calibration {
             parts.push(format!("calibration take {}", c.take.display()));
+        }
+        if let Some(p) = &self.exclude_markers {
+            parts.push(format!("markers {p} left out"));
         }
         if !base.is_empty() {
             parts.push(base);
@@ -255,6 +261,15 @@ pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Resul
     let marker_puppet = markers.restrict(&puppet);
     let raw = capture::read_track_as(&inputs.shot, opts.shot_up_axis)?;
     let mut track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
+    if let Some(p) = &opts.exclude_markers {
+        exclude_markers(&mut track, &markers.names, p).with_context(|| {
+            format!(
+                "--exclude-markers {:?} with the neutral markers of {}",
+                p.to_string(),
+                inputs.markers.display()
+            )
+        })?;
+    }
     let head_motion = stabilise_track(
         &mut track,
         (&marker_puppet, &markers.names),
@@ -281,6 +296,7 @@ pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Resul
         .with(|s| {
             s.stabilise = opts.stabilise.as_ref().map(Stabilise::setting);
             s.shot_up_axis = opts.shot_up_axis.map(|a| a.token().to_string());
+            s.exclude_markers = opts.exclude_markers.as_ref().map(|p| p.to_string());
         });
     let meta = LayerMeta {
         time_codes_per_second: raw.time_codes_per_second,
@@ -295,6 +311,36 @@ pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Resul
         provenance,
         head_motion,
     })
+}
+
+/// Removes the markers `patterns` names from every frame of `track`: a
+/// marker painted or tracked badly on a shot is left out of it, as if
+/// occluded throughout (the learned solve's networks see it filled from the
+/// puppet; every fit ignores it). Logs which.
+fn exclude_markers(
+    track: &mut AlignedTrack,
+    names: &[String],
+    patterns: &NamePatterns,
+) -> Result<()> {
+    let excluded = patterns.select(names, "marker")?;
+    if excluded.len() == names.len() {
+        bail!("it leaves no marker to solve on");
+    }
+    for row in &mut track.x {
+        for &m in &excluded {
+            row[m] = None;
+        }
+    }
+    log::info!(
+        "{} marker(s) left out of the shot: {}",
+        excluded.len(),
+        excluded
+            .iter()
+            .map(|&m| names[m].as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
 }
 
 /// The stabiliser `opts` asks for (its rigid markers, or the puppet's).
@@ -506,6 +552,7 @@ pub fn recorded_alignment(layer: &Path) -> Result<Option<ShotOptions>> {
         anchors,
         calibration,
         stabilise: settings.stabilise.as_deref().map(Stabilise::from_setting),
+        exclude_markers: settings.exclude_markers.as_deref().map(NamePatterns::parse),
         shot_up_axis: match settings.shot_up_axis.as_deref() {
             Some("Y") => Some(UpAxis::Y),
             Some("Z") => Some(UpAxis::Z),
@@ -517,6 +564,7 @@ pub fn recorded_alignment(layer: &Path) -> Result<Option<ShotOptions>> {
         || opts.neutral_frame.is_some()
         || opts.calibration.is_some()
         || opts.stabilise.is_some()
+        || opts.exclude_markers.is_some()
         || opts.shot_up_axis.is_some();
     Ok(any.then_some(opts))
 }

@@ -632,6 +632,23 @@ day = "d1"
     let night = dir.path().join("night");
     let err = String::from_utf8_lossy(&bundle(&seq, &night, Some(&job)).stderr).to_string();
     assert!(err.contains("nothing changed"), "{err}");
+    // A marker left out that day: the shot is re-solved without it.
+    let text = std::fs::read_to_string(&seq).unwrap();
+    let day = "stabilise = true\n";
+    std::fs::write(
+        &seq,
+        text.replace(day, "stabilise = true\nexclude_markers = \"lipL_01\"\n"),
+    )
+    .unwrap();
+    let excluded = dir.path().join("excluded");
+    let err = bundle_ok(&seq, &excluded, Some(&job));
+    assert!(err.contains("excluded markers"), "{err}");
+    let template = std::fs::read_to_string(excluded.join("template.yaml")).unwrap();
+    assert!(
+        template.contains("--exclude-markers") && template.contains("lipL_01"),
+        "{template}"
+    );
+    std::fs::write(&seq, text).unwrap();
     // A new take that day: the shot is re-solved.
     std::fs::remove_file(&take).unwrap();
     c3dref(&[

@@ -471,3 +471,77 @@ fn qp_priors_match_a_reference_qp_solver_one_by_one_and_together() {
         );
     }
 }
+
+#[test]
+fn an_excluded_marker_is_left_out_of_the_solve_and_of_what_reads_it_later() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    // lipL_01 comes loose after the tenth frame: 4 mm off, out and down.
+    let loose = d.join("loose.usda");
+    usdref(&[
+        "transform-shot",
+        s(&d.join("shot/markers.usda")),
+        s(&loose),
+        "slip:lipL_01",
+    ]);
+    let align = ["--neutral-frame", "1001"];
+    let (clean, _) = solve(d, &d.join("shot/markers.usda"), "clean.usda", &align);
+    let (bad, _) = solve(d, &loose, "bad.usda", &align);
+    let left_out = ["--neutral-frame", "1001", "--exclude-markers", "lipL_01"];
+    let (fixed, err) = solve(d, &loose, "fixed.usda", &left_out);
+    assert!(
+        err.contains("1 marker(s) left out of the shot: lipL_01"),
+        "{err}"
+    );
+    let truth = d.join("shot/truth_weights.usda");
+    let fit = |layer: &Path| {
+        let c = compare(layer, &truth);
+        (
+            c["mae"].as_f64().unwrap(),
+            c["marker_rmse_mm"].as_f64().unwrap(),
+        )
+    };
+    let ((m_clean, _), (m_bad, r_bad), (m_fixed, r_fixed)) = (fit(&clean), fit(&bad), fit(&fixed));
+    assert!(
+        m_bad > m_clean + 0.005,
+        "the loose marker did not hurt: {m_bad} vs {m_clean}"
+    );
+    assert!(
+        m_fixed < m_clean + 0.004,
+        "leaving it out did not recover the solve: {m_fixed} vs {m_clean} (loose {m_bad})"
+    );
+    // `fdls compare` aligns as the layer recorded, so it leaves the marker out too.
+    assert!(
+        r_fixed < 0.5 && r_bad > 0.6,
+        "marker RMSE {r_fixed} vs {r_bad}"
+    );
+    let settings = json(&usdref(&["settings", s(&fixed)]));
+    assert_eq!(settings["excludeMarkers"], "lipL_01", "{settings}");
+    // A pattern that matches no marker is refused, naming the flag and the file.
+    fdls_fails(
+        &[
+            "solve",
+            "--method",
+            "qp",
+            "--puppet",
+            s(&d.join("puppet.usda")),
+            "--markers",
+            s(&d.join("markers_neutral.usda")),
+            "--shot",
+            s(&loose),
+            "--neutral-frame",
+            "1001",
+            "--exclude-markers",
+            "lipX*",
+            "--out",
+            s(&d.join("x.usda")),
+        ],
+        &[
+            "--exclude-markers",
+            "\"lipX*\"",
+            "markers_neutral.usda",
+            "matches none",
+        ],
+    );
+}

@@ -132,7 +132,8 @@ def transform_shot(src, dst, mode):
     """Variants of a Points shot: `mm` (millimetres), `fps48` (48 fps, frames
     renumbered from 2001), `nan` (one NaN), `rename` (one unknown marker name),
     `empty` (no samples), `dupname` (two markers with one name), `huge` (one
-    marker at 3e38)."""
+    marker at 3e38), `slip:NAME` (marker NAME slid 0.3 units out and 0.3
+    down from the tenth sample on: a marker that came loose)."""
     layer = Sdf.Layer.FindOrOpen(src)
     stage = Usd.Stage.Open(layer)
     pts_prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Points))
@@ -154,6 +155,7 @@ def transform_shot(src, dst, mode):
         nm[4] = nm[3]
     na = p.GetPrim().CreateAttribute("markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform)
     na.Set(nm)
+    slipped = nm.index(mode[5:]) if mode.startswith("slip:") else None
     scale = 10.0 if mode == "mm" else 1.0
     UsdGeom.SetStageMetersPerUnit(out, mpu / scale)
     new_times = []
@@ -165,6 +167,9 @@ def transform_shot(src, dst, mode):
                 v[2] = Gf.Vec3f(float("nan"), 0, 0)
             if mode == "huge" and i == 5:
                 v[2] = Gf.Vec3f(3e38, 0, 0)
+            if mode.startswith("slip:") and i >= 10 and slipped in list(ids.Get(t)):
+                k = list(ids.Get(t)).index(slipped)
+                v[k] = Gf.Vec3f(v[k][0] + 0.3, v[k][1] - 0.3, v[k][2])
             p.GetPointsAttr().Set(v, nt)
             p.GetIdsAttr().Set(ids.Get(t), nt)
             new_times.append(nt)
@@ -173,6 +178,12 @@ def transform_shot(src, dst, mode):
         out.SetStartTimeCode(new_times[0])
         out.SetEndTimeCode(new_times[-1])
     out.GetRootLayer().Save()
+
+
+def solve_settings(layer):
+    """The settings an fdls layer recorded (customLayerData fdls.settings)."""
+    lay = Sdf.Layer.FindOrOpen(layer)
+    print(json.dumps(dict(lay.customLayerData["fdls"]["settings"])))
 
 
 def write_bad_puppet(dst, mode):
@@ -337,6 +348,7 @@ if __name__ == "__main__":
         "read-composed": read_composed,
         "times": times,
         "transform-shot": transform_shot,
+        "settings": solve_settings,
         "bad-puppet": write_bad_puppet,
         "scipy-check": scipy_check,
         "edit-puppet": edit_puppet,
