@@ -3,23 +3,31 @@
 use crate::util::*;
 use std::path::Path;
 
-fn solve(dir: &Path, shot: &Path, out: &str, extra: &[&str]) -> (std::path::PathBuf, String) {
-    let out = dir.join(out);
-    let mut args = vec![
+/// The matching solve's arguments for the sample's rig in `dir`.
+fn qp_args(dir: &Path, shot: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args: Vec<String> = [
         "solve",
         "--method",
         "qp",
         "--puppet",
-        s(&dir.join("puppet.usda")).to_owned().leak(),
+        s(&dir.join("puppet.usda")),
         "--markers",
-        s(&dir.join("markers_neutral.usda")).to_owned().leak(),
+        s(&dir.join("markers_neutral.usda")),
         "--shot",
-        s(shot).to_owned().leak(),
+        s(shot),
         "--out",
-        s(&out).to_owned().leak(),
-    ];
-    args.extend_from_slice(extra);
-    let o = fdls(&args);
+        s(out),
+    ]
+    .map(str::to_string)
+    .into();
+    args.extend(extra.iter().map(|a| a.to_string()));
+    args
+}
+
+fn solve(dir: &Path, shot: &Path, out: &str, extra: &[&str]) -> (std::path::PathBuf, String) {
+    let out = dir.join(out);
+    let args = qp_args(dir, shot, &out, extra);
+    let o = fdls(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(o.status.success(), "solve failed:\n{err}");
     (out, err)
@@ -519,24 +527,14 @@ fn an_excluded_marker_is_left_out_of_the_solve_and_of_what_reads_it_later() {
     let settings = json(&usdref(&["settings", s(&fixed)]));
     assert_eq!(settings["excludeMarkers"], "lipL_01", "{settings}");
     // A pattern that matches no marker is refused, naming the flag and the file.
+    let refused = qp_args(
+        d,
+        &loose,
+        &d.join("x.usda"),
+        &["--exclude-markers", "lipX*"],
+    );
     fdls_fails(
-        &[
-            "solve",
-            "--method",
-            "qp",
-            "--puppet",
-            s(&d.join("puppet.usda")),
-            "--markers",
-            s(&d.join("markers_neutral.usda")),
-            "--shot",
-            s(&loose),
-            "--neutral-frame",
-            "1001",
-            "--exclude-markers",
-            "lipX*",
-            "--out",
-            s(&d.join("x.usda")),
-        ],
+        &refused.iter().map(String::as_str).collect::<Vec<_>>(),
         &[
             "--exclude-markers",
             "\"lipX*\"",
