@@ -211,14 +211,9 @@ impl Restabiliser {
         (sampled, weights): (&[usize], &[Vec<f64>]),
         fps: f64,
     ) -> AlignedTrack {
-        use rayon::prelude::*;
         let mut targets: Vec<Option<Vec<[f64; 3]>>> = vec![None; track.frames.len()];
-        let poses: Vec<Vec<[f64; 3]>> = weights
-            .par_iter()
-            .map(|w| marker_puppet.evaluate(w))
-            .collect();
-        for (&f, pose) in sampled.iter().zip(poses) {
-            targets[f] = Some(pose);
+        for (&f, pose) in sampled.iter().zip(pose_targets(marker_puppet, weights)) {
+            targets[f] = pose;
         }
         apply(
             track,
@@ -306,10 +301,7 @@ impl HeadStabiliser {
         weights: &[Vec<f64>],
         fps: f64,
     ) -> HeadMotion {
-        let targets: Vec<Option<Vec<[f64; 3]>>> = weights
-            .iter()
-            .map(|w| Some(marker_puppet.evaluate(w)))
-            .collect();
+        let targets = pose_targets(marker_puppet, weights);
         fit_track(track, &targets, &self.rigid, fps, &self.fit)
     }
 
@@ -402,6 +394,16 @@ pub struct RigidFit {
     pub smooth_s: f64,
     /// Huber threshold of the robust fit, puppet units.
     pub huber: f64,
+}
+
+/// The puppet's markers at each of the poses `weights`, as [`fit_track`]'s
+/// targets (evaluated in parallel: a pose per frame).
+fn pose_targets(marker_puppet: &Puppet, weights: &[Vec<f64>]) -> Vec<Option<Vec<[f64; 3]>>> {
+    use rayon::prelude::*;
+    weights
+        .par_iter()
+        .map(|w| Some(marker_puppet.evaluate(w)))
+        .collect()
 }
 
 /// Per-frame transforms mapping the track's `rigid` markers onto `targets`
