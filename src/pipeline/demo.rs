@@ -14,7 +14,7 @@ use crate::layers;
 use crate::report;
 use crate::rig::animation::{read_weight_layer, WeightAnimation};
 use crate::sample::{self, SampleFiles};
-use crate::solve::shot::{ShotInputs, ShotOptions};
+use crate::solve::shot::{ShotInputs, ShotOptions, Stabilise};
 
 /// `fdls sample`: the files written.
 #[derive(Debug, Clone, Serialize)]
@@ -193,8 +193,11 @@ pub fn run(dir: &Path) -> Result<DemoOutcome> {
             markers: files.markers.clone(),
             shot: files.shot.clone(),
         },
+        // The matching solve at its best: the head refitted to its poses,
+        // as the learned solve's re-stabilisation does by default.
         opts: ShotOptions {
             neutral_frame: Some(sample::FIRST_FRAME),
+            stabilise: Some(Stabilise::default()),
             ..Default::default()
         },
         method: SolveMethod::qp(),
@@ -205,11 +208,13 @@ pub fn run(dir: &Path) -> Result<DemoOutcome> {
     let qp = solve_shot(&req)?;
     write_solve(&qp, &req.out)?;
     let mut solves = vec![accuracy(
-        "matching solve (qp, aligned on the first frame)",
+        "matching solve (qp --stabilise, aligned on the first frame)",
         &qp,
         &truth,
         &req.out,
     )?];
+    // The learned solve as `fdls solve --model` runs it, with no flags.
+    req.opts.stabilise = None;
     let model_dir = dir.join("model");
     let (model, _, _, train_seconds) = train_model(&demo_training(&files, &model_dir))?;
     // The networks' output alone, then the default: refined on the markers and over time.

@@ -2,9 +2,11 @@
 //! a true in-between on `jawOpen`, one fdls corrective), its painted neutral
 //! markers, a ROM, and a shot with known truth, all written by fdls itself.
 //!
-//! The shot behaves like a capture, not like the puppet: the paint mask sits
-//! slightly off the puppet's markers, every marker jitters, and one lip marker
-//! is occluded for a few frames. `fdls demo` solves it.
+//! The shot behaves like a capture, not like the puppet: the actor does each
+//! expression a little stronger or weaker, the paint mask sits slightly off
+//! the puppet's markers, every marker jitters, the stabilisation leaves a
+//! slow rigid wander, and one lip marker is occluded for a few frames.
+//! `fdls demo` solves it.
 //!
 //! One module per file: `face` (the procedural geometry), `puppet`,
 //! `markers`, `shot` (the track, truth and ROM) and `sequence`.

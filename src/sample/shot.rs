@@ -1,6 +1,8 @@
-//! The sample shot: the puppet driven by the truth animation, seen through
-//! a shifted mask with tracking jitter and an occlusion; plus the truth
-//! layer and a ROM animation to train on.
+//! The sample shot: an actor performing the truth animation, seen as a
+//! capture sees it (every expression a little stronger or weaker than the
+//! puppet's, a shifted mask, tracking jitter, a stabilisation that leaves a
+//! slow rigid wander, an occlusion); plus the truth layer and a ROM
+//! animation to train on.
 
 use std::f64::consts::PI;
 
@@ -35,11 +37,23 @@ pub(super) fn write_shot(
             ]
         })
         .collect();
+    // The actor's own strength of each expression (the truth is what they
+    // performed; the markers show how their face does it).
+    let strength: Vec<f64> = names
+        .iter()
+        .map(|_| 1.0 + 0.12 * (2.0 * rng.next() - 1.0))
+        .collect();
+    let wander = Wander::new(&mut rng);
     let occluded = |name: &str, f: usize| name == "lipL_02" && (50..56).contains(&f);
     let mut pts_samples = Vec::new();
     let mut id_samples = Vec::new();
     for (f, w) in truth.iter().enumerate() {
-        let g = puppet.evaluate(w);
+        let acted: Vec<f64> = w
+            .iter()
+            .zip(&strength)
+            .map(|(w, s)| (w * s).min(1.0))
+            .collect();
+        let g = puppet.evaluate(&acted);
         let t = FIRST_FRAME + f as f64;
         let mut pts = Vec::new();
         let mut ids = Vec::new();
@@ -47,8 +61,9 @@ pub(super) fn write_shot(
             if occluded(&marker_names[mi], f) {
                 continue;
             }
-            let jitter = 0.015;
-            pts.push([0, 1, 2].map(|c| g[k][c] + mask_shift[mi][c] + jitter * rng.normal()));
+            let jitter = tracking_jitter(&marker_names[mi]);
+            let p = [0, 1, 2].map(|c| g[k][c] + mask_shift[mi][c] + jitter * rng.normal());
+            pts.push(wander.apply(f as f64 / FPS, p));
             ids.push(mi as i64);
         }
         pts_samples.push((t, usdio::point3f_vec(&pts)));
@@ -65,6 +80,43 @@ pub(super) fn write_shot(
     s.attr_samples("/Shot/Markers", tokens::POINTS, "point3f[]", pts_samples)?;
     s.attr_samples("/Shot/Markers", tokens::IDS, "int64[]", id_samples)?;
     s.write(&files.shot)
+}
+
+/// A head-mounted camera's tracking jitter (cm) by where the marker sits:
+/// least on the forehead and nose, most on the lips, chin and jaw line.
+fn tracking_jitter(marker: &str) -> f64 {
+    if marker.starts_with("forehead") || marker.starts_with("nose") || marker.starts_with("brow") {
+        0.015
+    } else if marker.starts_with("lip") || marker.starts_with("chin") || marker.starts_with("jaw") {
+        0.04
+    } else {
+        0.025
+    }
+}
+
+/// What a stabilisation leaves: a slow rigid wander of the head (up to
+/// about 0.3° and 0.5 mm) about a point behind the face.
+struct Wander {
+    phase: [f64; 6],
+    hz: [f64; 6],
+}
+
+impl Wander {
+    fn new(rng: &mut Lcg) -> Wander {
+        Wander {
+            phase: [0.0; 6].map(|_| 2.0 * PI * rng.next()),
+            hz: [0.0; 6].map(|_| 0.1 + 0.3 * rng.next()),
+        }
+    }
+
+    fn apply(&self, t: f64, p: [f64; 3]) -> [f64; 3] {
+        let s = |i: usize| (2.0 * PI * self.hz[i] * t + self.phase[i]).sin();
+        let [ax, ay, az] = [0, 1, 2].map(|i| 0.3f64.to_radians() * s(i));
+        let r = nalgebra::Rotation3::from_euler_angles(ax, ay, az);
+        let centre = nalgebra::Vector3::new(0.0, 3.0, 0.0);
+        let q = r * (nalgebra::Vector3::from(p) - centre) + centre;
+        [0, 1, 2].map(|i| q[i] + 0.05 * s(3 + i) / 3f64.sqrt())
+    }
 }
 
 /// Writes the ROM and the truth weights.

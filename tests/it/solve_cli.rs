@@ -48,9 +48,17 @@ fn demo_solves_the_sample_and_reports_accuracy() {
         3,
         "the matching, the raw and the refined learned solve report: {out}"
     );
-    assert!(maes[0] < 0.04, "demo matching MAE {}", maes[0]);
+    assert!(maes[0] < 0.05, "demo matching MAE {}", maes[0]);
     assert!(maes[1] < 0.08, "demo raw learned MAE {}", maes[1]);
     assert!(maes[2] < maes[1], "the refinement did not help: {out}");
+    // On a capture-like shot the default learned solve beats the matching
+    // solve (re-stabilised too), and its curves are far smoother.
+    let jitter = |i: usize| out["solves"][i]["jitter"].as_f64().unwrap();
+    assert!(
+        maes[2] < maes[0],
+        "the learned solve lost to the matching solve: {out}"
+    );
+    assert!(jitter(2) < jitter(0) / 4.0, "{out}");
     assert_eq!(out["regions"], 6, "{out}");
     // Without --json the same figures are printed for people.
     let text = fdls_ok(&["demo", "--out", s(&dir.path().join("d"))]);
@@ -69,7 +77,13 @@ fn layer_and_stage_read_back_in_usd_core() {
         d,
         &d.join("shot/markers.usda"),
         "shot/solve.usda",
-        &["--neutral-frame", "1001", "--stage", s(&stage)],
+        &[
+            "--neutral-frame",
+            "1001",
+            "--stabilise",
+            "--stage",
+            s(&stage),
+        ],
     );
     let frames: Vec<f64> = (1001..=1120).map(|f| f as f64).collect();
     let expect = serde_json::json!({
@@ -90,7 +104,7 @@ fn layer_and_stage_read_back_in_usd_core() {
     let mae = compare(&layer, &d.join("shot/truth_weights.usda"))["mae"]
         .as_f64()
         .unwrap();
-    assert!(mae < 0.04, "MAE {mae}");
+    assert!(mae < 0.05, "MAE {mae}");
 }
 
 #[test]
@@ -493,11 +507,30 @@ fn an_excluded_marker_is_left_out_of_the_solve_and_of_what_reads_it_later() {
         s(&loose),
         "slip:lipL_01",
     ]);
-    let align = ["--neutral-frame", "1001"];
-    let (clean, _) = solve(d, &d.join("shot/markers.usda"), "clean.usda", &align);
-    let (bad, _) = solve(d, &loose, "bad.usda", &align);
-    let left_out = ["--neutral-frame", "1001", "--exclude-markers", "lipL_01"];
-    let (fixed, err) = solve(d, &loose, "fixed.usda", &left_out);
+    // The default learned solve, as a user runs it on a shot.
+    let model = train_sample_seeded(d, "m", "1");
+    let solve = |shot: &Path, out: &str, extra: &[&str]| -> (std::path::PathBuf, String) {
+        let out = d.join(out);
+        let mut args = vec![
+            "solve",
+            "--model",
+            s(&model),
+            "--shot",
+            s(shot),
+            "--neutral-frame",
+            "1001",
+            "--out",
+            s(&out),
+        ];
+        args.extend(extra);
+        let o = fdls(&args);
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(o.status.success(), "solve failed:\n{err}");
+        (out, err)
+    };
+    let (clean, _) = solve(&d.join("shot/markers.usda"), "clean.usda", &[]);
+    let (bad, _) = solve(&loose, "bad.usda", &[]);
+    let (fixed, err) = solve(&loose, "fixed.usda", &["--exclude-markers", "lipL_01"]);
     assert!(
         err.contains("1 marker(s) left out of the shot: lipL_01"),
         "{err}"
@@ -510,19 +543,20 @@ fn an_excluded_marker_is_left_out_of_the_solve_and_of_what_reads_it_later() {
             c["marker_rmse_mm"].as_f64().unwrap(),
         )
     };
-    let ((m_clean, _), (m_bad, r_bad), (m_fixed, r_fixed)) = (fit(&clean), fit(&bad), fit(&fixed));
+    let ((m_clean, r_clean), (m_bad, r_bad), (m_fixed, r_fixed)) =
+        (fit(&clean), fit(&bad), fit(&fixed));
     assert!(
-        m_bad > m_clean + 0.005,
+        m_bad > m_clean + 0.003,
         "the loose marker did not hurt: {m_bad} vs {m_clean}"
     );
     assert!(
-        m_fixed < m_clean + 0.004,
-        "leaving it out did not recover the solve: {m_fixed} vs {m_clean} (loose {m_bad})"
+        m_fixed < m_bad - 0.0015,
+        "leaving it out did not help: {m_fixed} vs {m_bad} (clean {m_clean})"
     );
     // `fdls compare` aligns as the layer recorded, so it leaves the marker out too.
     assert!(
-        r_fixed < 0.5 && r_bad > 0.6,
-        "marker RMSE {r_fixed} vs {r_bad}"
+        r_fixed < r_clean + 0.03 && r_bad > r_clean + 0.1,
+        "marker RMSE {r_fixed} left out, {r_bad} loose, {r_clean} clean"
     );
     let settings = json(&usdref(&["settings", s(&fixed)]));
     assert_eq!(settings["excludeMarkers"], "lipL_01", "{settings}");

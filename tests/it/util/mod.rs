@@ -220,8 +220,6 @@ pub fn compare(solve: &Path, truth: &Path) -> serde_json::Value {
     ]))
 }
 
-/// The matching solve of an ICT shot (`shots/SHOT/FILE`) aligned on `frame`;
-/// asserts success and returns stderr (which reports the marker RMSE).
 /// Trains a model on the sample in `d` (written by [`sample`]) into `d/out`.
 pub fn train_sample_seeded(d: &Path, out: &str, seed: &str) -> std::path::PathBuf {
     let m = d.join(out);
