@@ -148,7 +148,7 @@ pub const DEFAULT_SMOOTH_MS: f64 = 230.0;
 /// 0.0303 and the held-out six's 0.0307 -> 0.0305 over three seeds
 /// (blink-peak error 0.229 -> 0.221). On the procedural sample puppet
 /// (`fdls sample`), whose lid markers see the blink clearly, the same
-/// setting cost 0.0313 -> 0.0325 and blink-peak error 0.062 -> 0.080.
+/// setting cost 0.0373 -> 0.0382 and blink-peak error 0.055 -> 0.070.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChannelPrior {
     /// The channels (comma-separated names and globs).
