@@ -69,6 +69,15 @@ impl std::fmt::Display for NamePatterns {
     }
 }
 
+/// The names at `indices`, comma-separated (for messages and logs).
+pub fn listed(names: &[String], indices: &[usize]) -> String {
+    indices
+        .iter()
+        .map(|&i| names[i].as_str())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// Whether `name` matches the glob `pattern` (`*` any run, `?` one character).
 pub fn glob_match(pattern: &str, name: &str) -> bool {
     fn go(p: &[u8], s: &[u8]) -> bool {

@@ -12,7 +12,7 @@ use anyhow::{bail, Context, Result};
 use super::align;
 use super::stabilise::{self, HeadMotion, HeadStabiliser};
 use crate::base::frames::FrameRange;
-use crate::base::names::NamePatterns;
+use crate::base::names::{listed, NamePatterns};
 use crate::base::units::UpAxis;
 use crate::capture::anchors::{Anchor, AnchorSet};
 use crate::capture::{self, AlignedTrack};
@@ -334,11 +334,7 @@ fn exclude_markers(
     log::info!(
         "{} marker(s) left out of the shot: {}",
         excluded.len(),
-        excluded
-            .iter()
-            .map(|&m| names[m].as_str())
-            .collect::<Vec<_>>()
-            .join(", ")
+        listed(names, &excluded)
     );
     Ok(())
 }

@@ -20,7 +20,7 @@
 use anyhow::{bail, Result};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
-use crate::base::names::NamePatterns;
+use crate::base::names::{listed, NamePatterns};
 use crate::capture::AlignedTrack;
 use crate::rig::Puppet;
 
@@ -260,11 +260,7 @@ impl HeadStabiliser {
             bail!(
                 "stabilisation needs at least 3 rigid markers; {} chosen ({})",
                 rigid.len(),
-                rigid
-                    .iter()
-                    .map(|&m| marker_names[m].as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                listed(marker_names, &rigid)
             );
         }
         Ok(HeadStabiliser {

@@ -27,10 +27,16 @@ fn qp_args(dir: &Path, shot: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
 fn solve(dir: &Path, shot: &Path, out: &str, extra: &[&str]) -> (std::path::PathBuf, String) {
     let out = dir.join(out);
     let args = qp_args(dir, shot, &out, extra);
-    let o = fdls(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let err = solved(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    (out, err)
+}
+
+/// Runs an `fdls solve` command line, asserts it succeeded; its stderr.
+fn solved(args: &[&str]) -> String {
+    let o = fdls(args);
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(o.status.success(), "solve failed:\n{err}");
-    (out, err)
+    err
 }
 
 #[test]
@@ -523,9 +529,7 @@ fn an_excluded_marker_is_left_out_of_the_solve_and_of_what_reads_it_later() {
             s(&out),
         ];
         args.extend(extra);
-        let o = fdls(&args);
-        let err = String::from_utf8_lossy(&o.stderr).into_owned();
-        assert!(o.status.success(), "solve failed:\n{err}");
+        let err = solved(&args);
         (out, err)
     };
     let (clean, _) = solve(&d.join("shot/markers.usda"), "clean.usda", &[]);
