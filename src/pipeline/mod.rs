@@ -9,12 +9,13 @@
 //! - development: [`train`] (and [`noise`], the augmentation's jitter model);
 //! - operation: [`solve`] (raw solve, alignment, matching), [`finetune`];
 //! - output: [`stage`], [`merge`], [`retarget`], [`anchor`];
-//! - checking: [`qc`], [`compare`], [`inspect`];
+//! - checking: [`qc`], [`compare`], [`inspect`], [`coverage`];
 //! - the farm: [`bundle`]; the sample: [`demo`].
 
 pub mod anchor;
 pub mod bundle;
 pub mod compare;
+pub mod coverage;
 pub mod demo;
 pub mod finetune;
 pub mod inspect;

@@ -8,11 +8,13 @@
 //!   plus correctives.
 //! - [`markers`] attaches neutral markers to the surface, giving a puppet whose
 //!   points *are* the puppet-snapped markers.
+//! - [`coverage`] says how well those markers determine each channel.
 //!
 //! Reading the rig is kept apart from evaluating it, as UsdSkel separates
 //! schema prims from its queries.
 
 pub mod animation;
+pub mod coverage;
 pub mod eval;
 pub mod markers;
 pub mod read;

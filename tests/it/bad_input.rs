@@ -143,6 +143,52 @@ fn shot_problems() {
 }
 
 #[test]
+fn coverage_refuses_bad_layouts_naming_the_file_or_flag() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (p, m) = (d.join("puppet.usda"), d.join("markers_neutral.usda"));
+    let args = |extra: &[&'static str]| -> Vec<String> {
+        let mut v: Vec<String> = ["rig", "coverage", "--puppet", s(&p), "--markers", s(&m)]
+            .iter()
+            .map(|a| a.to_string())
+            .collect();
+        v.extend(extra.iter().map(|a| a.to_string()));
+        v
+    };
+    let run = |extra: &[&'static str], needles: &[&str]| {
+        let a = args(extra);
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        fdls_fails(&a, needles);
+    };
+    run(
+        &["--exclude-markers", "lipX*"],
+        &[
+            "--exclude-markers",
+            "markers_neutral.usda",
+            "\"lipX*\" matches none",
+        ],
+    );
+    run(
+        &["--exclude-markers", "*"],
+        &["leaves none", "markers_neutral.usda"],
+    );
+    run(&["--marker-error-mm", "0"], &["--marker-error-mm"]);
+    run(&["--marker-error-mm", "NaN"], &["--marker-error-mm"]);
+    fdls_fails(
+        &[
+            "rig",
+            "coverage",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&d.join("nope.usda")),
+        ],
+        &["nope.usda"],
+    );
+}
+
+#[test]
 fn output_problems() {
     let dir = tmp();
     let d = dir.path();

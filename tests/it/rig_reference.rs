@@ -98,3 +98,116 @@ fn ict_puppet_matches_usdskel() {
         assert!(d < 1e-5, "max difference {d} to UsdSkel");
     }
 }
+
+/// `fdls rig coverage` of the sample against numpy on UsdSkel's own chords:
+/// every channel's posterior sd and every listed pair's correlation, with
+/// the whole layout and with the marker that sees most of a blink left out.
+#[test]
+fn coverage_matches_usdskel_chords_and_losing_a_marker_costs_its_channels() {
+    let dir = tmp();
+    sample(dir.path());
+    let (puppet, markers) = (
+        dir.path().join("puppet.usda"),
+        dir.path().join("markers_neutral.usda"),
+    );
+    let check = |exclude: &str| -> serde_json::Value {
+        let mut args = vec![
+            "rig",
+            "coverage",
+            "--puppet",
+            s(&puppet),
+            "--markers",
+            s(&markers),
+            "--marker-error-mm",
+            "0.8",
+            "--pairs",
+            "1000",
+        ];
+        if !exclude.is_empty() {
+            args.extend(["--exclude-markers", exclude]);
+        }
+        let ours = fdls_json(&args);
+        let theirs_path = dir.path().join("coverage_ref.json");
+        usdref(&[
+            "coverage",
+            s(&puppet),
+            s(&markers),
+            "0.8",
+            s(&theirs_path),
+            exclude,
+        ]);
+        let theirs = json(&std::fs::read_to_string(&theirs_path).unwrap());
+        let names: Vec<&str> = theirs["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|n| n.as_str().unwrap())
+            .collect();
+        let at = |n: &str| names.iter().position(|m| *m == n).unwrap();
+        let channels = ours["channels"].as_array().unwrap();
+        assert_eq!(channels.len(), names.len());
+        let mut last = f64::INFINITY;
+        for c in channels {
+            let sd = c["sd"].as_f64().unwrap();
+            let want = theirs["sd"][at(c["name"].as_str().unwrap())]
+                .as_f64()
+                .unwrap();
+            assert!(
+                (sd - want).abs() < 1e-5 * want.max(1e-3),
+                "{c}: numpy says {want}"
+            );
+            assert!(sd <= last, "channels are listed least determined first");
+            last = sd;
+        }
+        for (key, negative) in [("alike", true), ("opposed", false)] {
+            let pairs = ours[key].as_array().unwrap();
+            for p in pairs {
+                let r = p["correlation"].as_f64().unwrap();
+                let want = theirs["correlation"][at(p["a"].as_str().unwrap())]
+                    [at(p["b"].as_str().unwrap())]
+                .as_f64()
+                .unwrap();
+                assert!((r - want).abs() < 1e-5, "{p}: numpy says {want}");
+                assert_eq!(r < 0.0, negative, "{key}: {p}");
+            }
+        }
+        let mut ours = ours;
+        ours["reference_most_moved"] = theirs["most_moved"].clone();
+        ours
+    };
+    let whole = check("");
+    let sd_of = |o: &serde_json::Value, n: &str| -> f64 {
+        o["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == n)
+            .unwrap()["sd"]
+            .as_f64()
+            .unwrap()
+    };
+    // The sample's jaw left and right undo each other: only their difference is seen.
+    assert_eq!(whole["opposed"][0]["a"], "jawLeft");
+    assert!(whole["opposed"][0]["correlation"].as_f64().unwrap() > 0.99);
+    // Without the marker eyeBlink_L moves most (numpy's pick) the blink is
+    // pinned far less well, and no channel better.
+    let marker = whole["reference_most_moved"]["eyeBlink_L"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let without = check(&marker);
+    assert_eq!(without["markers_excluded"][0], marker.as_str());
+    assert!(
+        sd_of(&without, "eyeBlink_L") > 1.2 * sd_of(&whole, "eyeBlink_L"),
+        "leaving out {marker}: {} -> {}",
+        sd_of(&whole, "eyeBlink_L"),
+        sd_of(&without, "eyeBlink_L")
+    );
+    for c in whole["channels"].as_array().unwrap() {
+        let n = c["name"].as_str().unwrap();
+        assert!(
+            sd_of(&without, n) >= sd_of(&whole, n) - 1e-12,
+            "{n} got better without {marker}"
+        );
+    }
+}

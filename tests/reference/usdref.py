@@ -339,6 +339,55 @@ def scipy_lbfgsb_bench(problem_json, repeats="3"):
                       "mean_gap": float(np.mean(gaps)), "worst_gap": float(np.max(gaps))}))
 
 
+def coverage(puppet, markers, marker_error_mm, out_json, exclude=""):
+    """How well neutral markers sitting on mesh points determine each
+    channel: the posterior (BᵀB/s² + I)⁻¹ of the chords g(e_c) − rest that
+    UsdSkel's BlendShapeQuery gives at those points, with numpy."""
+    import numpy as np
+
+    stage = Usd.Stage.Open(puppet)
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    meshes, channels = [], []
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            names = UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get() or []
+            meshes.append((prim, list(names)))
+            channels += [n for n in names if n not in channels]
+    rest = np.concatenate([np.array(UsdGeom.Mesh(p).GetPointsAttr().Get(), dtype=float) for p, _ in meshes])
+
+    def deformed(channel):
+        out = []
+        for prim, names in meshes:
+            pts = Vt.Vec3fArray(UsdGeom.Mesh(prim).GetPointsAttr().Get())
+            if channel in names:
+                query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
+                w = Vt.FloatArray([1.0 if n == channel else 0.0 for n in names])
+                ssw, bsi, ssi = query.ComputeSubShapeWeights(w)
+                assert query.ComputeDeformedPoints(
+                    ssw, bsi, ssi, query.ComputeBlendShapePointIndices(), query.ComputeSubShapePointOffsets(), pts)
+            out.append(np.array(pts, dtype=float))
+        return np.concatenate(out)
+
+    mstage = Usd.Stage.Open(markers)
+    points = next(p for p in mstage.Traverse() if p.IsA(UsdGeom.Points))
+    names = list(points.GetAttribute("markerNames").Get())
+    pos = np.array(UsdGeom.Points(points).GetPointsAttr().Get(), dtype=float)
+    pos *= UsdGeom.GetStageMetersPerUnit(mstage) / mpu
+    at = [int(np.argmin(((rest - p) ** 2).sum(1))) for p in pos]
+    assert max(np.sqrt(((rest[v] - p) ** 2).sum()) for v, p in zip(at, pos)) < 1e-5, "markers must sit on mesh points"
+    left_out = set(n for n in exclude.split(",") if n)
+    keep = [i for i, n in enumerate(names) if n not in left_out]
+    chords = np.stack([(deformed(c) - rest)[[at[i] for i in keep]].reshape(-1) for c in channels], 1)
+    s = float(marker_error_mm) / (mpu * 1000.0)
+    sigma = np.linalg.inv(chords.T @ chords / s**2 + np.eye(len(channels)))
+    sd = np.sqrt(np.diag(sigma))
+    corr = sigma / np.outer(sd, sd)
+    motion = np.linalg.norm(chords.reshape(len(keep), 3, len(channels)), axis=1)  # markers × channels
+    most_moved = {c: names[keep[int(np.argmax(motion[:, k]))]] for k, c in enumerate(channels)}
+    json.dump({"channels": channels, "sd": sd.tolist(), "correlation": corr.tolist(), "most_moved": most_moved},
+              open(out_json, "w"))
+
+
 if __name__ == "__main__":
     cmd, args = sys.argv[1], sys.argv[2:]
     {
@@ -357,4 +406,5 @@ if __name__ == "__main__":
         "anchor-dump": anchor_dump,
         "to-usdc": to_usdc,
         "scipy-lbfgsb-bench": scipy_lbfgsb_bench,
+        "coverage": coverage,
     }[cmd](*args)

@@ -443,6 +443,10 @@ pub enum RigCommand {
         #[arg(long)]
         puppet: PathBuf,
     },
+    /// How well the neutral markers determine each channel: per channel the
+    /// posterior sd of its weight from one frame's markers, and the pairs of
+    /// channels the markers confuse (for marker layouts, anchors and priors).
+    Coverage(fdls::pipeline::coverage::CoverageRequest),
     /// Evaluate g(w): write the deformed mesh points as JSON.
     Eval {
         #[arg(long)]

@@ -108,6 +108,7 @@ fn run(cmd: Command, json: bool) -> Result<()> {
         },
         Command::Rig { command } => match command {
             RigCommand::Info { puppet } => emit(pipeline::inspect::rig_info(&puppet)?, json),
+            RigCommand::Coverage(req) => emit(pipeline::coverage::run(&req)?, json),
             RigCommand::Eval {
                 puppet,
                 weights,

@@ -1,0 +1,248 @@
+//! `fdls rig coverage`: how well a marker layout determines each channel of
+//! a puppet (`rig::coverage`), in words and as JSON, before any capture.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+
+use crate::base::names::NamePatterns;
+use crate::rig::coverage::coverage;
+use crate::rig::markers::{read_neutral_markers, MarkerSet};
+use crate::rig::read::read_puppet;
+
+/// A channel whose posterior sd is above this is poorly determined...
+pub const POORLY_DETERMINED_SD: f64 = 0.25;
+/// ...and at or below this, well determined.
+pub const WELL_DETERMINED_SD: f64 = 0.1;
+
+/// What to cover (also the command's flags).
+#[derive(Debug, Clone, clap::Args)]
+pub struct CoverageRequest {
+    /// The puppet.
+    #[arg(long)]
+    pub puppet: PathBuf,
+    /// Its neutral markers.
+    #[arg(long)]
+    pub markers: PathBuf,
+    /// Expected marker error per coordinate, mm: tracking jitter and the
+    /// actor's mismatch with the puppet, in quadrature.
+    #[arg(long, default_value_t = 1.0)]
+    pub marker_error_mm: f64,
+    /// Leave these markers (names and globs) out of the layout: what if they are lost?
+    #[arg(long)]
+    pub exclude_markers: Option<NamePatterns>,
+    /// Pairs of channels to list of each kind.
+    #[arg(long, default_value_t = 10)]
+    pub pairs: usize,
+}
+
+/// One channel's line.
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelLine {
+    /// The channel.
+    pub name: String,
+    /// Its largest marker displacement at full weight, mm.
+    pub largest_motion_mm: f64,
+    /// Markers it moves by more than a tenth of that.
+    pub markers_moved: usize,
+    /// Posterior standard deviation of its weight from one frame's markers (1: unknown).
+    pub sd: f64,
+    /// The channel it is most confused with (most negative posterior correlation).
+    pub confused_with: Option<String>,
+    /// That correlation.
+    pub correlation: Option<f64>,
+}
+
+/// A pair of channels the markers tell apart badly.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConfusedPair {
+    /// One channel.
+    pub a: String,
+    /// The other.
+    pub b: String,
+    /// Their posterior correlation (−1: only their sum is seen; +1: only their difference).
+    pub correlation: f64,
+}
+
+/// `fdls rig coverage`'s outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct CoverageOutcome {
+    /// The puppet.
+    pub puppet: PathBuf,
+    /// The neutral markers.
+    pub markers: PathBuf,
+    /// Markers in the layout.
+    pub markers_used: usize,
+    /// Markers left out (`--exclude-markers`).
+    pub markers_excluded: Vec<String>,
+    /// The marker error assumed, mm.
+    pub marker_error_mm: f64,
+    /// Every channel, least determined first.
+    pub channels: Vec<ChannelLine>,
+    /// The pairs that move the markers most alike (negative correlation:
+    /// the markers see their sum), most confused first.
+    pub alike: Vec<ConfusedPair>,
+    /// The pairs that move them most in opposite ways (positive: the markers
+    /// see their difference; the 0-1 bounds settle most), first first.
+    pub opposed: Vec<ConfusedPair>,
+}
+
+impl CoverageOutcome {
+    /// The channels whose sd is above `sd`.
+    pub fn above(&self, sd: f64) -> Vec<&str> {
+        self.channels
+            .iter()
+            .filter(|c| c.sd > sd)
+            .map(|c| c.name.as_str())
+            .collect()
+    }
+}
+
+impl std::fmt::Display for CoverageOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "coverage of {} channels by {} markers at {} mm marker error",
+            self.channels.len(),
+            self.markers_used,
+            self.marker_error_mm
+        )?;
+        if !self.markers_excluded.is_empty() {
+            writeln!(f, "left out: {}", self.markers_excluded.join(", "))?;
+        }
+        writeln!(
+            f,
+            "sd: how far one frame's markers alone pin the weight (posterior standard deviation; 1: not at all)"
+        )?;
+        writeln!(
+            f,
+            "  {:<22} {:>10} {:>8} {:>6}  most confused with",
+            "channel", "moves (mm)", "markers", "sd"
+        )?;
+        for c in &self.channels {
+            let partner = match (&c.confused_with, c.correlation) {
+                (Some(n), Some(r)) => format!("{n} ({r:+.2})"),
+                _ => "-".into(),
+            };
+            writeln!(
+                f,
+                "  {:<22} {:>10.1} {:>8} {:>6.2}  {partner}",
+                c.name, c.largest_motion_mm, c.markers_moved, c.sd
+            )?;
+        }
+        let poor = self.above(POORLY_DETERMINED_SD);
+        let well = self.channels.len() - self.above(WELL_DETERMINED_SD).len();
+        write!(
+            f,
+            "well determined (sd <= {WELL_DETERMINED_SD}): {well}; poorly (sd > {POORLY_DETERMINED_SD}): {}{}",
+            poor.len(),
+            if poor.is_empty() {
+                String::new()
+            } else {
+                format!(": {}", poor.join(", "))
+            }
+        )?;
+        for (title, pairs) in [
+            ("moving the markers alike (they see the sum)", &self.alike),
+            (
+                "moving them in opposite ways (they see the difference; the 0-1 bounds settle most)",
+                &self.opposed,
+            ),
+        ] {
+            write!(f, "\npairs {title}, by posterior correlation:")?;
+            if pairs.is_empty() {
+                write!(f, " none")?;
+            }
+            for p in pairs {
+                write!(f, "\n  {:+.2}  {} / {}", p.correlation, p.a, p.b)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl super::Outcome for CoverageOutcome {
+    fn data(&self) -> Option<String> {
+        Some(self.to_string())
+    }
+    fn log_summary(&self) -> bool {
+        false
+    }
+}
+
+/// Reads the puppet and its markers and says how well they determine each channel.
+pub fn run(req: &CoverageRequest) -> Result<CoverageOutcome> {
+    if !(req.marker_error_mm.is_finite()
+        && req.marker_error_mm > 0.0
+        && req.marker_error_mm <= 1000.0)
+    {
+        bail!(
+            "--marker-error-mm must be in (0, 1000] mm, not {}",
+            req.marker_error_mm
+        );
+    }
+    let puppet = read_puppet(&req.puppet)?;
+    let neutral = read_neutral_markers(&req.markers)?;
+    let markers = MarkerSet::attach(&puppet, &neutral)?;
+    let mp = markers.restrict(&puppet);
+    let excluded = match &req.exclude_markers {
+        Some(p) => p
+            .select(&markers.names, "neutral marker")
+            .with_context(|| {
+                format!(
+                    "--exclude-markers {:?} with the neutral markers of {}",
+                    p.to_string(),
+                    req.markers.display()
+                )
+            })?,
+        None => Vec::new(),
+    };
+    if excluded.len() == markers.names.len() {
+        bail!(
+            "--exclude-markers leaves none of {}'s {} markers",
+            req.markers.display(),
+            markers.names.len()
+        );
+    }
+    let mm = puppet.units.mm_per_unit();
+    let s: Vec<Option<f64>> = (0..markers.names.len())
+        .map(|m| (!excluded.contains(&m)).then_some(req.marker_error_mm / mm))
+        .collect();
+    let cov = coverage(&mp, &s);
+    let names = mp.channel_names();
+    let mut channels: Vec<ChannelLine> = cov
+        .channels
+        .iter()
+        .map(|c| ChannelLine {
+            name: names[c.channel].clone(),
+            largest_motion_mm: c.largest_motion * mm,
+            markers_moved: c.markers_moved,
+            sd: c.sd,
+            confused_with: c.confused_with.map(|(o, _)| names[o].clone()),
+            correlation: c.confused_with.map(|(_, r)| r),
+        })
+        .collect();
+    channels.sort_by(|a, b| b.sd.total_cmp(&a.sd).then(a.name.cmp(&b.name)));
+    let named = |pairs: Vec<(usize, usize, f64)>| -> Vec<ConfusedPair> {
+        pairs
+            .into_iter()
+            .map(|(a, b, r)| ConfusedPair {
+                a: names[a].clone(),
+                b: names[b].clone(),
+                correlation: r,
+            })
+            .collect()
+    };
+    let (alike, opposed) = (named(cov.alike(req.pairs)), named(cov.opposed(req.pairs)));
+    Ok(CoverageOutcome {
+        puppet: req.puppet.clone(),
+        markers: req.markers.clone(),
+        markers_used: markers.names.len() - excluded.len(),
+        markers_excluded: excluded.iter().map(|&m| markers.names[m].clone()).collect(),
+        marker_error_mm: req.marker_error_mm,
+        channels,
+        alike,
+        opposed,
+    })
+}
