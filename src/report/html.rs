@@ -244,7 +244,7 @@ fn goto(f: f64) -> String {
 fn anchor_suggestions(h: &mut String, qc: &Qc) {
     let _ = write!(
         *h,
-        r#"<h2 id="anchors">Suggested anchor frames for {}</h2><p>Ranked by the marker RMSE averaged over ±2 frames (where the residual <i>stays</i> high, not one frame's tracking noise), at least {} frames from each other and from the anchors in use{}. Add one with <code>fdls anchor add --anchors A.usda --frame F --set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
+        r#"<h2 id="anchors">Suggested anchor frames for {}</h2><p>Ranked by where the markers fit worst and where the solve leans on channels the markers barely see (<code>fdls rig coverage</code>): the marker RMSE and the pose's uncertainty, each averaged over ±2 frames (where it <i>stays</i> high, not one frame's tracking noise) and over its median on the shot, summed; at least {} frames from each other and from the anchors in use{}. Add one with <code>fdls anchor add --anchors A.usda --frame F --set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
         esc(first_label(qc)),
         qc.suggestion_gap,
         if qc.anchor_frames.is_empty() {
@@ -260,11 +260,14 @@ fn anchor_suggestions(h: &mut String, qc: &Qc) {
             )
         }
     );
-    for (f, score) in qc.suggested_anchors.iter().zip(&qc.suggestion_scores) {
+    for (k, f) in qc.suggested_anchors.iter().enumerate() {
         let _ = write!(
             h,
-            "<li>frame <b>{f}</b> ({}): {score:.3} mm over ±2 frames</li>",
-            goto(*f)
+            "<li>frame <b>{f}</b> ({}): score {:.2}, {:.3} mm and uncertainty {:.3} over ±2 frames</li>",
+            goto(*f),
+            qc.suggestion_scores[k],
+            qc.suggestion_residual_mm[k],
+            qc.suggestion_uncertainty[k]
         );
     }
     h.push_str("</ol>");

@@ -14,6 +14,7 @@ use crate::capture::anchors::AnchorSet;
 use crate::net::regions;
 use crate::provenance::Stage;
 use crate::rig::animation::{self, WeightAnimation};
+use crate::rig::coverage::coverage;
 use crate::rig::Puppet;
 use crate::solve::shot::{read_shot, PreparedShot, ShotInputs, ShotOptions};
 
@@ -88,10 +89,13 @@ pub struct Qc {
     pub worst_frames: Vec<WorstFrame>,
     /// Suggested anchor frames, best first.
     pub suggested_anchors: Vec<f64>,
-    /// What ranks them: the first solve's marker RMSE (mm) averaged over ±2
-    /// frames of each suggestion, so a residual that stays high outranks one
-    /// frame's tracking noise.
+    /// What ranks them ([`suggest_anchor_frames`]): the residual and the
+    /// pose's uncertainty, each over ±2 frames and over its median on the shot, summed.
     pub suggestion_scores: Vec<f64>,
+    /// The first solve's marker RMSE at each, averaged over ±2 frames, mm.
+    pub suggestion_residual_mm: Vec<f64>,
+    /// The pose's uncertainty at each, averaged over ±2 frames ([`pose_uncertainty`]).
+    pub suggestion_uncertainty: Vec<f64>,
     /// How far apart (frames) suggestions are from each other and from the anchors.
     pub suggestion_gap: f64,
     /// The anchor frames in use.
@@ -160,34 +164,68 @@ fn label_of(path: &std::path::Path) -> String {
     }
 }
 
-/// Frames with the highest residual, at least `gap` frames apart from each
-/// other and from the existing anchors: where an anchor would help most
-/// (the paper adds anchors where the error stays high after the raw solve).
-/// Each comes with its score, the residual averaged over ±2 frames.
+/// A suggested anchor frame and what ranks it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Suggestion {
+    /// The frame.
+    pub frame: f64,
+    /// Its rank score: the two parts below, each over its median on the shot.
+    pub score: f64,
+    /// The solve's marker RMSE averaged over ±2 frames, mm.
+    pub residual_mm: f64,
+    /// The pose's uncertainty averaged over ±2 frames ([`pose_uncertainty`]).
+    pub uncertainty: f64,
+}
+
+/// Frames where an anchor would help most, at least `gap` frames apart from
+/// each other and from the existing anchors. Two things rank them, each
+/// over ±2 frames (where it *stays* high, so that one frame's tracking noise
+/// does not become an anchor whose offsets spread over every similar pose)
+/// and over its median on the shot, summed:
+/// - the residual: where the markers fit worst (the paper adds anchors where
+///   the error stays high after the raw solve);
+/// - the pose's uncertainty: where the solve leans on channels the markers
+///   barely see. Such a pose fits the markers as well as the true one (a
+///   weaker blink for a blink with the gaze up), so its residual is no higher.
+///
+/// Simulated with truth poses as the artist's (sh010-sh060 and 13 variants),
+/// one anchor so ranked left a weight MAE of 0.0277 and a blink-peak error
+/// of 0.107, against 0.0278 and 0.151 ranked by the residual alone (none:
+/// 0.0297 and 0.178).
 pub fn suggest_anchor_frames(
     frames: &[f64],
     residual: &[Option<f64>],
+    uncertainty: &[Option<f64>],
     existing: &[f64],
     count: usize,
     gap: f64,
-) -> Vec<(f64, f64)> {
-    // Rank by the residual over ±2 frames: where it *stays* high, so one
-    // frame's tracking noise does not become an anchor (whose offsets it
-    // would then spread over every similar pose).
-    let sustained: Vec<Option<f64>> = (0..frames.len())
-        .map(|i| {
-            residual[i]?;
-            let w: Vec<f64> = (i.saturating_sub(2)..(i + 3).min(frames.len()))
-                .filter_map(|j| residual[j])
-                .collect();
-            Some(w.iter().sum::<f64>() / w.len() as f64)
-        })
+) -> Vec<Suggestion> {
+    let sustained = |v: &[Option<f64>]| -> Vec<Option<f64>> {
+        (0..frames.len())
+            .map(|i| {
+                v[i]?;
+                let w: Vec<f64> = (i.saturating_sub(2)..(i + 3).min(frames.len()))
+                    .filter_map(|j| v[j])
+                    .collect();
+                Some(w.iter().sum::<f64>() / w.len() as f64)
+            })
+            .collect()
+    };
+    let (r, u) = (sustained(residual), sustained(uncertainty));
+    let median = |v: &[Option<f64>]| -> f64 {
+        let mut x: Vec<f64> = v.iter().flatten().copied().collect();
+        x.sort_by(f64::total_cmp);
+        x.get(x.len() / 2).copied().unwrap_or(0.0)
+    };
+    // A part that is zero on most of the shot ranks nothing.
+    let over = |x: Option<f64>, m: f64| if m > 0.0 { x.unwrap_or(0.0) / m } else { 0.0 };
+    let (mr, mu) = (median(&r), median(&u));
+    let score: Vec<Option<f64>> = (0..frames.len())
+        .map(|i| r[i].map(|ri| over(Some(ri), mr) + over(u[i], mu)))
         .collect();
-    let mut order: Vec<usize> = (0..frames.len())
-        .filter(|&i| sustained[i].is_some())
-        .collect();
-    order.sort_by(|&a, &b| sustained[b].unwrap().total_cmp(&sustained[a].unwrap()));
-    let mut out: Vec<(f64, f64)> = Vec::new();
+    let mut order: Vec<usize> = (0..frames.len()).filter(|&i| score[i].is_some()).collect();
+    order.sort_by(|&a, &b| score[b].unwrap().total_cmp(&score[a].unwrap()));
+    let mut out: Vec<Suggestion> = Vec::new();
     for i in order {
         let f = frames[i];
         if out.len() >= count {
@@ -195,15 +233,48 @@ pub fn suggest_anchor_frames(
         }
         if out
             .iter()
-            .map(|s| &s.0)
+            .map(|s| &s.frame)
             .chain(existing)
             .all(|&g| (g - f).abs() >= gap)
         {
-            out.push((f, sustained[i].unwrap()));
+            out.push(Suggestion {
+                frame: f,
+                score: score[i].unwrap(),
+                residual_mm: r[i].unwrap(),
+                uncertainty: u[i].unwrap_or(0.0),
+            });
         }
     }
     out
 }
+
+/// Per frame, how much of the solved pose `w` the markers leave open: the
+/// sd (weight units) of the pose's channels from one frame's markers
+/// ([`coverage`] at [`UNCERTAINTY_MARKER_ERROR_MM`]), weighted by how much
+/// each is used, √Σ_c (w_c·sd_c)². Markers the shot never shows are left out.
+pub fn pose_uncertainty(aligned: &PreparedShot, w: &[Option<Vec<f64>>]) -> Vec<Option<f64>> {
+    let mp = &aligned.marker_puppet;
+    let s = UNCERTAINTY_MARKER_ERROR_MM / aligned.mm_per_unit();
+    let seen: Vec<Option<f64>> = (0..mp.rest.len())
+        .map(|m| aligned.track.x.iter().any(|x| x[m].is_some()).then_some(s))
+        .collect();
+    let sd: Vec<f64> = coverage(mp, &seen).channels.iter().map(|c| c.sd).collect();
+    w.iter()
+        .map(|w| {
+            let w = w.as_ref()?;
+            Some(
+                w.iter()
+                    .zip(&sd)
+                    .map(|(w, sd)| (w * sd).powi(2))
+                    .sum::<f64>()
+                    .sqrt(),
+            )
+        })
+        .collect()
+}
+
+/// The marker error of [`pose_uncertainty`], mm (`fdls rig coverage`'s default).
+pub const UNCERTAINTY_MARKER_ERROR_MM: f64 = 1.0;
 
 /// Marker groups to plot: all markers, each region's, and the requested sets.
 fn marker_groups(prep: &PreparedShot, sets: &[NamePatterns]) -> Result<Vec<(String, Vec<usize>)>> {
@@ -435,9 +506,11 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
     let first = series[1].per_region["all"].clone();
     let anchor_frames = anchor_frames(&req.opts)?;
     let suggestion_gap = (frames.len() as f64 / 20.0).max(12.0);
+    let uncertainty = pose_uncertainty(&aligned, &curves[0].1);
     let suggested = suggest_anchor_frames(
         &frames,
         &first,
+        &uncertainty,
         &anchor_frames,
         req.suggestions,
         suggestion_gap,
@@ -461,8 +534,10 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         channels,
         curves,
         worst_frames: worst,
-        suggested_anchors: suggested.iter().map(|s| s.0).collect(),
-        suggestion_scores: suggested.iter().map(|s| s.1).collect(),
+        suggested_anchors: suggested.iter().map(|s| s.frame).collect(),
+        suggestion_scores: suggested.iter().map(|s| s.score).collect(),
+        suggestion_residual_mm: suggested.iter().map(|s| s.residual_mm).collect(),
+        suggestion_uncertainty: suggested.iter().map(|s| s.uncertainty).collect(),
         suggestion_gap,
         anchor_frames,
         truth: truth.as_ref().map(|t| t.rows.clone()),
@@ -477,4 +552,54 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         frame_mae: truth.map(|t| t.frame_mae).unwrap_or_default(),
         scene,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_uncertain_pose_outranks_a_slightly_worse_fit() {
+        let frames: Vec<f64> = (0..60).map(|f| 1001.0 + f as f64).collect();
+        // Residual 1 mm everywhere, 1.3 mm around frame 1020; the pose's
+        // uncertainty 0.1 everywhere, 0.3 around frame 1040.
+        let residual: Vec<Option<f64>> = (0..60)
+            .map(|i| Some(if (17..=23).contains(&i) { 1.3 } else { 1.0 }))
+            .collect();
+        let uncertainty: Vec<Option<f64>> = (0..60)
+            .map(|i| Some(if (37..=43).contains(&i) { 0.3 } else { 0.1 }))
+            .collect();
+        let s = suggest_anchor_frames(&frames, &residual, &uncertainty, &[1001.0], 2, 12.0);
+        assert_eq!(s.len(), 2);
+        assert_eq!(s[0].frame.round() as i64, 1040);
+        assert!(
+            (s[0].score - 4.0).abs() < 1e-12,
+            "1 + 3 over the medians: {s:?}"
+        );
+        assert!((s[0].uncertainty - 0.3).abs() < 1e-12 && (s[0].residual_mm - 1.0).abs() < 1e-12);
+        assert_eq!(s[1].frame.round() as i64, 1020);
+        assert!((s[1].score - 2.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn suggestions_keep_their_distance_and_skip_frames_without_a_pose() {
+        let frames: Vec<f64> = (0..40).map(|f| 1001.0 + f as f64).collect();
+        let residual: Vec<Option<f64>> = (0..40)
+            .map(|i| (i != 20).then_some(1.0 + (i as f64 - 20.0).abs().recip().min(1.0)))
+            .collect();
+        // A solve with every weight at zero: no uncertainty anywhere, so the
+        // residual alone ranks.
+        let none = vec![Some(0.0); 40];
+        let s = suggest_anchor_frames(&frames, &residual, &none, &[1030.0], 5, 12.0);
+        assert!(s.iter().all(|x| (x.frame - 1030.0).abs() >= 12.0));
+        for (i, a) in s.iter().enumerate() {
+            for b in &s[i + 1..] {
+                assert!((a.frame - b.frame).abs() >= 12.0);
+            }
+        }
+        assert!(s.windows(2).all(|w| w[0].score >= w[1].score));
+        assert!(s
+            .iter()
+            .all(|x| x.frame.round() as i64 != 1021 && x.uncertainty.abs() < 1e-300));
+    }
 }

@@ -333,8 +333,7 @@ pub fn decimate(puppet: &Puppet, target: usize) -> DisplayMesh {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::base::units::StageUnits;
-    use crate::rig::{Channel, PuppetPaths, Shape};
+    use crate::rig::{Channel, Shape};
 
     /// A grid of `k × k` points in the XY plane, split into an upper and a
     /// lower half that touch (a closed mouth); the channel opens the lower half.
@@ -364,21 +363,10 @@ mod tests {
                 }
             })
             .collect();
-        Puppet {
-            paths: PuppetPaths {
-                file: Default::default(),
-                skel_root: String::new(),
-                skeleton: None,
-                animation: None,
-                meshes: Vec::new(),
-            },
-            units: StageUnits {
-                meters_per_unit: 0.01,
-                up_axis: UpAxis::Y,
-            },
+        Puppet::for_tests(
             rest,
             triangles,
-            channels: vec![Channel {
+            vec![Channel {
                 name: "jawOpen".into(),
                 parts: vec![Shape {
                     point_indices: None,
@@ -386,9 +374,7 @@ mod tests {
                     inbetweens: Vec::new(),
                 }],
             }],
-            correctives: Vec::new(),
-            content_hash: String::new(),
-        }
+        )
     }
 
     #[test]

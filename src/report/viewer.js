@@ -306,7 +306,7 @@ void main() {
   scene.marks.anchors.forEach((f) => mark("anchor", "\u25C6", f, `anchor frame ${f}`));
   scene.marks.worst.forEach((w) => mark("worst", "W", w.frame, `worst frame ${w.frame}: ${w.rmse_mm.toFixed(2)} mm`));
   scene.marks.suggested.forEach((s, k) => mark("suggested", "A" + (k + 1), s.frame,
-    `suggested anchor ${k + 1}: frame ${s.frame}, ${s.rmse_mm.toFixed(2)} mm over ±2 frames`));
+    `suggested anchor ${k + 1}: frame ${s.frame}, ${s.rmse_mm.toFixed(2)} mm, uncertainty ${s.uncertainty.toFixed(2)} over ±2 frames`));
   // Frame numbers elsewhere on the page jump too.
   for (const el of document.querySelectorAll("[data-goto]")) {
     el.addEventListener("click", (e) => {

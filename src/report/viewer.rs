@@ -152,8 +152,12 @@ pub fn scene_json(qc: &Qc) -> Value {
     let ranked: Vec<Value> = qc
         .suggested_anchors
         .iter()
-        .zip(&qc.suggestion_scores)
-        .map(|(f, r)| json!({"frame": f, "rmse_mm": r}))
+        .zip(
+            qc.suggestion_residual_mm
+                .iter()
+                .zip(&qc.suggestion_uncertainty),
+        )
+        .map(|(f, (r, u))| json!({"frame": f, "rmse_mm": r, "uncertainty": u}))
         .collect();
     json!({
         "frames": s.frames,

@@ -132,8 +132,7 @@ pub fn coverage(marker_puppet: &Puppet, s: &[Option<f64>]) -> Coverage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::base::units::{StageUnits, UpAxis};
-    use crate::rig::{Channel, PuppetPaths, Shape};
+    use crate::rig::{Channel, Shape};
 
     /// A puppet of three points and the channels' offsets on them.
     fn puppet(offsets: &[[[f64; 3]; 3]]) -> Puppet {
@@ -149,24 +148,7 @@ mod tests {
                 }],
             })
             .collect();
-        Puppet {
-            paths: PuppetPaths {
-                file: Default::default(),
-                skel_root: String::new(),
-                skeleton: None,
-                animation: None,
-                meshes: Vec::new(),
-            },
-            units: StageUnits {
-                meters_per_unit: 0.01,
-                up_axis: UpAxis::Y,
-            },
-            rest: vec![[0.0; 3]; 3],
-            triangles: Vec::new(),
-            channels,
-            correctives: Vec::new(),
-            content_hash: String::new(),
-        }
+        Puppet::for_tests(vec![[0.0; 3]; 3], Vec::new(), channels)
     }
 
     #[test]

@@ -114,6 +114,34 @@ impl Puppet {
         self.channels.iter().position(|c| c.name == name)
     }
 
+    /// A puppet of these points, triangles and channels, in centimetres, Y up,
+    /// read from nowhere: for unit tests.
+    #[cfg(test)]
+    pub(crate) fn for_tests(
+        rest: Vec<[f64; 3]>,
+        triangles: Vec<[u32; 3]>,
+        channels: Vec<Channel>,
+    ) -> Puppet {
+        Puppet {
+            paths: PuppetPaths {
+                file: Default::default(),
+                skel_root: String::new(),
+                skeleton: None,
+                animation: None,
+                meshes: Vec::new(),
+            },
+            units: StageUnits {
+                meters_per_unit: 0.01,
+                up_axis: crate::base::units::UpAxis::Y,
+            },
+            rest,
+            triangles,
+            channels,
+            correctives: Vec::new(),
+            content_hash: String::new(),
+        }
+    }
+
     /// Whether g(w) is exactly linear in w on \[0, 1\] (no in-betweens, no correctives).
     pub fn is_linear(&self) -> bool {
         self.correctives.is_empty()

@@ -922,7 +922,20 @@ fn the_qc_viewer_plays_the_sh010_solve_in_headless_chromium() {
         .map(|x| x.as_f64().unwrap())
         .collect();
     assert!(scores.windows(2).all(|w| w[0] >= w[1]), "{scores:?}");
-    assert!(page.contains("Ranked by the marker RMSE averaged over ±2 frames"));
+    assert!(page.contains("where the solve leans on channels the markers barely see"));
+    // Each is listed with its two parts: the residual and the pose's uncertainty.
+    for (k, f) in suggested.iter().enumerate() {
+        let (r, u) = (
+            qc["suggestion_residual_mm"][k].as_f64().unwrap(),
+            qc["suggestion_uncertainty"][k].as_f64().unwrap(),
+        );
+        assert!(r > 0.0 && u > 0.0, "frame {f}: {r} mm, uncertainty {u}");
+        let line = format!(
+            "score {:.2}, {r:.3} mm and uncertainty {u:.3} over ±2 frames",
+            scores[k]
+        );
+        assert!(page.contains(&line), "the page lacks {line:?}");
+    }
 }
 
 /// Provenance paths are relative to the layer (or model) that records them:
