@@ -261,13 +261,22 @@ fn anchor_suggestions(h: &mut String, qc: &Qc) {
         }
     );
     for (k, f) in qc.suggested_anchors.iter().enumerate() {
+        let channels: Vec<String> = qc.suggestion_channels[k]
+            .iter()
+            .map(|c| format!("{} {:.2} (sd {:.2})", esc(&c.name), c.weight, c.sd))
+            .collect();
         let _ = write!(
             h,
-            "<li>frame <b>{f}</b> ({}): score {:.2}, {:.3} mm and uncertainty {:.3} over ±2 frames</li>",
+            "<li>frame <b>{f}</b> ({}): score {:.2}, {:.3} mm and uncertainty {:.3} over ±2 frames{}</li>",
             goto(*f),
             qc.suggestion_scores[k],
             qc.suggestion_residual_mm[k],
-            qc.suggestion_uncertainty[k]
+            qc.suggestion_uncertainty[k],
+            if channels.is_empty() {
+                String::new()
+            } else {
+                format!("; the markers barely see its {}", channels.join(", "))
+            }
         );
     }
     h.push_str("</ol>");

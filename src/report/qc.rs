@@ -96,6 +96,8 @@ pub struct Qc {
     pub suggestion_residual_mm: Vec<f64>,
     /// The pose's uncertainty at each, averaged over ±2 frames ([`pose_uncertainty`]).
     pub suggestion_uncertainty: Vec<f64>,
+    /// At each, the channels that make its pose most uncertain: what an anchor there should set.
+    pub suggestion_channels: Vec<Vec<UncertainChannel>>,
     /// How far apart (frames) suggestions are from each other and from the anchors.
     pub suggestion_gap: f64,
     /// The anchor frames in use.
@@ -248,23 +250,27 @@ pub fn suggest_anchor_frames(
     out
 }
 
-/// Per frame, how much of the solved pose `w` the markers leave open: the
-/// sd (weight units) of the pose's channels from one frame's markers
-/// ([`coverage`] at [`UNCERTAINTY_MARKER_ERROR_MM`]), weighted by how much
-/// each is used, √Σ_c (w_c·sd_c)². Markers the shot never shows are left out.
-pub fn pose_uncertainty(aligned: &PreparedShot, w: &[Option<Vec<f64>>]) -> Vec<Option<f64>> {
+/// Each channel's sd (weight units) from one frame of the shot's markers
+/// ([`coverage`] at [`UNCERTAINTY_MARKER_ERROR_MM`]; markers the shot never
+/// shows are left out).
+pub fn channel_sd(aligned: &PreparedShot) -> Vec<f64> {
     let mp = &aligned.marker_puppet;
     let s = UNCERTAINTY_MARKER_ERROR_MM / aligned.mm_per_unit();
     let seen: Vec<Option<f64>> = (0..mp.rest.len())
         .map(|m| aligned.track.x.iter().any(|x| x[m].is_some()).then_some(s))
         .collect();
-    let sd: Vec<f64> = coverage(mp, &seen).channels.iter().map(|c| c.sd).collect();
+    coverage(mp, &seen).channels.iter().map(|c| c.sd).collect()
+}
+
+/// Per frame, how much of the solved pose `w` the markers leave open: its
+/// channels' sd weighted by how much each is used, √Σ_c (w_c·sd_c)².
+pub fn pose_uncertainty(sd: &[f64], w: &[Option<Vec<f64>>]) -> Vec<Option<f64>> {
     w.iter()
         .map(|w| {
             let w = w.as_ref()?;
             Some(
                 w.iter()
-                    .zip(&sd)
+                    .zip(sd)
                     .map(|(w, sd)| (w * sd).powi(2))
                     .sum::<f64>()
                     .sqrt(),
@@ -272,6 +278,35 @@ pub fn pose_uncertainty(aligned: &PreparedShot, w: &[Option<Vec<f64>>]) -> Vec<O
         })
         .collect()
 }
+
+/// A channel that makes a pose uncertain: its weight there and its sd.
+#[derive(Debug, Clone, Serialize)]
+pub struct UncertainChannel {
+    /// The channel.
+    pub name: String,
+    /// Its weight in the solved pose.
+    pub weight: f64,
+    /// How far one frame's markers pin it ([`channel_sd`]).
+    pub sd: f64,
+}
+
+/// The channels that make pose `w` most uncertain, most first: the
+/// [`UNCERTAIN_CHANNELS_LISTED`] largest w_c·sd_c, what an anchor there should set.
+fn uncertain_channels(channels: &[String], sd: &[f64], w: &[f64]) -> Vec<UncertainChannel> {
+    let mut c: Vec<usize> = (0..w.len()).filter(|&c| w[c] * sd[c] > 0.0).collect();
+    c.sort_by(|&a, &b| (w[b] * sd[b]).total_cmp(&(w[a] * sd[a])).then(a.cmp(&b)));
+    c.truncate(UNCERTAIN_CHANNELS_LISTED);
+    c.into_iter()
+        .map(|c| UncertainChannel {
+            name: channels[c].clone(),
+            weight: w[c],
+            sd: sd[c],
+        })
+        .collect()
+}
+
+/// How many channels a suggestion lists.
+pub const UNCERTAIN_CHANNELS_LISTED: usize = 3;
 
 /// The marker error of [`pose_uncertainty`], mm (`fdls rig coverage`'s default).
 pub const UNCERTAINTY_MARKER_ERROR_MM: f64 = 1.0;
@@ -506,7 +541,8 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
     let first = series[1].per_region["all"].clone();
     let anchor_frames = anchor_frames(&req.opts)?;
     let suggestion_gap = (frames.len() as f64 / 20.0).max(12.0);
-    let uncertainty = pose_uncertainty(&aligned, &curves[0].1);
+    let sd = channel_sd(&aligned);
+    let uncertainty = pose_uncertainty(&sd, &curves[0].1);
     let suggested = suggest_anchor_frames(
         &frames,
         &first,
@@ -526,6 +562,15 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         None => None,
     };
     let scene = scene_of(&aligned, &curves, truth.as_ref().map(|t| &t.rows));
+    let suggestion_channels = suggested
+        .iter()
+        .map(|s| {
+            let i = frames.iter().position(|&f| f == s.frame);
+            i.and_then(|i| curves[0].1[i].as_ref())
+                .map(|w| uncertain_channels(&channels, &sd, w))
+                .unwrap_or_default()
+        })
+        .collect();
     Ok(Qc {
         shot: req.inputs.shot.display().to_string(),
         frames,
@@ -538,6 +583,7 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         suggestion_scores: suggested.iter().map(|s| s.score).collect(),
         suggestion_residual_mm: suggested.iter().map(|s| s.residual_mm).collect(),
         suggestion_uncertainty: suggested.iter().map(|s| s.uncertainty).collect(),
+        suggestion_channels,
         suggestion_gap,
         anchor_frames,
         truth: truth.as_ref().map(|t| t.rows.clone()),

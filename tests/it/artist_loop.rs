@@ -935,6 +935,19 @@ fn the_qc_viewer_plays_the_sh010_solve_in_headless_chromium() {
             scores[k]
         );
         assert!(page.contains(&line), "the page lacks {line:?}");
+        // ...and the channels that make its pose uncertain, most first.
+        let listed = qc["suggestion_channels"][k].as_array().unwrap();
+        assert!(!listed.is_empty() && listed.len() <= 3, "{listed:?}");
+        let used =
+            |c: &serde_json::Value| c["weight"].as_f64().unwrap() * c["sd"].as_f64().unwrap();
+        assert!(
+            listed.windows(2).all(|w| used(&w[0]) >= used(&w[1])),
+            "{listed:?}"
+        );
+        assert!(page.contains(&format!(
+            "the markers barely see its {}",
+            listed[0]["name"].as_str().unwrap()
+        )));
     }
 }
 
