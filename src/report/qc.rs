@@ -171,6 +171,8 @@ fn label_of(path: &std::path::Path) -> String {
 pub struct Suggestion {
     /// The frame.
     pub frame: f64,
+    /// Its index in the shot's frames.
+    pub index: usize,
     /// Its rank score: the two parts below, each over its median on the shot.
     pub score: f64,
     /// The solve's marker RMSE averaged over ±2 frames, mm.
@@ -241,6 +243,7 @@ pub fn suggest_anchor_frames(
         {
             out.push(Suggestion {
                 frame: f,
+                index: i,
                 score: score[i].unwrap(),
                 residual_mm: r[i].unwrap(),
                 uncertainty: u[i].unwrap_or(0.0),
@@ -565,8 +568,8 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
     let suggestion_channels = suggested
         .iter()
         .map(|s| {
-            let i = frames.iter().position(|&f| f == s.frame);
-            i.and_then(|i| curves[0].1[i].as_ref())
+            curves[0].1[s.index]
+                .as_ref()
                 .map(|w| uncertain_channels(&channels, &sd, w))
                 .unwrap_or_default()
         })
