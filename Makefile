@@ -4,7 +4,7 @@ CARGO_FLAGS := --release --ignore-rust-version
 PYTHON ?= python3
 VENV := .venv
 
-.PHONY: demo test lint bench build venv browser clean fuzz validate
+.PHONY: demo test lint bench build venv browser clean fuzz validate validate-anchors
 
 build:
 	cargo build $(CARGO_FLAGS)
@@ -59,6 +59,15 @@ validate: venv build
 	@test -n "$(MODEL)" || { echo "usage: make validate MODEL=<model dir> [SOLVE_FLAGS=...]"; exit 2; }
 	@test -f $(VARIANTS)/.generated-2 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-2; }
 	$(VENV)/bin/python benches/variants.py evaluate --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) -- $(SOLVE_FLAGS)
+
+# The artist loop with the truth as the artist's eye: the report's suggested
+# anchor frames given their truth weights, on the shared shots and variants
+# (the README's anchor figures):  make validate-anchors MODEL=<model dir> [COUNT=1]
+COUNT ?= 1
+validate-anchors: venv build
+	@test -n "$(MODEL)" || { echo "usage: make validate-anchors MODEL=<model dir> [COUNT=1]"; exit 2; }
+	@test -f $(VARIANTS)/.generated-2 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-2; }
+	$(VENV)/bin/python benches/variants.py anchors --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) --count $(COUNT)
 
 $(VENV)-bench/.installed:
 	$(PYTHON) -m venv $(VENV)-bench

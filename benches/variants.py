@@ -13,11 +13,21 @@ validation only: never for tests (they need ../shared) or training.
     variants.py evaluate --dir target/variants --model M [--shared ../shared/ict-face]
                          [--fdls target/release/fdls] [-- solve flags]
 
+    variants.py anchors --dir target/variants --shared ../shared/ict-face --model M
+                        [--count 1] [--anchor-width-mm 4] [--fdls target/release/fdls]
+
 `evaluate` solves every variant with `fdls solve --model M` and prints each
 one's `fdls compare` figures and their means: first the seven settings were
 chosen on, then six held out (other seeds and identities) to check a choice
 on. With `--shared`, the shared shots sh010-sh070 come first (their README's
 neutral frames; sh070 aligned on its calibration take and stabilised).
+
+`anchors` plays the artist loop with the truth as the artist's eye, on
+sh010-sh060 and every variant: the default solve, `fdls report`'s first
+`--count` suggested anchor frames given their truth weights, the solve again
+on those anchors (and the neutral frame's). For comparison it does the same
+with the frames that rank first by the residual alone. It prints each shot's
+MAE / blink-peak error before and after, and their means.
 """
 import argparse
 import json
@@ -206,6 +216,68 @@ def solve_and_compare(args, shot, align, out, shot_dir):
     return json.loads(res)
 
 
+def anchor_loop(args):
+    """The artist loop of `anchors`: one line per shot, then the means."""
+    shots = [(name, os.path.join(args.shared, "shots", name, track), neutral)
+             for name, track, neutral in SHARED_SHOTS if neutral is not None]
+    for name, *_ in VARIANTS + HELD_OUT:
+        d = os.path.join(args.dir, name)
+        if not os.path.exists(os.path.join(d, "meta.json")):
+            sys.exit(f"{d}: not generated; run `variants.py generate` first")
+        shots.append((name, os.path.join(d, "markers.usda"), json.load(open(os.path.join(d, "meta.json")))["neutral_frame"]))
+
+    def fdls(*a):
+        return subprocess.run([args.fdls, "-q", *a], check=True, capture_output=True, text=True).stdout
+
+    def compare(solve, truth):
+        c = json.loads(fdls("--json", "compare", "--solve", solve, "--truth", truth))
+        return c["mae"], c.get("blink_peak_error")
+
+    rows = []
+    for name, shot, neutral in shots:
+        d = os.path.join(args.dir, "anchors", name)
+        os.makedirs(d, exist_ok=True)
+        truth = os.path.join(os.path.dirname(shot), "truth_weights.usda")
+        model = ["--model", args.model, "--shot", shot]
+        first = os.path.join(d, "solve.usdc")
+        fdls("solve", *model, "--neutral-frame", str(neutral), "--out", first)
+        fdls("report", *model, "--neutral-frame", str(neutral), "--solve", first, "--out", os.path.join(d, "qc"))
+        qc = json.load(open(os.path.join(d, "qc", "qc.json")))
+        # The residual alone, ranked as the report ranks it (±2 frames, the same gap).
+        r = np.array([np.nan if v is None else v for v in qc["series"][1]["per_region"]["all"]])
+        sustained = np.array([np.nanmean(r[max(0, i - 2):i + 3]) for i in range(len(r))])
+        by_residual = []
+        for i in np.argsort(-np.nan_to_num(sustained, nan=-1)):
+            f = qc["frames"][i]
+            if all(abs(f - g) >= qc["suggestion_gap"] for g in [neutral, *by_residual]):
+                by_residual.append(f)
+            if len(by_residual) == args.count:
+                break
+        row = [name, compare(first, truth)]
+        for label, frames in (("suggested", qc["suggested_anchors"][:args.count]), ("residual", by_residual)):
+            layer = os.path.join(d, f"anchors_{label}.usda")
+            if os.path.exists(layer):
+                os.remove(layer)
+            fdls("anchor", "add", "--anchors", layer, "--frame", str(neutral), "--neutral")
+            for f in frames:
+                fdls("anchor", "add", "--anchors", layer, "--frame", str(f), "--weights", truth)
+            out = os.path.join(d, f"solve_{label}.usdc")
+            fdls("solve", *model, "--anchors", layer, "--anchor-width-mm", str(args.anchor_width_mm), "--out", out)
+            row.append((compare(out, truth), [int(f) for f in frames]))
+        rows.append(row)
+        fmt = lambda c: f"{c[0]:.4f} / {'—' if c[1] is None else f'{c[1]:.3f}'}"
+        print(f"{name:32s} none {fmt(row[1])}   suggested {fmt(row[2][0])} {row[2][1]}"
+              f"   residual alone {fmt(row[3][0])} {row[3][1]}", flush=True)
+
+    def mean(k, part):
+        v = [(r[k] if k == 1 else r[k][0])[part] for r in rows]
+        v = [x for x in v if x is not None]
+        return np.mean(v)
+    print(f"{'mean':32s} " + "   ".join(
+        f"{label} {mean(k, 0):.4f} / {mean(k, 1):.3f}"
+        for k, label in ((1, "none"), (2, "suggested"), (3, "residual alone"))))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -218,7 +290,16 @@ def main():
     e.add_argument("--model", required=True)
     e.add_argument("--fdls", default="target/release/fdls")
     e.add_argument("solve_flags", nargs="*")
+    a = sub.add_parser("anchors")
+    a.add_argument("--dir", required=True)
+    a.add_argument("--shared", default="../shared/ict-face")
+    a.add_argument("--model", required=True)
+    a.add_argument("--count", type=int, default=1, help="anchors added besides the neutral frame's")
+    a.add_argument("--anchor-width-mm", type=float, default=4.0)
+    a.add_argument("--fdls", default="target/release/fdls")
     args = ap.parse_args()
+    if args.cmd == "anchors":
+        return anchor_loop(args)
     if args.cmd == "generate":
         if not os.path.exists(os.path.join(args.shared, "puppet.usdc")):
             sys.exit(f"{args.shared}: not the ICT sample (no puppet.usdc)")

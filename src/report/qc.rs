@@ -192,10 +192,10 @@ pub struct Suggestion {
 ///   barely see. Such a pose fits the markers as well as the true one (a
 ///   weaker blink for a blink with the gaze up), so its residual is no higher.
 ///
-/// Simulated with truth poses as the artist's (sh010-sh060 and 13 variants),
-/// one anchor so ranked left a weight MAE of 0.0277 and a blink-peak error
-/// of 0.107, against 0.0278 and 0.151 ranked by the residual alone (none:
-/// 0.0297 and 0.178).
+/// With truth poses as the artist's (`make validate-anchors`: sh010-sh060
+/// and 13 variants), one anchor so ranked left a weight MAE of 0.0270 and a
+/// blink-peak error of 0.113, against 0.0273 and 0.157 ranked by the
+/// residual alone (no anchor: 0.0293 and 0.183).
 pub fn suggest_anchor_frames(
     frames: &[f64],
     residual: &[Option<f64>],
