@@ -30,6 +30,8 @@ pub struct ReportOutcome {
     pub sheet: PathBuf,
     /// Suggested anchor frames, best first.
     pub suggested_anchors: Vec<f64>,
+    /// At each, the channels that make its pose most uncertain (what an anchor there should set).
+    pub suggestion_channels: Vec<Vec<crate::report::qc::UncertainChannel>>,
     /// Weight MAE against the truth per solve layer (with `--truth`).
     pub weight_mae: Vec<(String, f64)>,
 }
@@ -38,6 +40,19 @@ impl std::fmt::Display for ReportOutcome {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         for (label, mae) in &self.weight_mae {
             writeln!(f, "fdls: {label}: weight MAE {mae:.4} against the truth")?;
+        }
+        for (frame, channels) in self.suggested_anchors.iter().zip(&self.suggestion_channels) {
+            let listed: Vec<String> = channels
+                .iter()
+                .map(|c| format!("{} {:.2} (sd {:.2})", c.name, c.weight, c.sd))
+                .collect();
+            if !listed.is_empty() {
+                writeln!(
+                    f,
+                    "fdls: suggested anchor {frame}: the markers barely see its {}",
+                    listed.join(", ")
+                )?;
+            }
         }
         write!(
             f,
@@ -68,6 +83,7 @@ pub fn run(req: &ReportRequest) -> Result<ReportOutcome> {
         numbers: req.out.join("qc.json"),
         sheet: req.out.join(crate::report::html::SHEET),
         suggested_anchors: qc.suggested_anchors.clone(),
+        suggestion_channels: qc.suggestion_channels.clone(),
         weight_mae: qc.weight_mae.clone(),
     })
 }

@@ -764,6 +764,33 @@ fn the_qc_report_renders_in_headless_chromium() {
         }
     }
     assert_contact_sheet(&rep, qc["worst_frames"].as_array().unwrap().len());
+    // The outcome names, for each suggestion, the channels an anchor there should set.
+    let outcome = fdls_json(&[
+        "report",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        "--markers",
+        s(&d.join("markers_neutral.usda")),
+        "--shot",
+        s(&d.join("shot/markers.usda")),
+        "--neutral-frame",
+        "1001",
+        "--solve",
+        s(&solve),
+        "--out",
+        s(&d.join("qc-json")),
+    ]);
+    assert_eq!(outcome["suggested_anchors"], qc["suggested_anchors"]);
+    assert_eq!(outcome["suggestion_channels"], qc["suggestion_channels"]);
+    let channels = qc["channels"].as_array().unwrap();
+    for listed in qc["suggestion_channels"].as_array().unwrap() {
+        let listed = listed.as_array().unwrap();
+        assert!(!listed.is_empty(), "{listed:?}");
+        assert!(
+            listed.iter().all(|c| channels.contains(&c["name"])),
+            "{listed:?}"
+        );
+    }
     let Some(chrome) = chromium() else { return };
     // The sample's puppet has an in-between and a corrective, so its page
     // carries positions baked per frame instead of shapes: that viewer draws too.
