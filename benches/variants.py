@@ -253,29 +253,26 @@ def anchor_loop(args):
                 by_residual.append(f)
             if len(by_residual) == args.count:
                 break
-        row = [name, compare(first, truth)]
-        for label, frames in (("suggested", qc["suggested_anchors"][:args.count]), ("residual", by_residual)):
-            layer = os.path.join(d, f"anchors_{label}.usda")
+        # Per way of choosing: (MAE, blink-peak error) and the anchor frames.
+        row = {"none": (compare(first, truth), [])}
+        for label, frames in (("suggested", qc["suggested_anchors"][:args.count]), ("residual alone", by_residual)):
+            layer = os.path.join(d, f"anchors_{label.split()[0]}.usda")
             if os.path.exists(layer):
                 os.remove(layer)
             fdls("anchor", "add", "--anchors", layer, "--frame", str(neutral), "--neutral")
             for f in frames:
                 fdls("anchor", "add", "--anchors", layer, "--frame", str(f), "--weights", truth)
-            out = os.path.join(d, f"solve_{label}.usdc")
+            out = os.path.join(d, f"solve_{label.split()[0]}.usdc")
             fdls("solve", *model, "--anchors", layer, "--anchor-width-mm", str(args.anchor_width_mm), "--out", out)
-            row.append((compare(out, truth), [int(f) for f in frames]))
+            row[label] = (compare(out, truth), [int(f) for f in frames])
         rows.append(row)
         fmt = lambda c: f"{c[0]:.4f} / {'—' if c[1] is None else f'{c[1]:.3f}'}"
-        print(f"{name:32s} none {fmt(row[1])}   suggested {fmt(row[2][0])} {row[2][1]}"
-              f"   residual alone {fmt(row[3][0])} {row[3][1]}", flush=True)
+        print(f"{name:32s} " + "   ".join(f"{label} {fmt(c)}{f' {frames}' if frames else ''}"
+                                           for label, (c, frames) in row.items()), flush=True)
 
-    def mean(k, part):
-        v = [(r[k] if k == 1 else r[k][0])[part] for r in rows]
-        v = [x for x in v if x is not None]
-        return np.mean(v)
-    print(f"{'mean':32s} " + "   ".join(
-        f"{label} {mean(k, 0):.4f} / {mean(k, 1):.3f}"
-        for k, label in ((1, "none"), (2, "suggested"), (3, "residual alone"))))
+    def mean(label, part):
+        return np.mean([x for x in (r[label][0][part] for r in rows) if x is not None])
+    print(f"{'mean':32s} " + "   ".join(f"{label} {mean(label, 0):.4f} / {mean(label, 1):.3f}" for label in rows[0]))
 
 
 def main():

@@ -42,10 +42,7 @@ impl std::fmt::Display for ReportOutcome {
             writeln!(f, "fdls: {label}: weight MAE {mae:.4} against the truth")?;
         }
         for (frame, channels) in self.suggested_anchors.iter().zip(&self.suggestion_channels) {
-            let listed: Vec<String> = channels
-                .iter()
-                .map(|c| format!("{} {:.2} (sd {:.2})", c.name, c.weight, c.sd))
-                .collect();
+            let listed: Vec<String> = channels.iter().map(|c| c.to_string()).collect();
             if !listed.is_empty() {
                 writeln!(
                     f,

@@ -263,7 +263,7 @@ fn anchor_suggestions(h: &mut String, qc: &Qc) {
     for (k, f) in qc.suggested_anchors.iter().enumerate() {
         let channels: Vec<String> = qc.suggestion_channels[k]
             .iter()
-            .map(|c| format!("{} {:.2} (sd {:.2})", esc(&c.name), c.weight, c.sd))
+            .map(|c| esc(&c.to_string()))
             .collect();
         let _ = write!(
             h,

@@ -222,10 +222,10 @@ pub fn suggest_anchor_frames(
         x.get(x.len() / 2).copied().unwrap_or(0.0)
     };
     // A part that is zero on most of the shot ranks nothing.
-    let over = |x: Option<f64>, m: f64| if m > 0.0 { x.unwrap_or(0.0) / m } else { 0.0 };
+    let over = |x: f64, m: f64| if m > 0.0 { x / m } else { 0.0 };
     let (mr, mu) = (median(&r), median(&u));
     let score: Vec<Option<f64>> = (0..frames.len())
-        .map(|i| r[i].map(|ri| over(Some(ri), mr) + over(u[i], mu)))
+        .map(|i| r[i].map(|ri| over(ri, mr) + over(u[i].unwrap_or(0.0), mu)))
         .collect();
     let mut order: Vec<usize> = (0..frames.len()).filter(|&i| score[i].is_some()).collect();
     order.sort_by(|&a, &b| score[b].unwrap().total_cmp(&score[a].unwrap()));
@@ -291,6 +291,12 @@ pub struct UncertainChannel {
     pub weight: f64,
     /// How far one frame's markers pin it ([`channel_sd`]).
     pub sd: f64,
+}
+
+impl std::fmt::Display for UncertainChannel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {:.2} (sd {:.2})", self.name, self.weight, self.sd)
+    }
 }
 
 /// The channels that make pose `w` most uncertain, most first: the

@@ -734,23 +734,36 @@ fn the_qc_report_renders_in_headless_chromium() {
     let solve = d.join("solve.usda");
     sample_qp_solve(d, &["--neutral-frame", "1001"], &solve);
     let rep = d.join("qc");
-    let out = fdls_ok(&[
-        "report",
-        "--puppet",
-        s(&d.join("puppet.usda")),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--shot",
-        s(&d.join("shot/markers.usda")),
-        "--neutral-frame",
-        "1001",
-        "--solve",
-        s(&solve),
-        "--truth",
-        s(&d.join("shot/truth_weights.usda")),
-        "--out",
-        s(&rep),
-    ]);
+    let (puppet, markers, shot, truth) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+        d.join("shot/truth_weights.usda"),
+    );
+    let report = |out: &Path| -> Vec<String> {
+        [
+            "report",
+            "--puppet",
+            s(&puppet),
+            "--markers",
+            s(&markers),
+            "--shot",
+            s(&shot),
+            "--neutral-frame",
+            "1001",
+            "--solve",
+            s(&solve),
+            "--truth",
+            s(&truth),
+            "--out",
+            s(out),
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect()
+    };
+    let args = report(&rep);
+    let out = fdls_ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(out.contains("suggested anchor frames:"), "{out}");
     let qc = json(&std::fs::read_to_string(rep.join("qc.json")).unwrap());
     let suggested = qc["suggested_anchors"].as_array().unwrap();
@@ -765,21 +778,8 @@ fn the_qc_report_renders_in_headless_chromium() {
     }
     assert_contact_sheet(&rep, qc["worst_frames"].as_array().unwrap().len());
     // The outcome names, for each suggestion, the channels an anchor there should set.
-    let outcome = fdls_json(&[
-        "report",
-        "--puppet",
-        s(&d.join("puppet.usda")),
-        "--markers",
-        s(&d.join("markers_neutral.usda")),
-        "--shot",
-        s(&d.join("shot/markers.usda")),
-        "--neutral-frame",
-        "1001",
-        "--solve",
-        s(&solve),
-        "--out",
-        s(&d.join("qc-json")),
-    ]);
+    let args = report(&d.join("qc-json"));
+    let outcome = fdls_json(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert_eq!(outcome["suggested_anchors"], qc["suggested_anchors"]);
     assert_eq!(outcome["suggestion_channels"], qc["suggestion_channels"]);
     let channels = qc["channels"].as_array().unwrap();
