@@ -4,7 +4,7 @@ CARGO_FLAGS := --release --ignore-rust-version
 PYTHON ?= python3
 VENV := .venv
 
-.PHONY: demo test lint bench build venv browser clean fuzz validate validate-anchors
+.PHONY: demo test lint bench build venv browser clean fuzz validate validate-anchors validate-stress
 
 build:
 	cargo build $(CARGO_FLAGS)
@@ -68,6 +68,13 @@ validate-anchors: venv build
 	@test -n "$(MODEL)" || { echo "usage: make validate-anchors MODEL=<model dir> [COUNT=1]"; exit 2; }
 	@test -f $(VARIANTS)/.generated-2 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-2; }
 	$(VENV)/bin/python benches/variants.py anchors --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) --count $(COUNT)
+
+# How the default solve degrades as the capture gets worse, one way at a
+# time (jitter, head wander, mask shift, the actor's shapes, strength,
+# occlusions), against the matching solve:  make validate-stress MODEL=<model dir>
+validate-stress: venv build
+	@test -n "$(MODEL)" || { echo "usage: make validate-stress MODEL=<model dir>"; exit 2; }
+	$(VENV)/bin/python benches/variants.py stress --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL)
 
 $(VENV)-bench/.installed:
 	$(PYTHON) -m venv $(VENV)-bench

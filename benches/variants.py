@@ -22,6 +22,16 @@ chosen on, then six held out (other seeds and identities) to check a choice
 on. With `--shared`, the shared shots sh010-sh070 come first (their README's
 neutral frames; sh070 aligned on its calibration take and stabilised).
 
+`stress` makes one performance of sh060 and one of sh010 per capture
+stress (more jitter, more head wander, a larger mask shift, the actor's
+expressions moving the skin other ways than the puppet's, stronger or weaker
+expressions, long occlusions, and all at once), from one seed so that each
+row differs from the first only in its stress, and prints each one's
+learned MAE (and its ratio to the unstressed shot), blink-peak error,
+marker RMSE and jitter beside the matching solve's MAE:
+
+    variants.py stress --dir target/variants --model M [--shared ../shared/ict-face]
+
 `anchors` plays the artist loop with the truth as the artist's eye, on
 sh010-sh060 and every variant: the default solve, `fdls report`'s first
 `--count` suggested anchor frames given their truth weights, the solve again
@@ -58,6 +68,26 @@ HELD_OUT = [
     ("h4-sh010-identity", "sh010", 34, 1.3, 0.0, False, 0),
     ("h5-sh040-mirrored", "sh040", 35, 1.1, 0.0, True, 0),
     ("h6-sh060-warped-24fps", "sh060", 36, 1.05, 0.2, False, 24),
+]
+# `stress`: one performance per source shot, captured worse one way at a
+# time (label, identity scale, capture), all from one seed, so a row differs
+# from the first only in its stress.
+STRESS_SOURCES = [("sh060", 51), ("sh010", 52)]
+STRESS = [
+    ("as the shared shots", 1.0, {}),
+    ("jitter 2x", 1.0, {"jitter": 2.0}),
+    ("jitter 3x", 1.0, {"jitter": 3.0}),
+    ("wander 3x (0.9 deg, 1.5 mm)", 1.0, {"wander": 3.0}),
+    ("wander 6x (1.8 deg, 3 mm)", 1.0, {"wander": 6.0}),
+    ("mask shift 2 mm", 1.0, {"shift_mm": 2.0}),
+    ("shapes off (10 deg, gain sd 10 %)", 1.0, {"shape_deg": 10.0, "shape_gain": 0.10}),
+    ("shapes off (20 deg, gain sd 20 %)", 1.0, {"shape_deg": 20.0, "shape_gain": 0.20}),
+    ("strength +-25 %", 1.0, {"strength": 0.25}),
+    ("strength +-40 %", 1.0, {"strength": 0.40}),
+    ("6 markers out for 1 s", 1.0, {"occlusions": 6, "occlusion_frames": 60}),
+    ("bad day (jitter 2x, wander 3x, shift 1.5 mm, shapes 10 deg / 10 %, +-25 %, 4 out)", 1.0,
+     {"jitter": 2.0, "wander": 3.0, "shift_mm": 1.5, "strength": 0.25, "occlusions": 4, "occlusion_frames": 40,
+      "shape_deg": 10.0, "shape_gain": 0.10}),
 ]
 START = 1001
 # The shared shots: track file and neutral frame (None: sh070 aligns on its
@@ -117,7 +147,20 @@ def mirrored(name):
     return name
 
 
-def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out):
+# How a variant is captured: the defaults are the shared shots' kind of
+# capture; `stress` varies one at a time (jitter and wander as multiples of
+# the defaults; the mask shift in mm; strength: each expression up to this
+# fraction stronger or weaker; occlusions: how many markers drop out, for
+# how many frames each; shape_deg and shape_gain: the actor's expressions
+# move the skin other ways than the puppet's, each channel's marker motion
+# turned by up to shape_deg about its own axis and each marker's scaled by
+# a factor of sd shape_gain).
+CAPTURE = {"jitter": 1.0, "wander": 1.0, "shift_mm": 0.5, "strength": 0.12,
+           "occlusions": 1, "occlusion_frames": 20, "shape_deg": 0.0, "shape_gain": 0.0}
+
+
+def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=None):
+    cap = {**CAPTURE, **(capture or {})}
     rng = np.random.default_rng(seed)
     names, ts, w, fps = weight_curves(truth)
     if mirror:
@@ -136,9 +179,9 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out):
     offset = np.tensordot(rng.normal(size=len(puppet.identity)), puppet.identity, 1)
     offset *= identity * 0.18 / np.sqrt((offset[mv] ** 2).sum(1).mean())  # ~1.8 mm RMS at the markers
     actor = puppet.points + offset
-    strength = 1 + 0.12 * (2 * rng.random(len(names)) - 1)
+    strength = 1 + cap["strength"] * (2 * rng.random(len(names)) - 1)
     shift = rng.normal(size=3)
-    shift *= 0.05 / np.linalg.norm(shift)  # the mask lands 0.5 mm off
+    shift *= cap["shift_mm"] / 10 / np.linalg.norm(shift)  # the mask lands 0.5 mm off
     paint = []
     for v in mv:
         d = np.linalg.norm(puppet.points - (puppet.points[v] + shift), axis=1)
@@ -148,6 +191,13 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out):
     deltas = np.stack([puppet.shapes[n] for n in names])  # channels × points × 3
     rest = np.array([(k[:, None] * actor[near]).sum(0) for near, k in paint])
     basis = np.stack([(k[None, :, None] * deltas[:, near]).sum(1) for near, k in paint], 1)  # channels × markers × 3
+    if cap["shape_deg"] or cap["shape_gain"]:
+        shape = np.random.default_rng(seed + 104729)
+        for c in range(len(names)):
+            axis = shape.normal(size=3)
+            turn = Gf.Rotation(Gf.Vec3d(*axis / np.linalg.norm(axis)), cap["shape_deg"] * shape.uniform(-1, 1))
+            gain = np.clip(1 + cap["shape_gain"] * shape.normal(size=len(mv)), 0.2, None)
+            basis[c] = gain[:, None] * (basis[c] @ np.array(Gf.Matrix3d(turn)))
     sigma = np.array([
         0.015 if n.startswith(("forehead", "noseBridge", "brow")) else
         0.05 if n.startswith("pupil") else
@@ -156,6 +206,15 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out):
     phase, freq = rng.random(6) * 2 * np.pi, 0.05 + 0.25 * rng.random(6)
     occluded = int(rng.integers(0, len(mnames) - 2))
     o0 = int(rng.integers(0, max(1, n_out - 30)))
+    # Further occlusions from their own stream, so that the defaults make
+    # the same shot as before and a stressed one differs only in its stress.
+    extra = np.random.default_rng(seed + 7919)
+    length = min(cap["occlusion_frames"], n_out - 1)
+    gaps = [(occluded, min(o0, n_out - length))]
+    while len(gaps) < cap["occlusions"]:
+        m = int(extra.integers(0, len(mnames) - 2))
+        if all(m != g[0] for g in gaps):
+            gaps.append((m, int(extra.integers(0, n_out - length))))
     centre = rest.mean(0)
 
     os.makedirs(out, exist_ok=True)
@@ -173,13 +232,13 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out):
     ).Set(mnames)
     for f in range(n_out):
         x = rest + np.tensordot(strength * w_out[f], basis, 1)
-        x += rng.normal(size=x.shape) * sigma[:, None]
-        a = np.degrees(np.radians(0.3) * np.sin(2 * np.pi * freq[:3] * t_out[f] + phase[:3]))
-        move = 0.05 * np.sin(2 * np.pi * freq[3:] * t_out[f] + phase[3:])
+        x += rng.normal(size=x.shape) * sigma[:, None] * cap["jitter"]
+        a = cap["wander"] * np.degrees(np.radians(0.3) * np.sin(2 * np.pi * freq[:3] * t_out[f] + phase[:3]))
+        move = cap["wander"] * 0.05 * np.sin(2 * np.pi * freq[3:] * t_out[f] + phase[3:])
         r = np.array(Gf.Matrix3d(
             Gf.Rotation(Gf.Vec3d(1, 0, 0), a[0]) * Gf.Rotation(Gf.Vec3d(0, 1, 0), a[1]) * Gf.Rotation(Gf.Vec3d(0, 0, 1), a[2])))
         x = (x - centre) @ r.T + centre + move
-        ids = [i for i in range(len(mnames)) if not (i == occluded and o0 <= f < o0 + 20)]
+        ids = [i for i in range(len(mnames)) if not any(i == m and g <= f < g + length for m, g in gaps)]
         points.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, x[i])) for i in ids]), START + f)
         points.GetIdsAttr().Set(Vt.Int64Array(ids), START + f)
     layer.Save()
@@ -200,7 +259,8 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out):
     neutral = START + int(np.abs(w_out).sum(1).argmin())
     meta = {"source": truth, "seed": seed, "identity": identity, "warp": warp, "mirrored": mirror,
             "fps": fps_out, "frames": n_out, "neutral_frame": neutral,
-            "occluded": [mnames[occluded], START + o0, START + o0 + 19]}
+            "occluded": [mnames[occluded], START + gaps[0][1], START + gaps[0][1] + length - 1],
+            "occlusions": [[mnames[m], START + g, START + g + length - 1] for m, g in gaps], "capture": cap}
     with open(os.path.join(out, "meta.json"), "w") as f:
         json.dump(meta, f, indent=1)
 
@@ -294,7 +354,15 @@ def main():
     a.add_argument("--count", type=int, default=1, help="anchors added besides the neutral frame's")
     a.add_argument("--anchor-width-mm", type=float, default=4.0)
     a.add_argument("--fdls", default="target/release/fdls")
+    st = sub.add_parser("stress")
+    st.add_argument("--dir", required=True)
+    st.add_argument("--shared", default="../shared/ict-face")
+    st.add_argument("--model", required=True)
+    st.add_argument("--fdls", default="target/release/fdls")
     args = ap.parse_args()
+    if args.cmd == "stress":
+        args.solve_flags = []
+        return stress(args)
     if args.cmd == "anchors":
         return anchor_loop(args)
     if args.cmd == "generate":
@@ -319,6 +387,36 @@ def main():
     evaluate_group(args, VARIANTS, "mean")
     print("held out:")
     evaluate_group(args, HELD_OUT, "held-out mean")
+
+
+def stress(args):
+    """`stress`: each source performance under each capture stress, solved
+    by the learned default and by the matching solve; a line each."""
+    puppet = None
+    fdls = lambda *a: subprocess.run([args.fdls, "-q", *a], check=True, capture_output=True, text=True).stdout
+    print(f"{'':40s} {'learned MAE':>11s} {'blink-peak':>10s} {'markers':>8s} {'jitter':>7s} | {'matching MAE':>12s}")
+    for source, seed in STRESS_SOURCES:
+        truth = os.path.join(args.shared, "shots", source, "truth_weights.usda")
+        base = None
+        for i, (label, identity, capture) in enumerate(STRESS):
+            d = os.path.join(args.dir, "stress", f"{source}-{i:02d}")
+            want = {"identity": identity, "capture": {**CAPTURE, **capture}}
+            meta_path = os.path.join(d, "meta.json")
+            if not (os.path.exists(meta_path) and all(json.load(open(meta_path)).get(k) == v for k, v in want.items())):
+                puppet = puppet or Puppet(args.shared)
+                generate(puppet, truth, d, seed, identity, 0.0, False, 0, capture)
+            meta = json.load(open(meta_path))
+            shot, neutral = os.path.join(d, "markers.usda"), ["--neutral-frame", str(meta["neutral_frame"])]
+            learned = solve_and_compare(args, shot, neutral, os.path.join(d, "solve.usdc"), d)
+            qp = os.path.join(d, "solve_qp.usdc")
+            fdls("solve", "--method", "qp", "--puppet", os.path.join(args.shared, "puppet.usdc"),
+                 "--markers", os.path.join(args.shared, "markers_neutral.usda"), "--shot", shot, *neutral, "--out", qp)
+            matching = json.loads(fdls("--json", "compare", "--solve", qp, "--truth", os.path.join(d, "truth_weights.usda")))
+            base = base or learned["mae"]
+            blink = "—" if learned.get("blink_peak_error") is None else f"{learned['blink_peak_error']:.3f}"
+            print(f"{source + ' ' + label:40.40s} {learned['mae']:7.4f} {learned['mae'] / base:4.2f}x {blink:>9s} "
+                  f"{learned['marker_rmse_mm']:6.3f}mm {learned['jitter']:7.4f} | {matching['mae']:7.4f} "
+                  f"({matching['mae'] / learned['mae']:.1f}x)", flush=True)
 
 
 def evaluate_group(args, group, label):

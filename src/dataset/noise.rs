@@ -2,8 +2,11 @@
 //! per-marker isotropic standard deviation. It comes from the training config
 //! or is estimated from a tracked shot's jitter (`fdls noise`): the
 //! high-frequency residual r_f = x_f − (x_{f−1} + x_{f+1})/2 of white noise
-//! has variance 1.5 σ², while smooth facial motion barely contributes at
-//! capture rates, so σ = std(r)/√1.5.
+//! has variance 1.5 σ². Facial motion adds to it only on the few frames of a
+//! fast event (a blink, a lip closure at 24 fps), so σ is read from the
+//! median |r|, which those frames cannot move: σ = 1.4826·median|r| / √1.5.
+//! A standard deviation of r read a 24 fps shot's lip corner at 2.8 mm for
+//! 0.45 mm of jitter (sh010).
 
 use std::path::Path;
 
@@ -76,32 +79,8 @@ pub fn estimate(
 ) -> Result<NoiseModel> {
     let mut out = Vec::new();
     for (m, name) in names.iter().enumerate() {
-        let (mut s, mut n) = (0.0, 0usize);
-        for f in 1..track.x.len().saturating_sub(1) {
-            // Only consecutive frames with the marker seen on all three.
-            if (track.frames[f + 1]
-                - track.frames[f - 1]
-                - 2.0 * (track.frames[f] - track.frames[f - 1]))
-                .abs()
-                > 1e-6
-            {
-                continue;
-            }
-            if let (Some(a), Some(b), Some(c)) =
-                (track.x[f - 1][m], track.x[f][m], track.x[f + 1][m])
-            {
-                for k in 0..3 {
-                    let r = b[k] - 0.5 * (a[k] + c[k]);
-                    s += r * r;
-                    n += 1;
-                }
-            }
-        }
-        if n >= 30 {
-            out.push((
-                name.clone(),
-                (s / n as f64).sqrt() / 1.5f64.sqrt() * mm_per_unit,
-            ));
+        if let Some(sigma) = marker_jitter(track, m) {
+            out.push((name.clone(), sigma * mm_per_unit));
         }
     }
     if out.is_empty() {
@@ -111,4 +90,94 @@ pub fn estimate(
         sigma_mm: out,
         source: source.to_string(),
     })
+}
+
+/// Per-coordinate σ of the median |r| of Gaussian noise (1/Φ⁻¹(3/4)).
+const MEDIAN_TO_SIGMA: f64 = 1.482_6;
+
+/// The jitter σ of marker `m` in track units, from its second-difference
+/// residuals over consecutive frames that see it on all three; `None` with
+/// fewer than 30 residual coordinates.
+pub fn marker_jitter(track: &AlignedTrack, m: usize) -> Option<f64> {
+    let mut r = Vec::new();
+    for f in 1..track.x.len().saturating_sub(1) {
+        // Only consecutive frames: a gap would read as motion.
+        let (a, b, c) = (track.frames[f - 1], track.frames[f], track.frames[f + 1]);
+        if (c - a - 2.0 * (b - a)).abs() > 1e-6 {
+            continue;
+        }
+        if let (Some(p), Some(q), Some(s)) = (track.x[f - 1][m], track.x[f][m], track.x[f + 1][m]) {
+            r.extend((0..3).map(|k| (q[k] - 0.5 * (p[k] + s[k])).abs()));
+        }
+    }
+    if r.len() < 30 {
+        return None;
+    }
+    let mid = r.len() / 2;
+    let (_, median, _) = r.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(MEDIAN_TO_SIGMA * *median / 1.5f64.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Uniform pseudo-random numbers in [0, 1) (no dependency for a test).
+    fn lcg(s: &mut u64) -> f64 {
+        *s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*s >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// A standard normal number (Box–Muller).
+    fn normal(s: &mut u64) -> f64 {
+        let (u, v) = (lcg(s).max(1e-300), lcg(s));
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+
+    #[test]
+    fn jitter_is_read_through_fast_events() {
+        // Marker 0: white noise of σ 0.05 on a slow drift, with a 3-frame
+        // "blink" of 2 units every 40 frames; marker 1 occluded half the time.
+        let mut seed = 7;
+        let n = 600;
+        let mut x = Vec::new();
+        for f in 0..n {
+            let blink = if f % 40 < 3 { 2.0 } else { 0.0 };
+            let drift = 0.3 * (f as f64 / 100.0).sin();
+            let p = |s: &mut u64| drift + blink + 0.05 * normal(s);
+            let m0 = Some([
+                p(&mut seed),
+                0.05 * normal(&mut seed),
+                0.05 * normal(&mut seed),
+            ]);
+            let m1 = (f % 2 == 0).then_some([0.0; 3]);
+            x.push(vec![m0, m1]);
+        }
+        let track = AlignedTrack {
+            frames: (0..n).map(|f| 1001.0 + f as f64).collect(),
+            x,
+        };
+        let sigma = marker_jitter(&track, 0).unwrap();
+        assert!((sigma - 0.05).abs() < 0.005, "σ {sigma} for 0.05");
+        // A standard deviation of the same residuals reads the blinks as jitter.
+        let r: Vec<f64> = (1..n - 1)
+            .map(|f| {
+                let (a, b, c) = (
+                    track.x[f - 1][0].unwrap(),
+                    track.x[f][0].unwrap(),
+                    track.x[f + 1][0].unwrap(),
+                );
+                b[0] - 0.5 * (a[0] + c[0])
+            })
+            .collect();
+        let std = (r.iter().map(|v| v * v).sum::<f64>() / r.len() as f64 / 1.5).sqrt();
+        assert!(std > 4.0 * sigma, "std {std} against {sigma}");
+        // Never three consecutive frames seen: no estimate.
+        assert_eq!(marker_jitter(&track, 1), None);
+        let model = estimate(&track, &["a".into(), "b".into()], 10.0, "shot.usda").unwrap();
+        assert_eq!(model.sigma_mm.len(), 1);
+        assert!((model.sigma_mm[0].1 - 10.0 * sigma).abs() < 1e-12);
+    }
 }

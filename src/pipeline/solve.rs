@@ -3,7 +3,7 @@
 //! region networks (paper §4.4); the matching solve is per-frame bounded
 //! least squares (Eq. 2). Both align the shot first (§4.4.2).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
@@ -479,6 +479,7 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         prepare(&req.inputs, &opts, Stage::Solve)
     })?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, dir)?;
+    warn_if_noisier_than_trained(&prep, model, &req.inputs.shot);
     if let Some(r) = &range {
         crate::solve::shot::check_range(r, &prep.track, &req.inputs.shot)?;
     }
@@ -606,6 +607,58 @@ fn marker_errors(prep: &PreparedShot, model: &Model, r: &Refinement) -> Vec<f64>
                 / mm
         })
         .collect()
+}
+
+/// A shot whose markers jitter this many times more than the model's
+/// training noise (median over markers) is warned about: the networks never
+/// saw inputs that noisy. At 3× the shared shots' jitter (1.6× the default
+/// training noise; `make validate-stress`) a model trained with the shot's
+/// `fdls noise` estimate cut the weight error by 11 % (sh060's performance)
+/// and 23 % (sh010's); at 2× (1.0×) it changed little.
+const NOISIER_THAN_TRAINED: f64 = 1.25;
+
+/// Warns when the whole track (not just the frames asked for, so a farm
+/// chunk says what the shot does) jitters well above the model's training
+/// noise, with what to do about it.
+fn warn_if_noisier_than_trained(prep: &PreparedShot, model: &Model, shot: &Path) {
+    let names = &prep.markers.names;
+    let noise = &model.manifest.noise_sigma_mm;
+    let mm = prep.mm_per_unit();
+    // Per marker with enough consecutive frames: (its jitter, its training noise), mm.
+    let (seen, trained): (Vec<f64>, Vec<f64>) = (0..names.len())
+        .filter_map(|m| {
+            let seen = crate::dataset::noise::marker_jitter(&prep.track, m)? * mm;
+            let trained = match noise.len() == names.len() {
+                true => noise[m],
+                false => model.manifest.config.noise_mm,
+            };
+            Some((seen, trained))
+        })
+        .unzip();
+    let ratios: Vec<f64> = seen
+        .iter()
+        .zip(&trained)
+        .map(|(s, t)| s / t.max(1e-6))
+        .collect();
+    let Some(ratio) = median(ratios) else {
+        return;
+    };
+    if ratio > NOISIER_THAN_TRAINED {
+        log::warn!(
+            "{}: the markers jitter {:.2} mm (median over markers), {ratio:.1}x the {:.2} mm the model was trained with, \
+             so its networks read noisier inputs than they learned from: estimate the shot's jitter with `fdls noise` \
+             and train with it (`noise_file` in the training config)",
+            shot.display(),
+            median(seen).unwrap_or(0.0),
+            median(trained).unwrap_or(0.0),
+        );
+    }
+}
+
+/// The median (the upper one of an even count); `None` when empty.
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
 }
 
 /// Bounds per frame: [0, 1], an edited jaw pinned where the edit has a sample.

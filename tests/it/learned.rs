@@ -758,15 +758,33 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
         .unwrap()
         .iter()
         .any(|i| i["role"] == "baked-weights"));
-    fdls_ok(&[
-        "solve",
-        "--model",
-        s(&m),
-        "--shot",
-        s(&shot),
-        "--out",
-        s(&d.join("o.usda")),
-    ]);
+    // A shot as noisy as the training noise solves quietly; one with 0.6 mm
+    // more jitter (0.06 cm) is named, with what to do about it.
+    let noisy = d.join("noisy.usda");
+    usdref(&["transform-shot", s(&shot), s(&noisy), "jitter:0.06"]);
+    for (track, warned) in [(&shot, false), (&noisy, true)] {
+        let out = fdls(&[
+            "solve",
+            "--model",
+            s(&m),
+            "--shot",
+            s(track),
+            "--out",
+            s(&d.join("o.usda")),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        let warning = format!("{}: the markers jitter", s(track));
+        assert_eq!(err.contains(&warning), warned, "{err}");
+        if warned {
+            assert!(
+                err.contains("mm the model was trained with")
+                    && err.contains("`fdls noise`")
+                    && err.contains("noise_file"),
+                "{err}"
+            );
+        }
+    }
     // Training and noise outputs never replace files fdls did not write.
     let theirs = d.join("theirs");
     std::fs::create_dir_all(&theirs).unwrap();

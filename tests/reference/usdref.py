@@ -133,7 +133,8 @@ def transform_shot(src, dst, mode):
     renumbered from 2001), `nan` (one NaN), `rename` (one unknown marker name),
     `empty` (no samples), `dupname` (two markers with one name), `huge` (one
     marker at 3e38), `slip:NAME` (marker NAME slid 0.3 units out and 0.3
-    down from the tenth sample on: a marker that came loose)."""
+    down from the tenth sample on: a marker that came loose), `jitter:S`
+    (Gaussian jitter of S units per coordinate added, seeded)."""
     layer = Sdf.Layer.FindOrOpen(src)
     stage = Usd.Stage.Open(layer)
     pts_prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Points))
@@ -158,6 +159,10 @@ def transform_shot(src, dst, mode):
     slipped = nm.index(mode[5:]) if mode.startswith("slip:") else None
     scale = 10.0 if mode == "mm" else 1.0
     UsdGeom.SetStageMetersPerUnit(out, mpu / scale)
+    import numpy as np
+
+    jitter = float(mode[7:]) if mode.startswith("jitter:") else 0.0
+    rng = np.random.default_rng(5)
     new_times = []
     if mode != "empty":
         for i, t in enumerate(times):
@@ -170,6 +175,8 @@ def transform_shot(src, dst, mode):
             if mode.startswith("slip:") and i >= 10 and slipped in list(ids.Get(t)):
                 k = list(ids.Get(t)).index(slipped)
                 v[k] = Gf.Vec3f(v[k][0] + 0.3, v[k][1] - 0.3, v[k][2])
+            if jitter:
+                v = [Gf.Vec3f(*(np.array(q) + rng.normal(0, jitter, 3)).tolist()) for q in v]
             p.GetPointsAttr().Set(v, nt)
             p.GetIdsAttr().Set(ids.Get(t), nt)
             new_times.append(nt)
