@@ -121,37 +121,20 @@ pub fn marker_jitter(track: &AlignedTrack, m: usize) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Uniform pseudo-random numbers in [0, 1) (no dependency for a test).
-    fn lcg(s: &mut u64) -> f64 {
-        *s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*s >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// A standard normal number (Box–Muller).
-    fn normal(s: &mut u64) -> f64 {
-        let (u, v) = (lcg(s).max(1e-300), lcg(s));
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
+    use crate::base::rand::Lcg;
 
     #[test]
     fn jitter_is_read_through_fast_events() {
         // Marker 0: white noise of σ 0.05 on a slow drift, with a 3-frame
         // "blink" of 2 units every 40 frames; marker 1 occluded half the time.
-        let mut seed = 7;
+        let mut rng = Lcg(7);
         let n = 600;
         let mut x = Vec::new();
         for f in 0..n {
             let blink = if f % 40 < 3 { 2.0 } else { 0.0 };
             let drift = 0.3 * (f as f64 / 100.0).sin();
-            let p = |s: &mut u64| drift + blink + 0.05 * normal(s);
-            let m0 = Some([
-                p(&mut seed),
-                0.05 * normal(&mut seed),
-                0.05 * normal(&mut seed),
-            ]);
+            let p = |r: &mut Lcg| drift + blink + 0.05 * r.normal();
+            let m0 = Some([p(&mut rng), 0.05 * rng.normal(), 0.05 * rng.normal()]);
             let m1 = (f % 2 == 0).then_some([0.0; 3]);
             x.push(vec![m0, m1]);
         }

@@ -17,7 +17,6 @@ mod puppet;
 mod sequence;
 mod shot;
 
-use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
@@ -128,19 +127,4 @@ fn sample_layer(default_prim: &str) -> LayerBuilder {
 }
 
 /// Deterministic pseudo-random numbers, so the sample is byte-identical everywhere.
-struct Lcg(u64);
-
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-    }
-
-    fn normal(&mut self) -> f64 {
-        let (a, b) = (self.next().max(1e-12), self.next());
-        (-2.0 * a.ln()).sqrt() * (2.0 * PI * b).cos()
-    }
-}
+use crate::base::rand::Lcg;

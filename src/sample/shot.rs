@@ -41,7 +41,7 @@ pub(super) fn write_shot(
     // performed; the markers show how their face does it).
     let strength: Vec<f64> = names
         .iter()
-        .map(|_| 1.0 + 0.12 * (2.0 * rng.next() - 1.0))
+        .map(|_| 1.0 + 0.12 * (2.0 * rng.uniform() - 1.0))
         .collect();
     let wander = Wander::new(&mut rng);
     let occluded = |name: &str, f: usize| name == "lipL_02" && (50..56).contains(&f);
@@ -104,8 +104,8 @@ struct Wander {
 impl Wander {
     fn new(rng: &mut Lcg) -> Wander {
         Wander {
-            phase: [0.0; 6].map(|_| 2.0 * PI * rng.next()),
-            hz: [0.0; 6].map(|_| 0.1 + 0.3 * rng.next()),
+            phase: [0.0; 6].map(|_| 2.0 * PI * rng.uniform()),
+            hz: [0.0; 6].map(|_| 0.1 + 0.3 * rng.uniform()),
         }
     }
 
@@ -155,7 +155,10 @@ pub(super) fn write_rom_and_truth(files: &SampleFiles, names: &[String]) -> Resu
 /// The truth animation: smooth, sparse, starting from neutral.
 fn truth_weights(names: &[String]) -> Vec<Vec<f64>> {
     let mut rng = Lcg(2024);
-    let params: Vec<[f64; 6]> = names.iter().map(|_| [0.0; 6].map(|_| rng.next())).collect();
+    let params: Vec<[f64; 6]> = names
+        .iter()
+        .map(|_| [0.0; 6].map(|_| rng.uniform()))
+        .collect();
     (0..FRAMES)
         .map(|f| {
             let t = f as f64 / FPS;
@@ -207,8 +210,8 @@ fn rom_weights(names: &[String]) -> Vec<Vec<f64>> {
     for _ in 0..60 {
         let mut next = vec![0.0; d];
         for _ in 0..3 {
-            let k = (rng.next() * d as f64) as usize % d;
-            next[k] = rng.next();
+            let k = (rng.uniform() * d as f64) as usize % d;
+            next[k] = rng.uniform();
         }
         for f in 1..=8 {
             let t = smoothstep(0.0, 1.0, f as f64 / 8.0);

@@ -332,11 +332,9 @@ pub fn kkt_violation(
 mod tests {
     use super::*;
 
+    /// Uniform in [-0.5, 0.5).
     fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+        crate::base::rand::lcg(seed) - 0.5
     }
 
     #[test]

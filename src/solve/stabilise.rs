@@ -500,11 +500,9 @@ pub fn apply(track: &AlignedTrack, rigid: &[Rigid]) -> AlignedTrack {
 mod tests {
     use super::*;
 
+    /// Uniform in [-0.5, 0.5).
     fn lcg(s: &mut u64) -> f64 {
-        *s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+        crate::base::rand::lcg(s) - 0.5
     }
 
     #[test]

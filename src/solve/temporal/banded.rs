@@ -662,13 +662,7 @@ fn cholesky_lower(mut s: DMatrix<f64>) -> DMatrix<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn lcg(s: &mut u64) -> f64 {
-        *s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*s >> 11) as f64 / (1u64 << 53) as f64
-    }
+    use crate::base::rand::lcg;
 
     /// A random system of `t` frames and `d` channels: SPD frame blocks,
     /// free sets that change from frame to frame, and the temporal

@@ -1225,11 +1225,9 @@ mod tests {
         }
     }
 
+    /// Uniform in [-0.5, 0.5).
     fn lcg(s: &mut u64) -> f64 {
-        *s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+        crate::base::rand::lcg(s) - 0.5
     }
 
     pub(super) type Track = Vec<Vec<Option<[f64; 3]>>>;
