@@ -25,7 +25,8 @@ neutral frames; sh070 aligned on its calibration take and stabilised).
 `stress` makes one performance of sh060 and one of sh010 per capture
 stress (more jitter, more head wander, a larger mask shift, the actor's
 expressions moving the skin other ways than the puppet's, stronger or weaker
-expressions, long occlusions, and all at once), from one seed so that each
+expressions, long occlusions, markers tracked onto the wrong spot, and all
+at once), from one seed so that each
 row differs from the first only in its stress, and prints each one's
 learned MAE (and its ratio to the unstressed shot), blink-peak error,
 marker RMSE and jitter beside the matching solve's MAE:
@@ -85,6 +86,8 @@ STRESS = [
     ("strength +-25 %", 1.0, {"strength": 0.25}),
     ("strength +-40 %", 1.0, {"strength": 0.40}),
     ("6 markers out for 1 s", 1.0, {"occlusions": 6, "occlusion_frames": 60}),
+    ("3 mistracks, 3 mm off for 0.5 s", 1.0, {"mistracks": 3, "mistrack_mm": 3.0, "mistrack_frames": 30}),
+    ("3 mistracks, 8 mm off for 0.5 s", 1.0, {"mistracks": 3, "mistrack_mm": 8.0, "mistrack_frames": 30}),
     ("bad day (jitter 2x, wander 3x, shift 1.5 mm, shapes 10 deg / 10 %, +-25 %, 4 out)", 1.0,
      {"jitter": 2.0, "wander": 3.0, "shift_mm": 1.5, "strength": 0.25, "occlusions": 4, "occlusion_frames": 40,
       "shape_deg": 10.0, "shape_gain": 0.10}),
@@ -154,9 +157,11 @@ def mirrored(name):
 # how many frames each; shape_deg and shape_gain: the actor's expressions
 # move the skin other ways than the puppet's, each channel's marker motion
 # turned by up to shape_deg about its own axis and each marker's scaled by
-# a factor of sd shape_gain).
+# a factor of sd shape_gain; mistracks: how many times a marker's track
+# locks onto the wrong spot, mistrack_mm off, for mistrack_frames frames).
 CAPTURE = {"jitter": 1.0, "wander": 1.0, "shift_mm": 0.5, "strength": 0.12,
-           "occlusions": 1, "occlusion_frames": 20, "shape_deg": 0.0, "shape_gain": 0.0}
+           "occlusions": 1, "occlusion_frames": 20, "shape_deg": 0.0, "shape_gain": 0.0,
+           "mistracks": 0, "mistrack_mm": 0.0, "mistrack_frames": 0}
 
 
 def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=None):
@@ -230,6 +235,12 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=
     points.GetPrim().CreateAttribute(
         "markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform
     ).Set(mnames)
+    faults = np.random.default_rng(seed + 15485863)
+    mistracks = []
+    for _ in range(cap["mistracks"]):
+        off = faults.normal(size=3)
+        start = int(faults.integers(0, max(1, n_out - cap["mistrack_frames"])))
+        mistracks.append((int(faults.integers(0, len(mnames))), start, off * cap["mistrack_mm"] / 10 / np.linalg.norm(off)))
     for f in range(n_out):
         x = rest + np.tensordot(strength * w_out[f], basis, 1)
         x += rng.normal(size=x.shape) * sigma[:, None] * cap["jitter"]
@@ -238,6 +249,9 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=
         r = np.array(Gf.Matrix3d(
             Gf.Rotation(Gf.Vec3d(1, 0, 0), a[0]) * Gf.Rotation(Gf.Vec3d(0, 1, 0), a[1]) * Gf.Rotation(Gf.Vec3d(0, 0, 1), a[2])))
         x = (x - centre) @ r.T + centre + move
+        for m, start, off in mistracks:
+            if start <= f < start + cap["mistrack_frames"]:
+                x[m] += off
         ids = [i for i in range(len(mnames)) if not any(i == m and g <= f < g + length for m, g in gaps)]
         points.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, x[i])) for i in ids]), START + f)
         points.GetIdsAttr().Set(Vt.Int64Array(ids), START + f)
@@ -260,7 +274,9 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=
     meta = {"source": truth, "seed": seed, "identity": identity, "warp": warp, "mirrored": mirror,
             "fps": fps_out, "frames": n_out, "neutral_frame": neutral,
             "occluded": [mnames[occluded], START + gaps[0][1], START + gaps[0][1] + length - 1],
-            "occlusions": [[mnames[m], START + g, START + g + length - 1] for m, g in gaps], "capture": cap}
+            "occlusions": [[mnames[m], START + g, START + g + length - 1] for m, g in gaps],
+            "mistracks": [[mnames[m], START + g, START + g + cap["mistrack_frames"] - 1] for m, g, _ in mistracks],
+            "capture": cap}
     with open(os.path.join(out, "meta.json"), "w") as f:
         json.dump(meta, f, indent=1)
 
