@@ -92,6 +92,78 @@ pub fn estimate(
     })
 }
 
+/// A track whose markers jitter this many times more than a model's
+/// training noise (median over markers) is more than its networks learned
+/// to read through. At 3× the shared shots' jitter (1.6× the default
+/// training noise; `make validate-stress`) a model trained with the shot's
+/// `fdls noise` estimate cut the weight error by 11 % (sh060's performance)
+/// and 23 % (sh010's); at 2× (1.0×) it changed little.
+pub const NOISIER_THAN_TRAINED: f64 = 1.25;
+
+/// A track's jitter against a model's training noise.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct JitterCheck {
+    /// The track's jitter, mm, median over its markers.
+    pub seen_mm: f64,
+    /// The training noise of those markers, mm, median.
+    pub trained_mm: f64,
+    /// The median over markers of their jitter over their training noise.
+    pub ratio: f64,
+}
+
+impl JitterCheck {
+    /// The track's jitter (track units, markers in the model's order) against
+    /// `trained_mm` per marker; `None` with no marker seen on enough
+    /// consecutive frames.
+    pub fn of(track: &AlignedTrack, trained_mm: &[f64], mm_per_unit: f64) -> Option<JitterCheck> {
+        let (seen, trained): (Vec<f64>, Vec<f64>) = trained_mm
+            .iter()
+            .enumerate()
+            .filter_map(|(m, &t)| Some((marker_jitter(track, m)? * mm_per_unit, t)))
+            .unzip();
+        let ratios = seen
+            .iter()
+            .zip(&trained)
+            .map(|(s, t)| s / t.max(1e-6))
+            .collect();
+        Some(JitterCheck {
+            ratio: median(ratios)?,
+            seen_mm: median(seen)?,
+            trained_mm: median(trained)?,
+        })
+    }
+
+    /// Whether the track is noisier than the model learned to read through.
+    pub fn too_noisy(&self) -> bool {
+        self.ratio > NOISIER_THAN_TRAINED
+    }
+}
+
+impl std::fmt::Display for JitterCheck {
+    /// What the solve's warning and the QC page say.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the markers jitter {:.2} mm (median over markers), {:.1}x the {:.2} mm the model was trained with",
+            self.seen_mm, self.ratio, self.trained_mm
+        )?;
+        if self.too_noisy() {
+            write!(
+                f,
+                ", so its networks read noisier inputs than they learned from: estimate the shot's jitter \
+                 with `fdls noise` and train with it (`noise_file` in the training config)"
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// The median (the upper one of an even count); `None` when empty.
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
+}
+
 /// Per-coordinate σ of the median |r| of Gaussian noise (1/Φ⁻¹(3/4)).
 const MEDIAN_TO_SIGMA: f64 = 1.482_6;
 

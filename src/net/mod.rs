@@ -175,6 +175,20 @@ fn inputs_any_format<'de, D: serde::Deserializer<'de>>(
 }
 
 impl Manifest {
+    /// The augmentation's jitter of each of the markers `names`, mm: the
+    /// noise model's, or the config's `noise_mm` for a marker the model does
+    /// not have and in models of earlier versions.
+    pub fn training_noise_mm(&self, names: &[String]) -> Vec<f64> {
+        let per_marker = self.noise_sigma_mm.len() == self.markers.len();
+        names
+            .iter()
+            .map(|n| match self.markers.iter().position(|m| m == n) {
+                Some(i) if per_marker => self.noise_sigma_mm[i],
+                _ => self.config.noise_mm,
+            })
+            .collect()
+    }
+
     /// The path an input of this role was trained from.
     pub fn input_path(&self, role: &Role) -> Option<std::path::PathBuf> {
         self.inputs

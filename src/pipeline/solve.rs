@@ -12,6 +12,7 @@ use serde::Serialize;
 use crate::base::names::NamePatterns;
 use crate::base::progress;
 use crate::capture::{AlignedTrack, MarkerFrame};
+use crate::dataset::noise::JitterCheck;
 use crate::layers;
 use crate::net::device::ComputeDevice;
 use crate::net::Model;
@@ -590,18 +591,12 @@ fn jaw_rows(
 /// augmentation noise) and the mismatch, in quadrature.
 fn marker_errors(prep: &PreparedShot, model: &Model, r: &Refinement) -> Vec<f64> {
     let mm = prep.mm_per_unit();
-    let n = prep.markers.names.len();
-    let sigmas = &model.manifest.noise_sigma_mm;
-    let jitter = |m: usize| -> f64 {
-        if sigmas.len() == n {
-            sigmas[m]
-        } else {
-            model.manifest.config.noise_mm
-        }
-    };
-    (0..n)
-        .map(|m| {
-            (jitter(m).powi(2) + r.marker_error_mm.powi(2))
+    model
+        .manifest
+        .training_noise_mm(&prep.markers.names)
+        .iter()
+        .map(|jitter| {
+            (jitter.powi(2) + r.marker_error_mm.powi(2))
                 .sqrt()
                 .max(1e-3)
                 / mm
@@ -609,56 +604,16 @@ fn marker_errors(prep: &PreparedShot, model: &Model, r: &Refinement) -> Vec<f64>
         .collect()
 }
 
-/// A shot whose markers jitter this many times more than the model's
-/// training noise (median over markers) is warned about: the networks never
-/// saw inputs that noisy. At 3× the shared shots' jitter (1.6× the default
-/// training noise; `make validate-stress`) a model trained with the shot's
-/// `fdls noise` estimate cut the weight error by 11 % (sh060's performance)
-/// and 23 % (sh010's); at 2× (1.0×) it changed little.
-const NOISIER_THAN_TRAINED: f64 = 1.25;
-
 /// Warns when the whole track (not just the frames asked for, so a farm
 /// chunk says what the shot does) jitters well above the model's training
 /// noise, with what to do about it.
 fn warn_if_noisier_than_trained(prep: &PreparedShot, model: &Model, shot: &Path) {
-    let names = &prep.markers.names;
-    let noise = &model.manifest.noise_sigma_mm;
-    let mm = prep.mm_per_unit();
-    // Per marker with enough consecutive frames: (its jitter, its training noise), mm.
-    let (seen, trained): (Vec<f64>, Vec<f64>) = (0..names.len())
-        .filter_map(|m| {
-            let seen = crate::dataset::noise::marker_jitter(&prep.track, m)? * mm;
-            let trained = match noise.len() == names.len() {
-                true => noise[m],
-                false => model.manifest.config.noise_mm,
-            };
-            Some((seen, trained))
-        })
-        .unzip();
-    let ratios: Vec<f64> = seen
-        .iter()
-        .zip(&trained)
-        .map(|(s, t)| s / t.max(1e-6))
-        .collect();
-    let Some(ratio) = median(ratios) else {
-        return;
-    };
-    if ratio > NOISIER_THAN_TRAINED {
-        log::warn!(
-            "{}: the markers jitter {:.2} mm (median over markers), {ratio:.1}x the {:.2} mm the model was trained with, \
-             so its networks read noisier inputs than they learned from: estimate the shot's jitter with `fdls noise` \
-             and train with it (`noise_file` in the training config)",
-            shot.display(),
-            median(seen).unwrap_or(0.0),
-            median(trained).unwrap_or(0.0),
-        );
+    let trained = model.manifest.training_noise_mm(&prep.markers.names);
+    if let Some(check) = JitterCheck::of(&prep.track, &trained, prep.mm_per_unit()) {
+        if check.too_noisy() {
+            log::warn!("{}: {check}", shot.display());
+        }
     }
-}
-
-/// The median (the upper one of an even count); `None` when empty.
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied()
 }
 
 /// Bounds per frame: [0, 1], an edited jaw pinned where the edit has a sample.

@@ -227,6 +227,43 @@ fn summary(h: &mut String, qc: &Qc) {
         h.push_str("</tr>");
     }
     h.push_str("</table>");
+    tracking(h, qc);
+}
+
+/// The shot's tracking jitter, and with a model how it compares with the
+/// model's training noise.
+fn tracking(h: &mut String, qc: &Qc) {
+    let mut sorted: Vec<f64> = qc.marker_jitter_mm.iter().map(|m| m.1).collect();
+    if sorted.is_empty() {
+        return;
+    }
+    sorted.sort_by(f64::total_cmp);
+    let noisiest: Vec<String> = qc
+        .marker_jitter_mm
+        .iter()
+        .take(3)
+        .map(|(n, s)| format!("{} {s:.2}", esc(n)))
+        .collect();
+    let _ = write!(
+        h,
+        r#"<p id="jitter">Tracking jitter (<code>fdls noise</code>): median {:.2} mm over {} markers; noisiest {} mm."#,
+        sorted[sorted.len() / 2],
+        sorted.len(),
+        noisiest.join(", ")
+    );
+    if let Some(c) = &qc.jitter_check {
+        let style = if c.too_noisy() {
+            r#" style="color:#b00""#
+        } else {
+            ""
+        };
+        let _ = write!(
+            h,
+            r#" <span id="jitter-check"{style}>Against the model: {}.</span>"#,
+            esc(&c.to_string())
+        );
+    }
+    h.push_str("</p>");
 }
 
 /// The first solve's label, which the suggestions, worst frames and channel

@@ -11,7 +11,8 @@ use serde::Serialize;
 
 use crate::base::names::NamePatterns;
 use crate::capture::anchors::AnchorSet;
-use crate::net::regions;
+use crate::dataset::noise::{estimate, JitterCheck};
+use crate::net::{regions, Manifest};
 use crate::provenance::Stage;
 use crate::rig::animation::{self, WeightAnimation};
 use crate::rig::coverage::coverage;
@@ -36,6 +37,9 @@ pub struct QcRequest {
     pub suggestions: usize,
     /// Extra marker groups to plot, names/globs (e.g. the markers a fine-tune matched).
     pub marker_sets: Vec<NamePatterns>,
+    /// The model the solves came from (`--model`), whose training noise the
+    /// shot's jitter is checked against.
+    pub model: Option<Manifest>,
 }
 
 /// One curve: marker RMSE (mm) per frame for every region; None where the
@@ -108,6 +112,11 @@ pub struct Qc {
     pub channel_errors: Vec<ChannelError>,
     /// Per-frame weight MAE of each solve layer against the truth.
     pub frame_mae: Vec<(String, Vec<Option<f64>>)>,
+    /// Each marker's tracking jitter, mm (`fdls noise`'s estimate), noisiest
+    /// first; empty where the shot has too few consecutive frames.
+    pub marker_jitter_mm: Vec<(String, f64)>,
+    /// With `--model`: the shot's jitter against the model's training noise.
+    pub jitter_check: Option<JitterCheck>,
     /// What the viewer and the contact sheet draw (not in `qc.json`).
     #[serde(skip)]
     pub scene: Scene,
@@ -517,6 +526,22 @@ fn scene_of(
     }
 }
 
+/// Each marker's jitter (mm, noisiest first) and, with a model, the shot's
+/// jitter against its training noise.
+fn tracking_jitter(
+    aligned: &PreparedShot,
+    model: Option<&Manifest>,
+) -> (Vec<(String, f64)>, Option<JitterCheck>) {
+    let (names, mm) = (&aligned.markers.names, aligned.mm_per_unit());
+    let mut per_marker = estimate(&aligned.track, names, mm, "")
+        .map(|n| n.sigma_mm)
+        .unwrap_or_default();
+    per_marker.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let check =
+        model.and_then(|m| JitterCheck::of(&aligned.track, &m.training_noise_mm(names), mm));
+    (per_marker, check)
+}
+
 /// The QC numbers of a shot's solves.
 pub fn compute(req: &QcRequest) -> Result<Qc> {
     let mut aligned = read_shot(&req.inputs, &req.opts, Stage::Read)?;
@@ -571,6 +596,7 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         None => None,
     };
     let scene = scene_of(&aligned, &curves, truth.as_ref().map(|t| &t.rows));
+    let (marker_jitter_mm, jitter_check) = tracking_jitter(&aligned, req.model.as_ref());
     let suggestion_channels = suggested
         .iter()
         .map(|s| {
@@ -605,6 +631,8 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
             .map(|t| t.channel_errors.clone())
             .unwrap_or_default(),
         frame_mae: truth.map(|t| t.frame_mae).unwrap_or_default(),
+        marker_jitter_mm,
+        jitter_check,
         scene,
     })
 }

@@ -784,6 +784,49 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
                 "{err}"
             );
         }
+        // The QC report says the same, on the page and in qc.json; without
+        // a model it gives the jitter alone.
+        let (solved, qc) = (d.join("o.usda"), d.join("qc"));
+        for model in [true, false] {
+            let mut args = vec![
+                "report",
+                "--shot",
+                s(track),
+                "--solve",
+                s(&solved),
+                "--out",
+                s(&qc),
+            ];
+            match model {
+                true => args.extend(["--model", s(&m)]),
+                false => args.extend(["--puppet", s(&p), "--markers", s(&mk)]),
+            }
+            fdls_ok(&args);
+            let q = json(&std::fs::read_to_string(qc.join("qc.json")).unwrap());
+            let page = std::fs::read_to_string(qc.join("index.html")).unwrap();
+            let jitter: Vec<f64> = q["marker_jitter_mm"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|e| e[1].as_f64().unwrap())
+                .collect();
+            assert!(
+                jitter.len() >= 30 && jitter.windows(2).all(|w| w[0] >= w[1]),
+                "{jitter:?}"
+            );
+            assert!(page.contains(r#"<p id="jitter">"#));
+            match model {
+                true => {
+                    let ratio = q["jitter_check"]["ratio"].as_f64().unwrap();
+                    assert_eq!(ratio > 1.25, warned, "ratio {ratio}");
+                    assert_eq!(
+                        page.contains("noisier inputs than they learned from"),
+                        warned
+                    );
+                }
+                false => assert!(q["jitter_check"].is_null() && !page.contains("jitter-check")),
+            }
+        }
     }
     // Training and noise outputs never replace files fdls did not write.
     let theirs = d.join("theirs");

@@ -306,7 +306,7 @@ pub struct ReportArgs {
 
 impl ReportArgs {
     pub fn request(self) -> Result<qc::ReportRequest> {
-        let (inputs, _) = self.rig.inputs(self.shot.clone())?;
+        let (inputs, model) = self.rig.inputs(self.shot.clone())?;
         Ok(qc::ReportRequest {
             qc: QcRequest {
                 inputs,
@@ -315,6 +315,7 @@ impl ReportArgs {
                 truth: self.truth,
                 suggestions: self.suggest,
                 marker_sets: self.marker_set,
+                model,
             },
             out: self.out,
         })
