@@ -5,8 +5,9 @@
 //! has variance 1.5 σ². Facial motion adds to it only on the few frames of a
 //! fast event (a blink, a lip closure at 24 fps), so σ is read from the
 //! median |r|, which those frames cannot move: σ = 1.4826·median|r| / √1.5.
-//! A standard deviation of r read a 24 fps shot's lip corner at 2.8 mm for
-//! 0.45 mm of jitter (sh010).
+//! On sh010 (24 fps, 0.45 mm of jitter on the lips) a standard deviation of r
+//! read lipC_01 at 2.76 mm, the median reads 0.72 mm (speech still adds a
+//! little at 24 fps).
 
 use std::path::Path;
 
@@ -112,9 +113,9 @@ pub struct JitterCheck {
 }
 
 impl JitterCheck {
-    /// The track's jitter (track units, markers in the model's order) against
-    /// `trained_mm` per marker; `None` with no marker seen on enough
-    /// consecutive frames.
+    /// The jitter of `track` (in track units, `mm_per_unit` mm each) against
+    /// `trained_mm`, the training noise of each of its markers in the
+    /// track's order; `None` with no marker seen on enough consecutive frames.
     pub fn of(track: &AlignedTrack, trained_mm: &[f64], mm_per_unit: f64) -> Option<JitterCheck> {
         let (seen, trained): (Vec<f64>, Vec<f64>) = trained_mm
             .iter()
