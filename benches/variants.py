@@ -214,12 +214,12 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=
     # Further occlusions from their own stream, so that the defaults make
     # the same shot as before and a stressed one differs only in its stress.
     extra = np.random.default_rng(seed + 7919)
-    length = min(cap["occlusion_frames"], n_out - 1)
-    gaps = [(occluded, min(o0, n_out - length))]
+    gap_frames = min(cap["occlusion_frames"], n_out - 1)
+    gaps = [(occluded, min(o0, n_out - gap_frames))]
     while len(gaps) < cap["occlusions"]:
         m = int(extra.integers(0, len(mnames) - 2))
         if all(m != g[0] for g in gaps):
-            gaps.append((m, int(extra.integers(0, n_out - length))))
+            gaps.append((m, int(extra.integers(0, n_out - gap_frames))))
     centre = rest.mean(0)
 
     os.makedirs(out, exist_ok=True)
@@ -252,7 +252,7 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=
         for m, start, off in mistracks:
             if start <= f < start + cap["mistrack_frames"]:
                 x[m] += off
-        ids = [i for i in range(len(mnames)) if not any(i == m and g <= f < g + length for m, g in gaps)]
+        ids = [i for i in range(len(mnames)) if not any(i == m and g <= f < g + gap_frames for m, g in gaps)]
         points.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, x[i])) for i in ids]), START + f)
         points.GetIdsAttr().Set(Vt.Int64Array(ids), START + f)
     layer.Save()
@@ -273,19 +273,20 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=
     neutral = START + int(np.abs(w_out).sum(1).argmin())
     meta = {"source": truth, "seed": seed, "identity": identity, "warp": warp, "mirrored": mirror,
             "fps": fps_out, "frames": n_out, "neutral_frame": neutral,
-            "occluded": [mnames[occluded], START + gaps[0][1], START + gaps[0][1] + length - 1],
-            "occlusions": [[mnames[m], START + g, START + g + length - 1] for m, g in gaps],
+            "occluded": [mnames[occluded], START + gaps[0][1], START + gaps[0][1] + gap_frames - 1],
+            "occlusions": [[mnames[m], START + g, START + g + gap_frames - 1] for m, g in gaps],
             "mistracks": [[mnames[m], START + g, START + g + cap["mistrack_frames"] - 1] for m, g, _ in mistracks],
             "capture": cap}
     with open(os.path.join(out, "meta.json"), "w") as f:
         json.dump(meta, f, indent=1)
 
 
-def solve_and_compare(args, shot, align, out, shot_dir):
-    """`fdls solve --model` of `shot` into `out`, then `fdls compare` against
-    the truth_weights.usda beside it: the compare outcome."""
-    subprocess.run([args.fdls, "-q", "solve", "--model", args.model, "--shot", shot, "--out", out,
-                    *align, *args.solve_flags], check=True)
+def solve_and_compare(args, shot, align, out, shot_dir, method=None):
+    """`fdls solve` of `shot` into `out` (`method`: the solve's arguments;
+    default `--model M` and the solve flags given), then `fdls compare`
+    against the truth_weights.usda beside it: the compare outcome."""
+    method = method or ["--model", args.model, *args.solve_flags]
+    subprocess.run([args.fdls, "-q", "solve", *method, "--shot", shot, "--out", out, *align], check=True)
     truth = os.path.join(shot_dir, "truth_weights.usda")
     res = subprocess.run([args.fdls, "compare", "--json", "--solve", out, "--truth", truth],
                          check=True, capture_output=True, text=True).stdout
@@ -375,9 +376,9 @@ def main():
     st.add_argument("--shared", default="../shared/ict-face")
     st.add_argument("--model", required=True)
     st.add_argument("--fdls", default="target/release/fdls")
+    st.set_defaults(solve_flags=[])
     args = ap.parse_args()
     if args.cmd == "stress":
-        args.solve_flags = []
         return stress(args)
     if args.cmd == "anchors":
         return anchor_loop(args)
@@ -409,7 +410,8 @@ def stress(args):
     """`stress`: each source performance under each capture stress, solved
     by the learned default and by the matching solve; a line each."""
     puppet = None
-    fdls = lambda *a: subprocess.run([args.fdls, "-q", *a], check=True, capture_output=True, text=True).stdout
+    matching_solve = ["--method", "qp", "--puppet", os.path.join(args.shared, "puppet.usdc"),
+                      "--markers", os.path.join(args.shared, "markers_neutral.usda")]
     print(f"{'':40s} {'learned MAE':>11s} {'blink-peak':>10s} {'markers':>8s} {'jitter':>7s} | {'matching MAE':>12s}")
     for source, seed in STRESS_SOURCES:
         truth = os.path.join(args.shared, "shots", source, "truth_weights.usda")
@@ -424,10 +426,7 @@ def stress(args):
             meta = json.load(open(meta_path))
             shot, neutral = os.path.join(d, "markers.usda"), ["--neutral-frame", str(meta["neutral_frame"])]
             learned = solve_and_compare(args, shot, neutral, os.path.join(d, "solve.usdc"), d)
-            qp = os.path.join(d, "solve_qp.usdc")
-            fdls("solve", "--method", "qp", "--puppet", os.path.join(args.shared, "puppet.usdc"),
-                 "--markers", os.path.join(args.shared, "markers_neutral.usda"), "--shot", shot, *neutral, "--out", qp)
-            matching = json.loads(fdls("--json", "compare", "--solve", qp, "--truth", os.path.join(d, "truth_weights.usda")))
+            matching = solve_and_compare(args, shot, neutral, os.path.join(d, "solve_qp.usdc"), d, matching_solve)
             base = base or learned["mae"]
             blink = "—" if learned.get("blink_peak_error") is None else f"{learned['blink_peak_error']:.3f}"
             print(f"{source + ' ' + label:40.40s} {learned['mae']:7.4f} {learned['mae'] / base:4.2f}x {blink:>9s} "

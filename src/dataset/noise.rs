@@ -36,9 +36,7 @@ impl NoiseModel {
 
     /// σ per marker of `names`, in puppet units; markers the model lacks get its median.
     pub fn sigmas(&self, names: &[String], mm_per_unit: f64) -> Vec<f64> {
-        let mut v: Vec<f64> = self.sigma_mm.iter().map(|(_, s)| *s).collect();
-        v.sort_by(f64::total_cmp);
-        let median = v.get(v.len() / 2).copied().unwrap_or(0.3);
+        let median = median(self.sigma_mm.iter().map(|(_, s)| *s).collect()).unwrap_or(0.3);
         names
             .iter()
             .map(|n| {
@@ -113,24 +111,20 @@ pub struct JitterCheck {
 }
 
 impl JitterCheck {
-    /// The jitter of `track` (in track units, `mm_per_unit` mm each) against
-    /// `trained_mm`, the training noise of each of its markers in the
-    /// track's order; `None` with no marker seen on enough consecutive frames.
-    pub fn of(track: &AlignedTrack, trained_mm: &[f64], mm_per_unit: f64) -> Option<JitterCheck> {
-        let (seen, trained): (Vec<f64>, Vec<f64>) = trained_mm
-            .iter()
-            .enumerate()
-            .filter_map(|(m, &t)| Some((marker_jitter(track, m)? * mm_per_unit, t)))
-            .unzip();
+    /// A shot's estimated jitter `seen` ([`estimate`]) against `trained_mm`,
+    /// the training noise of each of its markers in `seen`'s order; `None`
+    /// when `seen` has no marker.
+    pub fn of(seen: &NoiseModel, trained_mm: &[f64]) -> Option<JitterCheck> {
+        let seen: Vec<f64> = seen.sigma_mm.iter().map(|(_, s)| *s).collect();
         let ratios = seen
             .iter()
-            .zip(&trained)
+            .zip(trained_mm)
             .map(|(s, t)| s / t.max(1e-6))
             .collect();
         Some(JitterCheck {
             ratio: median(ratios)?,
             seen_mm: median(seen)?,
-            trained_mm: median(trained)?,
+            trained_mm: median(trained_mm.to_vec())?,
         })
     }
 
@@ -160,7 +154,7 @@ impl std::fmt::Display for JitterCheck {
 }
 
 /// The median (the upper one of an even count); `None` when empty.
-fn median(mut v: Vec<f64>) -> Option<f64> {
+pub fn median(mut v: Vec<f64>) -> Option<f64> {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied()
 }
@@ -171,7 +165,7 @@ const MEDIAN_TO_SIGMA: f64 = 1.482_6;
 /// The jitter σ of marker `m` in track units, from its second-difference
 /// residuals over consecutive frames that see it on all three; `None` with
 /// fewer than 30 residual coordinates.
-pub fn marker_jitter(track: &AlignedTrack, m: usize) -> Option<f64> {
+fn marker_jitter(track: &AlignedTrack, m: usize) -> Option<f64> {
     let mut r = Vec::new();
     for f in 1..track.x.len().saturating_sub(1) {
         // Only consecutive frames: a gap would read as motion.

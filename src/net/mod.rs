@@ -31,6 +31,7 @@ use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::dataset::noise::{JitterCheck, NoiseModel};
 use crate::features::{FeatureSpec, Normalizer};
 use crate::provenance::{Input, Role};
 use crate::rig::Puppet;
@@ -187,6 +188,13 @@ impl Manifest {
                 _ => self.config.noise_mm,
             })
             .collect()
+    }
+
+    /// A shot's estimated jitter (`fdls noise`'s estimate) against this
+    /// model's training noise of the same markers.
+    pub fn jitter_check(&self, seen: &NoiseModel) -> Option<JitterCheck> {
+        let names: Vec<String> = seen.sigma_mm.iter().map(|(n, _)| n.clone()).collect();
+        JitterCheck::of(seen, &self.training_noise_mm(&names))
     }
 
     /// The path an input of this role was trained from.

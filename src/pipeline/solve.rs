@@ -12,7 +12,7 @@ use serde::Serialize;
 use crate::base::names::NamePatterns;
 use crate::base::progress;
 use crate::capture::{AlignedTrack, MarkerFrame};
-use crate::dataset::noise::JitterCheck;
+use crate::dataset::noise::estimate;
 use crate::layers;
 use crate::net::device::ComputeDevice;
 use crate::net::Model;
@@ -608,10 +608,13 @@ fn marker_errors(prep: &PreparedShot, model: &Model, r: &Refinement) -> Vec<f64>
 /// chunk says what the shot does) jitters well above the model's training
 /// noise, with what to do about it.
 fn warn_if_noisier_than_trained(prep: &PreparedShot, model: &Model, shot: &Path) {
-    let trained = model.manifest.training_noise_mm(&prep.markers.names);
-    if let Some(check) = JitterCheck::of(&prep.track, &trained, prep.mm_per_unit()) {
+    let shot = shot.display().to_string();
+    let Ok(seen) = estimate(&prep.track, &prep.markers.names, prep.mm_per_unit(), &shot) else {
+        return;
+    };
+    if let Some(check) = model.manifest.jitter_check(&seen) {
         if check.too_noisy() {
-            log::warn!("{}: {check}", shot.display());
+            log::warn!("{shot}: {check}");
         }
     }
 }

@@ -10,6 +10,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 
 use super::qc::Qc;
+use crate::dataset::noise::median;
 
 const COLOURS: [&str; 6] = [
     "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf",
@@ -233,11 +234,9 @@ fn summary(h: &mut String, qc: &Qc) {
 /// The shot's tracking jitter, and with a model how it compares with the
 /// model's training noise.
 fn tracking(h: &mut String, qc: &Qc) {
-    let mut sorted: Vec<f64> = qc.marker_jitter_mm.iter().map(|m| m.1).collect();
-    if sorted.is_empty() {
+    let Some(median) = median(qc.marker_jitter_mm.iter().map(|m| m.1).collect()) else {
         return;
-    }
-    sorted.sort_by(f64::total_cmp);
+    };
     let noisiest: Vec<String> = qc
         .marker_jitter_mm
         .iter()
@@ -247,8 +246,8 @@ fn tracking(h: &mut String, qc: &Qc) {
     let _ = write!(
         h,
         r#"<p id="jitter">Tracking jitter (<code>fdls noise</code>): median {:.2} mm over {} markers; noisiest {} mm."#,
-        sorted[sorted.len() / 2],
-        sorted.len(),
+        median,
+        qc.marker_jitter_mm.len(),
         noisiest.join(", ")
     );
     if let Some(c) = &qc.jitter_check {

@@ -530,15 +530,16 @@ fn scene_of(
 /// jitter against its training noise.
 fn tracking_jitter(
     aligned: &PreparedShot,
+    shot: &std::path::Path,
     model: Option<&Manifest>,
 ) -> (Vec<(String, f64)>, Option<JitterCheck>) {
     let (names, mm) = (&aligned.markers.names, aligned.mm_per_unit());
-    let mut per_marker = estimate(&aligned.track, names, mm, "")
-        .map(|n| n.sigma_mm)
-        .unwrap_or_default();
+    let Ok(seen) = estimate(&aligned.track, names, mm, &shot.display().to_string()) else {
+        return (Vec::new(), None);
+    };
+    let check = model.and_then(|m| m.jitter_check(&seen));
+    let mut per_marker = seen.sigma_mm;
     per_marker.sort_by(|a, b| b.1.total_cmp(&a.1));
-    let check =
-        model.and_then(|m| JitterCheck::of(&aligned.track, &m.training_noise_mm(names), mm));
     (per_marker, check)
 }
 
@@ -596,7 +597,8 @@ pub fn compute(req: &QcRequest) -> Result<Qc> {
         None => None,
     };
     let scene = scene_of(&aligned, &curves, truth.as_ref().map(|t| &t.rows));
-    let (marker_jitter_mm, jitter_check) = tracking_jitter(&aligned, req.model.as_ref());
+    let (marker_jitter_mm, jitter_check) =
+        tracking_jitter(&aligned, &req.inputs.shot, req.model.as_ref());
     let suggestion_channels = suggested
         .iter()
         .map(|s| {

@@ -125,6 +125,3 @@ fn sample_layer(default_prim: &str) -> LayerBuilder {
     b.layer_meta(tokens::UP_AXIS, Value::Token(UNITS.up_axis.token().into()));
     b
 }
-
-/// Deterministic pseudo-random numbers, so the sample is byte-identical everywhere.
-use crate::base::rand::Lcg;

@@ -10,7 +10,9 @@ use anyhow::Result;
 use openusd::sdf::Value;
 
 use super::face::{smoothstep, MARKERS};
-use super::{sample_layer, Lcg, SampleFiles, ANIM_PATH, FIRST_FRAME, FPS, FRAMES, UNITS};
+use super::{sample_layer, SampleFiles, ANIM_PATH, FIRST_FRAME, FPS, FRAMES, UNITS};
+// Deterministic pseudo-random numbers, so the sample is byte-identical everywhere.
+use crate::base::rand::Lcg;
 use crate::layers;
 use crate::layers::track::marker_points;
 use crate::provenance::{Provenance, Stage};
