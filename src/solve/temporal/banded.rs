@@ -203,10 +203,7 @@ impl Chain {
         if let Some(taken) = taken {
             delta -= &taken.diag;
         }
-        let l = cholesky_lower(delta);
-        let l_inv = lower_inverse(&l);
-        let mut di = DMatrix::zeros(cols.len(), cols.len());
-        gemm_into(&mut di, 0.0, (&l_inv, true), (&l_inv, false), 1.0);
+        let di = spd_inverse(delta);
         if p + 1 < self.end {
             let rows = self.cols(sys, p + 1);
             let p1 = self.positions(sys, p + 1, p);
@@ -612,51 +609,76 @@ pub(super) fn strided_product<T: Copy + 'static>(
     }
 }
 
-/// The inverse of a lower-triangular matrix (lower-triangular): column j
-/// solves L x = e_j by forward substitution, each step an axpy down a
-/// contiguous column of L (column-major), which vectorises.
+/// The inverse of a symmetric positive definite block, with a tiny ridge
+/// where it is singular (several channels moving one marker the same way).
 #[inline(always)]
-fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
-    let n = l.nrows();
-    let mut inv = DMatrix::zeros(n, n);
-    let ls = l.as_slice();
-    for j in 0..n {
-        let x = &mut inv.as_mut_slice()[j * n..(j + 1) * n];
-        x[j] = 1.0;
-        for k in j..n {
-            let xk = x[k] / ls[k * n + k];
-            x[k] = xk;
-            if xk != 0.0 {
-                for (xi, &lik) in x[k + 1..].iter_mut().zip(&ls[k * n + k + 1..(k + 1) * n]) {
-                    *xi -= xk * lik;
-                }
-            }
-        }
-    }
-    inv
-}
-
-/// The lower Cholesky factor of a symmetric positive semidefinite block,
-/// with a tiny ridge where it is singular (several channels moving one
-/// marker the same way).
-#[inline(always)]
-fn cholesky_lower(mut s: DMatrix<f64>) -> DMatrix<f64> {
+fn spd_inverse(s: DMatrix<f64>) -> DMatrix<f64> {
     let n = s.nrows();
     if n == 0 {
         return s;
     }
     let mean = (0..n).map(|i| s[(i, i)].abs()).sum::<f64>() / n as f64;
     let mut ridge = 1e-12 * mean.max(1e-300);
+    let mut a = s.clone();
     for _ in 0..8 {
-        if let Some(c) = s.clone().cholesky() {
-            return c.l();
+        if swept_inverse(a.as_mut_slice(), n) {
+            return a;
         }
+        a.copy_from(&s);
         for i in 0..n {
-            s[(i, i)] += ridge;
+            a[(i, i)] += ridge;
         }
         ridge *= 100.0;
     }
-    DMatrix::identity(n, n) * mean.max(1e-300).sqrt()
+    DMatrix::identity(n, n) / mean.max(1e-300)
+}
+
+/// Inverts the symmetric positive definite n × n matrix `a` (column-major)
+/// in place by sweeping every pivot (Gauss-Jordan without pivoting, safe on
+/// such a matrix: each pivot is a Schur complement's diagonal), on the
+/// lower triangle only (the sweep keeps the matrix symmetric), mirrored at
+/// the end: n³/2 multiply-adds, each an axpy down a contiguous column,
+/// where a Cholesky factor, its inverse and their product took three
+/// passes and four times the work. False where a pivot is not positive
+/// (the block is singular to rounding); `a` is then spoilt.
+#[inline(always)]
+fn swept_inverse(a: &mut [f64], n: usize) -> bool {
+    let mut pivot_col = vec![0.0; n];
+    for k in 0..n {
+        let d = a[k * n + k];
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let inv = 1.0 / d;
+        // a_ik for every i: above the diagonal it is a_ki, in row k of column i.
+        for (i, p) in pivot_col.iter_mut().enumerate().take(k) {
+            *p = a[i * n + k];
+        }
+        pivot_col[k..].copy_from_slice(&a[k * n + k..(k + 1) * n]);
+        for j in (0..n).filter(|&j| j != k) {
+            let col = &mut a[j * n + j..(j + 1) * n];
+            let f = pivot_col[j] * inv;
+            for (x, &p) in col.iter_mut().zip(&pivot_col[j..]) {
+                *x -= f * p;
+            }
+            if j < k {
+                col[k - j] = f;
+            }
+        }
+        for (x, &p) in a[k * n + k..(k + 1) * n].iter_mut().zip(&pivot_col[k..]) {
+            *x = p * inv;
+        }
+        a[k * n + k] = -inv;
+    }
+    // Sweeping every pivot leaves −A⁻¹: negated, and the lower triangle mirrored.
+    for j in 0..n {
+        for i in j..n {
+            let v = -a[j * n + i];
+            a[j * n + i] = v;
+            a[i * n + j] = v;
+        }
+    }
+    true
 }
 
 #[cfg(test)]
@@ -779,6 +801,26 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_swept_inverse_is_the_inverse_and_a_singular_block_gets_its_ridge() {
+        let mut s = 7;
+        for n in [1, 2, 5, 31, 53] {
+            let b = DMatrix::from_fn(n + 3, n, |_, _| lcg(&mut s) - 0.5);
+            let a = b.transpose() * &b + DMatrix::identity(n, n) * 1e-3;
+            let inv = spd_inverse(a.clone());
+            let want = a.clone().try_inverse().expect("SPD");
+            let err = (&inv - &want).amax() / want.amax();
+            assert!(err < 1e-10, "n = {n}: relative error {err:e}");
+            assert!((&inv - inv.transpose()).amax() <= 1e-12 * want.amax());
+        }
+        // Two channels moving the same way: singular; the ridge makes it invertible.
+        let v = DMatrix::from_row_slice(1, 2, &[1.0, 1.0]);
+        let singular = v.transpose() * v;
+        let inv = spd_inverse(singular.clone());
+        assert!(inv.iter().all(|x| x.is_finite()));
+        assert!(!swept_inverse(singular.clone().as_mut_slice(), 2));
     }
 
     #[test]
