@@ -108,6 +108,9 @@ pub struct JitterCheck {
     pub trained_mm: f64,
     /// The median over markers of their jitter over their training noise.
     pub ratio: f64,
+    /// How many times its training noise the model's networks read: 1, or a
+    /// noise-conditioned model's `noise_scale_max`.
+    pub reach: f64,
 }
 
 impl JitterCheck {
@@ -125,12 +128,32 @@ impl JitterCheck {
             ratio: median(ratios)?,
             seen_mm: median(seen)?,
             trained_mm: median(trained_mm.to_vec())?,
+            reach: 1.0,
         })
+    }
+
+    /// The check against a model whose networks read up to `reach` times
+    /// their training noise (a noise-conditioned model).
+    pub fn reaching(self, reach: f64) -> JitterCheck {
+        JitterCheck {
+            reach: reach.max(1.0),
+            ..self
+        }
+    }
+
+    /// The noise scale a noise-conditioned model's networks are given: the
+    /// ratio, within the [1, reach] they were trained on.
+    pub fn read_as(&self) -> f64 {
+        if self.ratio.is_finite() {
+            self.ratio.clamp(1.0, self.reach)
+        } else {
+            1.0
+        }
     }
 
     /// Whether the track is noisier than the model learned to read through.
     pub fn too_noisy(&self) -> bool {
-        self.ratio > NOISIER_THAN_TRAINED
+        self.ratio > self.reach * NOISIER_THAN_TRAINED
     }
 }
 
@@ -142,11 +165,20 @@ impl std::fmt::Display for JitterCheck {
             "the markers jitter {:.2} mm (median over markers), {:.1}x the {:.2} mm the model was trained with",
             self.seen_mm, self.ratio, self.trained_mm
         )?;
+        if self.reach > 1.0 {
+            write!(
+                f,
+                "; its networks are noise-conditioned up to {}x and read it as {:.1}x",
+                self.reach,
+                self.read_as()
+            )?;
+        }
         if self.too_noisy() {
             write!(
                 f,
                 ", so its networks read noisier inputs than they learned from: estimate the shot's jitter \
-                 with `fdls noise` and train with it (`noise_file` in the training config)"
+                 with `fdls noise` and train with it (`noise_file` in the training config), or train a \
+                 noise-conditioned model that reaches it (`noise_scale_max`)"
             )?;
         }
         Ok(())
@@ -189,6 +221,32 @@ fn marker_jitter(track: &AlignedTrack, m: usize) -> Option<f64> {
 mod tests {
     use super::*;
     use crate::base::rand::Lcg;
+
+    #[test]
+    #[allow(clippy::float_cmp)] // exact: clamped to a bound, or the ratio itself
+    fn a_noise_conditioned_model_reads_noisier_shots_and_warns_past_its_reach() {
+        let check = |ratio: f64| JitterCheck {
+            seen_mm: 0.6 * ratio,
+            trained_mm: 0.6,
+            ratio,
+            reach: 1.0,
+        };
+        assert!(check(2.0).too_noisy());
+        let conditioned = check(2.0).reaching(3.0);
+        assert!(!conditioned.too_noisy());
+        assert_eq!(conditioned.read_as(), 2.0);
+        assert!(conditioned
+            .to_string()
+            .contains("noise-conditioned up to 3x and read it as 2.0x"));
+        // Cleaner than the noise model: read at the noise model's level.
+        assert_eq!(check(0.5).reaching(3.0).read_as(), 1.0);
+        // Past the reach (and its margin): warned, and read at the reach.
+        let past = check(4.0).reaching(3.0);
+        assert!(past.too_noisy() && past.read_as() == 3.0);
+        assert!(past.to_string().contains("noise_scale_max"));
+        // A plain model reads every shot at its noise model's level.
+        assert_eq!(check(2.0).read_as(), 1.0);
+    }
 
     #[test]
     fn jitter_is_read_through_fast_events() {

@@ -46,6 +46,13 @@ pub struct TrainConfig {
     /// Random scale of each training pose's expression (actors reach their
     /// shapes more or less strongly than the puppet): ±this fraction.
     pub strength_jitter: f64,
+    /// Noise-conditioned networks: each noisy copy's jitter is the noise
+    /// model's σ times a scale s drawn log-uniform in [1, this], and every
+    /// network also reads ln s, so that one model serves shots tracked up to
+    /// this many times noisier than its noise model (`fdls solve` gives the
+    /// networks the shot's own jitter). 1: off (the networks read no scale).
+    #[serde(skip_serializing_if = "is_one")]
+    pub noise_scale_max: f64,
     /// Frames per channel of the FACS one-hot ramp.
     pub facs_steps: usize,
     /// Most markers a region's features see (pairwise features grow as n²).
@@ -74,6 +81,7 @@ impl Default for TrainConfig {
             noise_file: None,
             offset_mm: 0.3,
             strength_jitter: 0.15,
+            noise_scale_max: 1.0,
             facs_steps: 10,
             max_markers_per_region: 28,
             salient: SalientConfig::default(),
@@ -83,7 +91,20 @@ impl Default for TrainConfig {
     }
 }
 
+/// Left out of the manifest at its default, so that a model trained without
+/// it is the same file as before the setting existed.
+#[allow(clippy::float_cmp, clippy::trivially_copy_pass_by_ref)] // serde passes a reference; 1 exactly as written
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
+}
+
 impl TrainConfig {
+    /// The networks' extra inputs beyond their graph features: ln s, the
+    /// noise scale, where the networks are noise-conditioned.
+    pub fn noise_inputs(&self) -> usize {
+        usize::from(self.noise_scale_max > 1.0)
+    }
+
     /// Reads and checks a config file.
     pub fn load(path: &Path) -> Result<TrainConfig> {
         let text = std::fs::read_to_string(path)
@@ -114,6 +135,12 @@ impl TrainConfig {
             && self.strength_jitter >= 0.0)
         {
             bail!("learning_rate must be positive; noise_mm, offset_mm and strength_jitter non-negative");
+        }
+        if !(self.noise_scale_max.is_finite() && (1.0..=10.0).contains(&self.noise_scale_max)) {
+            bail!(
+                "noise_scale_max = {} must be a number in [1, 10]",
+                self.noise_scale_max
+            );
         }
         self.dense.validate()?;
         if self.max_markers_per_region < 2 {

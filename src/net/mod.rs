@@ -195,6 +195,7 @@ impl Manifest {
     pub fn jitter_check(&self, seen: &NoiseModel) -> Option<JitterCheck> {
         let names: Vec<String> = seen.sigma_mm.iter().map(|(n, _)| n.clone()).collect();
         JitterCheck::of(seen, &self.training_noise_mm(&names))
+            .map(|c| c.reaching(self.config.noise_scale_max))
     }
 
     /// The path an input of this role was trained from.
@@ -380,7 +381,8 @@ impl Model {
                 })
                 .collect::<Result<Vec<_>>>()?;
             let spec = FeatureSpec { markers };
-            if spec.len() != rm.shape.inputs || mean.len() != spec.len() {
+            let width = spec.len() + manifest.config.noise_inputs();
+            if width != rm.shape.inputs || mean.len() != width {
                 bail!(
                     "{}: region {p}: feature sizes do not match its network",
                     wpath.display()
@@ -460,10 +462,11 @@ impl Model {
         &self,
         poses: &[Vec<[f32; 3]>],
         neutral: &[[f32; 3]],
+        noise_scale: f64,
     ) -> Result<Vec<Vec<f64>>> {
         let mut out = vec![vec![0.0f64; self.manifest.channels.len()]; poses.len()];
         if let Some(jr) = self.region(Region::Jaw) {
-            let y = self.run_region(jr, poses, neutral, None)?;
+            let y = self.run_region(jr, (poses, neutral), None, noise_scale)?;
             for (f, row) in out.iter_mut().enumerate() {
                 for (k, &c) in jr.channels.iter().enumerate() {
                     row[c] = y[f * jr.channels.len() + k] as f64;
@@ -476,14 +479,20 @@ impl Model {
     fn run_region(
         &self,
         r: &RegionModel,
-        poses: &[Vec<[f32; 3]>],
-        neutral: &[[f32; 3]],
+        (poses, neutral): (&[Vec<[f32; 3]>], &[[f32; 3]]),
         jaw: Option<&[f32]>,
+        noise_scale: f64,
     ) -> Result<Vec<f32>> {
+        let noise = NoiseInputs::of(&self.manifest, noise_scale);
         if runs_fused(r) {
-            return run_region_fused(r, poses, neutral, jaw);
+            return run_region_fused(r, poses, neutral, jaw, noise);
         }
-        let mut x = r.spec.compute_batch(poses, neutral);
+        let mut x = train::with_noise_inputs(
+            r.spec.compute_batch(poses, neutral),
+            r.spec.len(),
+            &vec![noise.ln_scale; poses.len()],
+            noise.count,
+        );
         r.norm.apply(&mut x);
         Ok(r.net.infer(x, jaw, poses.len())?)
     }
@@ -497,6 +506,7 @@ impl Model {
         poses: &[Vec<[f32; 3]>],
         neutral: &[[f32; 3]],
         jaw_override: Option<&[Option<Vec<f32>>]>,
+        noise_scale: f64,
     ) -> Result<Vec<Vec<f64>>> {
         let n = poses.len();
         let jaw_idx: Vec<usize> = self
@@ -506,7 +516,7 @@ impl Model {
             .filter_map(|c| self.manifest.channels.iter().position(|x| x == c))
             .collect();
         // Jaw first.
-        let mut out = self.predict_jaw(poses, neutral)?;
+        let mut out = self.predict_jaw(poses, neutral, noise_scale)?;
         let mut jaw = vec![0.0f32; n * jaw_idx.len()];
         if let Some(ov) = jaw_override {
             for (f, row) in ov.iter().enumerate() {
@@ -534,7 +544,7 @@ impl Model {
             .par_iter()
             .map(|r| {
                 let z = r.region.jaw_conditioned().then_some(jaw.as_slice());
-                self.run_region(r, poses, neutral, z)
+                self.run_region(r, (poses, neutral), z, noise_scale)
             })
             .collect::<Result<_>>()?;
         for (r, y) in others.into_iter().zip(outputs) {
@@ -554,13 +564,41 @@ struct RegionFeatures<'a> {
     r: &'a RegionModel,
     poses: &'a [Vec<[f32; 3]>],
     neutral: &'a [[f32; 3]],
+    noise: NoiseInputs,
+}
+
+/// The noise scale as a noise-conditioned model's networks read it: ln s,
+/// on `count` inputs after the graph features (0: the model reads none).
+#[derive(Debug, Clone, Copy)]
+struct NoiseInputs {
+    count: usize,
+    ln_scale: f32,
+}
+
+impl NoiseInputs {
+    /// A shot `noise_scale` times noisier than the model's noise model,
+    /// held to the range the model was trained on.
+    fn of(manifest: &Manifest, noise_scale: f64) -> NoiseInputs {
+        let max = manifest.config.noise_scale_max;
+        let s = if noise_scale.is_finite() {
+            noise_scale
+        } else {
+            1.0
+        };
+        NoiseInputs {
+            count: manifest.config.noise_inputs(),
+            ln_scale: s.clamp(1.0, max.max(1.0)).ln() as f32,
+        }
+    }
 }
 
 impl kernel::BlockFeatures for RegionFeatures<'_> {
     fn block<'s>(&'s self, frames: std::ops::Range<usize>, x: &'s mut [f32]) -> &'s [f32] {
-        let f = self.r.spec.len();
+        let f = self.r.spec.len() + self.noise.count;
         for (row, pose) in x.chunks_exact_mut(f).zip(&self.poses[frames]) {
-            self.r.spec.compute(pose, self.neutral, row);
+            let (graph, scale) = row.split_at_mut(self.r.spec.len());
+            self.r.spec.compute(pose, self.neutral, graph);
+            scale.fill(self.noise.ln_scale);
         }
         self.r.norm.apply(x);
         x
@@ -589,10 +627,16 @@ fn run_region_fused(
     poses: &[Vec<[f32; 3]>],
     neutral: &[[f32; 3]],
     jaw: Option<&[f32]>,
+    noise: NoiseInputs,
 ) -> Result<Vec<f32>> {
     let name = r.region.name();
     let packed = packed_network(r)?;
-    let features = RegionFeatures { r, poses, neutral };
+    let features = RegionFeatures {
+        r,
+        poses,
+        neutral,
+        noise,
+    };
     let y = packed.infer_blocks(poses.len(), jaw, &features);
     y.with_context(|| format!("region {name}"))
 }

@@ -3,7 +3,9 @@
 //! Each epoch draws fresh noisy copies of the salient training poses (marker
 //! jitter from the noise model, a small rigid offset, and a per-channel
 //! expression-strength scale: actors reach shapes more or less strongly than
-//! their puppet), computes every region's graph features, and runs one epoch
+//! their puppet), computes every region's graph features (and, for a
+//! noise-conditioned model, the ln of each copy's noise scale after them:
+//! `noise_scale_max`), and runs one epoch
 //! of AdamW on every region network in parallel. The jaw-conditioned networks
 //! get the ground-truth jaw weights (Eq. 4). Validation uses one fixed noisy
 //! copy of held-out poses; each network keeps its best epoch and stops after
@@ -112,6 +114,18 @@ fn to_tensor(v: Vec<f32>, (rows, cols): (usize, usize), dev: &Device) -> Result<
     Ok(Tensor::from_vec(v, (rows, cols), dev)?)
 }
 
+/// Rows of `f` graph features, each followed by `extra` copies of its
+/// row's ln noise scale (none: the rows as they are).
+pub(crate) fn with_noise_inputs(x: Vec<f32>, f: usize, ln_scale: &[f32], extra: usize) -> Vec<f32> {
+    if extra == 0 {
+        return x;
+    }
+    x.chunks_exact(f)
+        .zip(ln_scale)
+        .flat_map(|(row, &l)| row.iter().copied().chain(std::iter::repeat_n(l, extra)))
+        .collect()
+}
+
 fn pick(weights: &[Vec<f32>], channels: &[usize]) -> Vec<f32> {
     weights
         .iter()
@@ -119,14 +133,15 @@ fn pick(weights: &[Vec<f32>], channels: &[usize]) -> Vec<f32> {
         .collect()
 }
 
-/// Noisy copies of the training poses for one epoch.
+/// Noisy copies of the training poses for one epoch, with the ln of each
+/// copy's noise scale (0 unless the networks are noise-conditioned).
 fn augment(
     inp: &TrainInputs,
     set: &TrainingSet,
     copies: usize,
     cfg: &TrainConfig,
     seed: u64,
-) -> (Vec<Vec<[f32; 3]>>, Vec<Vec<f32>>) {
+) -> Augmented {
     let n = set.len();
     let jobs: Vec<(usize, usize)> = (0..copies)
         .flat_map(|c| (0..n).map(move |i| (c, i)))
@@ -158,19 +173,66 @@ fn augment(
                 let e: f64 = StandardNormal.sample(&mut rng);
                 offset * e / 3f64.sqrt()
             });
+            // Drawn only where conditioned, so that other models keep their bits.
+            let ln_scale = if cfg.noise_inputs() > 0 {
+                noise_scale_draw(rng.random::<f64>(), cfg.noise_scale_max)
+            } else {
+                0.0
+            };
+            let scale = ln_scale.exp();
             let x = base
                 .iter()
                 .zip(&inp.sigmas)
                 .map(|(p, &s)| {
                     [0, 1, 2].map(|k| {
                         let e: f64 = StandardNormal.sample(&mut rng);
-                        p[k] + (s * e + shift[k]) as f32
+                        p[k] + (scale * s * e + shift[k]) as f32
                     })
                 })
                 .collect();
-            (x, w.clone())
+            (x, w.clone(), ln_scale as f32)
         })
-        .unzip()
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold(Augmented::default(), |mut a, (x, w, l)| {
+            a.xs.push(x);
+            a.ws.push(w);
+            a.ln_scale.push(l);
+            a
+        })
+}
+
+/// Share of a noise-conditioned model's noisy copies at the noise model's
+/// own level (s = 1), the rest log-uniform up to `noise_scale_max`: with
+/// none held there, shots tracked as cleanly as the shared ones read worse
+/// (validation variants' MAE 0.0324 against 0.0308, blink-peak error 0.216
+/// against 0.141, at noise_scale_max 3); with half, 0.0315 against 0.0305
+/// over three seeds; three quarters read the noisy shots worse again.
+const AT_NOISE_MODEL_SHARE: f64 = 0.5;
+
+/// ln s of one noisy copy from a uniform draw `u` in [0, 1).
+fn noise_scale_draw(u: f64, max: f64) -> f64 {
+    if u < AT_NOISE_MODEL_SHARE {
+        0.0
+    } else {
+        (u - AT_NOISE_MODEL_SHARE) / (1.0 - AT_NOISE_MODEL_SHARE) * max.ln()
+    }
+}
+
+/// Noisy poses, their weights and the ln of their noise scales.
+#[derive(Default)]
+struct Augmented {
+    xs: Vec<Vec<[f32; 3]>>,
+    ws: Vec<Vec<f32>>,
+    ln_scale: Vec<f32>,
+}
+
+impl Augmented {
+    fn extend(&mut self, other: Augmented) {
+        self.xs.extend(other.xs);
+        self.ws.extend(other.ws);
+        self.ln_scale.extend(other.ln_scale);
+    }
 }
 
 /// One minibatch of MSE regression on `net`: forward, the hand-written
@@ -200,17 +262,22 @@ fn region_state(
     seed: u64,
     (ri, region): (usize, Region),
     norm_x: &[Vec<[f32; 3]>],
-    (val_x, val_w): (&[Vec<[f32; 3]>], &[Vec<f32>]),
+    val: &Augmented,
 ) -> Result<RegionState> {
+    let (val_x, val_w) = (&val.xs, &val.ws);
     let jaw_n = inp.jaw_channels.len();
     let spec = FeatureSpec {
         markers: inp.membership.markers[&region].clone(),
     };
     let channels = inp.membership.channels[&region].clone();
-    let norm = Normalizer::fit(&spec.compute_batch(norm_x, &inp.neutral), spec.len());
+    let mut norm = Normalizer::fit(&spec.compute_batch(norm_x, &inp.neutral), spec.len());
+    // ln s, in [0, ln noise_scale_max], enters as it is.
+    let noise_inputs = cfg.noise_inputs();
+    norm.mean.extend(std::iter::repeat_n(0.0, noise_inputs));
+    norm.inv_std.extend(std::iter::repeat_n(1.0, noise_inputs));
     let jaw_inputs = if region.jaw_conditioned() { jaw_n } else { 0 };
     let shape = MlpShape {
-        inputs: spec.len(),
+        inputs: spec.len() + noise_inputs,
         hidden: cfg.hidden,
         blocks: cfg.blocks,
         jaw_inputs,
@@ -228,11 +295,16 @@ fn region_state(
         },
         &sizes,
     );
-    let mut vx = spec.compute_batch(val_x, &inp.neutral);
+    let mut vx = with_noise_inputs(
+        spec.compute_batch(val_x, &inp.neutral),
+        spec.len(),
+        &val.ln_scale,
+        noise_inputs,
+    );
     norm.apply(&mut vx);
     let nv = val_x.len();
     let dev = &inp.device;
-    let val_x_t = to_tensor(vx, (nv, spec.len()), dev)?;
+    let val_x_t = to_tensor(vx, (nv, spec.len() + noise_inputs), dev)?;
     let val_y = to_tensor(pick(val_w, &channels), (nv, channels.len()), dev)?;
     let val_z = if jaw_inputs > 0 {
         Some(to_tensor(pick(val_w, &inp.jaw_channels), (nv, jaw_n), dev)?)
@@ -290,6 +362,7 @@ fn region_bars(
 struct EpochData<'a> {
     xs: &'a [Vec<[f32; 3]>],
     ws: &'a [Vec<f32>],
+    ln_scale: &'a [f32],
     order: &'a [usize],
     lr: f64,
     epoch: usize,
@@ -303,7 +376,7 @@ fn region_epoch(
     cfg: &TrainConfig,
     e: &EpochData,
 ) -> Result<()> {
-    let f = s.spec.len();
+    let f = s.net.shape.inputs;
     let jaw_n = inp.jaw_channels.len();
     let mut train_loss = 0.0;
     let mut batches = 0;
@@ -314,7 +387,9 @@ fn region_epoch(
         // (mapped, faulted in and copied from every epoch).
         let mut xb = vec![0.0f32; b * f];
         for (row, &i) in xb.chunks_exact_mut(f).zip(chunk) {
-            s.spec.compute(&e.xs[i], &inp.neutral, row);
+            let (graph, scale) = row.split_at_mut(s.spec.len());
+            s.spec.compute(&e.xs[i], &inp.neutral, graph);
+            scale.fill(e.ln_scale[i]);
         }
         s.norm.apply(&mut xb);
         let dev = &inp.device;
@@ -423,7 +498,7 @@ pub fn train(
         Some(n) if n > 0 => joined(&inp.validation, inp.dense_set(n, seed ^ 0xda11da)),
         _ => inp.validation.clone(),
     };
-    let (val_x, val_w) = augment(inp, &validation, 1, cfg, seed ^ 0x5eed0f7a11);
+    let val = augment(inp, &validation, 1, cfg, seed ^ 0x5eed0f7a11);
     // Normalisation statistics from one noisy copy of the training poses: what
     // the networks see. (On clean poses, a pair of markers no channel moves
     // apart has a near-zero spread, and noise would then blow up its feature.)
@@ -431,12 +506,12 @@ pub fn train(
         &inp.train,
         inp.dense_set(inp.dense_per_epoch(), seed ^ 0x0d0d),
     );
-    let (norm_x, _) = augment(inp, &norm_set, 1, cfg, seed ^ 0x0a11ce);
+    let norm_x = augment(inp, &norm_set, 1, cfg, seed ^ 0x0a11ce).xs;
     let mut states: Vec<RegionState> = regions
         .iter()
         .copied()
         .enumerate()
-        .map(|r| region_state(inp, cfg, seed, r, &norm_x, (&val_x, &val_w)))
+        .map(|r| region_state(inp, cfg, seed, r, &norm_x, &val))
         .collect::<Result<_>>()?;
     let (_multi, bars) = region_bars(&states, cfg, progress);
     for epoch in 0..cfg.max_epochs {
@@ -446,18 +521,17 @@ pub fn train(
         crate::base::cancel::check_interrupted()?;
         crate::base::progress::fraction(epoch as f64 / cfg.max_epochs as f64);
         let epoch_seed = seed.wrapping_add(epoch as u64 * 7919);
-        let (mut xs, mut ws) = augment(inp, &inp.train, cfg.oversample, cfg, epoch_seed);
+        let mut poses = augment(inp, &inp.train, cfg.oversample, cfg, epoch_seed);
         let fresh = inp.dense_set(inp.dense_per_epoch(), epoch_seed ^ 0xfe5);
-        let (dx, dw) = augment(inp, &fresh, 1, cfg, epoch_seed ^ 0xd5);
-        xs.extend(dx);
-        ws.extend(dw);
-        let mut order: Vec<usize> = (0..xs.len()).collect();
+        poses.extend(augment(inp, &fresh, 1, cfg, epoch_seed ^ 0xd5));
+        let mut order: Vec<usize> = (0..poses.xs.len()).collect();
         order.shuffle(&mut ChaCha8Rng::seed_from_u64(
             seed ^ (epoch as u64).wrapping_mul(31337),
         ));
         let data = EpochData {
-            xs: &xs,
-            ws: &ws,
+            xs: &poses.xs,
+            ws: &poses.ws,
+            ln_scale: &poses.ln_scale,
             order: &order,
             lr: cfg.learning_rate
                 * 0.5
@@ -480,4 +554,30 @@ pub fn train(
         b.finish_and_clear();
     }
     states.into_iter().map(finish).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[allow(clippy::float_cmp)] // exact: 0 as written
+    fn half_the_noisy_copies_are_at_the_noise_models_level_the_rest_up_to_the_max() {
+        let max = 3.0f64;
+        assert_eq!(noise_scale_draw(0.0, max), 0.0);
+        assert_eq!(noise_scale_draw(0.49, max), 0.0);
+        assert!((noise_scale_draw(0.75, max) - 0.5 * max.ln()).abs() < 1e-12);
+        let top = noise_scale_draw(1.0 - 1e-12, max);
+        assert!(top < max.ln() && top > 0.999 * max.ln());
+    }
+
+    #[test]
+    fn noise_inputs_follow_the_graph_features_of_each_row() {
+        let x = vec![1.0, 2.0, 3.0, 4.0];
+        assert_eq!(with_noise_inputs(x.clone(), 2, &[0.5, 0.7], 0), x);
+        assert_eq!(
+            with_noise_inputs(x, 2, &[0.5, 0.7], 1),
+            vec![1.0, 2.0, 0.5, 3.0, 4.0, 0.7]
+        );
+    }
 }

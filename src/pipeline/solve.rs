@@ -12,14 +12,14 @@ use serde::Serialize;
 use crate::base::names::NamePatterns;
 use crate::base::progress;
 use crate::capture::{AlignedTrack, MarkerFrame};
-use crate::dataset::noise::estimate;
+use crate::dataset::noise::{estimate, JitterCheck};
 use crate::layers;
 use crate::net::device::ComputeDevice;
 use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
 use crate::report;
 use crate::rig::animation::WeightAnimation;
-use crate::solve::learned::{jaw_override, predict_track, predict_weights, Fill};
+use crate::solve::learned::{self, jaw_override, predict_track, predict_weights, Fill};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
 use crate::solve::refine::{refine_track, DataTerm, Prior};
@@ -480,7 +480,8 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         prepare(&req.inputs, &opts, Stage::Solve)
     })?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, dir)?;
-    warn_if_noisier_than_trained(&prep, model, &req.inputs.shot);
+    let noise_scale =
+        learned::noise_scale(warn_if_noisier_than_trained(&prep, model, &req.inputs.shot).as_ref());
     if let Some(r) = &range {
         crate::solve::shot::check_range(r, &prep.track, &req.inputs.shot)?;
     }
@@ -506,7 +507,7 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
     let frames = if refine {
         refined_frames(
             &prep,
-            model,
+            (model, noise_scale),
             (jaw.as_deref(), req.export_problem.as_deref()),
             refinement,
             &want,
@@ -518,8 +519,8 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
             &prep.marker_puppet,
             &track,
             model,
-            rows.as_deref(),
-            *jaw_only,
+            (rows.as_deref(), *jaw_only),
+            noise_scale,
         )?
     };
     let solve_time = t.elapsed();
@@ -607,16 +608,20 @@ fn marker_errors(prep: &PreparedShot, model: &Model, r: &Refinement) -> Vec<f64>
 /// Warns when the whole track (not just the frames asked for, so a farm
 /// chunk says what the shot does) jitters well above the model's training
 /// noise, with what to do about it.
-fn warn_if_noisier_than_trained(prep: &PreparedShot, model: &Model, shot: &Path) {
+fn warn_if_noisier_than_trained(
+    prep: &PreparedShot,
+    model: &Model,
+    shot: &Path,
+) -> Option<JitterCheck> {
     let shot = shot.display().to_string();
-    let Ok(seen) = estimate(&prep.track, &prep.markers.names, prep.mm_per_unit(), &shot) else {
-        return;
-    };
-    if let Some(check) = model.manifest.jitter_check(&seen) {
-        if check.too_noisy() {
-            log::warn!("{shot}: {check}");
-        }
+    let seen = estimate(&prep.track, &prep.markers.names, prep.mm_per_unit(), &shot).ok()?;
+    let check = model.manifest.jitter_check(&seen)?;
+    if check.too_noisy() {
+        log::warn!("{shot}: {check}");
+    } else if check.reach > 1.0 {
+        log::info!("{shot}: {check}");
     }
+    Some(check)
 }
 
 /// Bounds per frame: [0, 1], an edited jaw pinned where the edit has a sample.
@@ -678,6 +683,8 @@ struct Refiner<'a> {
     restabiliser: Restabiliser,
     /// The problems solved, for `--export-problem` (checked against a reference solver).
     export: Option<std::sync::Mutex<Vec<serde_json::Value>>>,
+    /// The shot's jitter over the model's noise model, for a noise-conditioned model.
+    noise_scale: f64,
 }
 
 impl Refiner<'_> {
@@ -709,6 +716,7 @@ impl Refiner<'_> {
                 .collect(),
             restabiliser: Restabiliser::new(&prep.marker_puppet, prep.mm_per_unit()),
             export: None,
+            noise_scale: 1.0,
         })
     }
 
@@ -752,9 +760,9 @@ impl Refiner<'_> {
             &self.prep.marker_puppet,
             track,
             self.model,
-            rows.as_deref(),
-            false,
+            (rows.as_deref(), false),
             fill,
+            self.noise_scale,
         )
     }
 
@@ -929,12 +937,13 @@ fn every_frame(sampled: &[usize], weights: Vec<Vec<f64>>, frames: usize) -> Vec<
 /// which frames were asked for, so farm chunks merge to the whole-shot solve.
 fn refined_frames(
     prep: &PreparedShot,
-    model: &Model,
+    (model, noise_scale): (&Model, f64),
     (jaw, export): (Option<&std::path::Path>, Option<&std::path::Path>),
     r: &Refinement,
     want: &[usize],
 ) -> Result<Vec<FrameSolve>> {
     let mut refiner = Refiner::new(prep, model, jaw, r)?;
+    refiner.noise_scale = noise_scale;
     if export.is_some() {
         refiner.export = Some(Default::default());
     }

@@ -17,6 +17,7 @@ use super::matching::{residual_rmse, MatchingSolver};
 use super::FrameSolve;
 use crate::base::frames::Frame;
 use crate::capture::AlignedTrack;
+use crate::dataset::noise::JitterCheck;
 use crate::net::Model;
 use crate::rig::{animation, Puppet};
 
@@ -91,14 +92,16 @@ pub fn impute(
 /// The raw learned solve of an aligned track of the marker puppet (paper
 /// §4.4): occluded markers imputed, then the region networks, jaw first.
 /// `jaw_rows` (from [`jaw_override`]) replace the predicted jaw where given;
-/// `jaw_only` is the jaw pass (every other channel 0).
+/// `jaw_only` is the jaw pass (every other channel 0). `noise_scale`: how
+/// many times noisier than the model's noise model the shot is tracked, for a
+/// noise-conditioned model ([`noise_scale`]; others ignore it).
 pub fn predict_weights(
     marker_puppet: &Puppet,
     track: &AlignedTrack,
     model: &Model,
-    jaw_rows: Option<&[Option<Vec<f32>>]>,
-    jaw_only: bool,
+    (jaw_rows, jaw_only): (Option<&[Option<Vec<f32>>]>, bool),
     fill: Fill,
+    noise_scale: f64,
 ) -> Result<Vec<Vec<f64>>> {
     let t0 = std::time::Instant::now();
     let (poses, filled) = impute(marker_puppet, &track.x, fill);
@@ -116,9 +119,9 @@ pub fn predict_weights(
     let poses32: Vec<Vec<[f32; 3]>> = poses.iter().map(|r| to32(r)).collect();
     let neutral = to32(&marker_puppet.rest);
     if jaw_only {
-        model.predict_jaw(&poses32, &neutral)
+        model.predict_jaw(&poses32, &neutral, noise_scale)
     } else {
-        model.predict(&poses32, &neutral, jaw_rows)
+        model.predict(&poses32, &neutral, jaw_rows, noise_scale)
     }
 }
 
@@ -128,16 +131,16 @@ pub fn predict_track(
     marker_puppet: &Puppet,
     track: &AlignedTrack,
     model: &Model,
-    jaw_rows: Option<&[Option<Vec<f32>>]>,
-    jaw_only: bool,
+    (jaw_rows, jaw_only): (Option<&[Option<Vec<f32>>]>, bool),
+    noise_scale: f64,
 ) -> Result<Vec<FrameSolve>> {
     let weights = predict_weights(
         marker_puppet,
         track,
         model,
-        jaw_rows,
-        jaw_only,
+        (jaw_rows, jaw_only),
         Fill::MatchingSolve,
+        noise_scale,
     )?;
     Ok(track
         .frames
@@ -151,6 +154,13 @@ pub fn predict_track(
             markers_used: x.iter().filter(|p| p.is_some()).count(),
         })
         .collect())
+}
+
+/// The noise scale a noise-conditioned model's networks read for a shot: its
+/// tracking jitter over the model's noise model, within what the model was
+/// trained on ([`JitterCheck::read_as`]); 1 where there is no estimate.
+pub fn noise_scale(check: Option<&JitterCheck>) -> f64 {
+    check.map_or(1.0, JitterCheck::read_as)
 }
 
 /// The jaw channels of a layer, per shot frame (None where the layer has no sample).

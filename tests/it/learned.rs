@@ -882,6 +882,10 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
         ("hidden = 8192\nblocks = 64\n", "GB for the networks"),
         ("learning_rate = 1e30\n", "learning_rate"),
         ("noise_mm = nan\n", "noise_mm"),
+        (
+            "noise_scale_max = 0.5\n",
+            "noise_scale_max = 0.5 must be a number in [1, 10]",
+        ),
     ] {
         std::fs::write(&cfg, text).unwrap();
         let out = d.join("x");
@@ -901,4 +905,91 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
         );
         assert!(!out.exists());
     }
+}
+
+#[test]
+fn a_noise_conditioned_model_reads_a_noisier_shot_without_retraining() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (p, mk, shot) = (
+        d.join("puppet.usda"),
+        d.join("markers_neutral.usda"),
+        d.join("shot/markers.usda"),
+    );
+    // The sample's markers read as jittering by 0.26 mm (`fdls noise`), under
+    // the models' 0.3 mm noise model; a copy with 0.5 mm more (0.05 cm) is
+    // about twice as noisy as that.
+    let noisy = d.join("noisy.usda");
+    usdref(&["transform-shot", s(&shot), s(&noisy), "jitter:0.05"]);
+    let baked = format!("{}={}", s(&shot), s(&d.join("shot/truth_weights.usda")));
+    let train = |name: &str, extra: &str| {
+        let cfg = d.join(format!("{name}.toml"));
+        std::fs::write(&cfg, format!("noise_mm = 0.3\nmax_epochs = 4\n{extra}")).unwrap();
+        let m = d.join(name);
+        fdls_ok(&[
+            "train",
+            "--puppet",
+            s(&p),
+            "--markers",
+            s(&mk),
+            "--baked",
+            &baked,
+            "--no-facs",
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&m),
+        ]);
+        let man = json(&std::fs::read_to_string(m.join("manifest.json")).unwrap());
+        (m, man)
+    };
+    let (plain, plain_man) = train("plain", "");
+    let (cond, cond_man) = train("conditioned", "noise_scale_max = 4\n");
+    // A plain model's manifest is as before the setting existed; every
+    // conditioned network reads one input more (ln s) than the plain one.
+    assert!(plain_man["config"].get("noise_scale_max").is_none());
+    assert_eq!(cond_man["config"]["noise_scale_max"], 4.0);
+    let inputs = |m: &serde_json::Value| -> Vec<u64> {
+        m["regions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["shape"]["inputs"].as_u64().unwrap())
+            .collect()
+    };
+    let plus_one: Vec<u64> = inputs(&plain_man).iter().map(|i| i + 1).collect();
+    assert_eq!(inputs(&cond_man), plus_one);
+    let solve = |m: &Path, track: &Path| -> String {
+        let out = fdls(&[
+            "solve",
+            "--model",
+            s(m),
+            "--shot",
+            s(track),
+            "--out",
+            s(&d.join("o.usda")),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{err}");
+        err
+    };
+    // The plain model warns of the noisy shot; the conditioned one reads it
+    // at its own jitter, and the clean shot at the noise model's level.
+    let warned = solve(&plain, &noisy);
+    assert!(
+        warned.contains("noisier inputs than they learned from"),
+        "{warned}"
+    );
+    let read = solve(&cond, &noisy);
+    assert!(!read.contains("noisier inputs"), "{read}");
+    let scale: f64 = read
+        .split("read it as ")
+        .nth(1)
+        .and_then(|t| t.split('x').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no scale in {read}"));
+    assert!((1.5..4.0).contains(&scale), "read as {scale}x: {read}");
+    let clean = solve(&cond, &shot);
+    assert!(clean.contains("read it as 1.0x"), "{clean}");
 }
