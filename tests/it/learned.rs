@@ -1,7 +1,7 @@
 //! The learned solver end to end through the `fdls` binary.
 
 use crate::util::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 fn train_sample(d: &Path, out: &str) -> std::path::PathBuf {
     train_sample_seeded(d, out, "7")
@@ -686,6 +686,36 @@ fn ict_artist_loop(ict: &std::path::Path, m: &std::path::Path, d: &std::path::Pa
     }
 }
 
+/// A model trained on the sample's shot as baked pairs alone (its markers
+/// and the weights that drove them), with `config`: the model directory
+/// `d/name` and its manifest.
+fn train_on_the_samples_pairs(d: &Path, name: &str, config: &str) -> (PathBuf, serde_json::Value) {
+    let cfg = d.join(format!("{name}.toml"));
+    std::fs::write(&cfg, config).unwrap();
+    let m = d.join(name);
+    let baked = format!(
+        "{}={}",
+        s(&d.join("shot/markers.usda")),
+        s(&d.join("shot/truth_weights.usda"))
+    );
+    fdls_ok(&[
+        "train",
+        "--puppet",
+        s(&d.join("puppet.usda")),
+        "--markers",
+        s(&d.join("markers_neutral.usda")),
+        "--baked",
+        &baked,
+        "--no-facs",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&m),
+    ]);
+    let man = json(&std::fs::read_to_string(m.join("manifest.json")).unwrap());
+    (m, man)
+}
+
 #[test]
 fn noise_model_from_a_shot_and_baked_pairs_train() {
     let dir = tmp();
@@ -727,25 +757,11 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
         sig.len()
     );
     // Train on baked pairs only (the shot and the weights that drove it), with that noise model.
-    let cfg = d.join("cfg.toml");
-    std::fs::write(&cfg, "noise_file = \"noise.json\"\nmax_epochs = 5\n").unwrap();
-    let m = d.join("baked_model");
-    let baked = format!("{}={}", s(&shot), s(&d.join("shot/truth_weights.usda")));
-    fdls_ok(&[
-        "train",
-        "--puppet",
-        s(&p),
-        "--markers",
-        s(&mk),
-        "--baked",
-        &baked,
-        "--no-facs",
-        "--config",
-        s(&cfg),
-        "--out",
-        s(&m),
-    ]);
-    let man = json(&std::fs::read_to_string(m.join("manifest.json")).unwrap());
+    let (m, man) = train_on_the_samples_pairs(
+        d,
+        "baked_model",
+        "noise_file = \"noise.json\"\nmax_epochs = 5\n",
+    );
     // 120 frames, 6 of them with lipL_02 occluded: 114 complete pairs.
     assert_eq!(man["samples"]["baked"], 114);
     assert_eq!(man["samples"]["facs_one_hot"], 0);
@@ -860,6 +876,7 @@ fn noise_model_from_a_shot_and_baked_pairs_train() {
         &["notes.json"],
     );
     // A bad config is refused with the file named.
+    let cfg = d.join("cfg.toml");
     std::fs::write(&cfg, "hiden = 3\n").unwrap();
     fdls_fails(
         &[
@@ -912,37 +929,15 @@ fn a_noise_conditioned_model_reads_a_noisier_shot_without_retraining() {
     let dir = tmp();
     let d = dir.path();
     sample(d);
-    let (p, mk, shot) = (
-        d.join("puppet.usda"),
-        d.join("markers_neutral.usda"),
-        d.join("shot/markers.usda"),
-    );
+    let shot = d.join("shot/markers.usda");
     // The sample's markers read as jittering by 0.26 mm (`fdls noise`), under
     // the models' 0.3 mm noise model; a copy with 0.5 mm more (0.05 cm) is
     // about twice as noisy as that.
     let noisy = d.join("noisy.usda");
     usdref(&["transform-shot", s(&shot), s(&noisy), "jitter:0.05"]);
-    let baked = format!("{}={}", s(&shot), s(&d.join("shot/truth_weights.usda")));
     let train = |name: &str, extra: &str| {
-        let cfg = d.join(format!("{name}.toml"));
-        std::fs::write(&cfg, format!("noise_mm = 0.3\nmax_epochs = 4\n{extra}")).unwrap();
-        let m = d.join(name);
-        fdls_ok(&[
-            "train",
-            "--puppet",
-            s(&p),
-            "--markers",
-            s(&mk),
-            "--baked",
-            &baked,
-            "--no-facs",
-            "--config",
-            s(&cfg),
-            "--out",
-            s(&m),
-        ]);
-        let man = json(&std::fs::read_to_string(m.join("manifest.json")).unwrap());
-        (m, man)
+        let config = format!("noise_mm = 0.3\nmax_epochs = 4\n{extra}");
+        train_on_the_samples_pairs(d, name, &config)
     };
     let (plain, plain_man) = train("plain", "");
     let (cond, cond_man) = train("conditioned", "noise_scale_max = 4\n");
