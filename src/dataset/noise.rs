@@ -144,11 +144,7 @@ impl JitterCheck {
     /// The noise scale a noise-conditioned model's networks are given: the
     /// ratio, within the [1, reach] they were trained on.
     pub fn read_as(&self) -> f64 {
-        if self.ratio.is_finite() {
-            self.ratio.clamp(1.0, self.reach)
-        } else {
-            1.0
-        }
+        scale_within(self.ratio, self.reach)
     }
 
     /// Whether the track is noisier than the model learned to read through.
@@ -182,6 +178,16 @@ impl std::fmt::Display for JitterCheck {
             )?;
         }
         Ok(())
+    }
+}
+
+/// A noise scale as a model trained on [1, `reach`] reads it: held to that
+/// range, 1 where it is not a number.
+pub fn scale_within(scale: f64, reach: f64) -> f64 {
+    if scale.is_finite() {
+        scale.clamp(1.0, reach.max(1.0))
+    } else {
+        1.0
     }
 }
 

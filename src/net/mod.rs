@@ -579,15 +579,10 @@ impl NoiseInputs {
     /// A shot `noise_scale` times noisier than the model's noise model,
     /// held to the range the model was trained on.
     fn of(manifest: &Manifest, noise_scale: f64) -> NoiseInputs {
-        let max = manifest.config.noise_scale_max;
-        let s = if noise_scale.is_finite() {
-            noise_scale
-        } else {
-            1.0
-        };
+        let s = crate::dataset::noise::scale_within(noise_scale, manifest.config.noise_scale_max);
         NoiseInputs {
             count: manifest.config.noise_inputs(),
-            ln_scale: s.clamp(1.0, max.max(1.0)).ln() as f32,
+            ln_scale: s.ln() as f32,
         }
     }
 }

@@ -19,7 +19,7 @@ use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
 use crate::report;
 use crate::rig::animation::WeightAnimation;
-use crate::solve::learned::{self, jaw_override, predict_track, predict_weights, Fill};
+use crate::solve::learned::{jaw_override, predict_track, predict_weights, Fill};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
 use crate::solve::refine::{refine_track, DataTerm, Prior};
@@ -480,8 +480,11 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
         prepare(&req.inputs, &opts, Stage::Solve)
     })?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, dir)?;
-    let noise_scale =
-        learned::noise_scale(warn_if_noisier_than_trained(&prep, model, &req.inputs.shot).as_ref());
+    // What a noise-conditioned model's networks read the shot as (1 where
+    // the jitter cannot be estimated).
+    let noise_scale = jitter_against_the_model(&prep, model, &req.inputs.shot)
+        .as_ref()
+        .map_or(1.0, JitterCheck::read_as);
     if let Some(r) = &range {
         crate::solve::shot::check_range(r, &prep.track, &req.inputs.shot)?;
     }
@@ -605,10 +608,11 @@ fn marker_errors(prep: &PreparedShot, model: &Model, r: &Refinement) -> Vec<f64>
         .collect()
 }
 
-/// Warns when the whole track (not just the frames asked for, so a farm
-/// chunk says what the shot does) jitters well above the model's training
-/// noise, with what to do about it.
-fn warn_if_noisier_than_trained(
+/// The whole track's jitter against the model's training noise (the whole
+/// track, not just the frames asked for, so a farm chunk says what the shot
+/// does): warned where it is well above what the networks read, with what to
+/// do about it; said where a noise-conditioned model reads it.
+fn jitter_against_the_model(
     prep: &PreparedShot,
     model: &Model,
     shot: &Path,
@@ -690,7 +694,7 @@ struct Refiner<'a> {
 impl Refiner<'_> {
     fn new<'a>(
         prep: &'a PreparedShot,
-        model: &'a Model,
+        (model, noise_scale): (&'a Model, f64),
         jaw: Option<&'a std::path::Path>,
         r: &'a Refinement,
     ) -> Result<Refiner<'a>> {
@@ -716,7 +720,7 @@ impl Refiner<'_> {
                 .collect(),
             restabiliser: Restabiliser::new(&prep.marker_puppet, prep.mm_per_unit()),
             export: None,
-            noise_scale: 1.0,
+            noise_scale,
         })
     }
 
@@ -942,8 +946,7 @@ fn refined_frames(
     r: &Refinement,
     want: &[usize],
 ) -> Result<Vec<FrameSolve>> {
-    let mut refiner = Refiner::new(prep, model, jaw, r)?;
-    refiner.noise_scale = noise_scale;
+    let mut refiner = Refiner::new(prep, (model, noise_scale), jaw, r)?;
     if export.is_some() {
         refiner.export = Some(Default::default());
     }

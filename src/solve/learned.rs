@@ -17,7 +17,6 @@ use super::matching::{residual_rmse, MatchingSolver};
 use super::FrameSolve;
 use crate::base::frames::Frame;
 use crate::capture::AlignedTrack;
-use crate::dataset::noise::JitterCheck;
 use crate::net::Model;
 use crate::rig::{animation, Puppet};
 
@@ -94,7 +93,7 @@ pub fn impute(
 /// `jaw_rows` (from [`jaw_override`]) replace the predicted jaw where given;
 /// `jaw_only` is the jaw pass (every other channel 0). `noise_scale`: how
 /// many times noisier than the model's noise model the shot is tracked, for a
-/// noise-conditioned model ([`noise_scale`]; others ignore it).
+/// noise-conditioned model (`JitterCheck::read_as`; others ignore it).
 pub fn predict_weights(
     marker_puppet: &Puppet,
     track: &AlignedTrack,
@@ -154,13 +153,6 @@ pub fn predict_track(
             markers_used: x.iter().filter(|p| p.is_some()).count(),
         })
         .collect())
-}
-
-/// The noise scale a noise-conditioned model's networks read for a shot: its
-/// tracking jitter over the model's noise model, within what the model was
-/// trained on ([`JitterCheck::read_as`]); 1 where there is no estimate.
-pub fn noise_scale(check: Option<&JitterCheck>) -> f64 {
-    check.map_or(1.0, JitterCheck::read_as)
 }
 
 /// The jaw channels of a layer, per shot frame (None where the layer has no sample).
