@@ -184,6 +184,51 @@ fn main() {
             );
         }
     }
+    command_line_solves(&ict, &req.out);
+}
+
+/// `fdls solve --model M` of sh060 run as a farm task runs it: one process
+/// per shot, so its allocator starts cold. Prints the solve's frames/s as
+/// the command reports it and the whole command's wall time, best and
+/// median of [`SOLVES`].
+fn command_line_solves(ict: &Path, model: &Path) {
+    let out = tempfile::tempdir().unwrap();
+    let (mut fps, mut wall) = (Vec::new(), Vec::new());
+    for _ in 0..SOLVES {
+        let t = Instant::now();
+        let run = Command::new(env!("CARGO_BIN_EXE_fdls"))
+            .arg("solve")
+            .arg("--model")
+            .arg(model)
+            .arg("--puppet")
+            .arg(ict.join("puppet.usdc"))
+            .arg("--markers")
+            .arg(ict.join("markers_neutral.usda"))
+            .arg("--shot")
+            .arg(ict.join("shots/sh060/markers.usda"))
+            .args(["--neutral-frame", "1001", "--json", "-q", "--out"])
+            .arg(out.path().join("sh060.usda"))
+            .output()
+            .unwrap();
+        wall.push(t.elapsed().as_secs_f64());
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+        fps.push(v["frames_per_second"].as_f64().unwrap());
+        std::fs::remove_file(out.path().join("sh060.usda")).unwrap();
+    }
+    fps.sort_by(|a, b| b.total_cmp(a));
+    wall.sort_by(f64::total_cmp);
+    println!(
+        "ICT sh060 `fdls solve --model` (one process a solve)  {:.0} frames/s (median {:.0}), the command {:.2} s (median {:.2})",
+        fps[0],
+        fps[SOLVES / 2],
+        wall[0],
+        wall[SOLVES / 2]
+    );
 }
 
 /// Solves of each shot timed: a short shot's solve (~0.1 s) varies by 10–20 %

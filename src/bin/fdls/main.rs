@@ -14,6 +14,16 @@ use fdls::base::{cancel, error, logging, progress};
 use fdls::pipeline::shot_flags::Axis;
 use fdls::pipeline::{self, Outcome};
 
+/// mimalloc, not the system allocator: a farm task is one short process,
+/// and glibc's malloc hands it fresh 4 KiB pages one fault at a time (the
+/// default solve of sh060 took 20,800 faults, a fifth of the command's
+/// time). mimalloc's arenas come as 2 MiB transparent huge pages, on this
+/// kernel's `madvise` setting too, so the same command takes 400 faults and
+/// a fifth less time, for about 50 MB more peak memory. The library leaves
+/// the choice to its callers.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if !matches!(cli.command, Command::Train(_)) {
