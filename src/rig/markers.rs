@@ -309,7 +309,8 @@ fn interp(points: &[[f64; 3]], a: &Attachment) -> [f64; 3] {
 /// short solve's time; the surface passes through the closest vertex, so
 /// only triangles whose bounding box is no farther than that vertex can hold
 /// a closer point, and only those are tested, in the same order: the same
-/// attachment as testing them all.
+/// attachment as testing them all. A grid over the boxes finds them without
+/// a test of every box (which still took 15 ms of each solve's 160).
 struct Surface<'a> {
     points: &'a [[f64; 3]],
     tris: &'a [[u32; 3]],
@@ -319,6 +320,111 @@ struct Surface<'a> {
     used: Vec<u32>,
     /// Rounding slack for the box test, puppet units.
     slack: f64,
+    /// None where a box is not finite (every triangle is then tested).
+    grid: Option<BoxGrid>,
+}
+
+/// A uniform grid of cells over triangles' bounding boxes: each cell lists,
+/// ascending, the triangles whose box overlaps it.
+struct BoxGrid {
+    origin: [f64; 3],
+    /// 1 / the cell's side.
+    inv_cell: f64,
+    dims: [usize; 3],
+    /// Cell c's triangles are `tris[start[c]..start[c + 1]]`.
+    start: Vec<u32>,
+    tris: Vec<u32>,
+}
+
+impl BoxGrid {
+    /// Cells about four times a typical box's size (a box then overlaps one
+    /// or two), and no more cells than triangles (the fill is the cost).
+    fn new(boxes: &[[f64; 6]]) -> Option<BoxGrid> {
+        if boxes.is_empty() || boxes.iter().flatten().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        let mut size = 0.0;
+        for b in boxes {
+            for d in 0..3 {
+                lo[d] = lo[d].min(b[d]);
+                hi[d] = hi[d].max(b[d + 3]);
+            }
+            size += (b[3] - b[0]).max(b[4] - b[1]).max(b[5] - b[2]);
+        }
+        let extent = [0, 1, 2].map(|d| hi[d] - lo[d]);
+        let widest = extent[0].max(extent[1]).max(extent[2]);
+        let mut cell = (4.0 * size / boxes.len() as f64).max(widest * 1e-6);
+        if !(cell > 0.0 && cell.is_finite()) {
+            return None;
+        }
+        let dims_of = |cell: f64| extent.map(|e| (e / cell).floor().min(1e6) as usize + 1);
+        while dims_of(cell).iter().product::<usize>() > boxes.len() + 64 {
+            cell *= 1.5;
+        }
+        let mut grid = BoxGrid {
+            origin: lo,
+            inv_cell: 1.0 / cell,
+            dims: dims_of(cell),
+            start: Vec::new(),
+            tris: Vec::new(),
+        };
+        // Counted, then filled in triangle order: each cell's list ascends.
+        let n_cells: usize = grid.dims.iter().product();
+        let mut count = vec![0u32; n_cells + 1];
+        for b in boxes {
+            grid.for_each_cell(b, |c| count[c + 1] += 1);
+        }
+        for c in 0..n_cells {
+            count[c + 1] += count[c];
+        }
+        let mut next = count.clone();
+        let mut tris = vec![0u32; count[n_cells] as usize];
+        for (t, b) in boxes.iter().enumerate() {
+            grid.for_each_cell(b, |c| {
+                tris[next[c] as usize] = t as u32;
+                next[c] += 1;
+            });
+        }
+        (grid.start, grid.tris) = (count, tris);
+        Some(grid)
+    }
+
+    /// Calls `f` with every cell that the box `b` (min then max per axis)
+    /// overlaps, clamped to the grid.
+    #[inline]
+    fn for_each_cell(&self, b: &[f64; 6], mut f: impl FnMut(usize)) {
+        let at = |v: f64, d: usize| {
+            let i = ((v - self.origin[d]) * self.inv_cell) as usize; // saturates at 0
+            i.min(self.dims[d] - 1)
+        };
+        let [nx, ny, _] = self.dims;
+        let (x0, x1) = (at(b[0], 0), at(b[3], 0) + 1);
+        let (y0, y1) = (at(b[1], 1), at(b[4], 1) + 1);
+        let (z0, z1) = (at(b[2], 2), at(b[5], 2) + 1);
+        for k in z0..z1 {
+            for j in y0..y1 {
+                let row = (k * ny + j) * nx;
+                for i in x0..x1 {
+                    f(row + i);
+                }
+            }
+        }
+    }
+
+    /// The triangles whose boxes overlap a cell that the box `b` overlaps,
+    /// ascending, each once: every triangle whose box meets `b`, and some
+    /// near it.
+    fn near(&self, b: &[f64; 6]) -> Vec<u32> {
+        let mut out = Vec::new();
+        self.for_each_cell(b, |c| {
+            out.extend_from_slice(&self.tris[self.start[c] as usize..self.start[c + 1] as usize])
+        });
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
 }
 
 impl<'a> Surface<'a> {
@@ -332,17 +438,24 @@ impl<'a> Surface<'a> {
                 [lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]]
             })
             .collect();
-        let mut used: Vec<u32> = tris.iter().flatten().copied().collect();
-        used.sort_unstable();
-        used.dedup();
+        // Ascending, each once (a mask: sorting every corner took 2 ms).
+        let mut is_used = vec![false; points.len()];
+        for &i in tris.iter().flatten() {
+            is_used[i as usize] = true;
+        }
+        let used: Vec<u32> = (0..points.len() as u32)
+            .filter(|&i| is_used[i as usize])
+            .collect();
         let extent = boxes
             .iter()
             .flatten()
             .filter(|v| v.is_finite())
             .fold(0.0f64, |m, v| m.max(v.abs()));
+        let grid = BoxGrid::new(&boxes);
         Surface {
             points,
             tris,
+            grid,
             boxes,
             used,
             slack: 1e-12 * extent.max(1e-300),
@@ -351,44 +464,58 @@ impl<'a> Surface<'a> {
 
     /// The point of the surface closest to `p`.
     fn closest(&self, p: [f64; 3]) -> Attachment {
-        let dist = |q: [f64; 3]| {
-            ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()
-        };
+        // The nearest vertex by squared distance: the same minimum, as the
+        // square root is monotonic.
+        let d2 =
+            |q: [f64; 3]| (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
         let reach = self
             .used
             .iter()
-            .map(|&i| dist(self.points[i as usize]))
-            .fold(f64::INFINITY, f64::min);
+            .map(|&i| d2(self.points[i as usize]))
+            .fold(f64::INFINITY, f64::min)
+            .sqrt();
         let reach = reach * (1.0 + 1e-9) + self.slack;
+        let all = 0..self.tris.len();
         if !reach.is_finite() {
-            return closest_on_mesh(self.points, self.tris, p, |_| true);
+            return closest_on_mesh(self.points, self.tris, p, all);
         }
         let r2 = reach * reach;
-        closest_on_mesh(self.points, self.tris, p, |t| {
-            let b = &self.boxes[t];
+        let within = |t: &usize| {
+            let b = &self.boxes[*t];
             let gap = |d: usize| (b[d] - p[d]).max(p[d] - b[d + 3]).max(0.0);
             gap(0).powi(2) + gap(1).powi(2) + gap(2).powi(2) <= r2
-        })
+        };
+        match &self.grid {
+            Some(grid) => {
+                let (lo, hi) = (p.map(|v| v - reach), p.map(|v| v + reach));
+                let near = grid.near(&[lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]]);
+                closest_on_mesh(
+                    self.points,
+                    self.tris,
+                    p,
+                    near.iter().map(|&t| t as usize).filter(within),
+                )
+            }
+            None => closest_on_mesh(self.points, self.tris, p, all.filter(within)),
+        }
     }
 }
 
-/// The closest point to `p` on the triangles `keep` lets through, in order
-/// (the first of equally close ones).
+/// The closest point to `p` on the triangles `candidates` (ascending
+/// indices): the first of equally close ones.
 fn closest_on_mesh(
     points: &[[f64; 3]],
     tris: &[[u32; 3]],
     p: [f64; 3],
-    keep: impl Fn(usize) -> bool,
+    candidates: impl Iterator<Item = usize>,
 ) -> Attachment {
     let mut best = Attachment {
         triangle: tris[0],
         barycentric: [1.0, 0.0, 0.0],
         distance: f64::INFINITY,
     };
-    for (i, t) in tris.iter().enumerate() {
-        if !keep(i) {
-            continue;
-        }
+    for i in candidates {
+        let t = &tris[i];
         let (a, b, c) = (
             points[t[0] as usize],
             points[t[1] as usize],
@@ -476,15 +603,30 @@ mod tests {
         assert!((e[1] - 0.5).abs() < 1e-12 && e[2] == 0.0);
     }
 
-    #[test]
-    fn the_surface_search_finds_what_testing_every_triangle_finds() {
-        // A wavy 30 × 30 grid of triangles, a stray point far off, and a
-        // degenerate triangle; queries on vertices, near and far.
+    /// Every query's attachment through the surface search equals the one
+    /// from testing every triangle, to the bit.
+    fn assert_the_search_is_exhaustive(
+        points: &[[f64; 3]],
+        tris: &[[u32; 3]],
+        queries: &[[f64; 3]],
+    ) {
+        let surface = Surface::new(points, tris);
+        for &q in queries {
+            let fast = surface.closest(q);
+            let all = closest_on_mesh(points, tris, q, 0..tris.len());
+            assert_eq!(fast.triangle, all.triangle, "at {q:?}");
+            assert_eq!(fast.barycentric, all.barycentric);
+            assert_eq!(fast.distance, all.distance);
+        }
+    }
+
+    /// A 30 × 30 grid of vertices, two triangles a square, at height `z`.
+    fn sheet(z: impl Fn(f64, f64) -> f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
         let n = 30;
-        let mut points: Vec<[f64; 3]> = (0..n * n)
+        let points: Vec<[f64; 3]> = (0..n * n)
             .map(|k| {
                 let (i, j) = ((k % n) as f64, (k / n) as f64);
-                [i, j, (0.7 * i).sin() + (0.4 * j).cos()]
+                [i, j, z(i, j)]
             })
             .collect();
         let mut tris = Vec::new();
@@ -495,27 +637,46 @@ mod tests {
                 tris.push([k + 1, k + n as u32 + 1, k + n as u32]);
             }
         }
+        (points, tris)
+    }
+
+    fn queries(first: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        let mut rng = crate::base::rand::Lcg(7);
+        let mut q = first.to_vec();
+        for _ in 0..300 {
+            q.push([
+                rng.uniform() * 34.0 - 2.0,
+                rng.uniform() * 34.0 - 2.0,
+                rng.uniform() * 6.0 - 3.0,
+            ]);
+        }
+        q
+    }
+
+    #[test]
+    fn the_surface_search_finds_what_testing_every_triangle_finds() {
+        // A wavy sheet, a stray point far off, and a degenerate triangle;
+        // queries on vertices, near and far.
+        let (mut points, mut tris) = sheet(|i, j| (0.7 * i).sin() + (0.4 * j).cos());
         tris.push([5, 5, 6]);
         points.push([14.0, 14.0, 0.2]); // used by no triangle
-        let surface = Surface::new(&points, &tris);
-        let mut s = 7u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let mut queries: Vec<[f64; 3]> =
-            vec![points[0], points[37], points[n * n], [-5.0, 40.0, 9.0]];
-        for _ in 0..300 {
-            queries.push([rnd() * 34.0 - 2.0, rnd() * 34.0 - 2.0, rnd() * 6.0 - 3.0]);
-        }
-        for q in queries {
-            let fast = surface.closest(q);
-            let all = closest_on_mesh(&points, &tris, q, |_| true);
-            assert_eq!(fast.triangle, all.triangle, "at {q:?}");
-            assert_eq!(fast.barycentric, all.barycentric);
-            assert_eq!(fast.distance, all.distance);
-        }
+        let far = [-5.0, 40.0, 9.0];
+        assert_the_search_is_exhaustive(
+            &points,
+            &tris,
+            &queries(&[points[0], points[37], points[900], far]),
+        );
+        assert!(Surface::new(&points, &tris).grid.is_some());
+        // A flat sheet (no extent in z) under one triangle as large as all of
+        // it, whose box every grid cell holds.
+        let (mut points, mut tris) = sheet(|_, _| 0.0);
+        points.extend([[-1.0, -1.0, 0.5], [40.0, -1.0, 0.5], [-1.0, 40.0, 0.5]]);
+        tris.push([900, 901, 902]);
+        assert_the_search_is_exhaustive(&points, &tris, &queries(&[points[31], far]));
+        // A box that is not finite leaves no grid: every triangle is tested.
+        let (mut points, tris) = sheet(|_, _| 0.0);
+        points[40][2] = f64::INFINITY;
+        assert!(Surface::new(&points, &tris).grid.is_none());
+        assert_the_search_is_exhaustive(&points, &tris, &queries(&[points[0]]));
     }
 }
