@@ -27,6 +27,23 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
 }
 
 fn read_puppet_file(file: &Path) -> Result<Puppet> {
+    // The provenance hash reads the file while it is parsed.
+    std::thread::scope(|s| {
+        let hash = s.spawn(|| crate::provenance::file_hash(file));
+        let puppet = parse_puppet(file);
+        let content_hash = hash
+            .join()
+            .unwrap_or_else(|_| bail!("hashing failed unexpectedly"));
+        let puppet = puppet?;
+        Ok(Puppet {
+            content_hash: content_hash?,
+            ..puppet
+        })
+    })
+}
+
+/// The puppet of `file`, all but its content hash.
+fn parse_puppet(file: &Path) -> Result<Puppet> {
     let stage = usdio::open_stage(file)?;
     let units = usdio::stage_units(&stage, file)?;
     let f = file.display().to_string();
@@ -61,7 +78,7 @@ fn read_puppet_file(file: &Path) -> Result<Puppet> {
         triangles: acc.triangles,
         channels,
         correctives,
-        content_hash: crate::provenance::file_hash(file)?,
+        content_hash: String::new(),
     })
 }
 

@@ -255,11 +255,25 @@ fn warn_on_empty_frames(track: &AlignedTrack) {
 /// frame of the shot, stabilised if asked, before shape alignment.
 /// `opts.frames` is only checked.
 pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<PreparedShot> {
-    let puppet = read_puppet(&inputs.puppet)?;
-    let neutral = read_neutral_markers(&inputs.markers)?;
-    let markers = MarkerSet::attach(&puppet, &neutral)?;
+    // The shot is read while the rig is: neither needs the other.
+    let (rig, raw) = std::thread::scope(|s| {
+        let shot = s.spawn(|| capture::read_track_as(&inputs.shot, opts.shot_up_axis));
+        let rig = read_puppet(&inputs.puppet).and_then(|puppet| {
+            let neutral = read_neutral_markers(&inputs.markers)?;
+            let markers = MarkerSet::attach(&puppet, &neutral)?;
+            Ok((puppet, neutral, markers))
+        });
+        let raw = shot.join().unwrap_or_else(|_| {
+            Err(anyhow::anyhow!(
+                "{}: reading the shot failed unexpectedly",
+                inputs.shot.display()
+            ))
+        });
+        (rig, raw)
+    });
+    let (puppet, neutral, markers) = rig?;
+    let raw = raw?;
     let marker_puppet = markers.restrict(&puppet);
-    let raw = capture::read_track_as(&inputs.shot, opts.shot_up_axis)?;
     let mut track = raw.align_to(&markers, puppet.units, opts.ignore_unknown_markers)?;
     if let Some(p) = &opts.exclude_markers {
         exclude_markers(&mut track, &markers.names, p).with_context(|| {
