@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use serde::Serialize;
 
+use crate::base::frames::FrameRange;
 use crate::base::names::NamePatterns;
 use crate::base::progress;
 use crate::capture::{AlignedTrack, MarkerFrame};
@@ -393,8 +394,27 @@ pub fn solve_shot(req: &SolveRequest) -> Result<ShotSolve> {
     match &req.method {
         SolveMethod::Qp { priors, source } => solve_matching(req, priors, source),
         SolveMethod::Learned { model, device, .. } => {
-            let loaded = Model::load(model)?.on_device(*device)?;
-            solve_learned(req, &loaded)
+            // The model is read, and packed for the CPU kernel, while the shot is.
+            let cpu = *device == ComputeDevice::Cpu;
+            let (loaded, prepared) = std::thread::scope(|s| {
+                let load = s.spawn(|| {
+                    let m = Model::load(model)?;
+                    if cpu {
+                        m.pack_for_cpu_kernel();
+                    }
+                    Ok(m)
+                });
+                let prepared = prepare_learned(req);
+                let loaded = load.join().unwrap_or_else(|_| {
+                    Err(anyhow::anyhow!(
+                        "{}: loading the model failed unexpectedly",
+                        model.display()
+                    ))
+                });
+                (loaded, prepared)
+            });
+            let loaded = loaded?.on_device(*device)?;
+            solve_prepared(req, &loaded, prepared?)
         }
     }
 }
@@ -461,6 +481,28 @@ fn head_refits(
 /// The learned solve (§4.4) of a shot with a loaded model: the networks
 /// per frame, then (unless raw or the jaw pass) the refinement.
 pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
+    // The networks are packed for the CPU kernel while the shot is read.
+    let prepared = std::thread::scope(|s| {
+        s.spawn(|| model.pack_for_cpu_kernel());
+        prepare_learned(req)
+    })?;
+    solve_prepared(req, model, prepared)
+}
+
+/// The shot of a learned solve, prepared on every frame (the temporal term
+/// needs the frames around those asked for), and the frames asked for.
+fn prepare_learned(req: &SolveRequest) -> Result<(PreparedShot, Option<FrameRange>)> {
+    let mut opts = req.opts.clone();
+    let range = opts.frames.take();
+    Ok((prepare(&req.inputs, &opts, Stage::Solve)?, range))
+}
+
+/// [`solve_learned`] of a prepared shot.
+fn solve_prepared(
+    req: &SolveRequest,
+    model: &Model,
+    (mut prep, range): (PreparedShot, Option<FrameRange>),
+) -> Result<ShotSolve> {
     let SolveMethod::Learned {
         model: dir,
         jaw,
@@ -471,14 +513,6 @@ pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
     else {
         anyhow::bail!("the learned solve needs a model");
     };
-    // Every frame is prepared: the temporal term needs the frames around those asked for.
-    let mut opts = req.opts.clone();
-    let range = opts.frames.take();
-    // The networks are packed for the CPU kernel while the shot is read.
-    let mut prep = std::thread::scope(|s| {
-        s.spawn(|| model.pack_for_cpu_kernel());
-        prepare(&req.inputs, &opts, Stage::Solve)
-    })?;
     model.check_rig(&prep.marker_puppet, &prep.markers.names, dir)?;
     // What a noise-conditioned model's networks read the shot as (1 where
     // the jitter cannot be estimated).
