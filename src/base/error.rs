@@ -92,10 +92,48 @@ pub fn naming_file<T>(r: anyhow::Result<T>, file: &Path) -> anyhow::Result<T> {
     })
 }
 
+/// Runs `side` on a second thread while `here` runs on this one, for two
+/// reads that need nothing of each other. A panic on the second thread
+/// becomes an error saying `what` of `file` failed, not a crash.
+pub fn alongside<A: Send, B>(
+    (file, what): (&Path, &str),
+    side: impl FnOnce() -> anyhow::Result<A> + Send,
+    here: impl FnOnce() -> B,
+) -> (anyhow::Result<A>, B) {
+    std::thread::scope(|s| {
+        let side = s.spawn(side);
+        let here = here();
+        let side = side.join().unwrap_or_else(|_| {
+            Err(anyhow::anyhow!(
+                "{}: {what} failed unexpectedly",
+                file.display()
+            ))
+        });
+        (side, here)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use anyhow::Context;
+
+    #[test]
+    fn alongside_runs_both_and_turns_a_panic_into_an_error_naming_the_file() {
+        let f = Path::new("shot.usda");
+        let (side, here) = alongside((f, "reading"), || Ok(2), || 3);
+        assert_eq!((side.unwrap(), here), (2, 3));
+        let (side, here) = alongside(
+            (f, "reading"),
+            || -> anyhow::Result<()> { panic!("x") },
+            || 3,
+        );
+        assert_eq!(here, 3);
+        assert_eq!(
+            side.unwrap_err().to_string(),
+            "shot.usda: reading failed unexpectedly"
+        );
+    }
 
     #[test]
     fn exit_codes_follow_the_chain() {

@@ -396,23 +396,17 @@ pub fn solve_shot(req: &SolveRequest) -> Result<ShotSolve> {
         SolveMethod::Learned { model, device, .. } => {
             // The model is read, and packed for the CPU kernel, while the shot is.
             let cpu = *device == ComputeDevice::Cpu;
-            let (loaded, prepared) = std::thread::scope(|s| {
-                let load = s.spawn(|| {
+            let (loaded, prepared) = crate::base::error::alongside(
+                (model, "loading the model"),
+                || {
                     let m = Model::load(model)?;
                     if cpu {
                         m.pack_for_cpu_kernel();
                     }
                     Ok(m)
-                });
-                let prepared = prepare_learned(req);
-                let loaded = load.join().unwrap_or_else(|_| {
-                    Err(anyhow::anyhow!(
-                        "{}: loading the model failed unexpectedly",
-                        model.display()
-                    ))
-                });
-                (loaded, prepared)
-            });
+                },
+                || prepare_learned(req),
+            );
             let loaded = loaded?.on_device(*device)?;
             solve_prepared(req, &loaded, prepared?)
         }

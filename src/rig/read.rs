@@ -28,17 +28,15 @@ pub fn read_puppet(file: &Path) -> Result<Puppet> {
 
 fn read_puppet_file(file: &Path) -> Result<Puppet> {
     // The provenance hash reads the file while it is parsed.
-    std::thread::scope(|s| {
-        let hash = s.spawn(|| crate::provenance::file_hash(file));
-        let puppet = parse_puppet(file);
-        let content_hash = hash
-            .join()
-            .unwrap_or_else(|_| bail!("hashing failed unexpectedly"));
-        let puppet = puppet?;
-        Ok(Puppet {
-            content_hash: content_hash?,
-            ..puppet
-        })
+    let (content_hash, puppet) = crate::base::error::alongside(
+        (file, "hashing"),
+        || crate::provenance::file_hash(file),
+        || parse_puppet(file),
+    );
+    let puppet = puppet?;
+    Ok(Puppet {
+        content_hash: content_hash?,
+        ..puppet
     })
 }
 

@@ -256,21 +256,16 @@ fn warn_on_empty_frames(track: &AlignedTrack) {
 /// `opts.frames` is only checked.
 pub fn read_shot(inputs: &ShotInputs, opts: &ShotOptions, stage: Stage) -> Result<PreparedShot> {
     // The shot is read while the rig is: neither needs the other.
-    let (rig, raw) = std::thread::scope(|s| {
-        let shot = s.spawn(|| capture::read_track_as(&inputs.shot, opts.shot_up_axis));
-        let rig = read_puppet(&inputs.puppet).and_then(|puppet| {
+    let (raw, rig) = crate::base::error::alongside(
+        (&inputs.shot, "reading the shot"),
+        || capture::read_track_as(&inputs.shot, opts.shot_up_axis),
+        || -> Result<_> {
+            let puppet = read_puppet(&inputs.puppet)?;
             let neutral = read_neutral_markers(&inputs.markers)?;
             let markers = MarkerSet::attach(&puppet, &neutral)?;
             Ok((puppet, neutral, markers))
-        });
-        let raw = shot.join().unwrap_or_else(|_| {
-            Err(anyhow::anyhow!(
-                "{}: reading the shot failed unexpectedly",
-                inputs.shot.display()
-            ))
-        });
-        (rig, raw)
-    });
+        },
+    );
     let (puppet, neutral, markers) = rig?;
     let raw = raw?;
     let marker_puppet = markers.restrict(&puppet);
