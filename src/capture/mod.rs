@@ -298,13 +298,21 @@ impl AlignedTrack {
             x: idx.iter().map(|&i| self.x[i].clone()).collect(),
         }
     }
+
+    /// The markers no frame places.
+    pub fn never_seen(&self) -> Vec<usize> {
+        let n = self.x.first().map_or(0, |row| row.len());
+        (0..n)
+            .filter(|&m| self.x.iter().all(|row| row[m].is_none()))
+            .collect()
+    }
 }
 
 impl MarkerTrack {
     /// Matches the track to the attached marker set by name and converts units.
     /// Names the neutral set does not know are an error unless
-    /// `ignore_unknown`; neutral markers the track never shows are warned about
-    /// and treated as occluded throughout.
+    /// `ignore_unknown`. Neutral markers the track never shows, by name or at
+    /// any frame, are warned about and treated as occluded throughout.
     pub fn align_to(
         &self,
         markers: &MarkerSet,
@@ -339,14 +347,6 @@ impl MarkerTrack {
                 self.file.display()
             );
         }
-        if !missing.is_empty() {
-            log::warn!(
-                "{}: {} neutral marker(s) never appear in the track: {}",
-                self.file.display(),
-                missing.len(),
-                missing.join(", ")
-            );
-        }
         let conv = UnitConversion::new(self.units, puppet_units);
         let slot: Vec<Option<usize>> = self
             .names
@@ -366,9 +366,38 @@ impl MarkerTrack {
                 out
             })
             .collect();
-        Ok(AlignedTrack {
+        let track = AlignedTrack {
             frames: self.frames.clone(),
             x,
-        })
+        };
+        let unseen = track.never_seen();
+        if unseen.len() == markers.len() {
+            bail!(
+                "{}: no marker of the neutral set is seen at any frame of the track",
+                self.file.display()
+            );
+        }
+        if !unseen.is_empty() {
+            // A marker the track names but never places was lost for the
+            // whole take (paint rubbed off, tracking failed): worth its own word.
+            let listed: Vec<String> = unseen
+                .iter()
+                .map(|&m| {
+                    let name = &markers.names[m];
+                    if present.contains_key(name.as_str()) {
+                        format!("{name} (named, occluded at every frame)")
+                    } else {
+                        name.clone()
+                    }
+                })
+                .collect();
+            log::warn!(
+                "{}: {} neutral marker(s) never seen in the track, treated as occluded throughout: {}",
+                self.file.display(),
+                unseen.len(),
+                listed.join(", ")
+            );
+        }
+        Ok(track)
     }
 }

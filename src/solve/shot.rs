@@ -462,7 +462,23 @@ impl PreparedShot {
                     take.frames[take.frames.len() - 1]
                 );
             }
+            let unseen_in_take = take.never_seen();
             take = take.select(&range.time_codes());
+            let unseen: Vec<&str> = take
+                .never_seen()
+                .into_iter()
+                .filter(|m| !unseen_in_take.contains(m))
+                .map(|m| self.markers.names[m].as_str())
+                .collect();
+            if !unseen.is_empty() {
+                log::warn!(
+                    "{}: {} marker(s) never seen in --calibration-frames {:?} take their neighbours' offset: {}",
+                    c.take.display(),
+                    unseen.len(),
+                    range.text,
+                    unseen.join(", ")
+                );
+            }
         }
         let mm = self.mm_per_unit();
         let rig = (&self.marker_puppet, self.markers.names.as_slice());
@@ -476,18 +492,8 @@ impl PreparedShot {
                 stabilise::robust_mean(&seen, huber)
             })
             .collect();
-        let unseen: Vec<&str> = (0..mean.len())
-            .filter(|&m| mean[m].is_none())
-            .map(|m| self.markers.names[m].as_str())
-            .collect();
-        if !unseen.is_empty() {
-            log::warn!(
-                "{}: {} marker(s) never seen in the take take their neighbours' offset: {}",
-                c.take.display(),
-                unseen.len(),
-                unseen.join(", ")
-            );
-        }
+        // A marker the take never shows (warned of as it was read, or just
+        // above) takes its neighbours' offset.
         let d = align::neutral_offsets(&mean, &self.marker_puppet)?;
         let rms = (d
             .iter()

@@ -386,6 +386,34 @@ fn a_calibration_take_of_the_neutral_frame_aligns_like_the_neutral_frame() {
         &["--calibration", s(&take), "--calibration-frames", "1-20"],
         &["take.usda", "1-20", "frame 13"],
     );
+    // Calibration frames where a marker the take shows elsewhere is occluded
+    // (the shot's lipL_02, at 1051-1056): that marker is named.
+    let o2 = d.join("lipless.usda");
+    let ran = fdls(&[
+        "solve",
+        "--method",
+        "qp",
+        "--puppet",
+        s(&puppet),
+        "--markers",
+        s(&neutral),
+        "--shot",
+        s(&shot),
+        "--calibration",
+        s(&shot),
+        "--calibration-frames",
+        "1051-1056",
+        "--out",
+        s(&o2),
+    ]);
+    let err = String::from_utf8_lossy(&ran.stderr);
+    assert!(ran.status.success(), "{err}");
+    assert!(
+        err.contains(
+            "markers.usda: 1 marker(s) never seen in --calibration-frames \"1051-1056\" take their neighbours' offset: lipL_02"
+        ),
+        "{err}"
+    );
     world_capture(d);
     refused(
         &["--calibration", s(&d.join("world.c3d"))],

@@ -290,6 +290,50 @@ fn occluded_sample_frames_stay_accurate() {
 }
 
 #[test]
+fn a_marker_lost_for_the_whole_take_is_named_and_the_shot_still_solves() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let src = d.join("shot/markers.usda");
+    let (lost, none) = (d.join("lost.usda"), d.join("none.usda"));
+    // Named in the track, placed at no frame: paint rubbed off before the take.
+    usdref(&["transform-shot", s(&src), s(&lost), "lost:lipL_02,eyeL_01"]);
+    usdref(&["transform-shot", s(&src), s(&none), "lost:*"]);
+    let (out, err) = solve(d, &lost, "lost_solve.usda", &["--neutral-frame", "1001"]);
+    assert!(
+        err.contains(
+            "lost.usda: 2 neutral marker(s) never seen in the track, treated as occluded throughout: \
+             eyeL_01 (named, occluded at every frame), lipL_02 (named, occluded at every frame)"
+        ),
+        "{err}"
+    );
+    // Said once, not again at the anchor frame where both are missing too.
+    assert!(!err.contains("take their neighbours' offset"), "{err}");
+    let (full, _) = solve(d, &src, "full.usda", &["--neutral-frame", "1001"]);
+    let truth = d.join("shot/truth_weights.usda");
+    let (m_lost, m_full) = (
+        compare(&out, &truth)["mae"].as_f64().unwrap(),
+        compare(&full, &truth)["mae"].as_f64().unwrap(),
+    );
+    assert!(
+        m_lost < 1.5 * m_full + 0.01,
+        "two lost markers cost too much: {m_lost} vs {m_full}"
+    );
+    let o = d.join("none_solve.usda");
+    fdls_fails(
+        &qp_args(d, &none, &o, &["--neutral-frame", "1001"])
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+        &[
+            "none.usda",
+            "no marker of the neutral set is seen at any frame",
+        ],
+    );
+    assert!(!o.exists(), "no output may be written on failure");
+}
+
+#[test]
 fn a_48fps_shot_keeps_its_time_codes() {
     let dir = tmp();
     let d = dir.path();

@@ -134,7 +134,9 @@ def transform_shot(src, dst, mode):
     `empty` (no samples), `dupname` (two markers with one name), `huge` (one
     marker at 3e38), `slip:NAME` (marker NAME slid 0.3 units out and 0.3
     down from the tenth sample on: a marker that came loose), `jitter:S`
-    (Gaussian jitter of S units per coordinate added, seeded)."""
+    (Gaussian jitter of S units per coordinate added, seeded), `lost:NAMES`
+    (the markers NAMES, comma-separated, or `*` for all, named but placed at
+    no sample: lost for the whole take)."""
     layer = Sdf.Layer.FindOrOpen(src)
     stage = Usd.Stage.Open(layer)
     pts_prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Points))
@@ -157,6 +159,9 @@ def transform_shot(src, dst, mode):
     na = p.GetPrim().CreateAttribute("markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform)
     na.Set(nm)
     slipped = nm.index(mode[5:]) if mode.startswith("slip:") else None
+    lost = set()
+    if mode.startswith("lost:"):
+        lost = set(range(len(nm))) if mode[5:] == "*" else {nm.index(n) for n in mode[5:].split(",")}
     scale = 10.0 if mode == "mm" else 1.0
     UsdGeom.SetStageMetersPerUnit(out, mpu / scale)
     import numpy as np
@@ -177,8 +182,10 @@ def transform_shot(src, dst, mode):
                 v[k] = Gf.Vec3f(v[k][0] + 0.3, v[k][1] - 0.3, v[k][2])
             if jitter:
                 v = [Gf.Vec3f(*(np.array(q) + rng.normal(0, jitter, 3)).tolist()) for q in v]
-            p.GetPointsAttr().Set(v, nt)
-            p.GetIdsAttr().Set(ids.Get(t), nt)
+            i_t = list(ids.Get(t))
+            keep = [k for k, m in enumerate(i_t) if m not in lost]
+            p.GetPointsAttr().Set([v[k] for k in keep], nt)
+            p.GetIdsAttr().Set([i_t[k] for k in keep], nt)
             new_times.append(nt)
     out.SetTimeCodesPerSecond(48.0 if mode == "fps48" else tcps)
     if new_times:
