@@ -401,6 +401,12 @@ impl PreparedShot {
     /// `opts` names, on every frame of the track, recorded in the provenance.
     pub fn shape_align(&mut self, inputs: &ShotInputs, opts: &ShotOptions) -> Result<()> {
         let anchors = shot_anchors(opts, &self.puppet)?;
+        for a in anchors
+            .iter()
+            .filter(|a| a.weights.iter().all(|&w| w == 0.0))
+        {
+            self.warn_if_not_neutral(a.frame, opts.neutral_frame.is_some(), &inputs.shot);
+        }
         let width_mm = opts.anchor_width_mm();
         let mut provenance = self.provenance.clone();
         let global = match &opts.calibration {
@@ -436,6 +442,30 @@ impl PreparedShot {
         }
         self.provenance = provenance;
         Ok(())
+    }
+
+    /// A neutral anchor at a frame plainly farther from the puppet's neutral
+    /// than the shot's closest frame: every frame would be solved off it, so
+    /// say so and name the closest (`--neutral-frame` where `flag`).
+    fn warn_if_not_neutral(&self, frame: f64, flag: bool, shot: &Path) {
+        let Some(c) = align::neutral_check(&self.track, &self.marker_puppet.rest, frame) else {
+            return;
+        };
+        let mm = self.mm_per_unit();
+        let (d, closest) = (c.distance * mm, c.closest * mm);
+        if d - closest > align::NEUTRAL_EXCESS_MM {
+            let which = if flag {
+                format!("--neutral-frame {frame}")
+            } else {
+                format!("the neutral anchor at frame {frame}")
+            };
+            log::warn!(
+                "{}: {which} does not look neutral: its markers are {d:.2} mm RMS from the puppet's neutral after a rigid fit, frame {}'s {closest:.2} mm. Every frame is solved relative to it: check it (frame {} is the shot's closest to neutral)",
+                shot.display(),
+                c.closest_frame,
+                c.closest_frame
+            );
+        }
     }
 
     /// The calibration take's robust mean, stabilised like the shot, as

@@ -334,6 +334,49 @@ fn a_marker_lost_for_the_whole_take_is_named_and_the_shot_still_solves() {
 }
 
 #[test]
+fn a_neutral_frame_that_is_not_neutral_is_warned_of_with_the_closest() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let shot = d.join("shot/markers.usda");
+    // The sample holds its neutral at the start; by 1040 the jaw is open.
+    let (_, err) = solve(d, &shot, "good.usda", &["--neutral-frame", "1001"]);
+    assert!(!err.contains("does not look neutral"), "{err}");
+    let (_, err) = solve(d, &shot, "bad.usda", &["--neutral-frame", "1040"]);
+    let said = err
+        .lines()
+        .find(|l| l.contains("markers.usda: --neutral-frame 1040 does not look neutral"))
+        .unwrap_or_else(|| panic!("no warning:\n{err}"));
+    // "... its markers are 8.59 mm RMS ... frame 1003's 0.57 mm ..."
+    let mm = |after: &str| -> f64 {
+        let rest = &said[said.find(after).unwrap_or_else(|| panic!("{said}")) + after.len()..];
+        rest.split(' ').next().unwrap().parse().unwrap()
+    };
+    let (bad, closest) = (mm("its markers are "), mm("frame 1003's "));
+    assert!(bad > 5.0 && closest < 1.0, "{said}");
+    assert!(
+        said.contains("(frame 1003 is the shot's closest to neutral)"),
+        "{said}"
+    );
+    // The same of a neutral anchor in an anchor layer.
+    let a = d.join("anchors.usda");
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(&a),
+        "--frame",
+        "1040",
+        "--neutral",
+    ]);
+    let (_, err) = solve(d, &shot, "anchored.usda", &["--anchors", s(&a)]);
+    assert!(
+        err.contains("the neutral anchor at frame 1040 does not look neutral"),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_48fps_shot_keeps_its_time_codes() {
     let dir = tmp();
     let d = dir.path();
