@@ -262,6 +262,8 @@ pub struct Settings {
     pub neutral_frame: Option<f64>,
     /// Kernel width of local anchors, mm (with an anchor layer).
     pub anchor_width_mm: Option<f64>,
+    /// How far either side of an anchor frame its held pose was averaged, ms.
+    pub anchor_hold_ms: Option<f64>,
     /// The frames of the calibration take its neutral came from.
     pub calibration_frames: Option<String>,
     /// Rigid head stabilisation: the rigid markers' patterns, or `auto`.
@@ -310,6 +312,7 @@ impl Settings {
         put("frames", self.frames.clone());
         put("neutralFrame", self.neutral_frame.map(|f| f.to_string()));
         put("anchorWidthMm", self.anchor_width_mm.map(|f| f.to_string()));
+        put("anchorHoldMs", self.anchor_hold_ms.map(|f| f.to_string()));
         put("calibrationFrames", self.calibration_frames.clone());
         put("stabilise", self.stabilise.clone());
         put("shotUpAxis", self.shot_up_axis.clone());
@@ -343,6 +346,7 @@ impl Settings {
                 "frames" => s.frames = Some(t),
                 "neutralFrame" if num.is_some() => s.neutral_frame = num,
                 "anchorWidthMm" if num.is_some() => s.anchor_width_mm = num,
+                "anchorHoldMs" if num.is_some() => s.anchor_hold_ms = num,
                 "calibrationFrames" => s.calibration_frames = Some(t),
                 "stabilise" => s.stabilise = Some(t),
                 "shotUpAxis" => s.shot_up_axis = Some(t),
@@ -376,6 +380,7 @@ impl Settings {
         self.method == other.method
             && close(self.neutral_frame, other.neutral_frame)
             && close(self.anchor_width_mm, other.anchor_width_mm)
+            && close(self.anchor_hold_ms, other.anchor_hold_ms)
             && self.calibration_frames == other.calibration_frames
             && self.stabilise == other.stabilise
             && self.shot_up_axis == other.shot_up_axis

@@ -203,7 +203,7 @@ const MEDIAN_TO_SIGMA: f64 = 1.482_6;
 /// The jitter σ of marker `m` in track units, from its second-difference
 /// residuals over consecutive frames that see it on all three; `None` with
 /// fewer than 30 residual coordinates.
-fn marker_jitter(track: &AlignedTrack, m: usize) -> Option<f64> {
+pub fn marker_jitter(track: &AlignedTrack, m: usize) -> Option<f64> {
     let mut r = Vec::new();
     for f in 1..track.x.len().saturating_sub(1) {
         // Only consecutive frames: a gap would read as motion.

@@ -84,6 +84,11 @@ pub fn check_alignment(opts: &ShotOptions) -> Result<()> {
             bail!("--anchor-width-mm must be a positive number of millimetres");
         }
     }
+    if let Some(h) = opts.anchor_hold_ms {
+        if !(h.is_finite() && h >= 0.0) {
+            bail!("--anchor-hold-ms must be 0 or a positive number of milliseconds");
+        }
+    }
     Ok(())
 }
 
@@ -110,6 +115,7 @@ pub fn alignment_like(opts: ShotOptions, solve_layer: &Path) -> Result<ShotOptio
                 neutral_frame: opts.neutral_frame,
                 calibration: opts.calibration,
                 anchor_width_mm: opts.anchor_width_mm,
+                anchor_hold_ms: opts.anchor_hold_ms,
                 ..Default::default()
             }
         } else {

@@ -9,7 +9,9 @@ use clap::{Args, ValueEnum};
 use crate::base::frames::FrameRange;
 use crate::base::names::NamePatterns;
 use crate::base::units::UpAxis;
-use crate::solve::shot::{Calibration, ShotOptions, Stabilise, DEFAULT_ANCHOR_WIDTH_MM};
+use crate::solve::shot::{
+    Calibration, ShotOptions, Stabilise, DEFAULT_ANCHOR_HOLD_MS, DEFAULT_ANCHOR_WIDTH_MM,
+};
 
 /// Shape alignment of the shot: the same flags for every command.
 #[derive(Debug, Clone, Args)]
@@ -24,6 +26,11 @@ pub struct AlignFlags {
     /// distance, in mm, at which an anchor's offsets fall to 61%.
     #[arg(long, default_value_t = DEFAULT_ANCHOR_WIDTH_MM)]
     pub anchor_width_mm: f64,
+    /// Average an anchor frame's markers over the frames up to this far
+    /// either side of it (ms) that hold its pose, so one frame's jitter is
+    /// not taken off every frame; 0: the anchor frame alone.
+    #[arg(long, default_value_t = DEFAULT_ANCHOR_HOLD_MS)]
+    pub anchor_hold_ms: f64,
     /// Skip track markers that the neutral set does not name instead of failing.
     #[arg(long)]
     pub ignore_unknown_markers: bool,
@@ -80,6 +87,7 @@ impl AlignFlags {
             neutral_frame: self.neutral_frame,
             anchors: self.anchors.clone(),
             anchor_width_mm: Some(self.anchor_width_mm),
+            anchor_hold_ms: Some(self.anchor_hold_ms),
             ignore_unknown_markers: self.ignore_unknown_markers,
             exclude_markers: self.exclude_markers.clone(),
             calibration: self.calibration.clone().map(|take| Calibration {

@@ -3,7 +3,9 @@
 //! An anchor is a frame a and the weights w_a the artist says it shows. Its
 //! offsets d_a = x_a − g(w_a) are subtracted from every frame: x̃_f = x_f − q_fa ⊙ d_a.
 //! For the first anchor q = 1 everywhere (it removes the mask's placement that
-//! day); `--neutral-frame F` is that anchor with w_a = 0.
+//! day); `--neutral-frame F` is that anchor with w_a = 0. x_a is the anchor
+//! frame's markers averaged over the frames beside it that hold the pose, so
+//! one frame's jitter is not subtracted from every frame.
 
 use anyhow::{bail, Result};
 
@@ -33,14 +35,18 @@ pub fn neutral_offsets(x: &[Option<[f64; 3]>], marker_puppet: &Puppet) -> Result
     Ok(d)
 }
 
-/// Per-marker offsets of an anchor, `d_a = x_a − g(w_a)`. Markers occluded at
-/// the anchor frame take the mean offset of their nearest visible neighbours
-/// on the neutral (a mask shift is smooth across the face), and are reported.
+/// Per-marker offsets of an anchor, `d_a = x̄_a − g(w_a)`, x̄_a the anchor
+/// frame's markers averaged over the frames beside it that hold its pose
+/// ([`held_pose`], up to `reach` frames either side of it).
+/// Markers seen in none of those take the mean offset of their nearest
+/// visible neighbours on the neutral (a mask shift is smooth across the
+/// face), and are reported.
 pub fn anchor_offsets(
     track: &AlignedTrack,
     marker_puppet: &Puppet,
     anchor: &Anchor,
     names: &[String],
+    reach: usize,
 ) -> Result<Vec<[f64; 3]>> {
     let Some(fi) = track.frame_index(anchor.frame) else {
         bail!(
@@ -51,7 +57,17 @@ pub fn anchor_offsets(
         );
     };
     let g = marker_puppet.evaluate(&anchor.weights);
-    let x = &track.x[fi];
+    let (x, held) = held_pose(track, fi, &g, reach);
+    if held.len() > 1 {
+        log::info!(
+            "anchor frame {}: its pose averaged over the {} frames {}-{} that hold it",
+            anchor.frame,
+            held.len(),
+            track.frames[held[0]],
+            track.frames[held[held.len() - 1]]
+        );
+    }
+    let x = &x;
     let known: Vec<usize> = (0..x.len()).filter(|&m| x[m].is_some()).collect();
     if known.is_empty() {
         bail!("anchor frame {}: no marker is visible", anchor.frame);
@@ -84,6 +100,102 @@ pub fn anchor_offsets(
     Ok(d)
 }
 
+/// A neighbour holds the anchor's pose when, after a rigid fit onto the
+/// anchor frame, 90 % of its markers are within this many times
+/// √2·σ (σ each marker's jitter) of the anchor frame's...
+const HOLD_MOST_SIGMAS: f64 = 3.0;
+/// ...none is beyond this many...
+const HOLD_ANY_SIGMAS: f64 = 8.0;
+/// ...and it is no farther from the anchor's pose than the anchor frame
+/// itself, but for this fraction: a frame between two expressions is not
+/// averaged with the expressions' edges.
+const HOLD_NO_FARTHER: f64 = 0.08;
+
+/// The anchor frame `fi`'s markers averaged over the run of frames around it
+/// (at most `reach` either side) that hold its pose, `pose` being the
+/// puppet's markers at the anchor's weights; and the frames averaged.
+/// Markers are averaged where seen, so one occluded at the anchor frame but
+/// seen beside it gets its position.
+pub fn held_pose(
+    track: &AlignedTrack,
+    fi: usize,
+    pose: &[[f64; 3]],
+    reach: usize,
+) -> (Vec<Option<[f64; 3]>>, Vec<usize>) {
+    let xa = &track.x[fi];
+    let alone = || (xa.clone(), vec![fi]);
+    if reach == 0 {
+        return alone();
+    }
+    // Jitter from the frames about the anchor (±10 reaches): the run is
+    // judged against what jitter alone would do there.
+    let window: Vec<usize> =
+        (fi.saturating_sub(10 * reach)..(fi + 10 * reach + 1).min(track.x.len())).collect();
+    let local = track.select_indices(&window);
+    let sigma: Vec<Option<f64>> = (0..xa.len())
+        .map(|m| crate::dataset::noise::marker_jitter(&local, m))
+        .collect();
+    let Some(typical) = crate::dataset::noise::median(sigma.iter().flatten().copied().collect())
+    else {
+        return alone();
+    };
+    let Some(own) = distance_from_neutral(xa, pose) else {
+        return alone();
+    };
+    let holds = |i: usize| -> bool {
+        let (mut a, mut b, mut s) = (Vec::new(), Vec::new(), Vec::new());
+        for ((p, q), sm) in track.x[i].iter().zip(xa).zip(&sigma) {
+            if let (Some(p), Some(q)) = (p, q) {
+                a.push(*p);
+                b.push(*q);
+                s.push(std::f64::consts::SQRT_2 * sm.unwrap_or(typical));
+            }
+        }
+        if a.len() < 3 {
+            return false;
+        }
+        let fit = super::stabilise::kabsch(&a, &b, &vec![1.0; a.len()]);
+        let mut z: Vec<f64> = a
+            .iter()
+            .zip(&b)
+            .zip(&s)
+            .map(|((p, q), s)| {
+                let r = fit.apply(*p);
+                (0..3).map(|c| (r[c] - q[c]).powi(2)).sum::<f64>().sqrt() / s
+            })
+            .collect();
+        z.sort_by(f64::total_cmp);
+        let (most, any) = (z[z.len() * 9 / 10], z[z.len() - 1]);
+        most <= HOLD_MOST_SIGMAS
+            && any <= HOLD_ANY_SIGMAS
+            && distance_from_neutral(&track.x[i], pose)
+                .is_some_and(|d| d <= own * (1.0 + HOLD_NO_FARTHER))
+    };
+    let mut held = vec![fi];
+    for step in 1..=reach.min(fi) {
+        if !holds(fi - step) {
+            break;
+        }
+        held.push(fi - step);
+    }
+    for i in (fi + 1..track.x.len()).take(reach) {
+        if !holds(i) {
+            break;
+        }
+        held.push(i);
+    }
+    held.sort_unstable();
+    let mean = (0..xa.len())
+        .map(|m| {
+            let seen: Vec<[f64; 3]> = held.iter().filter_map(|&i| track.x[i][m]).collect();
+            let k = seen.len() as f64;
+            (!seen.is_empty())
+                .then(|| std::array::from_fn(|c| seen.iter().map(|p| p[c]).sum::<f64>() / k))
+        })
+        .collect();
+    (mean, held)
+}
+
 /// Applies anchors in turn. The first removes its offsets from every frame
 /// (q = 1); later anchors' offsets are weighted by pose similarity
 /// q_fa = exp(−‖x_a − x_f‖² / (2 s²)), per frame, measured on the already
@@ -96,6 +208,7 @@ pub fn align(
     (global, anchors): (Option<&[[f64; 3]]>, &[Anchor]),
     names: &[String],
     kernel_width: f64,
+    hold_reach: usize,
 ) -> Result<AlignedTrack> {
     let mut out = track.clone();
     if let Some(d) = global {
@@ -110,7 +223,7 @@ pub fn align(
         }
     }
     for (k, anchor) in anchors.iter().enumerate() {
-        let d = anchor_offsets(&out, marker_puppet, anchor, names)?;
+        let d = anchor_offsets(&out, marker_puppet, anchor, names, hold_reach)?;
         let xa = out.x[out.frame_index(anchor.frame).unwrap()].clone();
         for row in out.x.iter_mut() {
             let q = if k == 0 && global.is_none() {
@@ -241,6 +354,63 @@ mod tests {
         moved[3] = Some([0.0, 0.0, 1.4]);
         let d = distance_from_neutral(&moved, &rest).unwrap();
         assert!(d > 0.05 && d < 0.2, "{d}");
+    }
+
+    #[test]
+    fn a_held_pose_is_averaged_over_its_hold_and_not_past_it() {
+        // 30 markers on a 5 × 3 × 2 grid, 1 unit apart.
+        let rest: Vec<[f64; 3]> = (0..30)
+            .map(|i| [(i % 5) as f64, ((i / 5) % 3) as f64, (i / 15) as f64])
+            .collect();
+        let mut rng = crate::base::rand::Lcg(7);
+        // The actor is not the puppet: fixed offsets of up to 0.5. Frames 0-5
+        // hold the neutral with jitter σ 0.01; from 6 on the last five
+        // markers move out by 0.3 a frame; marker 1 is occluded at frame 2.
+        let mut x: Vec<Vec<Option<[f64; 3]>>> = (0..60)
+            .map(|f| {
+                rest.iter()
+                    .enumerate()
+                    .map(|(m, p)| {
+                        let out = if m >= 25 && f >= 6 {
+                            0.3 * (f - 5) as f64
+                        } else {
+                            0.0
+                        };
+                        let actor = 0.5 * (m as f64).sin();
+                        Some(std::array::from_fn(|c| {
+                            p[c] + 0.01 * rng.normal()
+                                + if c == 2 { out } else { 0.0 }
+                                + if c == 1 { actor } else { 0.0 }
+                        }))
+                    })
+                    .collect()
+            })
+            .collect();
+        x[2][1] = None;
+        let track = AlignedTrack {
+            frames: (0..60).map(|f| 1001.0 + f as f64).collect(),
+            x,
+        };
+        let (mean, held) = held_pose(&track, 2, &rest, 10);
+        assert_eq!(held, vec![0, 1, 2, 3, 4, 5]);
+        // Marker 1, occluded at the anchor frame, is placed from the others.
+        let m1 = mean[1].unwrap();
+        let want: [f64; 3] = std::array::from_fn(|c| {
+            [0, 1, 3, 4, 5]
+                .iter()
+                .map(|&f| track.x[f][1].unwrap()[c])
+                .sum::<f64>()
+                / 5.0
+        });
+        assert!(
+            (0..3).all(|c| (m1[c] - want[c]).abs() < 1e-12),
+            "{m1:?} {want:?}"
+        );
+        // No reach: the anchor frame alone.
+        let (alone, held) = held_pose(&track, 2, &rest, 0);
+        assert_eq!((alone, held), (track.x[2].clone(), vec![2]));
+        // Mid-motion, nothing beside it holds the pose.
+        assert_eq!(held_pose(&track, 30, &rest, 10).1, vec![30]);
     }
 
     #[test]

@@ -46,6 +46,14 @@ impl ShotInputs {
 /// Default kernel width of local anchors (see `solve::align`).
 pub const DEFAULT_ANCHOR_WIDTH_MM: f64 = 4.0;
 
+/// How far either side of an anchor frame (ms) the pose it holds is averaged
+/// (`solve::align::held_pose`): otherwise that one frame's jitter is taken
+/// off every frame. On sh060 0.2 s took the learned solve's weight error
+/// 0.0356 -> 0.0258, the 13 validation variants' 0.0308 -> 0.0264 and the
+/// six held out 0.0311 -> 0.0258; 0.4 s gained no more and cost sh040's
+/// blinks; 0.1 s gave most of it.
+pub const DEFAULT_ANCHOR_HOLD_MS: f64 = 200.0;
+
 /// Which frames of a shot, and how it is aligned.
 #[derive(Debug, Clone, Default)]
 pub struct ShotOptions {
@@ -58,6 +66,9 @@ pub struct ShotOptions {
     /// Width of the pose-similarity kernel of local anchors, millimetres of
     /// RMS marker distance; None: [`DEFAULT_ANCHOR_WIDTH_MM`].
     pub anchor_width_mm: Option<f64>,
+    /// How far either side of an anchor frame its held pose is averaged,
+    /// ms; 0: the anchor frame alone. None: [`DEFAULT_ANCHOR_HOLD_MS`].
+    pub anchor_hold_ms: Option<f64>,
     /// Skip track markers the neutral set does not name instead of failing.
     pub ignore_unknown_markers: bool,
     /// Markers left out of the whole shot (`--exclude-markers`): read as
@@ -108,6 +119,11 @@ impl ShotOptions {
     /// The anchor kernel width in millimetres.
     pub fn anchor_width_mm(&self) -> f64 {
         self.anchor_width_mm.unwrap_or(DEFAULT_ANCHOR_WIDTH_MM)
+    }
+
+    /// How far either side of an anchor frame its pose is averaged, ms.
+    pub fn anchor_hold_ms(&self) -> f64 {
+        self.anchor_hold_ms.unwrap_or(DEFAULT_ANCHOR_HOLD_MS)
     }
 
     /// The files the options read: the anchor layer and the calibration take.
@@ -429,6 +445,7 @@ impl PreparedShot {
                 (global.as_deref(), &anchors),
                 &self.markers.names,
                 width,
+                (opts.anchor_hold_ms() / 1000.0 * self.meta.time_codes_per_second).round() as usize,
             )
             .with_context(|| format!("{}: shape alignment", inputs.shot.display()))?;
         }
@@ -439,6 +456,10 @@ impl PreparedShot {
             provenance = provenance
                 .input(Role::Anchors, a, &provenance::file_hash(a)?)
                 .with(|s| s.anchor_width_mm = Some(width_mm));
+        }
+        if !anchors.is_empty() {
+            let hold = opts.anchor_hold_ms();
+            provenance = provenance.with(|s| s.anchor_hold_ms = Some(hold));
         }
         self.provenance = provenance;
         Ok(())
@@ -585,6 +606,9 @@ pub fn recorded_alignment(layer: &Path) -> Result<Option<ShotOptions>> {
     };
     let opts = ShotOptions {
         anchor_width_mm: anchors.as_ref().and(settings.anchor_width_mm),
+        // A layer from before anchors averaged their hold was aligned on the
+        // anchor frame alone.
+        anchor_hold_ms: Some(settings.anchor_hold_ms.unwrap_or(0.0)),
         neutral_frame: if anchors.is_some() {
             None
         } else {

@@ -299,7 +299,9 @@ fn a_calibration_take_of_the_neutral_frame_aligns_like_the_neutral_frame() {
     ]);
     let (a, b) = (d.join("calibrated.usda"), d.join("neutral.usda"));
     sample_qp_solve(d, &["--calibration", s(&take)], &a);
-    sample_qp_solve(d, &["--neutral-frame", "1001"], &b);
+    // The take repeats frame 1001, so it matches the neutral frame alone,
+    // not averaged over the frames beside it that hold it.
+    sample_qp_solve(d, &["--neutral-frame", "1001", "--anchor-hold-ms", "0"], &b);
     let frames: Vec<String> = (1001..=1120).map(|f| f.to_string()).collect();
     let frames = frames.join(",");
     let wa = json(&usdref(&[

@@ -612,6 +612,10 @@ fn an_excluded_marker_is_left_out_of_the_solve_and_of_what_reads_it_later() {
             s(shot),
             "--neutral-frame",
             "1001",
+            // On the neutral frame alone: what is tested is the marker's
+            // exclusion, not the neutral's averaging.
+            "--anchor-hold-ms",
+            "0",
             "--out",
             s(&out),
         ];
