@@ -12,6 +12,7 @@ use super::sequence::{Sequence, ShotEntry, SolveMethod};
 use crate::base::frames::same_frame;
 use crate::base::names::NamePatterns;
 use crate::provenance::{file_hash, read_recorded, Method, Recorded, Role};
+use crate::solve::shot::DEFAULT_ANCHOR_HOLD_MS;
 
 /// What a bundle records about itself (`bundle.json`), for the next `--since`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -85,6 +86,15 @@ pub fn shot_change(
     };
     if !neutral_same {
         reasons.push("neutral frame".into());
+    }
+    // A farm task averages anchors over their hold by default; a layer
+    // solved on the anchor frame alone (by an fdls from before) is stale.
+    let anchored = shot.neutral_frame.is_some() || shot.anchors.is_some();
+    let hold_same = settings
+        .anchor_hold_ms
+        .is_some_and(|h| (h - DEFAULT_ANCHOR_HOLD_MS).abs() < 1e-9);
+    if anchored && !hold_same {
+        reasons.push("anchor averaging".into());
     }
     let stabilise = shot
         .stabilise

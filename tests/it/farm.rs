@@ -293,6 +293,20 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         String::from_utf8_lossy(&bundle(&d.join("sequence.toml"), &again, Some(&night)).stderr)
             .to_string();
     assert!(err.contains("sh020: unchanged"), "{err}");
+    // A layer solved on its neutral frame alone (by an fdls from before
+    // anchors averaged their hold) is re-solved.
+    usdref(&[
+        "drop-setting",
+        s(&out.join("sh010/sh010.usda")),
+        "anchorHoldMs",
+    ]);
+    let older = dir.path().join("older");
+    let err = String::from_utf8_lossy(&bundle(&d.join("sequence.toml"), &older, Some(&job)).stderr)
+        .to_string();
+    assert!(
+        err.contains("sh010: re-solve (changed: anchor averaging)"),
+        "{err}"
+    );
     // A puppet change re-solves every shot (the model is retrained first).
     let edited = d.join("puppet_edit.usda");
     usdref(&[

@@ -200,6 +200,19 @@ def solve_settings(layer):
     print(json.dumps(dict(lay.customLayerData["fdls"]["settings"])))
 
 
+def drop_setting(layer, key):
+    """Removes one recorded setting, as a layer from an fdls without it has none."""
+    lay = Sdf.Layer.FindOrOpen(layer)
+    data = dict(lay.customLayerData)
+    fdls = dict(data["fdls"])
+    settings = dict(fdls["settings"])
+    del settings[key]
+    fdls["settings"] = settings
+    data["fdls"] = fdls
+    lay.customLayerData = data
+    lay.Save()
+
+
 def write_bad_puppet(dst, mode):
     """`noshapes`: a SkelRoot with a mesh but no blend shapes. `noroot`: no SkelRoot."""
     st = Usd.Stage.CreateNew(dst)
@@ -412,6 +425,7 @@ if __name__ == "__main__":
         "times": times,
         "transform-shot": transform_shot,
         "settings": solve_settings,
+        "drop-setting": drop_setting,
         "bad-puppet": write_bad_puppet,
         "scipy-check": scipy_check,
         "edit-puppet": edit_puppet,
