@@ -390,26 +390,16 @@ fn a_calibration_take_of_the_neutral_frame_aligns_like_the_neutral_frame() {
     );
     // Calibration frames where a marker the take shows elsewhere is occluded
     // (the shot's lipL_02, at 1051-1056): that marker is named.
-    let o2 = d.join("lipless.usda");
-    let ran = fdls(&[
-        "solve",
-        "--method",
-        "qp",
-        "--puppet",
-        s(&puppet),
-        "--markers",
-        s(&neutral),
-        "--shot",
-        s(&shot),
-        "--calibration",
-        s(&shot),
-        "--calibration-frames",
-        "1051-1056",
-        "--out",
-        s(&o2),
-    ]);
-    let err = String::from_utf8_lossy(&ran.stderr);
-    assert!(ran.status.success(), "{err}");
+    let err = sample_qp_solve(
+        d,
+        &[
+            "--calibration",
+            s(&shot),
+            "--calibration-frames",
+            "1051-1056",
+        ],
+        &d.join("lipless.usda"),
+    );
     assert!(
         err.contains(
             "markers.usda: 1 marker(s) never seen in --calibration-frames \"1051-1056\" take their neighbours' offset: lipL_02"
