@@ -57,7 +57,7 @@ pub fn anchor_offsets(
         );
     };
     let g = marker_puppet.evaluate(&anchor.weights);
-    let (x, held) = held_pose(track, fi, &g, reach);
+    let (held_x, held) = held_pose(track, fi, &g, reach);
     if held.len() > 1 {
         log::info!(
             "anchor frame {}: its pose averaged over the {} frames {}-{} that hold it",
@@ -67,7 +67,7 @@ pub fn anchor_offsets(
             track.frames[held[held.len() - 1]]
         );
     }
-    let x = &x;
+    let x = &held_x;
     let known: Vec<usize> = (0..x.len()).filter(|&m| x[m].is_some()).collect();
     if known.is_empty() {
         bail!("anchor frame {}: no marker is visible", anchor.frame);
@@ -154,15 +154,10 @@ pub fn held_pose(
         if a.len() < 3 {
             return false;
         }
-        let fit = super::stabilise::kabsch(&a, &b, &vec![1.0; a.len()]);
-        let mut z: Vec<f64> = a
+        let mut z: Vec<f64> = rigid_residuals(&a, &b)
             .iter()
-            .zip(&b)
             .zip(&s)
-            .map(|((p, q), s)| {
-                let r = fit.apply(*p);
-                (0..3).map(|c| (r[c] - q[c]).powi(2)).sum::<f64>().sqrt() / s
-            })
+            .map(|(r, s)| r / s)
             .collect();
         z.sort_by(f64::total_cmp);
         let (most, any) = (z[z.len() * 9 / 10], z[z.len() - 1]);
@@ -273,16 +268,21 @@ pub fn distance_from_neutral(x: &[Option<[f64; 3]>], rest: &[[f64; 3]]) -> Optio
     if seen.len() < 3 {
         return None;
     }
-    let fit = super::stabilise::kabsch(&seen, &at_rest, &vec![1.0; seen.len()]);
-    let sq: f64 = seen
-        .iter()
-        .zip(&at_rest)
-        .map(|(p, r)| {
-            let q = fit.apply(*p);
-            (0..3).map(|c| (q[c] - r[c]).powi(2)).sum::<f64>()
-        })
-        .sum();
+    let sq: f64 = rigid_residuals(&seen, &at_rest).iter().map(|r| r * r).sum();
     Some((sq / seen.len() as f64).sqrt())
+}
+
+/// Each point of `a`, moved by the least-squares rigid fit of `a` onto `b`,
+/// its distance from its partner in `b`.
+fn rigid_residuals(a: &[[f64; 3]], b: &[[f64; 3]]) -> Vec<f64> {
+    let fit = super::stabilise::kabsch(a, b, &vec![1.0; a.len()]);
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| {
+            let r = fit.apply(*p);
+            (0..3).map(|c| (r[c] - q[c]).powi(2)).sum::<f64>().sqrt()
+        })
+        .collect()
 }
 
 /// A neutral anchor's frame beside the shot's frame closest to neutral.
