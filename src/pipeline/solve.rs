@@ -475,12 +475,20 @@ fn head_refits(
 /// The learned solve (§4.4) of a shot with a loaded model: the networks
 /// per frame, then (unless raw or the jaw pass) the refinement.
 pub fn solve_learned(req: &SolveRequest, model: &Model) -> Result<ShotSolve> {
+    let SolveMethod::Learned { model: dir, .. } = &req.method else {
+        anyhow::bail!("the learned solve needs a model");
+    };
     // The networks are packed for the CPU kernel while the shot is read.
-    let prepared = std::thread::scope(|s| {
-        s.spawn(|| model.pack_for_cpu_kernel());
-        prepare_learned(req)
-    })?;
-    solve_prepared(req, model, prepared)
+    let (packed, prepared) = crate::base::error::alongside(
+        (dir, "packing the model"),
+        || {
+            model.pack_for_cpu_kernel();
+            Ok(())
+        },
+        || prepare_learned(req),
+    );
+    packed?;
+    solve_prepared(req, model, prepared?)
 }
 
 /// The shot of a learned solve, prepared on every frame (the temporal term
