@@ -301,8 +301,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         "anchorHoldMs",
     ]);
     let older = dir.path().join("older");
-    let err = String::from_utf8_lossy(&bundle(&d.join("sequence.toml"), &older, Some(&job)).stderr)
-        .to_string();
+    let err = bundle_ok(&d.join("sequence.toml"), &older, Some(&job));
     assert!(
         err.contains("sh010: re-solve (changed: anchor averaging)"),
         "{err}"
