@@ -12,7 +12,6 @@ use super::sequence::{Sequence, ShotEntry, SolveMethod};
 use crate::base::frames::same_frame;
 use crate::base::names::NamePatterns;
 use crate::provenance::{file_hash, read_recorded, Method, Recorded, Role};
-use crate::solve::shot::DEFAULT_ANCHOR_HOLD_MS;
 
 /// What a bundle records about itself (`bundle.json`), for the next `--since`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -87,14 +86,29 @@ pub fn shot_change(
     if !neutral_same {
         reasons.push("neutral frame".into());
     }
-    // A farm task averages anchors over their hold by default; a layer
-    // solved on the anchor frame alone (by an fdls from before) is stale.
+    // A layer solved on the anchor frame alone (by an fdls from before
+    // anchors averaged their hold) records no hold, and is stale too.
     let anchored = shot.neutral_frame.is_some() || shot.anchors.is_some();
-    let hold_same = settings
-        .anchor_hold_ms
-        .is_some_and(|h| (h - DEFAULT_ANCHOR_HOLD_MS).abs() < 1e-9);
-    if anchored && !hold_same {
+    if anchored && !same(settings.anchor_hold_ms, seq.anchor_hold_ms(shot)) {
         reasons.push("anchor averaging".into());
+    }
+    if shot.anchors.is_some() && !same(settings.anchor_width_mm, seq.anchor_width_mm()) {
+        reasons.push("anchor width".into());
+    }
+    if seq.method == SolveMethod::Learned {
+        for (what, recorded, now) in [
+            ("smoothing", settings.smooth_ms, seq.smooth_ms()),
+            ("prior weight", settings.prior_alpha, seq.prior_weight()),
+            (
+                "marker error",
+                settings.marker_error_mm,
+                seq.marker_error_mm(),
+            ),
+        ] {
+            if !same(recorded, now) {
+                reasons.push(what.into());
+            }
+        }
     }
     let stabilise = shot
         .stabilise
@@ -113,6 +127,11 @@ pub fn shot_change(
         reasons.push("frames".into());
     }
     Ok((!reasons.is_empty()).then(|| format!("changed: {}", reasons.join(", "))))
+}
+
+/// Whether a recorded setting is `now` (to the precision a layer keeps it).
+fn same(recorded: Option<f64>, now: f64) -> bool {
+    recorded.is_some_and(|r| (r - now).abs() <= 1e-9 * (1.0 + now.abs()))
 }
 
 /// The inputs of a shot whose content differs from what its layer recorded.

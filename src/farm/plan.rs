@@ -132,6 +132,16 @@ fn shot_inputs(seq: &Sequence, shot: &ShotEntry) -> Vec<Arg> {
     if let Some(a) = &shot.shot_up_axis {
         v.extend([t("--shot-up-axis"), t(a.clone())]);
     }
+    // Only what the manifest sets: a default command line stays as it was.
+    if shot.anchor_hold_ms.is_some() || seq.solve.anchor_hold_ms.is_some() {
+        v.extend([
+            t("--anchor-hold-ms"),
+            t(seq.anchor_hold_ms(shot).to_string()),
+        ]);
+    }
+    if seq.solve.anchor_width_mm.is_some() {
+        v.extend([t("--anchor-width-mm"), t(seq.anchor_width_mm().to_string())]);
+    }
     v
 }
 
@@ -168,6 +178,16 @@ fn solve_args(seq: &Sequence, shot: &ShotEntry, chunk_dir: &Path) -> Vec<Arg> {
         _ => solve.extend([t("--method"), t("qp")]),
     }
     solve.extend(shot_inputs(seq, shot));
+    let learned = [
+        ("--smooth-ms", seq.solve.smooth_ms),
+        ("--prior-weight", seq.solve.prior_weight),
+        ("--marker-error-mm", seq.solve.marker_error_mm),
+    ];
+    for (flag, value) in learned {
+        if let Some(v) = value {
+            solve.extend([t(flag), t(v.to_string())]);
+        }
+    }
     if let Some(j) = &shot.jaw {
         solve.extend([t("--jaw"), p(j)]);
     }

@@ -9,6 +9,8 @@ use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
 use crate::base::frames::FrameRange;
+use crate::solve::refine::{DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS};
+use crate::solve::shot::{DEFAULT_ANCHOR_HOLD_MS, DEFAULT_ANCHOR_WIDTH_MM};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -55,6 +57,69 @@ pub struct ShotEntry {
     pub exclude_markers: Option<String>,
     /// Up axis of a C3D, TRC or Alembic track: "Y" or "Z".
     pub shot_up_axis: Option<String>,
+    /// How far either side of an anchor frame its held pose is averaged, ms
+    /// (over `[solve]`'s): 0 for a shot whose performance starts at once.
+    pub anchor_hold_ms: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+/// `[solve]`: settings of every shot's solve, each the `fdls solve` flag of
+/// the same name (`smooth_ms` is `--smooth-ms`); a key left out is that
+/// flag's default. A nightly re-solves the shots whose layer was solved with
+/// other settings.
+pub struct SolveSettings {
+    /// The temporal term's time scale, ms (learned).
+    pub smooth_ms: Option<f64>,
+    /// The prior weight α around the networks' output (learned).
+    pub prior_weight: Option<f64>,
+    /// The marker error expected beyond jitter, mm (learned).
+    pub marker_error_mm: Option<f64>,
+    /// How far either side of an anchor frame its held pose is averaged, ms.
+    pub anchor_hold_ms: Option<f64>,
+    /// Kernel width of local anchors, mm.
+    pub anchor_width_mm: Option<f64>,
+}
+
+impl SolveSettings {
+    /// Refuses values `fdls solve` would refuse, and the learned solve's
+    /// settings on a matching solve (whose flags they are not).
+    fn check(&self, method: SolveMethod) -> Result<()> {
+        let learned = [
+            ("smooth_ms", self.smooth_ms),
+            ("prior_weight", self.prior_weight),
+            ("marker_error_mm", self.marker_error_mm),
+        ];
+        if method == SolveMethod::Qp {
+            if let Some((key, _)) = learned.iter().find(|(_, v)| v.is_some()) {
+                bail!("[solve] {key} is a setting of the learned solve; this sequence has method = \"qp\"");
+            }
+        }
+        let ok = |v: Option<f64>, zero_ok: bool, max: f64| {
+            v.is_none_or(|v| v.is_finite() && v <= max && (v > 0.0 || (zero_ok && v == 0.0)))
+        };
+        if !ok(self.smooth_ms, true, 10_000.0) {
+            bail!("[solve] smooth_ms must be a number of milliseconds in [0, 10000]");
+        }
+        if !ok(self.prior_weight, false, 1e12) {
+            bail!("[solve] prior_weight must be a positive number");
+        }
+        if !ok(self.marker_error_mm, false, 1000.0) {
+            bail!("[solve] marker_error_mm must be a positive number of millimetres");
+        }
+        check_hold("[solve] anchor_hold_ms", self.anchor_hold_ms)?;
+        if !ok(self.anchor_width_mm, false, f64::MAX) {
+            bail!("[solve] anchor_width_mm must be a positive number of millimetres");
+        }
+        Ok(())
+    }
+}
+
+fn check_hold(key: &str, v: Option<f64>) -> Result<()> {
+    if v.is_some_and(|h| !(h.is_finite() && h >= 0.0)) {
+        bail!("{key} must be 0 or a positive number of milliseconds");
+    }
+    Ok(())
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -108,6 +173,9 @@ pub struct Sequence {
     #[serde(default = "default_chunk")]
     /// Frames per solve task (1-150).
     pub chunk_size: u32,
+    #[serde(default)]
+    /// Every shot's solve settings (`[solve]`).
+    pub solve: SolveSettings,
     #[serde(default)]
     /// Capture days, by name.
     pub day: std::collections::BTreeMap<String, DayEntry>,
@@ -241,6 +309,9 @@ impl Sequence {
         if s.method == SolveMethod::Learned && s.model.is_none() {
             bail!("{f}: method = \"learned\" needs model = \"DIR\" (where the Train step writes)");
         }
+        s.solve
+            .check(s.method)
+            .with_context(|| format!("{f}: the solve settings"))?;
         if s.method == SolveMethod::Learned && s.roms.is_empty() {
             log::info!("{f}: no roms: the model trains on the FACS one-hot animation alone");
         }
@@ -265,6 +336,8 @@ impl Sequence {
                 bail!("{f}: shot {}: jaw needs method = \"learned\"", shot.name);
             }
             take_day(shot, &s.day).with_context(|| format!("{f}: shot {}", shot.name))?;
+            check_hold("anchor_hold_ms", shot.anchor_hold_ms)
+                .with_context(|| format!("{f}: shot {}", shot.name))?;
             shot.markers = abs(&shot.markers);
             shot.anchors = shot.anchors.as_deref().map(abs);
             shot.jaw = shot.jaw.as_deref().map(abs);
@@ -303,6 +376,38 @@ impl Sequence {
             );
         }
         format!("{a}-{b}").parse()
+    }
+
+    /// How far either side of its anchor frames a shot's anchors average
+    /// their held pose, ms: the shot's, `[solve]`'s, or `fdls solve`'s default.
+    pub fn anchor_hold_ms(&self, shot: &ShotEntry) -> f64 {
+        shot.anchor_hold_ms
+            .or(self.solve.anchor_hold_ms)
+            .unwrap_or(DEFAULT_ANCHOR_HOLD_MS)
+    }
+
+    /// The kernel width of local anchors, mm.
+    pub fn anchor_width_mm(&self) -> f64 {
+        self.solve
+            .anchor_width_mm
+            .unwrap_or(DEFAULT_ANCHOR_WIDTH_MM)
+    }
+
+    /// The learned solve's temporal time scale, ms.
+    pub fn smooth_ms(&self) -> f64 {
+        self.solve.smooth_ms.unwrap_or(DEFAULT_SMOOTH_MS)
+    }
+
+    /// The learned solve's prior weight α.
+    pub fn prior_weight(&self) -> f64 {
+        self.solve.prior_weight.unwrap_or(DEFAULT_PRIOR_ALPHA)
+    }
+
+    /// The learned solve's expected marker error beyond jitter, mm.
+    pub fn marker_error_mm(&self) -> f64 {
+        self.solve
+            .marker_error_mm
+            .unwrap_or(DEFAULT_MARKER_ERROR_MM)
     }
 
     /// Where a shot's outputs go.

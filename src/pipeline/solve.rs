@@ -84,7 +84,7 @@ impl Default for Refinement {
             enabled: true,
             prior: Prior::uniform(DEFAULT_PRIOR_ALPHA, 0.0),
             channel_prior: None,
-            marker_error_mm: 1.0,
+            marker_error_mm: DEFAULT_MARKER_ERROR_MM,
             smoothing: Smoothing {
                 time_s: DEFAULT_SMOOTH_MS / 1000.0,
                 huber_per_s2: DEFAULT_HUBER_PER_S2,
@@ -130,14 +130,9 @@ impl Refinement {
     }
 }
 
-/// The default prior weight α of the refinement.
-pub const DEFAULT_PRIOR_ALPHA: f64 = 50.0;
-
-/// The default curvature (weight/s²) above which the temporal penalty turns
-/// linear: below a blink's (a 5-frame blink at 24 fps curves at ~170/s²).
-pub const DEFAULT_HUBER_PER_S2: f64 = 40.0;
-/// The default time scale of the temporal term, ms.
-pub const DEFAULT_SMOOTH_MS: f64 = 230.0;
+pub use crate::solve::refine::{
+    DEFAULT_HUBER_PER_S2, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
+};
 
 /// A factor on the prior weight α for some channels, as typed:
 /// `PATTERNS=FACTOR` (`--channel-prior 'eyeBlink*=5'`): for channels the

@@ -18,6 +18,16 @@
 
 use nalgebra::{DMatrix, DVector};
 
+/// The default prior weight α of the refinement.
+pub const DEFAULT_PRIOR_ALPHA: f64 = 50.0;
+/// The default marker error expected beyond tracking jitter, mm.
+pub const DEFAULT_MARKER_ERROR_MM: f64 = 1.0;
+/// The default time scale of the temporal term, ms.
+pub const DEFAULT_SMOOTH_MS: f64 = 230.0;
+/// The default curvature (weight/s²) above which the temporal penalty turns
+/// linear: below a blink's (a 5-frame blink at 24 fps curves at ~170/s²).
+pub const DEFAULT_HUBER_PER_S2: f64 = 40.0;
+
 use super::boxqp;
 use crate::rig::Puppet;
 

@@ -306,6 +306,101 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         err.contains("sh010: re-solve (changed: anchor averaging)"),
         "{err}"
     );
+    // Solve settings in the manifest reach the tasks, and a changed one
+    // re-solves the shots it changes: [solve] every shot, a shot's own hold
+    // that shot.
+    let manifest = std::fs::read_to_string(d.join("sequence.toml")).unwrap();
+    let tuned = format!(
+        "{}\n[solve]\nsmooth_ms = 120\n",
+        manifest.replace(
+            "anchors = \"shot/anchors_sh020.usda\"",
+            "anchors = \"shot/anchors_sh020.usda\"\nanchor_hold_ms = 0"
+        )
+    );
+    std::fs::write(d.join("sequence.toml"), &tuned).unwrap();
+    let tuned_job = dir.path().join("tuned");
+    let err = bundle_ok(&d.join("sequence.toml"), &tuned_job, Some(&job));
+    // (sh010's layer lost its hold above, so it is stale on that count too.)
+    assert!(
+        err.contains("sh010: re-solve (changed: anchor averaging, smoothing)"),
+        "{err}"
+    );
+    assert!(
+        err.contains("sh020: re-solve (changed: anchor averaging, smoothing)"),
+        "{err}"
+    );
+    let tb = farmref(&["bundle", s(&tuned_job)]);
+    let args_of = |name: &str| -> Vec<String> {
+        tb["steps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|st| st["name"] == name)
+            .unwrap()["args"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a.as_str().unwrap().to_string())
+            .collect()
+    };
+    let has = |args: &[String], pair: [&str; 2]| args.windows(2).any(|w| w == pair);
+    let solve20 = args_of("Solve-sh020");
+    assert!(has(&solve20, ["--smooth-ms", "120"]), "{solve20:?}");
+    assert!(has(&solve20, ["--anchor-hold-ms", "0"]), "{solve20:?}");
+    // The report aligns the shot as its solve did.
+    assert!(has(&args_of("Report-sh020"), ["--anchor-hold-ms", "0"]));
+    assert!(!args_of("Solve-sh010")
+        .iter()
+        .any(|a| a == "--anchor-hold-ms"));
+    // One task of it solves what `fdls solve` with those flags does, and
+    // not what the defaults did.
+    let params = format!("file://{}", tuned_job.join("parameters.json").display());
+    let (ok, log) = openjd(&[
+        "run",
+        s(&tuned_job.join("template.yaml")),
+        "-p",
+        &params,
+        "--step",
+        "Solve-sh020",
+        "--task-param",
+        "Frame=1061-1084",
+        "--no-run-dependencies",
+    ]);
+    assert!(ok, "{log}");
+    let id = serde_json::from_str::<serde_json::Value>(
+        &std::fs::read_to_string(tuned_job.join("bundle.json")).unwrap(),
+    )
+    .unwrap()["bundle_id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let task_layer = out.join(format!("sh020/chunks/{id}/sh020.1061-1084.usda"));
+    let direct = dir.path().join("sh020_tuned.usda");
+    fdls_ok(&[
+        "solve",
+        "--model",
+        s(&d.join("model")),
+        "--shot",
+        s(&d.join("shot/markers.usda")),
+        "--anchors",
+        s(&d.join("shot/anchors_sh020.usda")),
+        "--anchor-hold-ms",
+        "0",
+        "--smooth-ms",
+        "120",
+        "--frames",
+        "1061-1084",
+        "--out",
+        s(&direct),
+    ]);
+    let tuned_weights = weights(&task_layer, &frames(1061, 1084));
+    assert_eq!(tuned_weights, weights(&direct, &frames(1061, 1084)));
+    assert_ne!(
+        tuned_weights,
+        weights(&out.join("sh020/sh020.usda"), &frames(1061, 1084)),
+        "the settings changed nothing"
+    );
+    std::fs::write(d.join("sequence.toml"), &manifest).unwrap();
     // A puppet change re-solves every shot (the model is retrained first).
     let edited = d.join("puppet_edit.usda");
     usdref(&[
@@ -495,6 +590,28 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
         (
             good.replace("seed = 1", "seed = 1\nsede = 2"),
             "unknown field",
+        ),
+        (
+            format!("{good}\n[solve]\nsmooth_ms = -5\n"),
+            "smooth_ms must be",
+        ),
+        (
+            format!("{good}\n[solve]\nsmoth_ms = 100\n"),
+            "unknown field",
+        ),
+        (
+            format!(
+                "{}\n[solve]\nprior_weight = 20\n",
+                good.replace("method = \"learned\"", "method = \"qp\"")
+            ),
+            "prior_weight is a setting of the learned solve",
+        ),
+        (
+            good.replace(
+                "anchors = \"shot/anchors_sh020.usda\"",
+                "anchors = \"shot/anchors_sh020.usda\"\nanchor_hold_ms = -1",
+            ),
+            "shot sh020: anchor_hold_ms must be",
         ),
     ];
     for (text, needle) in cases {

@@ -171,7 +171,7 @@ pub struct SolveArgs {
     #[arg(long, default_value_t = solve::DEFAULT_PRIOR_ALPHA)]
     prior_weight: f64,
     /// With --model: marker error expected beyond jitter (actor vs puppet), mm.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = solve::DEFAULT_MARKER_ERROR_MM)]
     marker_error_mm: f64,
     /// With --model: weight of the sparsity (L1) term of the refinement.
     #[arg(long, default_value_t = 0.0)]
