@@ -109,6 +109,18 @@ pub fn shot_change(
                 reasons.push(what.into());
             }
         }
+        let l1 = settings.other.get("priorL1").and_then(|t| t.parse().ok());
+        if !same(Some(l1.unwrap_or(0.0)), seq.solve.sparsity.unwrap_or(0.0)) {
+            reasons.push("sparsity".into());
+        }
+        // Compared as fdls writes it, so `eyeBlink* = 5` is `eyeBlink*=5`.
+        let channel_prior = seq.solve.channel_prior()?.map(|c| c.to_string());
+        if settings.other.get("channelPrior") != channel_prior.as_ref() {
+            reasons.push("channel prior".into());
+        }
+        if settings.restabilise != Some(seq.solve.restabilise.unwrap_or(true)) {
+            reasons.push("re-stabilisation".into());
+        }
     }
     let stabilise = shot
         .stabilise

@@ -182,11 +182,18 @@ fn solve_args(seq: &Sequence, shot: &ShotEntry, chunk_dir: &Path) -> Vec<Arg> {
         ("--smooth-ms", seq.solve.smooth_ms),
         ("--prior-weight", seq.solve.prior_weight),
         ("--marker-error-mm", seq.solve.marker_error_mm),
+        ("--sparsity", seq.solve.sparsity),
     ];
     for (flag, value) in learned {
         if let Some(v) = value {
             solve.extend([t(flag), t(v.to_string())]);
         }
+    }
+    if let Some(c) = &seq.solve.channel_prior {
+        solve.extend([t("--channel-prior"), t(c.clone())]);
+    }
+    if seq.solve.restabilise == Some(false) {
+        solve.push(t("--no-restabilise"));
     }
     if let Some(j) = &shot.jaw {
         solve.extend([t("--jaw"), p(j)]);

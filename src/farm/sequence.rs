@@ -9,7 +9,9 @@ use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
 use crate::base::frames::FrameRange;
-use crate::solve::refine::{DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS};
+use crate::solve::refine::{
+    ChannelPrior, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
+};
 use crate::solve::shot::{DEFAULT_ANCHOR_HOLD_MS, DEFAULT_ANCHOR_WIDTH_MM};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -75,6 +77,13 @@ pub struct SolveSettings {
     pub prior_weight: Option<f64>,
     /// The marker error expected beyond jitter, mm (learned).
     pub marker_error_mm: Option<f64>,
+    /// The refinement's sparsity (L1) weight (learned).
+    pub sparsity: Option<f64>,
+    /// Channels whose prior weight is a multiple of α, `CHANNELS=FACTOR` (learned).
+    pub channel_prior: Option<String>,
+    /// Re-stabilise the track against the solved pose; false is
+    /// `--no-restabilise` (learned).
+    pub restabilise: Option<bool>,
     /// How far either side of an anchor frame its held pose is averaged, ms.
     pub anchor_hold_ms: Option<f64>,
     /// Kernel width of local anchors, mm.
@@ -86,12 +95,15 @@ impl SolveSettings {
     /// settings on a matching solve (whose flags they are not).
     fn check(&self, method: SolveMethod) -> Result<()> {
         let learned = [
-            ("smooth_ms", self.smooth_ms),
-            ("prior_weight", self.prior_weight),
-            ("marker_error_mm", self.marker_error_mm),
+            ("smooth_ms", self.smooth_ms.is_some()),
+            ("prior_weight", self.prior_weight.is_some()),
+            ("marker_error_mm", self.marker_error_mm.is_some()),
+            ("sparsity", self.sparsity.is_some()),
+            ("channel_prior", self.channel_prior.is_some()),
+            ("restabilise", self.restabilise.is_some()),
         ];
         if method == SolveMethod::Qp {
-            if let Some((key, _)) = learned.iter().find(|(_, v)| v.is_some()) {
+            if let Some((key, _)) = learned.iter().find(|(_, set)| *set) {
                 bail!("[solve] {key} is a setting of the learned solve; this sequence has method = \"qp\"");
             }
         }
@@ -107,11 +119,29 @@ impl SolveSettings {
         if !ok(self.marker_error_mm, false, 1000.0) {
             bail!("[solve] marker_error_mm must be a positive number of millimetres");
         }
+        if self
+            .sparsity
+            .is_some_and(|v| !(v.is_finite() && (0.0..=1e12).contains(&v)))
+        {
+            bail!("[solve] sparsity must be a number >= 0");
+        }
+        self.channel_prior()?;
         check_hold("[solve] anchor_hold_ms", self.anchor_hold_ms)?;
         if !ok(self.anchor_width_mm, false, f64::MAX) {
             bail!("[solve] anchor_width_mm must be a positive number of millimetres");
         }
         Ok(())
+    }
+
+    /// `channel_prior`, read as `--channel-prior` reads it.
+    pub fn channel_prior(&self) -> Result<Option<ChannelPrior>> {
+        self.channel_prior
+            .as_deref()
+            .map(|t| {
+                t.parse::<ChannelPrior>()
+                    .with_context(|| format!("[solve] channel_prior {t:?}"))
+            })
+            .transpose()
     }
 }
 

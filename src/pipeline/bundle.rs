@@ -133,9 +133,27 @@ fn changed_shots<'a>(seq: &'a Sequence, prev_dir: &Path) -> Result<(Vec<&'a Shot
     Ok((keep, why))
 }
 
+/// A `[solve] channel_prior` naming no channel of the puppet fails the
+/// bundle, not every solve task on the farm.
+fn check_channel_prior(seq: &Sequence) -> Result<()> {
+    let Some(prior) = seq.solve.channel_prior()? else {
+        return Ok(());
+    };
+    let names = crate::rig::read::read_puppet(&seq.puppet)?.channel_names();
+    prior.factors(&names).with_context(|| {
+        format!(
+            "{}: [solve] channel_prior, on the channels of {}",
+            seq.file.display(),
+            seq.puppet.display()
+        )
+    })?;
+    Ok(())
+}
+
 /// Writes the job files.
 pub fn run(req: &BundleRequest) -> Result<BundleOutcome> {
     let seq = Sequence::read(&req.sequence)?;
+    check_channel_prior(&seq)?;
     let (shots, changes) = match &req.since {
         Some(prev) => changed_shots(&seq, prev)?,
         None => (seq.shots.iter().collect(), Vec::new()),

@@ -28,7 +28,10 @@ pub const DEFAULT_SMOOTH_MS: f64 = 230.0;
 /// linear: below a blink's (a 5-frame blink at 24 fps curves at ~170/s²).
 pub const DEFAULT_HUBER_PER_S2: f64 = 40.0;
 
+use anyhow::Result;
+
 use super::boxqp;
+use crate::base::names::NamePatterns;
 use crate::rig::Puppet;
 
 /// The prior and sparsity of the refinement.
@@ -56,6 +59,68 @@ impl Prior {
     /// α of channel `c`.
     pub fn alpha_of(&self, c: usize) -> f64 {
         self.alpha * self.channel_factor.get(c).copied().unwrap_or(1.0)
+    }
+}
+
+/// A factor on the prior weight α for some channels, as typed:
+/// `PATTERNS=FACTOR` (`--channel-prior 'eyeBlink*=5'`): for channels the
+/// networks read better than a fit to the markers does, or worse.
+///
+/// Which those are depends on the puppet and the marker layout, so none is
+/// the default. On the ICT puppet's painted markers a blink moves the lid
+/// markers only about 3 mm and the eye-look and squint channels move them
+/// too: there `eyeBlink*=5` took the validation variants' mean MAE 0.0305 ->
+/// 0.0303 and the held-out six's 0.0307 -> 0.0305 over three seeds
+/// (blink-peak error 0.229 -> 0.221). On the procedural sample puppet
+/// (`fdls sample`), whose lid markers see the blink clearly, the same
+/// setting cost 0.0373 -> 0.0382 and blink-peak error 0.055 -> 0.070.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelPrior {
+    /// The channels (comma-separated names and globs).
+    pub channels: NamePatterns,
+    /// The factor on α.
+    pub factor: f64,
+}
+
+impl std::str::FromStr for ChannelPrior {
+    type Err = anyhow::Error;
+    fn from_str(text: &str) -> Result<ChannelPrior> {
+        let Some((names, factor)) = text.rsplit_once('=') else {
+            anyhow::bail!("expected CHANNELS=FACTOR, e.g. 'eyeBlink*=5'");
+        };
+        let factor: f64 = factor
+            .trim()
+            .parse()
+            .map_err(|_| anyhow::anyhow!("{factor:?} is not a number"))?;
+        if !(factor.is_finite() && factor > 0.0 && factor <= 1e6) {
+            anyhow::bail!("the factor must be a positive number up to 1e6");
+        }
+        let channels: NamePatterns = names
+            .parse()
+            .map_err(|_| anyhow::anyhow!("no channel named before '='"))?;
+        Ok(ChannelPrior { channels, factor })
+    }
+}
+
+impl std::fmt::Display for ChannelPrior {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}={}", self.channels, self.factor)
+    }
+}
+
+impl ChannelPrior {
+    /// Per channel of `names`, the factor on α; a pattern that matches no
+    /// channel is an error (a typo must not leave the prior as it was).
+    pub fn factors(&self, names: &[String]) -> Result<Vec<f64>> {
+        let chosen = self
+            .channels
+            .select(names, "channel")
+            .map_err(|e| e.context("--channel-prior"))?;
+        let mut out = vec![1.0; names.len()];
+        for c in chosen {
+            out[c] = self.factor;
+        }
+        Ok(out)
     }
 }
 

@@ -311,7 +311,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     // that shot.
     let manifest = std::fs::read_to_string(d.join("sequence.toml")).unwrap();
     let tuned = format!(
-        "{}\n[solve]\nsmooth_ms = 120\n",
+        "{}\n[solve]\nsmooth_ms = 120\nchannel_prior = \"eyeBlink*=5\"\n",
         manifest.replace(
             "anchors = \"shot/anchors_sh020.usda\"",
             "anchors = \"shot/anchors_sh020.usda\"\nanchor_hold_ms = 0"
@@ -322,11 +322,11 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     let err = bundle_ok(&d.join("sequence.toml"), &tuned_job, Some(&job));
     // (sh010's layer lost its hold above, so it is stale on that count too.)
     assert!(
-        err.contains("sh010: re-solve (changed: anchor averaging, smoothing)"),
+        err.contains("sh010: re-solve (changed: anchor averaging, smoothing, channel prior)"),
         "{err}"
     );
     assert!(
-        err.contains("sh020: re-solve (changed: anchor averaging, smoothing)"),
+        err.contains("sh020: re-solve (changed: anchor averaging, smoothing, channel prior)"),
         "{err}"
     );
     let tb = farmref(&["bundle", s(&tuned_job)]);
@@ -347,6 +347,10 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     let solve20 = args_of("Solve-sh020");
     assert!(has(&solve20, ["--smooth-ms", "120"]), "{solve20:?}");
     assert!(has(&solve20, ["--anchor-hold-ms", "0"]), "{solve20:?}");
+    assert!(
+        has(&solve20, ["--channel-prior", "eyeBlink*=5"]),
+        "{solve20:?}"
+    );
     // The report aligns the shot as its solve did.
     assert!(has(&args_of("Report-sh020"), ["--anchor-hold-ms", "0"]));
     assert!(!args_of("Solve-sh010")
@@ -388,6 +392,8 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         "0",
         "--smooth-ms",
         "120",
+        "--channel-prior",
+        "eyeBlink*=5",
         "--frames",
         "1061-1084",
         "--out",
@@ -612,6 +618,14 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
                 "anchors = \"shot/anchors_sh020.usda\"\nanchor_hold_ms = -1",
             ),
             "shot sh020: anchor_hold_ms must be",
+        ),
+        (
+            format!("{good}\n[solve]\nchannel_prior = \"eyeBlink*\"\n"),
+            "expected CHANNELS=FACTOR",
+        ),
+        (
+            format!("{good}\n[solve]\nchannel_prior = \"eyeBlnk*=5\"\n"),
+            "eyeBlnk*",
         ),
     ];
     for (text, needle) in cases {
