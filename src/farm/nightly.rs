@@ -121,6 +121,8 @@ pub fn shot_change(
         if settings.restabilise != Some(seq.solve.restabilise.unwrap_or(true)) {
             reasons.push("re-stabilisation".into());
         }
+    } else if settings.other.get("priors") != seq.solve.priors_described()?.as_ref() {
+        reasons.push("priors".into());
     }
     let stabilise = shot
         .stabilise

@@ -195,6 +195,9 @@ fn solve_args(seq: &Sequence, shot: &ShotEntry, chunk_dir: &Path) -> Vec<Arg> {
     if seq.solve.restabilise == Some(false) {
         solve.push(t("--no-restabilise"));
     }
+    if let Some(priors) = &seq.solve.priors {
+        solve.extend([t("--priors"), p(priors)]);
+    }
     if let Some(j) = &shot.jaw {
         solve.extend([t("--jaw"), p(j)]);
     }

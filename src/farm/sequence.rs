@@ -9,6 +9,7 @@ use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
 use crate::base::frames::FrameRange;
+use crate::solve::priors::PriorsSpec;
 use crate::solve::refine::{
     ChannelPrior, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
 };
@@ -88,6 +89,8 @@ pub struct SolveSettings {
     pub anchor_hold_ms: Option<f64>,
     /// Kernel width of local anchors, mm.
     pub anchor_width_mm: Option<f64>,
+    /// The matching solve's priors file (`--priors`; `solve::priors`).
+    pub priors: Option<PathBuf>,
 }
 
 impl SolveSettings {
@@ -106,6 +109,12 @@ impl SolveSettings {
             if let Some((key, _)) = learned.iter().find(|(_, set)| *set) {
                 bail!("[solve] {key} is a setting of the learned solve; this sequence has method = \"qp\"");
             }
+        }
+        if method == SolveMethod::Learned && self.priors.is_some() {
+            bail!("[solve] priors is a setting of the matching solve; this sequence has method = \"learned\"");
+        }
+        if let Some(p) = &self.priors {
+            PriorsSpec::read(p)?;
         }
         let ok = |v: Option<f64>, zero_ok: bool, max: f64| {
             v.is_none_or(|v| v.is_finite() && v <= max && (v > 0.0 || (zero_ok && v == 0.0)))
@@ -131,6 +140,16 @@ impl SolveSettings {
             bail!("[solve] anchor_width_mm must be a positive number of millimetres");
         }
         Ok(())
+    }
+
+    /// The priors file's priors as a matching solve's layer records them
+    /// (None: no priors, or a file that sets none).
+    pub fn priors_described(&self) -> Result<Option<String>> {
+        let Some(p) = &self.priors else {
+            return Ok(None);
+        };
+        let spec = PriorsSpec::read(p)?;
+        Ok((!spec.is_empty()).then(|| spec.describe()))
     }
 
     /// `channel_prior`, read as `--channel-prior` reads it.
@@ -336,6 +355,7 @@ impl Sequence {
         s.config = s.config.as_deref().map(abs);
         s.model = s.model.as_deref().map(abs);
         s.output = abs(&s.output);
+        s.solve.priors = s.solve.priors.as_deref().map(abs);
         if s.method == SolveMethod::Learned && s.model.is_none() {
             bail!("{f}: method = \"learned\" needs model = \"DIR\" (where the Train step writes)");
         }

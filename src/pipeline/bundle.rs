@@ -10,6 +10,7 @@ use serde::Serialize;
 use crate::farm::nightly::{shot_change, BundleRecord, ShotRecord};
 use crate::farm::sequence::{Sequence, ShotEntry, SolveMethod};
 use crate::farm::{check_bundle_dir, opencue, openjd, plan};
+use crate::solve::priors::PriorsSpec;
 
 /// Which job format to write.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -133,27 +134,41 @@ fn changed_shots<'a>(seq: &'a Sequence, prev_dir: &Path) -> Result<(Vec<&'a Shot
     Ok((keep, why))
 }
 
-/// A `[solve] channel_prior` naming no channel of the puppet fails the
-/// bundle, not every solve task on the farm.
-fn check_channel_prior(seq: &Sequence) -> Result<()> {
-    let Some(prior) = seq.solve.channel_prior()? else {
+/// `[solve]`'s channel names checked on the puppet: a `channel_prior` or
+/// priors file naming no channel of it fails the bundle, not every solve
+/// task on the farm.
+fn check_solve_channels(seq: &Sequence) -> Result<()> {
+    let prior = seq.solve.channel_prior()?;
+    if prior.is_none() && seq.solve.priors.is_none() {
         return Ok(());
-    };
-    let names = crate::rig::read::read_puppet(&seq.puppet)?.channel_names();
-    prior.factors(&names).with_context(|| {
+    }
+    let puppet = crate::rig::read::read_puppet(&seq.puppet)?;
+    let on_puppet = || {
         format!(
-            "{}: [solve] channel_prior, on the channels of {}",
+            "{}: [solve], on the channels of {}",
             seq.file.display(),
             seq.puppet.display()
         )
-    })?;
+    };
+    if let Some(prior) = prior {
+        prior
+            .factors(&puppet.channel_names())
+            .with_context(on_puppet)?;
+    }
+    if let Some(file) = &seq.solve.priors {
+        let neutral = crate::rig::markers::read_neutral_markers(&seq.markers)?;
+        let markers = crate::rig::markers::MarkerSet::attach(&puppet, &neutral)?;
+        PriorsSpec::read(file)?
+            .resolve(&markers.restrict(&puppet), &file.display().to_string())
+            .with_context(on_puppet)?;
+    }
     Ok(())
 }
 
 /// Writes the job files.
 pub fn run(req: &BundleRequest) -> Result<BundleOutcome> {
     let seq = Sequence::read(&req.sequence)?;
-    check_channel_prior(&seq)?;
+    check_solve_channels(&seq)?;
     let (shots, changes) = match &req.since {
         Some(prev) => changed_shots(&seq, prev)?,
         None => (seq.shots.iter().collect(), Vec::new()),

@@ -627,6 +627,10 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
             format!("{good}\n[solve]\nchannel_prior = \"eyeBlnk*=5\"\n"),
             "eyeBlnk*",
         ),
+        (
+            format!("{good}\n[solve]\npriors = \"p.toml\"\n"),
+            "priors is a setting of the matching solve",
+        ),
     ];
     for (text, needle) in cases {
         std::fs::write(&seq, text).unwrap();
@@ -716,6 +720,63 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
         s(&job.join("template.yaml")),
     ]);
     assert!(ok, "{log}");
+    // A matching solve's priors file: checked on the puppet when the bundle
+    // is made, passed to every solve, and a changed file re-solves.
+    let priors = d.join("priors.toml");
+    let with_priors = |p: &str| {
+        format!(
+            "{}\n[solve]\npriors = \"{p}\"\n",
+            good.replace("method = \"learned\"", "method = \"qp\"")
+        )
+    };
+    std::fs::write(&priors, "l2 = 0.5\n[multipliers]\njawOpn = 1.1\n").unwrap();
+    std::fs::write(&seq, with_priors("priors.toml")).unwrap();
+    fdls_fails(
+        &[
+            "farm",
+            "bundle",
+            "--sequence",
+            s(&seq),
+            "--out",
+            s(&d.join("pj")),
+        ],
+        &["bad.toml", "priors.toml", "\"jawOpn\" is not a channel"],
+    );
+    std::fs::write(&seq, with_priors("nope.toml")).unwrap();
+    fdls_fails(
+        &[
+            "farm",
+            "bundle",
+            "--sequence",
+            s(&seq),
+            "--out",
+            s(&d.join("pj")),
+        ],
+        &["nope.toml", "cannot read"],
+    );
+    std::fs::write(&priors, "l2 = 0.5\nsymmetry = 20\n").unwrap();
+    std::fs::write(&seq, with_priors("priors.toml")).unwrap();
+    let pjob = d.join("pjob");
+    bundle_ok(&seq, &pjob, None);
+    let pb = farmref(&["bundle", s(&pjob)]);
+    let args: Vec<String> = pb["steps"][0]["args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap().to_string())
+        .collect();
+    let abs = std::fs::canonicalize(&priors).unwrap();
+    assert!(
+        args.windows(2).any(|w| w == ["--priors", s(&abs)]),
+        "{args:?}"
+    );
+    run_bundle(&pjob);
+    let err =
+        String::from_utf8_lossy(&bundle(&seq, &d.join("pnight"), Some(&pjob)).stderr).to_string();
+    assert!(err.contains("nothing changed"), "{err}");
+    std::fs::write(&priors, "l2 = 0.5\nsymmetry = 5\n").unwrap();
+    let err = bundle_ok(&seq, &d.join("pnight"), Some(&pjob));
+    assert!(err.contains("sh010: re-solve (changed: priors)"), "{err}");
 }
 
 /// A capture day in SEQ.toml: its world-space shot is stabilised and aligned
