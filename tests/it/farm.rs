@@ -66,6 +66,24 @@ fn run_bundle(job: &Path) -> String {
     log
 }
 
+/// Runs one task of a job's step (its dependencies not run), as a farm's retry does.
+fn run_task(job: &Path, step: &str, frames: &str) {
+    let params = format!("file://{}", job.join("parameters.json").display());
+    let task = format!("Frame={frames}");
+    let (ok, log) = openjd(&[
+        "run",
+        s(&job.join("template.yaml")),
+        "-p",
+        &params,
+        "--step",
+        step,
+        "--task-param",
+        &task,
+        "--no-run-dependencies",
+    ]);
+    assert!(ok, "{log}");
+}
+
 #[test]
 fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     let dir = tmp();
@@ -180,19 +198,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         .path();
     let first = chunk_dir.join("sh010.1001-1020.usda");
     let before = weights(&first, &frames(1001, 1020));
-    let params = format!("file://{}", job.join("parameters.json").display());
-    let (ok, log) = openjd(&[
-        "run",
-        s(&job.join("template.yaml")),
-        "-p",
-        &params,
-        "--step",
-        "Solve-sh010",
-        "--task-param",
-        "Frame=1001-1020",
-        "--no-run-dependencies",
-    ]);
-    assert!(ok, "{log}");
+    run_task(&job, "Solve-sh010", "1001-1020");
     assert_eq!(weights(&first, &frames(1001, 1020)), before);
     // `merge` given the shot's chunks folder finds the job's subfolder in it;
     // with two jobs' subfolders there, it asks which.
@@ -358,19 +364,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         .any(|a| a == "--anchor-hold-ms"));
     // One task of it solves what `fdls solve` with those flags does, and
     // not what the defaults did.
-    let params = format!("file://{}", tuned_job.join("parameters.json").display());
-    let (ok, log) = openjd(&[
-        "run",
-        s(&tuned_job.join("template.yaml")),
-        "-p",
-        &params,
-        "--step",
-        "Solve-sh020",
-        "--task-param",
-        "Frame=1061-1084",
-        "--no-run-dependencies",
-    ]);
-    assert!(ok, "{log}");
+    run_task(&tuned_job, "Solve-sh020", "1061-1084");
     let id = serde_json::from_str::<serde_json::Value>(
         &std::fs::read_to_string(tuned_job.join("bundle.json")).unwrap(),
     )
@@ -575,6 +569,15 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
     sample(d);
     let good = std::fs::read_to_string(d.join("sequence.toml")).unwrap();
     let seq = d.join("bad.toml");
+    // The bundle is refused, and writes nothing.
+    let bundle_refused = |seq: &Path, needles: &[&str]| {
+        let out = d.join("refused");
+        fdls_fails(
+            &["farm", "bundle", "--sequence", s(seq), "--out", s(&out)],
+            needles,
+        );
+        assert!(!out.join("template.yaml").exists());
+    };
     let cases = [
         (
             good.replace("name = \"sh020\"", "name = \"sh 020\""),
@@ -634,17 +637,7 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
     ];
     for (text, needle) in cases {
         std::fs::write(&seq, text).unwrap();
-        fdls_fails(
-            &[
-                "farm",
-                "bundle",
-                "--sequence",
-                s(&seq),
-                "--out",
-                s(&d.join("job")),
-            ],
-            &["bad.toml", needle],
-        );
+        bundle_refused(&seq, &["bad.toml", needle]);
     }
     fdls_fails(
         &[
@@ -663,17 +656,7 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
         good.replace("frames = \"1061-1120\"", "frames = \"1061-1300\""),
     )
     .unwrap();
-    fdls_fails(
-        &[
-            "farm",
-            "bundle",
-            "--sequence",
-            s(&seq),
-            "--out",
-            s(&d.join("job")),
-        ],
-        &["bad.toml", "markers.usda", "1121"],
-    );
+    bundle_refused(&seq, &["bad.toml", "markers.usda", "1121"]);
     // A folder holding someone else's job files is not written into.
     let theirs = d.join("theirs");
     std::fs::create_dir_all(&theirs).unwrap();
@@ -731,29 +714,12 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
     };
     std::fs::write(&priors, "l2 = 0.5\n[multipliers]\njawOpn = 1.1\n").unwrap();
     std::fs::write(&seq, with_priors("priors.toml")).unwrap();
-    fdls_fails(
-        &[
-            "farm",
-            "bundle",
-            "--sequence",
-            s(&seq),
-            "--out",
-            s(&d.join("pj")),
-        ],
+    bundle_refused(
+        &seq,
         &["bad.toml", "priors.toml", "\"jawOpn\" is not a channel"],
     );
     std::fs::write(&seq, with_priors("nope.toml")).unwrap();
-    fdls_fails(
-        &[
-            "farm",
-            "bundle",
-            "--sequence",
-            s(&seq),
-            "--out",
-            s(&d.join("pj")),
-        ],
-        &["nope.toml", "cannot read"],
-    );
+    bundle_refused(&seq, &["nope.toml", "cannot read"]);
     std::fs::write(&priors, "l2 = 0.5\nsymmetry = 20\n").unwrap();
     std::fs::write(&seq, with_priors("priors.toml")).unwrap();
     let pjob = d.join("pjob");
