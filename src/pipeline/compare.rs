@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::capture::AlignedTrack;
 use crate::provenance::{read_recorded, Role, Stage};
-use crate::report;
+use crate::report::{self, ChannelError};
 use crate::rig::animation::{read_weight_layer, WeightAnimation};
 use crate::rig::Puppet;
 use crate::solve::matching::residual_rmse;
@@ -44,6 +44,8 @@ pub struct CompareOutcome {
     pub truth_jitter: f64,
     /// Mean |error| of the blink channels at the truth's blink peaks.
     pub blink_peak_error: Option<f64>,
+    /// Mean signed error there (below 0: blinks read short of closing).
+    pub blink_peak_bias: Option<f64>,
     /// RMS marker residual of the solve on its shot (as aligned when solved), mm.
     pub marker_rmse_mm: Option<f64>,
     /// The same of the truth weights: what the actor's mismatch leaves.
@@ -54,7 +56,12 @@ pub struct CompareOutcome {
     pub marker_rmse_restabilised_mm: Option<f64>,
     /// The same of the truth weights, re-stabilised onto the truth's pose.
     pub truth_marker_rmse_restabilised_mm: Option<f64>,
+    /// Every channel compared, worst (highest MAE) first.
+    pub channels_by_error: Vec<ChannelError>,
 }
+
+/// How many of the worst channels the text names.
+const WORST_NAMED: usize = 5;
 
 impl std::fmt::Display for CompareOutcome {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -65,6 +72,9 @@ impl std::fmt::Display for CompareOutcome {
         )?;
         if let Some(b) = self.blink_peak_error {
             write!(f, "; blink-peak error {b:.3}")?;
+            if let Some(bias) = self.blink_peak_bias {
+                write!(f, " (mean {bias:+.3})")?;
+            }
         }
         if let (Some(s), Some(t)) = (self.marker_rmse_mm, self.truth_marker_rmse_mm) {
             write!(f, "; marker RMSE {s:.3} mm (truth {t:.3} mm)")?;
@@ -74,6 +84,20 @@ impl std::fmt::Display for CompareOutcome {
             self.truth_marker_rmse_restabilised_mm,
         ) {
             write!(f, ", {s:.3} mm re-stabilised (truth {t:.3} mm)")?;
+        }
+        // What to look at first: the worst channels, and which way each errs.
+        let worst: Vec<String> = self
+            .channels_by_error
+            .iter()
+            .take(WORST_NAMED)
+            .map(|c| format!("{} {:.3} ({:+.3})", c.channel, c.mae, c.bias))
+            .collect();
+        if !worst.is_empty() {
+            write!(
+                f,
+                "\nworst channels, MAE (mean error): {}",
+                worst.join(", ")
+            )?;
         }
         Ok(())
     }
@@ -194,6 +218,8 @@ pub fn run(req: &CompareRequest) -> Result<CompareOutcome> {
         )
     })?;
     let fit = marker_fit(&req.solve, &s, &t)?;
+    let mut channels_by_error = e.per_channel.clone();
+    channels_by_error.sort_by(|a, b| b.mae.total_cmp(&a.mae));
     Ok(CompareOutcome {
         mae: e.mae,
         max_abs: e.max_abs,
@@ -202,9 +228,11 @@ pub fn run(req: &CompareRequest) -> Result<CompareOutcome> {
         jitter: report::jitter(&s),
         truth_jitter: report::jitter(&t),
         blink_peak_error: report::blink_peak_error(&s, &t),
+        blink_peak_bias: report::blink_peak_bias(&s, &t),
         marker_rmse_mm: fit.as_ref().map(|f| f.solve.0),
         truth_marker_rmse_mm: fit.as_ref().map(|f| f.truth.0),
         marker_rmse_restabilised_mm: fit.as_ref().map(|f| f.solve.1),
         truth_marker_rmse_restabilised_mm: fit.as_ref().map(|f| f.truth.1),
+        channels_by_error,
     })
 }

@@ -13,7 +13,7 @@ use anyhow::{bail, Result};
 use crate::rig::animation::WeightAnimation;
 use crate::solve::FrameSolve;
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 /// A solve's weight error against a truth layer.
 pub struct WeightError {
     /// Mean absolute weight error over the common frames and channels.
@@ -24,6 +24,19 @@ pub struct WeightError {
     pub frames: usize,
     /// Channels compared.
     pub channels: usize,
+    /// Per channel compared, in the solve's order.
+    pub per_channel: Vec<ChannelError>,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+/// One channel's weight error against the truth.
+pub struct ChannelError {
+    /// The channel.
+    pub channel: String,
+    /// Mean absolute error.
+    pub mae: f64,
+    /// Mean signed error (solve − truth): below 0, the channel reads low.
+    pub bias: f64,
 }
 
 /// Compares channels by name over the frames both layers have.
@@ -38,15 +51,19 @@ pub fn weight_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Result<
         bail!("the solve and the truth share no channel names");
     }
     let (mut sum, mut max, mut n, mut frames) = (0.0, 0.0f64, 0usize, 0usize);
+    // Per channel: Σ|e| and Σe.
+    let mut channel = vec![(0.0, 0.0); pairs.len()];
     for (fi, &f) in solve.frames.iter().enumerate() {
         let Some(ti) = truth.frame_index(f) else {
             continue;
         };
         frames += 1;
-        for &(i, j) in &pairs {
-            let e = (solve.weights[fi][i] - truth.weights[ti][j]).abs();
-            sum += e;
-            max = max.max(e);
+        for (&(i, j), c) in pairs.iter().zip(&mut channel) {
+            let e = solve.weights[fi][i] - truth.weights[ti][j];
+            sum += e.abs();
+            max = max.max(e.abs());
+            c.0 += e.abs();
+            c.1 += e;
             n += 1;
         }
     }
@@ -58,6 +75,15 @@ pub fn weight_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Result<
         max_abs: max,
         frames,
         channels: pairs.len(),
+        per_channel: pairs
+            .iter()
+            .zip(channel)
+            .map(|(&(i, _), (abs, signed))| ChannelError {
+                channel: solve.channels[i].clone(),
+                mae: abs / frames as f64,
+                bias: signed / frames as f64,
+            })
+            .collect(),
     })
 }
 
@@ -97,6 +123,19 @@ pub fn marker_rmse(solves: &[FrameSolve]) -> f64 {
 /// both layers have. None when the truth has no such peak. Per-frame solves
 /// and smoothing both tend to miss these 3–12-frame events.
 pub fn blink_peak_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Option<f64> {
+    let errors = blink_peak_errors(solve, truth);
+    (!errors.is_empty()).then(|| errors.iter().map(|e| e.abs()).sum::<f64>() / errors.len() as f64)
+}
+
+/// Mean signed error (solve − truth) at the same blink peaks as
+/// [`blink_peak_error`]: below 0, blinks read short of closing.
+pub fn blink_peak_bias(solve: &WeightAnimation, truth: &WeightAnimation) -> Option<f64> {
+    let errors = blink_peak_errors(solve, truth);
+    (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
+}
+
+/// The signed error of the blink channels at each of the truth's blink peaks.
+fn blink_peak_errors(solve: &WeightAnimation, truth: &WeightAnimation) -> Vec<f64> {
     let mut errors = Vec::new();
     for (tc, name) in truth.channels.iter().enumerate() {
         if !name.to_ascii_lowercase().contains("blink") {
@@ -109,10 +148,10 @@ pub fn blink_peak_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Opt
         for f in 1..t.len().saturating_sub(1) {
             if t[f] > 0.5 && t[f] >= t[f - 1] && t[f] >= t[f + 1] {
                 if let Some(i) = solve.frame_index(truth.frames[f]) {
-                    errors.push((solve.weights[i][sc] - t[f]).abs());
+                    errors.push(solve.weights[i][sc] - t[f]);
                 }
             }
         }
     }
-    (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
+    errors
 }

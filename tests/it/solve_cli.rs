@@ -672,3 +672,42 @@ fn an_excluded_marker_is_left_out_of_the_solve_and_of_what_reads_it_later() {
         ],
     );
 }
+
+/// `fdls compare` names the worst channels and which way each errs, and says
+/// which way blinks miss: a truth copy with one lid 0.2 short reads as that.
+#[test]
+fn compare_names_the_worst_channels_and_which_way_they_err() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let truth = d.join("shot/truth_weights.usda");
+    let short = d.join("short_blink.usda");
+    usdref(&["offset-channel", s(&truth), s(&short), "eyeBlink_L", "-0.2"]);
+    let c = compare(&short, &truth);
+    let by_error = c["channels_by_error"].as_array().unwrap();
+    assert_eq!(by_error.len() as u64, c["channels"].as_u64().unwrap());
+    assert_eq!(by_error[0]["channel"], "eyeBlink_L");
+    let worst = |k: &str| by_error[0][k].as_f64().unwrap();
+    assert!((worst("mae") - 0.2).abs() < 1e-6, "{}", by_error[0]);
+    assert!((worst("bias") + 0.2).abs() < 1e-6, "{}", by_error[0]);
+    assert!(by_error[1]["mae"].as_f64().unwrap() < 1e-9);
+    // The per-channel errors make up the whole.
+    let mean = by_error
+        .iter()
+        .map(|e| e["mae"].as_f64().unwrap())
+        .sum::<f64>()
+        / by_error.len() as f64;
+    assert!((mean - c["mae"].as_f64().unwrap()).abs() < 1e-9);
+    // Only the left lid is short, so the peaks err by 0.2 or nothing, all low.
+    let (err, bias) = (
+        c["blink_peak_error"].as_f64().unwrap(),
+        c["blink_peak_bias"].as_f64().unwrap(),
+    );
+    assert!(err > 0.05 && err < 0.2 + 1e-6, "{err}");
+    assert!((bias + err).abs() < 1e-9, "{bias} vs {err}");
+    let text = fdls_ok(&["compare", "--solve", s(&short), "--truth", s(&truth)]);
+    assert!(
+        text.contains("worst channels, MAE (mean error): eyeBlink_L 0.200 (-0.200)"),
+        "{text}"
+    );
+}

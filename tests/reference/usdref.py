@@ -213,6 +213,23 @@ def drop_setting(layer, key):
     lay.Save()
 
 
+def offset_channel(src, dst, channel, delta):
+    """A copy of weight layer `src` with `delta` added to one channel at every time sample."""
+    lay = Sdf.Layer.FindOrOpen(src)
+    out = Sdf.Layer.CreateNew(dst)
+    out.TransferContent(lay)
+    stage = Usd.Stage.Open(out)
+    for prim in stage.TraverseAll():
+        a = prim.GetAttribute("blendShapeWeights")
+        if a and a.GetTimeSamples():
+            c = list(prim.GetAttribute("blendShapes").Get()).index(channel)
+            for t in a.GetTimeSamples():
+                w = list(a.Get(t))
+                w[c] += float(delta)
+                a.Set(Vt.FloatArray(w), t)
+    out.Save()
+
+
 def write_bad_puppet(dst, mode):
     """`noshapes`: a SkelRoot with a mesh but no blend shapes. `noroot`: no SkelRoot."""
     st = Usd.Stage.CreateNew(dst)
@@ -426,6 +443,7 @@ if __name__ == "__main__":
         "transform-shot": transform_shot,
         "settings": solve_settings,
         "drop-setting": drop_setting,
+        "offset-channel": offset_channel,
         "bad-puppet": write_bad_puppet,
         "scipy-check": scipy_check,
         "edit-puppet": edit_puppet,
