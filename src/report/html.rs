@@ -391,15 +391,16 @@ fn weight_error(h: &mut String, qc: &Qc) {
     h.push_str(&chart.svg());
     let _ = write!(
         h,
-        r#"<h3>Channels with the largest error: {}</h3><table><tr><th style="text-align:left">channel</th><th>MAE</th></tr>"#,
+        r#"<h3>Channels with the largest error: {}</h3><table><tr><th style="text-align:left">channel</th><th>MAE</th><th>mean error (below 0: reads low)</th></tr>"#,
         esc(first_label(qc))
     );
     for c in qc.channel_errors.iter().take(12) {
         let _ = write!(
             h,
-            r#"<tr><td style="text-align:left">{}</td><td>{:.4}</td></tr>"#,
+            r#"<tr><td style="text-align:left">{}</td><td>{:.4}</td><td>{:+.4}</td></tr>"#,
             esc(&c.channel),
-            c.mae
+            c.mae,
+            c.bias
         );
     }
     h.push_str("</table>");

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
+use super::ChannelError;
 use crate::base::names::NamePatterns;
 use crate::capture::anchors::AnchorSet;
 use crate::dataset::noise::{estimate, JitterCheck};
@@ -61,15 +62,6 @@ pub struct WorstFrame {
     pub rmse_mm: f64,
     /// The markers with the largest residual there, with their distance in mm.
     pub markers: Vec<(String, f64)>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-/// A channel's error against the truth.
-pub struct ChannelError {
-    /// The channel.
-    pub channel: String,
-    /// Its mean absolute error.
-    pub mae: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -476,11 +468,13 @@ fn truth_errors(
                 let e: Vec<f64> = w
                     .iter()
                     .zip(&tr)
-                    .filter_map(|(w, t)| Some((w.as_ref()?[c] - t.as_ref()?[c]).abs()))
+                    .filter_map(|(w, t)| Some(w.as_ref()?[c] - t.as_ref()?[c]))
                     .collect();
+                let n = e.len().max(1) as f64;
                 channel_errors.push(ChannelError {
                     channel: name.clone(),
-                    mae: e.iter().sum::<f64>() / e.len().max(1) as f64,
+                    mae: e.iter().map(|e| e.abs()).sum::<f64>() / n,
+                    bias: e.iter().sum::<f64>() / n,
                 });
             }
             channel_errors.sort_by(|a, b| b.mae.total_cmp(&a.mae));

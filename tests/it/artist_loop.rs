@@ -375,6 +375,21 @@ fn jaw_pass_finetune_and_artist_edit_compose_as_a_stack() {
         s(&rep),
     ]);
     let qc = json(&std::fs::read_to_string(rep.join("qc.json")).unwrap());
+    // The report's channel errors (of its first solve) are `fdls compare`'s,
+    // worst first, each with which way it errs.
+    let by_compare = compare(&solve, &d.join("shot/truth_weights.usda"));
+    let (ours, theirs) = (
+        qc["channel_errors"].as_array().unwrap(),
+        by_compare["channels_by_error"].as_array().unwrap(),
+    );
+    assert_eq!(ours.len(), theirs.len());
+    for (a, b) in ours.iter().zip(theirs) {
+        assert_eq!(a["channel"], b["channel"]);
+        for k in ["mae", "bias"] {
+            let (x, y) = (a[k].as_f64().unwrap(), b[k].as_f64().unwrap());
+            assert!((x - y).abs() < 1e-9, "{}: {k} {x} vs {y}", a["channel"]);
+        }
+    }
     let frames: Vec<f64> = qc["frames"]
         .as_array()
         .unwrap()
