@@ -13,6 +13,7 @@ use crate::solve::priors::PriorsSpec;
 use crate::solve::refine::{
     ChannelPrior, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
 };
+use crate::solve::settings::Setting;
 use crate::solve::shot::{DEFAULT_ANCHOR_HOLD_MS, DEFAULT_ANCHOR_WIDTH_MM};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -116,29 +117,27 @@ impl SolveSettings {
         if let Some(p) = &self.priors {
             PriorsSpec::read(p)?;
         }
-        let ok = |v: Option<f64>, zero_ok: bool, max: f64| {
-            v.is_none_or(|v| v.is_finite() && v <= max && (v > 0.0 || (zero_ok && v == 0.0)))
-        };
-        if !ok(self.smooth_ms, true, 10_000.0) {
-            bail!("[solve] smooth_ms must be a number of milliseconds in [0, 10000]");
-        }
-        if !ok(self.prior_weight, false, 1e12) {
-            bail!("[solve] prior_weight must be a positive number");
-        }
-        if !ok(self.marker_error_mm, false, 1000.0) {
-            bail!("[solve] marker_error_mm must be a positive number of millimetres");
-        }
-        if self
-            .sparsity
-            .is_some_and(|v| !(v.is_finite() && (0.0..=1e12).contains(&v)))
-        {
-            bail!("[solve] sparsity must be a number >= 0");
+        for (key, setting, value) in [
+            ("smooth_ms", Setting::SmoothMs, self.smooth_ms),
+            ("prior_weight", Setting::PriorWeight, self.prior_weight),
+            (
+                "marker_error_mm",
+                Setting::MarkerErrorMm,
+                self.marker_error_mm,
+            ),
+            ("sparsity", Setting::Sparsity, self.sparsity),
+            ("anchor_hold_ms", Setting::AnchorHoldMs, self.anchor_hold_ms),
+            (
+                "anchor_width_mm",
+                Setting::AnchorWidthMm,
+                self.anchor_width_mm,
+            ),
+        ] {
+            if let Some(v) = value {
+                setting.check(&format!("[solve] {key}"), v)?;
+            }
         }
         self.channel_prior()?;
-        check_hold("[solve] anchor_hold_ms", self.anchor_hold_ms)?;
-        if !ok(self.anchor_width_mm, false, f64::MAX) {
-            bail!("[solve] anchor_width_mm must be a positive number of millimetres");
-        }
         Ok(())
     }
 
@@ -162,13 +161,6 @@ impl SolveSettings {
             })
             .transpose()
     }
-}
-
-fn check_hold(key: &str, v: Option<f64>) -> Result<()> {
-    if v.is_some_and(|h| !(h.is_finite() && h >= 0.0)) {
-        bail!("{key} must be 0 or a positive number of milliseconds");
-    }
-    Ok(())
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -386,8 +378,11 @@ impl Sequence {
                 bail!("{f}: shot {}: jaw needs method = \"learned\"", shot.name);
             }
             take_day(shot, &s.day).with_context(|| format!("{f}: shot {}", shot.name))?;
-            check_hold("anchor_hold_ms", shot.anchor_hold_ms)
-                .with_context(|| format!("{f}: shot {}", shot.name))?;
+            if let Some(h) = shot.anchor_hold_ms {
+                Setting::AnchorHoldMs
+                    .check("anchor_hold_ms", h)
+                    .with_context(|| format!("{f}: shot {}", shot.name))?;
+            }
             shot.markers = abs(&shot.markers);
             shot.anchors = shot.anchors.as_deref().map(abs);
             shot.jaw = shot.jaw.as_deref().map(abs);

@@ -31,7 +31,7 @@ pub mod train;
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 
 use crate::net::Manifest;
 use crate::provenance::Role;
@@ -79,15 +79,12 @@ pub fn shot_inputs(
 
 /// Checks the alignment options a user gave.
 pub fn check_alignment(opts: &ShotOptions) -> Result<()> {
+    use crate::solve::settings::Setting;
     if let Some(w) = opts.anchor_width_mm {
-        if !(w.is_finite() && w > 0.0) {
-            bail!("--anchor-width-mm must be a positive number of millimetres");
-        }
+        Setting::AnchorWidthMm.check("--anchor-width-mm", w)?;
     }
     if let Some(h) = opts.anchor_hold_ms {
-        if !(h.is_finite() && h >= 0.0) {
-            bail!("--anchor-hold-ms must be 0 or a positive number of milliseconds");
-        }
+        Setting::AnchorHoldMs.check("--anchor-hold-ms", h)?;
     }
     Ok(())
 }

@@ -102,19 +102,11 @@ impl Refinement {
         marker_error_mm: f64,
         channel_prior: Option<ChannelPrior>,
     ) -> Result<Refinement> {
-        let ok = |v: f64, max: f64| v.is_finite() && (0.0..=max).contains(&v);
-        if !ok(smooth_ms, 10_000.0) {
-            anyhow::bail!("--smooth-ms must be a number of milliseconds in [0, 10000]");
-        }
-        if !(ok(prior_weight, 1e12) && prior_weight > 0.0) {
-            anyhow::bail!("--prior-weight must be a positive number");
-        }
-        if !ok(sparsity, 1e12) {
-            anyhow::bail!("--sparsity must be a number >= 0");
-        }
-        if !(ok(marker_error_mm, 1000.0) && marker_error_mm > 0.0) {
-            anyhow::bail!("--marker-error-mm must be a positive number of millimetres");
-        }
+        use crate::solve::settings::Setting;
+        Setting::SmoothMs.check("--smooth-ms", smooth_ms)?;
+        Setting::PriorWeight.check("--prior-weight", prior_weight)?;
+        Setting::Sparsity.check("--sparsity", sparsity)?;
+        Setting::MarkerErrorMm.check("--marker-error-mm", marker_error_mm)?;
         let mut r = Refinement {
             enabled: !raw,
             restabilise,

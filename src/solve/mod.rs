@@ -5,6 +5,7 @@
 //! - [`matching`]: the classic per-frame matching solve (Eq. 2), exact box QP
 //!   on the linear model, refined on the true g(w) for nonlinear puppets.
 //! - [`boxqp`]: the bounded least-squares kernel both use.
+//! - [`settings`]: the numeric settings and the values each takes.
 
 pub mod align;
 pub mod boxqp;
@@ -13,6 +14,7 @@ pub mod learned;
 pub mod matching;
 pub mod priors;
 pub mod refine;
+pub mod settings;
 pub mod shot;
 pub mod stabilise;
 pub mod temporal;
