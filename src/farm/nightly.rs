@@ -114,14 +114,14 @@ pub fn shot_change(
             reasons.push("sparsity".into());
         }
         // Compared as fdls writes it, so `eyeBlink* = 5` is `eyeBlink*=5`.
-        let channel_prior = seq.solve.channel_prior()?.map(|c| c.to_string());
+        let channel_prior = seq.solve.channel_prior.as_ref().map(|c| c.to_string());
         if settings.other.get("channelPrior") != channel_prior.as_ref() {
             reasons.push("channel prior".into());
         }
         if settings.restabilise != Some(seq.solve.restabilise.unwrap_or(true)) {
             reasons.push("re-stabilisation".into());
         }
-    } else if settings.other.get("priors") != seq.solve.priors_described()?.as_ref() {
+    } else if settings.other.get("priors") != seq.solve.priors_described().as_ref() {
         reasons.push("priors".into());
     }
     let stabilise = shot

@@ -190,7 +190,7 @@ fn solve_args(seq: &Sequence, shot: &ShotEntry, chunk_dir: &Path) -> Vec<Arg> {
         }
     }
     if let Some(c) = &seq.solve.channel_prior {
-        solve.extend([t("--channel-prior"), t(c.clone())]);
+        solve.extend([t("--channel-prior"), t(c.to_string())]);
     }
     if seq.solve.restabilise == Some(false) {
         solve.push(t("--no-restabilise"));

@@ -81,8 +81,10 @@ pub struct SolveSettings {
     pub marker_error_mm: Option<f64>,
     /// The refinement's sparsity (L1) weight (learned).
     pub sparsity: Option<f64>,
-    /// Channels whose prior weight is a multiple of α, `CHANNELS=FACTOR` (learned).
-    pub channel_prior: Option<String>,
+    /// Channels whose prior weight is a multiple of α, `CHANNELS=FACTOR`
+    /// (learned), read as `--channel-prior` reads it.
+    #[serde(default, deserialize_with = "channel_prior")]
+    pub channel_prior: Option<ChannelPrior>,
     /// Re-stabilise the track against the solved pose; false is
     /// `--no-restabilise` (learned).
     pub restabilise: Option<bool>,
@@ -92,12 +94,16 @@ pub struct SolveSettings {
     pub anchor_width_mm: Option<f64>,
     /// The matching solve's priors file (`--priors`; `solve::priors`).
     pub priors: Option<PathBuf>,
+    /// Its priors, read once by [`Sequence::read`].
+    #[serde(skip)]
+    pub priors_spec: Option<PriorsSpec>,
 }
 
 impl SolveSettings {
     /// Refuses values `fdls solve` would refuse, and the learned solve's
-    /// settings on a matching solve (whose flags they are not).
-    fn check(&self, method: SolveMethod) -> Result<()> {
+    /// settings on a matching solve (whose flags they are not); reads the
+    /// priors file.
+    fn check(&mut self, method: SolveMethod) -> Result<()> {
         let learned = [
             ("smooth_ms", self.smooth_ms.is_some()),
             ("prior_weight", self.prior_weight.is_some()),
@@ -114,9 +120,7 @@ impl SolveSettings {
         if method == SolveMethod::Learned && self.priors.is_some() {
             bail!("[solve] priors is a setting of the matching solve; this sequence has method = \"learned\"");
         }
-        if let Some(p) = &self.priors {
-            PriorsSpec::read(p)?;
-        }
+        self.priors_spec = self.priors.as_deref().map(PriorsSpec::read).transpose()?;
         for (key, setting, value) in [
             ("smooth_ms", Setting::SmoothMs, self.smooth_ms),
             ("prior_weight", Setting::PriorWeight, self.prior_weight),
@@ -137,30 +141,24 @@ impl SolveSettings {
                 setting.check(&format!("[solve] {key}"), v)?;
             }
         }
-        self.channel_prior()?;
         Ok(())
     }
 
     /// The priors file's priors as a matching solve's layer records them
     /// (None: no priors, or a file that sets none).
-    pub fn priors_described(&self) -> Result<Option<String>> {
-        let Some(p) = &self.priors else {
-            return Ok(None);
-        };
-        let spec = PriorsSpec::read(p)?;
-        Ok((!spec.is_empty()).then(|| spec.describe()))
+    pub fn priors_described(&self) -> Option<String> {
+        let spec = self.priors_spec.as_ref()?;
+        (!spec.is_empty()).then(|| spec.describe())
     }
+}
 
-    /// `channel_prior`, read as `--channel-prior` reads it.
-    pub fn channel_prior(&self) -> Result<Option<ChannelPrior>> {
-        self.channel_prior
-            .as_deref()
-            .map(|t| {
-                t.parse::<ChannelPrior>()
-                    .with_context(|| format!("[solve] channel_prior {t:?}"))
-            })
-            .transpose()
-    }
+fn channel_prior<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<ChannelPrior>, D::Error> {
+    let text = Option::<String>::deserialize(d)?;
+    text.map(|t| {
+        t.parse::<ChannelPrior>()
+            .map_err(|e| serde::de::Error::custom(format!("channel_prior {t:?}: {e}")))
+    })
+    .transpose()
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -10,7 +10,6 @@ use serde::Serialize;
 use crate::farm::nightly::{shot_change, BundleRecord, ShotRecord};
 use crate::farm::sequence::{Sequence, ShotEntry, SolveMethod};
 use crate::farm::{check_bundle_dir, opencue, openjd, plan};
-use crate::solve::priors::PriorsSpec;
 
 /// Which job format to write.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -138,8 +137,8 @@ fn changed_shots<'a>(seq: &'a Sequence, prev_dir: &Path) -> Result<(Vec<&'a Shot
 /// priors file naming no channel of it fails the bundle, not every solve
 /// task on the farm.
 fn check_solve_channels(seq: &Sequence) -> Result<()> {
-    let prior = seq.solve.channel_prior()?;
-    if prior.is_none() && seq.solve.priors.is_none() {
+    let (prior, priors) = (&seq.solve.channel_prior, &seq.solve.priors_spec);
+    if prior.is_none() && priors.is_none() {
         return Ok(());
     }
     let puppet = crate::rig::read::read_puppet(&seq.puppet)?;
@@ -155,11 +154,10 @@ fn check_solve_channels(seq: &Sequence) -> Result<()> {
             .factors(&puppet.channel_names())
             .with_context(on_puppet)?;
     }
-    if let Some(file) = &seq.solve.priors {
+    if let (Some(spec), Some(file)) = (priors, &seq.solve.priors) {
         let neutral = crate::rig::markers::read_neutral_markers(&seq.markers)?;
         let markers = crate::rig::markers::MarkerSet::attach(&puppet, &neutral)?;
-        PriorsSpec::read(file)?
-            .resolve(&markers.restrict(&puppet), &file.display().to_string())
+        spec.resolve(&markers.restrict(&puppet), &file.display().to_string())
             .with_context(on_puppet)?;
     }
     Ok(())
