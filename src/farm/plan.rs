@@ -133,11 +133,8 @@ fn shot_inputs(seq: &Sequence, shot: &ShotEntry) -> Vec<Arg> {
         v.extend([t("--shot-up-axis"), t(a.clone())]);
     }
     // Only what the manifest sets: a default command line stays as it was.
-    if shot.anchor_hold_ms.is_some() || seq.solve.anchor_hold_ms.is_some() {
-        v.extend([
-            t("--anchor-hold-ms"),
-            t(seq.anchor_hold_ms(shot).to_string()),
-        ]);
+    if let Some(h) = seq.anchor_hold_ms_set(shot) {
+        v.extend([t("--anchor-hold-ms"), t(h.to_string())]);
     }
     if seq.solve.anchor_width_mm.is_some() {
         v.extend([t("--anchor-width-mm"), t(seq.anchor_width_mm().to_string())]);

@@ -422,10 +422,14 @@ impl Sequence {
     }
 
     /// How far either side of its anchor frames a shot's anchors average
-    /// their held pose, ms: the shot's, `[solve]`'s, or `fdls solve`'s default.
+    /// their held pose, ms, where the manifest says: the shot's, else `[solve]`'s.
+    pub fn anchor_hold_ms_set(&self, shot: &ShotEntry) -> Option<f64> {
+        shot.anchor_hold_ms.or(self.solve.anchor_hold_ms)
+    }
+
+    /// [`Self::anchor_hold_ms_set`], else `fdls solve`'s default.
     pub fn anchor_hold_ms(&self, shot: &ShotEntry) -> f64 {
-        shot.anchor_hold_ms
-            .or(self.solve.anchor_hold_ms)
+        self.anchor_hold_ms_set(shot)
             .unwrap_or(DEFAULT_ANCHOR_HOLD_MS)
     }
 

@@ -218,7 +218,8 @@ pub fn run(req: &CompareRequest) -> Result<CompareOutcome> {
         )
     })?;
     let fit = marker_fit(&req.solve, &s, &t)?;
-    let mut channels_by_error = e.per_channel.clone();
+    let blinks = report::blink_peaks(&s, &t);
+    let mut channels_by_error = e.per_channel;
     channels_by_error.sort_by(|a, b| b.mae.total_cmp(&a.mae));
     Ok(CompareOutcome {
         mae: e.mae,
@@ -227,8 +228,8 @@ pub fn run(req: &CompareRequest) -> Result<CompareOutcome> {
         channels: e.channels,
         jitter: report::jitter(&s),
         truth_jitter: report::jitter(&t),
-        blink_peak_error: report::blink_peak_error(&s, &t),
-        blink_peak_bias: report::blink_peak_bias(&s, &t),
+        blink_peak_error: blinks.map(|b| b.error),
+        blink_peak_bias: blinks.map(|b| b.bias),
         marker_rmse_mm: fit.as_ref().map(|f| f.solve.0),
         truth_marker_rmse_mm: fit.as_ref().map(|f| f.truth.0),
         marker_rmse_restabilised_mm: fit.as_ref().map(|f| f.solve.1),

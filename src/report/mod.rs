@@ -118,20 +118,26 @@ pub fn marker_rmse(solves: &[FrameSolve]) -> f64 {
     }
 }
 
-/// Blink-peak error: the mean |error| of the blink channels (names holding
-/// "blink") at the truth's peaks above 0.5 (local maxima), over the frames
-/// both layers have. None when the truth has no such peak. Per-frame solves
-/// and smoothing both tend to miss these 3–12-frame events.
-pub fn blink_peak_error(solve: &WeightAnimation, truth: &WeightAnimation) -> Option<f64> {
-    let errors = blink_peak_errors(solve, truth);
-    (!errors.is_empty()).then(|| errors.iter().map(|e| e.abs()).sum::<f64>() / errors.len() as f64)
+/// A solve's error at the truth's blinks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlinkPeaks {
+    /// Blink-peak error: the mean |error| of the blink channels.
+    pub error: f64,
+    /// The mean signed error (solve − truth): below 0, blinks read short of closing.
+    pub bias: f64,
 }
 
-/// Mean signed error (solve − truth) at the same blink peaks as
-/// [`blink_peak_error`]: below 0, blinks read short of closing.
-pub fn blink_peak_bias(solve: &WeightAnimation, truth: &WeightAnimation) -> Option<f64> {
+/// The error of the blink channels (names holding "blink") at the truth's
+/// peaks above 0.5 (local maxima), over the frames both layers have. None
+/// when the truth has no such peak. Per-frame solves and smoothing both tend
+/// to miss these 3–12-frame events.
+pub fn blink_peaks(solve: &WeightAnimation, truth: &WeightAnimation) -> Option<BlinkPeaks> {
     let errors = blink_peak_errors(solve, truth);
-    (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
+    let n = errors.len() as f64;
+    (!errors.is_empty()).then(|| BlinkPeaks {
+        error: errors.iter().map(|e| e.abs()).sum::<f64>() / n,
+        bias: errors.iter().sum::<f64>() / n,
+    })
 }
 
 /// The signed error of the blink channels at each of the truth's blink peaks.
