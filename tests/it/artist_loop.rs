@@ -71,15 +71,7 @@ fn anchor_layers_edit_and_drive_both_solves() {
     sample(d);
     let a = d.join("anchors.usda");
     let puppet = d.join("puppet.usda");
-    fdls_ok(&[
-        "anchor",
-        "add",
-        "--anchors",
-        s(&a),
-        "--frame",
-        "1001",
-        "--neutral",
-    ]);
+    add_neutral_anchor(&a, "1001");
     // The layer is plain USD: usd-core reads the schema's attributes.
     let f = json(&usdref(&["anchor-dump", s(&a)]));
     assert_eq!(f["version"], 1);
@@ -211,15 +203,7 @@ fn anchor_layers_edit_and_drive_both_solves() {
         &["anchor", "remove", "--anchors", s(&a), "--frame", "1234"],
         &["anchors.usda", "no anchor at frame 1234"],
     );
-    fdls_ok(&[
-        "anchor",
-        "add",
-        "--anchors",
-        s(&a),
-        "--frame",
-        "5000",
-        "--neutral",
-    ]);
+    add_neutral_anchor(&a, "5000");
     fdls_fails(
         &[
             "solve",

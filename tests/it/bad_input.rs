@@ -733,15 +733,7 @@ fn every_reading_command_survives_the_bad_input_corpus() {
     sample(d);
     let qp = d.join("qp.usda");
     sample_qp_solve(d, &["--neutral-frame", "1001"], &qp);
-    fdls_ok(&[
-        "anchor",
-        "add",
-        "--anchors",
-        s(&d.join("anchors.usda")),
-        "--frame",
-        "1001",
-        "--neutral",
-    ]);
+    add_neutral_anchor(&d.join("anchors.usda"), "1001");
     let fx = d.join("fixtures");
     std::fs::create_dir_all(&fx).unwrap();
     abcref(&["write", s(&fx)]);

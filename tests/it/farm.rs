@@ -165,23 +165,20 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         assert!(out.join(shot).join(format!("{shot}.usda")).exists());
         assert!(out.join(shot).join("qc/index.html").exists());
     }
+    // One `fdls solve` of a sample shot's frames, as a task would run it
+    // with the manifest's settings `flags`.
+    let single_solve = |shot: &str, range: &str, flags: &[&str], out: &Path| {
+        let anchors = d.join(format!("shot/anchors_{shot}.usda"));
+        let (model, markers) = (d.join("model"), d.join("shot/markers.usda"));
+        let mut args = vec!["solve", "--model", s(&model), "--shot", s(&markers)];
+        args.extend(["--anchors", s(&anchors), "--frames", range, "--out", s(out)]);
+        args.extend(flags);
+        fdls_ok(&args);
+    };
     // The merged layers equal single whole-shot solves.
     for (shot, a, b) in [("sh010", 1001, 1060), ("sh020", 1061, 1120)] {
         let single = dir.path().join(format!("{shot}_single.usda"));
-        let range = format!("{a}-{b}");
-        fdls_ok(&[
-            "solve",
-            "--model",
-            s(&d.join("model")),
-            "--shot",
-            s(&d.join("shot/markers.usda")),
-            "--anchors",
-            s(&d.join(format!("shot/anchors_{shot}.usda"))),
-            "--frames",
-            &range,
-            "--out",
-            s(&single),
-        ]);
+        single_solve(shot, &format!("{a}-{b}"), &[], &single);
         let merged = out.join(shot).join(format!("{shot}.usda"));
         assert_eq!(
             weights(&merged, &frames(a, b)),
@@ -374,25 +371,19 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         .to_string();
     let task_layer = out.join(format!("sh020/chunks/{id}/sh020.1061-1084.usda"));
     let direct = dir.path().join("sh020_tuned.usda");
-    fdls_ok(&[
-        "solve",
-        "--model",
-        s(&d.join("model")),
-        "--shot",
-        s(&d.join("shot/markers.usda")),
-        "--anchors",
-        s(&d.join("shot/anchors_sh020.usda")),
-        "--anchor-hold-ms",
-        "0",
-        "--smooth-ms",
-        "120",
-        "--channel-prior",
-        "eyeBlink*=5",
-        "--frames",
+    single_solve(
+        "sh020",
         "1061-1084",
-        "--out",
-        s(&direct),
-    ]);
+        &[
+            "--anchor-hold-ms",
+            "0",
+            "--smooth-ms",
+            "120",
+            "--channel-prior",
+            "eyeBlink*=5",
+        ],
+        &direct,
+    );
     let tuned_weights = weights(&task_layer, &frames(1061, 1084));
     assert_eq!(tuned_weights, weights(&direct, &frames(1061, 1084)));
     assert_ne!(

@@ -548,15 +548,7 @@ fn ict_artist_loop(ict: &std::path::Path, m: &std::path::Path, d: &std::path::Pa
     let shot = ict.join("shots/sh050/markers.usda");
     let truth = ict.join("shots/sh050/truth_weights.usda");
     let a = d.join("sh050_anchors.usda");
-    fdls_ok(&[
-        "anchor",
-        "add",
-        "--anchors",
-        s(&a),
-        "--frame",
-        "1224",
-        "--neutral",
-    ]);
+    add_neutral_anchor(&a, "1224");
     let raw = d.join("sh050_raw.usda");
     fdls_ok(&[
         "solve",

@@ -360,15 +360,7 @@ fn a_neutral_frame_that_is_not_neutral_is_warned_of_with_the_closest() {
     );
     // The same of a neutral anchor in an anchor layer.
     let a = d.join("anchors.usda");
-    fdls_ok(&[
-        "anchor",
-        "add",
-        "--anchors",
-        s(&a),
-        "--frame",
-        "1040",
-        "--neutral",
-    ]);
+    add_neutral_anchor(&a, "1040");
     let (_, err) = solve(d, &shot, "anchored.usda", &["--anchors", s(&a)]);
     assert!(
         err.contains("the neutral anchor at frame 1040 does not look neutral"),

@@ -209,6 +209,19 @@ pub fn json(text: &str) -> serde_json::Value {
 }
 
 /// `fdls compare --json` of a solve layer against a truth layer.
+/// Adds a neutral anchor at `frame` to the anchor layer `layer` (`fdls anchor add --neutral`).
+pub fn add_neutral_anchor(layer: &Path, frame: &str) -> String {
+    fdls_ok(&[
+        "anchor",
+        "add",
+        "--anchors",
+        s(layer),
+        "--frame",
+        frame,
+        "--neutral",
+    ])
+}
+
 pub fn compare(solve: &Path, truth: &Path) -> serde_json::Value {
     json(&fdls_ok(&[
         "compare",
