@@ -118,6 +118,15 @@ pub fn shot_change(
         if settings.other.get("channelPrior") != channel_prior.as_ref() {
             reasons.push("channel prior".into());
         }
+        // A layer from before `--channel-smooth` smoothed every channel alike.
+        let channel_smooth = seq.solve.channel_smooth.clone().unwrap_or_default();
+        let recorded = settings
+            .other
+            .get("channelSmooth")
+            .map_or("none", String::as_str);
+        if seq.smooth_ms() > 0.0 && recorded != channel_smooth.to_string() {
+            reasons.push("channel smoothing".into());
+        }
         if settings.restabilise != Some(seq.solve.restabilise.unwrap_or(true)) {
             reasons.push("re-stabilisation".into());
         }

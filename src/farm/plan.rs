@@ -189,6 +189,9 @@ fn solve_args(seq: &Sequence, shot: &ShotEntry, chunk_dir: &Path) -> Vec<Arg> {
     if let Some(c) = &seq.solve.channel_prior {
         solve.extend([t("--channel-prior"), t(c.to_string())]);
     }
+    if let Some(c) = &seq.solve.channel_smooth {
+        solve.extend([t("--channel-smooth"), t(c.to_string())]);
+    }
     if seq.solve.restabilise == Some(false) {
         solve.push(t("--no-restabilise"));
     }

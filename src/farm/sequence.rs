@@ -11,10 +11,11 @@ use serde::Deserialize;
 use crate::base::frames::FrameRange;
 use crate::solve::priors::PriorsSpec;
 use crate::solve::refine::{
-    ChannelPrior, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
+    ChannelFactor, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
 };
 use crate::solve::settings::Setting;
 use crate::solve::shot::{DEFAULT_ANCHOR_HOLD_MS, DEFAULT_ANCHOR_WIDTH_MM};
+use crate::solve::temporal::ChannelSmoothing;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -84,7 +85,11 @@ pub struct SolveSettings {
     /// Channels whose prior weight is a multiple of α, `CHANNELS=FACTOR`
     /// (learned), read as `--channel-prior` reads it.
     #[serde(default, deserialize_with = "channel_prior")]
-    pub channel_prior: Option<ChannelPrior>,
+    pub channel_prior: Option<ChannelFactor>,
+    /// Channels smoothed on another time scale, read as `--channel-smooth`
+    /// reads it (learned; left out: the blinks, on a shorter one).
+    #[serde(default, deserialize_with = "channel_smooth")]
+    pub channel_smooth: Option<ChannelSmoothing>,
     /// Re-stabilise the track against the solved pose; false is
     /// `--no-restabilise` (learned).
     pub restabilise: Option<bool>,
@@ -110,6 +115,7 @@ impl SolveSettings {
             ("marker_error_mm", self.marker_error_mm.is_some()),
             ("sparsity", self.sparsity.is_some()),
             ("channel_prior", self.channel_prior.is_some()),
+            ("channel_smooth", self.channel_smooth.is_some()),
             ("restabilise", self.restabilise.is_some()),
         ];
         if method == SolveMethod::Qp {
@@ -152,13 +158,31 @@ impl SolveSettings {
     }
 }
 
-fn channel_prior<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<ChannelPrior>, D::Error> {
+/// A `[solve]` key's text, parsed as its `fdls solve` flag parses it (so a
+/// bad one points at its line).
+fn parsed<'de, D, T>(d: D, key: &str) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: std::str::FromStr<Err = anyhow::Error>,
+{
     let text = Option::<String>::deserialize(d)?;
     text.map(|t| {
-        t.parse::<ChannelPrior>()
-            .map_err(|e| serde::de::Error::custom(format!("channel_prior {t:?}: {e}")))
+        t.parse::<T>()
+            .map_err(|e| serde::de::Error::custom(format!("{key} {t:?}: {e:#}")))
     })
     .transpose()
+}
+
+fn channel_prior<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<ChannelFactor>, D::Error> {
+    parsed(d, "channel_prior")
+}
+
+fn channel_smooth<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<ChannelSmoothing>, D::Error> {
+    parsed(d, "channel_smooth")
 }
 
 #[derive(Debug, Clone, Deserialize)]

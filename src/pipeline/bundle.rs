@@ -133,12 +133,13 @@ fn changed_shots<'a>(seq: &'a Sequence, prev_dir: &Path) -> Result<(Vec<&'a Shot
     Ok((keep, why))
 }
 
-/// `[solve]`'s channel names checked on the puppet: a `channel_prior` or
-/// priors file naming no channel of it fails the bundle, not every solve
-/// task on the farm.
+/// `[solve]`'s channel names checked on the puppet: a `channel_prior`,
+/// `channel_smooth` or priors file naming no channel of it fails the bundle,
+/// not every solve task on the farm.
 fn check_solve_channels(seq: &Sequence) -> Result<()> {
     let (prior, priors) = (&seq.solve.channel_prior, &seq.solve.priors_spec);
-    if prior.is_none() && priors.is_none() {
+    let smooth = &seq.solve.channel_smooth;
+    if prior.is_none() && priors.is_none() && smooth.is_none() {
         return Ok(());
     }
     let puppet = crate::rig::read::read_puppet(&seq.puppet)?;
@@ -151,7 +152,12 @@ fn check_solve_channels(seq: &Sequence) -> Result<()> {
     };
     if let Some(prior) = prior {
         prior
-            .factors(&puppet.channel_names())
+            .factors(&puppet.channel_names(), "--channel-prior")
+            .with_context(on_puppet)?;
+    }
+    if let Some(smooth) = smooth {
+        smooth
+            .lambda_factors(&puppet.channel_names())
             .with_context(on_puppet)?;
     }
     if let (Some(spec), Some(file)) = (priors, &seq.solve.priors) {

@@ -66,13 +66,16 @@ pub struct Refinement {
     pub prior: Prior,
     /// Channels whose prior is stronger or weaker (`--channel-prior`; None:
     /// the same α on every channel).
-    pub channel_prior: Option<ChannelPrior>,
+    pub channel_prior: Option<ChannelFactor>,
     /// The marker error expected beyond tracking jitter (the actor is not
     /// the puppet), mm: each marker's residual is weighed by
     /// 1 / (jitter² + this²).
     pub marker_error_mm: f64,
     /// The temporal term (`time_s` 0: off).
     pub smoothing: Smoothing,
+    /// Channels smoothed on another time scale (`--channel-smooth`; by
+    /// default the blinks, on a shorter one).
+    pub channel_smoothing: ChannelSmoothing,
     /// Re-stabilise the track against the solved pose (`solve::stabilise`).
     pub restabilise: bool,
 }
@@ -88,6 +91,7 @@ impl Default for Refinement {
                 time_s: DEFAULT_SMOOTH_MS / 1000.0,
                 huber_per_s2: DEFAULT_HUBER_PER_S2,
             },
+            channel_smoothing: ChannelSmoothing::default(),
             restabilise: true,
         }
     }
@@ -100,7 +104,7 @@ impl Refinement {
         smooth_ms: f64,
         (prior_weight, sparsity): (f64, f64),
         marker_error_mm: f64,
-        channel_prior: Option<ChannelPrior>,
+        (channel_prior, channel_smoothing): (Option<ChannelFactor>, ChannelSmoothing),
     ) -> Result<Refinement> {
         use crate::solve::settings::Setting;
         Setting::SmoothMs.check("--smooth-ms", smooth_ms)?;
@@ -116,15 +120,17 @@ impl Refinement {
         r.prior.alpha = prior_weight;
         r.prior.l1 = sparsity;
         r.channel_prior = channel_prior;
+        r.channel_smoothing = channel_smoothing;
         r.smoothing.time_s = smooth_ms / 1000.0;
         Ok(r)
     }
 }
 
 pub use crate::solve::refine::{
-    ChannelPrior, DEFAULT_HUBER_PER_S2, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA,
+    ChannelFactor, DEFAULT_HUBER_PER_S2, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA,
     DEFAULT_SMOOTH_MS,
 };
+pub use crate::solve::temporal::ChannelSmoothing;
 
 impl SolveMethod {
     /// The plain matching solve, without priors.
@@ -537,6 +543,10 @@ fn record_refinement(s: &mut crate::provenance::Settings, refine: bool, r: &Refi
     if let Some(c) = &r.channel_prior {
         s.other.insert("channelPrior".into(), c.to_string());
     }
+    if r.smoothing.time_s > 0.0 {
+        s.other
+            .insert("channelSmooth".into(), r.channel_smoothing.to_string());
+    }
 }
 
 /// Per frame, the jaw edit's jaw channels, if an edit is given.
@@ -643,6 +653,8 @@ struct Refiner<'a> {
     data: DataTerm<'a>,
     /// The refinement's prior, its factor per channel resolved on the puppet.
     prior: Prior,
+    /// Per channel, the factor on the temporal term's λ, resolved on the puppet.
+    lambda_factors: Vec<f64>,
     jaw_idx: Vec<usize>,
     /// The rigid re-stabilisation against the solved pose.
     restabiliser: Restabiliser,
@@ -659,8 +671,9 @@ impl Refiner<'_> {
         jaw: Option<&'a std::path::Path>,
         r: &'a Refinement,
     ) -> Result<Refiner<'a>> {
+        let names = prep.puppet.channel_names();
         let factors = match &r.channel_prior {
-            Some(c) => c.factors(&prep.puppet.channel_names())?,
+            Some(c) => c.factors(&names, "--channel-prior")?,
             None => Vec::new(),
         };
         Ok(Refiner {
@@ -673,6 +686,7 @@ impl Refiner<'_> {
                 channel_factor: factors.into(),
                 ..r.prior.clone()
             },
+            lambda_factors: r.channel_smoothing.lambda_factors(&names)?,
             jaw_idx: model
                 .manifest
                 .jaw_channels
@@ -828,7 +842,8 @@ impl Refiner<'_> {
                 self.prior.clone(),
                 (lambda, delta),
             )
-            .with_event_weights(&w);
+            .with_event_weights(&w)
+            .with_channel_factors(&self.lambda_factors);
             let started = Instant::now();
             let (smooth, stats) = problem.solve(&w);
             log::debug!(

@@ -62,12 +62,14 @@ impl Prior {
     }
 }
 
-/// A factor on the prior weight α for some channels, as typed:
-/// `PATTERNS=FACTOR` (`--channel-prior 'eyeBlink*=5'`): for channels the
-/// networks read better than a fit to the markers does, or worse.
+/// A factor on a setting for some channels, as typed: `PATTERNS=FACTOR`
+/// (comma-separated names and globs). `--channel-prior 'eyeBlink*=5'`
+/// scales the prior weight α of those channels, `--channel-smooth
+/// 'eyeBlink*=0.5'` the temporal term's time scale.
 ///
-/// Which those are depends on the puppet and the marker layout, so none is
-/// the default. On the ICT puppet's painted markers a blink moves the lid
+/// For the prior, which channels the networks read better than a fit to the
+/// markers does depends on the puppet and the marker layout, so none is the
+/// default. On the ICT puppet's painted markers a blink moves the lid
 /// markers only about 3 mm and the eye-look and squint channels move them
 /// too: there `eyeBlink*=5` took the validation variants' mean MAE 0.0305 ->
 /// 0.0303 and the held-out six's 0.0307 -> 0.0305 over three seeds
@@ -75,16 +77,16 @@ impl Prior {
 /// (`fdls sample`), whose lid markers see the blink clearly, the same
 /// setting cost 0.0373 -> 0.0382 and blink-peak error 0.055 -> 0.070.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ChannelPrior {
+pub struct ChannelFactor {
     /// The channels (comma-separated names and globs).
     pub channels: NamePatterns,
-    /// The factor on α.
+    /// The factor.
     pub factor: f64,
 }
 
-impl std::str::FromStr for ChannelPrior {
+impl std::str::FromStr for ChannelFactor {
     type Err = anyhow::Error;
-    fn from_str(text: &str) -> Result<ChannelPrior> {
+    fn from_str(text: &str) -> Result<ChannelFactor> {
         let Some((names, factor)) = text.rsplit_once('=') else {
             anyhow::bail!("expected CHANNELS=FACTOR, e.g. 'eyeBlink*=5'");
         };
@@ -98,24 +100,25 @@ impl std::str::FromStr for ChannelPrior {
         let channels: NamePatterns = names
             .parse()
             .map_err(|_| anyhow::anyhow!("no channel named before '='"))?;
-        Ok(ChannelPrior { channels, factor })
+        Ok(ChannelFactor { channels, factor })
     }
 }
 
-impl std::fmt::Display for ChannelPrior {
+impl std::fmt::Display for ChannelFactor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{}={}", self.channels, self.factor)
     }
 }
 
-impl ChannelPrior {
-    /// Per channel of `names`, the factor on α; a pattern that matches no
-    /// channel is an error (a typo must not leave the prior as it was).
-    pub fn factors(&self, names: &[String]) -> Result<Vec<f64>> {
+impl ChannelFactor {
+    /// Per channel of `names`, the factor (1 on the channels not chosen); a
+    /// pattern that matches no channel is an error naming `flag` (a typo
+    /// must not leave the setting as it was).
+    pub fn factors(&self, names: &[String], flag: &str) -> Result<Vec<f64>> {
         let chosen = self
             .channels
             .select(names, "channel")
-            .map_err(|e| e.context("--channel-prior"))?;
+            .map_err(|e| e.context(flag.to_string()))?;
         let mut out = vec![1.0; names.len()];
         for c in chosen {
             out[c] = self.factor;

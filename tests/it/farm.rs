@@ -303,10 +303,20 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         s(&out.join("sh010/sh010.usda")),
         "anchorHoldMs",
     ]);
+    // And one that smoothed every channel alike (from before `--channel-smooth`).
+    usdref(&[
+        "drop-setting",
+        s(&out.join("sh020/sh020.usda")),
+        "channelSmooth",
+    ]);
     let older = dir.path().join("older");
     let err = bundle_ok(&d.join("sequence.toml"), &older, Some(&job));
     assert!(
         err.contains("sh010: re-solve (changed: anchor averaging)"),
+        "{err}"
+    );
+    assert!(
+        err.contains("sh020: re-solve (changed: channel smoothing)"),
         "{err}"
     );
     // Solve settings in the manifest reach the tasks, and a changed one
@@ -314,7 +324,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     // that shot.
     let manifest = std::fs::read_to_string(d.join("sequence.toml")).unwrap();
     let tuned = format!(
-        "{}\n[solve]\nsmooth_ms = 120\nchannel_prior = \"eyeBlink*=5\"\n",
+        "{}\n[solve]\nsmooth_ms = 120\nchannel_prior = \"eyeBlink*=5\"\nchannel_smooth = \"eyeBlink*=0.5\"\n",
         manifest.replace(
             "anchors = \"shot/anchors_sh020.usda\"",
             "anchors = \"shot/anchors_sh020.usda\"\nanchor_hold_ms = 0"
@@ -325,11 +335,15 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     let err = bundle_ok(&d.join("sequence.toml"), &tuned_job, Some(&job));
     // (sh010's layer lost its hold above, so it is stale on that count too.)
     assert!(
-        err.contains("sh010: re-solve (changed: anchor averaging, smoothing, channel prior)"),
+        err.contains(
+            "sh010: re-solve (changed: anchor averaging, smoothing, channel prior, channel smoothing)"
+        ),
         "{err}"
     );
     assert!(
-        err.contains("sh020: re-solve (changed: anchor averaging, smoothing, channel prior)"),
+        err.contains(
+            "sh020: re-solve (changed: anchor averaging, smoothing, channel prior, channel smoothing)"
+        ),
         "{err}"
     );
     let tb = farmref(&["bundle", s(&tuned_job)]);
@@ -352,6 +366,10 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     assert!(has(&solve20, ["--anchor-hold-ms", "0"]), "{solve20:?}");
     assert!(
         has(&solve20, ["--channel-prior", "eyeBlink*=5"]),
+        "{solve20:?}"
+    );
+    assert!(
+        has(&solve20, ["--channel-smooth", "eyeBlink*=0.5"]),
         "{solve20:?}"
     );
     // The report aligns the shot as its solve did.
@@ -381,6 +399,8 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
             "120",
             "--channel-prior",
             "eyeBlink*=5",
+            "--channel-smooth",
+            "eyeBlink*=0.5",
         ],
         &direct,
     );
@@ -620,6 +640,21 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
         (
             format!("{good}\n[solve]\nchannel_prior = \"eyeBlnk*=5\"\n"),
             "eyeBlnk*",
+        ),
+        (
+            format!("{good}\n[solve]\nchannel_smooth = \"eyeBlink*=20\"\n"),
+            "channel_smooth \"eyeBlink*=20\": the factor on the time scale must be at most 10",
+        ),
+        (
+            format!("{good}\n[solve]\nchannel_smooth = \"eyeBlnk*=0.5\"\n"),
+            "eyeBlnk*",
+        ),
+        (
+            format!(
+                "{}\n[solve]\nchannel_smooth = \"none\"\n",
+                good.replace("method = \"learned\"", "method = \"qp\"")
+            ),
+            "channel_smooth is a setting of the learned solve",
         ),
         (
             format!("{good}\n[solve]\npriors = \"p.toml\"\n"),

@@ -372,6 +372,24 @@ fn ict_learned_solve_beats_the_matching_solve() {
             "{shot}: learned jitter {jitter} not below the matching solve's {qp_jitter}"
         );
         if shot == "sh010" {
+            // The blinks are smoothed on a shorter time scale than the rest
+            // by default; with every channel alike their peaks read shorter,
+            // and each layer records which it did.
+            let alike = dir.path().join("alike.usda");
+            fdls_ok(&learned_solve_args(
+                &m,
+                &track,
+                frame,
+                &alike,
+                &["--channel-smooth", "none"],
+            ));
+            let ea = compare(&alike, &truth);
+            let blink = |e: &serde_json::Value| e["blink_peak_error"].as_f64().unwrap();
+            assert!(blink(&e) < blink(&ea) - 0.005, "{e} against {ea}");
+            for (layer, want) in [(&out, "blinks"), (&alike, "none")] {
+                let settings = json(&usdref(&["settings", s(layer)]));
+                assert_eq!(settings["channelSmooth"], want, "{settings}");
+            }
             let sh010 = ict.join("shots/sh010/markers.usda");
             // A solve of sh010's `frames` into `out`, as the command line has it.
             fn frames_of<'a>(

@@ -182,7 +182,14 @@ pub struct SolveArgs {
     /// With --model: the prior weight of some channels as a multiple of
     /// --prior-weight, CHANNELS=FACTOR, e.g. 'eyeBlink*=5' [default: none].
     #[arg(long, value_name = "CHANNELS=FACTOR")]
-    channel_prior: Option<solve::ChannelPrior>,
+    channel_prior: Option<solve::ChannelFactor>,
+    /// With --model: channels the temporal term smooths on another time
+    /// scale, as a factor on --smooth-ms: CHANNELS=FACTOR (in place of the
+    /// default), `none` (every channel alike), or `blinks` (the default: the
+    /// channels named *blink*, any case, at 0.67, as a blink is the face's
+    /// fastest motion).
+    #[arg(long, value_name = "CHANNELS=FACTOR", default_value = "blinks")]
+    channel_smooth: solve::ChannelSmoothing,
     /// With --method qp: a priors file (TOML: l2, l1, symmetry, exclusive, multipliers, offsets).
     #[arg(long)]
     priors: Option<PathBuf>,
@@ -220,7 +227,7 @@ impl SolveArgs {
                     self.smooth_ms,
                     (self.prior_weight, self.sparsity),
                     self.marker_error_mm,
-                    self.channel_prior.clone(),
+                    (self.channel_prior.clone(), self.channel_smooth.clone()),
                 )?,
                 PriorsSpec::from_flags(self.priors.as_deref(), &self.prior)?,
             )?

@@ -30,7 +30,7 @@
 
 use rayon::prelude::*;
 
-use super::refine::{DataTerm, Prior, Quadratic};
+use super::refine::{ChannelFactor, DataTerm, Prior, Quadratic};
 use crate::base::frames::Frame;
 use crate::capture::MarkerFrame;
 use nalgebra::{DMatrix, DVector};
@@ -57,6 +57,82 @@ impl Smoothing {
     /// λ and δ per frame at `fps`.
     pub fn per_frame(&self, fps: f64) -> (f64, f64) {
         ((self.time_s * fps).powi(3), self.huber_per_s2 / (fps * fps))
+    }
+}
+
+/// The blink channels' share of the shot's time scale by default
+/// ([`ChannelSmoothing::Blinks`]): a blink closes and opens in 100–300 ms,
+/// the face's fastest motion, two to five frames at 24 fps. On the shot's
+/// time scale the temporal term still took 0.02 off sh010's blink peaks
+/// beside the per-frame solve (0.146 → 0.164); at 2/3 of it (λ × 0.3) they
+/// read 0.149, and the 13 validation variants' blink-peak error fell
+/// 0.152 → 0.145, the held-out six's 0.225 → 0.215, with MAE unchanged.
+pub const BLINK_TIME_FACTOR: f64 = 0.67;
+
+/// Which channels the temporal term smooths on another time scale than the
+/// shot's (`--channel-smooth`): a factor on the time scale τ per channel, so
+/// on λ its cube.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum ChannelSmoothing {
+    /// The puppet's blink channels (a name containing `blink`, any case) at
+    /// [`BLINK_TIME_FACTOR`] of the time scale; none on a puppet without them.
+    #[default]
+    Blinks,
+    /// Every channel on the shot's time scale.
+    Uniform,
+    /// These channels at this factor of the time scale (in place of the
+    /// blink default), the others at 1.
+    Channels(ChannelFactor),
+}
+
+impl std::str::FromStr for ChannelSmoothing {
+    type Err = anyhow::Error;
+    fn from_str(text: &str) -> anyhow::Result<ChannelSmoothing> {
+        match text.trim() {
+            "blinks" => Ok(ChannelSmoothing::Blinks),
+            "none" => Ok(ChannelSmoothing::Uniform),
+            spec => {
+                let c: ChannelFactor = spec.parse().map_err(|e: anyhow::Error| {
+                    e.context("expected blinks, none or CHANNELS=FACTOR, e.g. 'eyeBlink*=0.5'")
+                })?;
+                if c.factor > 10.0 {
+                    anyhow::bail!("the factor on the time scale must be at most 10");
+                }
+                Ok(ChannelSmoothing::Channels(c))
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for ChannelSmoothing {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ChannelSmoothing::Blinks => f.write_str("blinks"),
+            ChannelSmoothing::Uniform => f.write_str("none"),
+            ChannelSmoothing::Channels(c) => c.fmt(f),
+        }
+    }
+}
+
+impl ChannelSmoothing {
+    /// Per channel of `names`, the factor on λ (the time scale's cube); a
+    /// pattern of [`Self::Channels`] that matches no channel is an error.
+    pub fn lambda_factors(&self, names: &[String]) -> anyhow::Result<Vec<f64>> {
+        let time = match self {
+            ChannelSmoothing::Blinks => names
+                .iter()
+                .map(|n| {
+                    if n.to_lowercase().contains("blink") {
+                        BLINK_TIME_FACTOR
+                    } else {
+                        1.0
+                    }
+                })
+                .collect(),
+            ChannelSmoothing::Uniform => vec![1.0; names.len()],
+            ChannelSmoothing::Channels(c) => c.factors(names, "--channel-smooth")?,
+        };
+        Ok(time.into_iter().map(|t: f64| t.powi(3)).collect())
     }
 }
 
@@ -120,13 +196,14 @@ pub struct TemporalProblem<'a> {
     /// `link[f]`: frames f−1, f, f+1 are consecutive, so the second
     /// difference centred on f is penalised.
     link: Vec<bool>,
-    /// λ, the same for every channel: scaling each channel's λ by its
+    /// λ, the same for every channel but as [`ChannelSmoothing`] sets it: scaling each channel's λ by its
     /// curvature (data and prior) would give every curve the same bandwidth,
     /// but it smooths the weakly observed channels least and validated worse
     /// (jitter 4–5× the truth's at 24 fps against 1.2–1.5×).
     lambda: f64,
-    /// Per residual (frame f, channel c), the factor on λ: 1 but where the
-    /// per-frame solve shows a fast event ([`Self::with_event_weights`]).
+    /// Per residual (frame f, channel c), the factor on λ: the channel's
+    /// ([`Self::with_channel_factors`]), lowered where the per-frame solve
+    /// shows a fast event ([`Self::with_event_weights`]).
     weight: Vec<Vec<f64>>,
     delta: f64,
     /// Whether a Newton step may reuse an earlier step's factors (off only
@@ -220,7 +297,18 @@ impl<'a> TemporalProblem<'a> {
             .collect();
         for (f, row) in self.weight.iter_mut().enumerate() {
             for (v, column) in row.iter_mut().zip(&columns) {
-                *v = column[f];
+                *v *= column[f];
+            }
+        }
+        self
+    }
+
+    /// Scales λ per channel (`factors[c]`, e.g. [`ChannelSmoothing`]'s); an
+    /// empty slice leaves it as it is.
+    pub fn with_channel_factors(mut self, factors: &[f64]) -> Self {
+        for row in self.weight.iter_mut() {
+            for (v, k) in row.iter_mut().zip(factors) {
+                *v *= k;
             }
         }
         self
@@ -1430,6 +1518,75 @@ mod tests {
             w_plain[60][0],
             per_frame[60][0]
         );
+    }
+
+    #[test]
+    fn a_shorter_time_scale_on_the_blink_channel_keeps_more_of_its_peak_only_there() {
+        let p = puppet();
+        let data = DataTerm::new(&p, &[1.0; 4]);
+        let shot = blink_shot_of_width(&p, 2.5);
+        // Without the event weights, which already give this blink its peak.
+        let (per_frame, plain) = blink_problem(&data, &shot, 24.0);
+        let before = plain.weights().to_vec();
+        let (w_plain, _) = plain.solve(&per_frame);
+        // Channel 0 is the blink: λ × 0.67³ there, the others as they were.
+        let names: Vec<String> = ["eyeBlink_L", "jawOpen", "mouthSmile"]
+            .map(String::from)
+            .into();
+        let factors = ChannelSmoothing::Blinks.lambda_factors(&names).unwrap();
+        let blinks = plain.with_channel_factors(&factors);
+        for (f, row) in blinks.weights().iter().enumerate() {
+            assert!((row[0] - before[f][0] * BLINK_TIME_FACTOR.powi(3)).abs() < 1e-12);
+            assert_eq!(&row[1..], &before[f][1..]);
+        }
+        let (w, stats) = blinks.solve(&per_frame);
+        assert!(stats.kkt < 1e-9, "KKT {}", stats.kkt);
+        assert!(
+            w[60][0] > w_plain[60][0] + 0.005,
+            "peak {} against {} on the shot's time scale",
+            w[60][0],
+            w_plain[60][0]
+        );
+    }
+
+    #[test]
+    fn channel_smoothing_reads_as_typed_and_refuses_what_it_cannot_apply() {
+        let names: Vec<String> = ["eyeBlinkLeft", "eyeBlink_R", "jawOpen"]
+            .map(String::from)
+            .into();
+        let cube = |t: f64| t.powi(3);
+        let b = BLINK_TIME_FACTOR;
+        for (text, want) in [
+            ("blinks", vec![cube(b), cube(b), 1.0]),
+            ("none", vec![1.0; 3]),
+            ("jaw*=2", vec![1.0, 1.0, 8.0]),
+            ("eyeBlink_R, jawOpen=0.5", vec![1.0, 0.125, 0.125]),
+        ] {
+            let c: ChannelSmoothing = text.parse().unwrap();
+            assert_eq!(c.lambda_factors(&names).unwrap(), want, "{text}");
+            // It is recorded as it reads back.
+            assert_eq!(c.to_string().parse::<ChannelSmoothing>().unwrap(), c);
+        }
+        // The default finds no blink on a puppet without one, and is no error.
+        let plain: Vec<String> = vec!["jawOpen".into()];
+        assert_eq!(
+            ChannelSmoothing::default().lambda_factors(&plain).unwrap(),
+            [1.0]
+        );
+        let typo: ChannelSmoothing = "eyeBlnk*=0.5".parse().unwrap();
+        let e = format!("{:#}", typo.lambda_factors(&names).unwrap_err());
+        assert!(
+            e.contains("--channel-smooth") && e.contains("\"eyeBlnk*\" matches none"),
+            "{e}"
+        );
+        for (bad, why) in [
+            ("eyeBlink*", "CHANNELS=FACTOR"),
+            ("eyeBlink*=20", "at most 10"),
+            ("x=0", "positive"),
+        ] {
+            let e = format!("{:#}", bad.parse::<ChannelSmoothing>().unwrap_err());
+            assert!(e.contains(why), "{bad}: {e}");
+        }
     }
 
     #[test]
