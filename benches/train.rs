@@ -2,7 +2,7 @@
 //! a 3240→256, 4-block residual MLP, batch 256, AdamW, MSE, on the same
 //! synthetic data shape. Also times the whole ICT training (seven networks,
 //! with its peak memory) and the learned solve of sh060 and sh010, refined
-//! (the default) and raw. `make bench` sets up PyTorch in
+//! (the default), refined with every channel on one time scale, and raw. `make bench` sets up PyTorch in
 //! .venv-bench and prints the figures.
 
 use std::path::{Path, PathBuf};
@@ -173,9 +173,19 @@ fn main() {
     let model = req.out.clone();
     forward_against_torch(&trained, &model, &torch_py, threads);
     for (shot, neutral) in [("sh060", 1001.0), ("sh010", 1001.0)] {
-        for (what, enabled) in [("default (refined)", true), ("--raw", false)] {
+        use fdls::pipeline::solve::ChannelSmoothing::{Blinks, Uniform};
+        for (what, enabled, channel_smoothing) in [
+            ("default (refined)", true, Blinks),
+            (
+                "refined, every channel alike (--channel-smooth none)",
+                true,
+                Uniform,
+            ),
+            ("--raw", false, Blinks),
+        ] {
             let refinement = fdls::pipeline::solve::Refinement {
                 enabled,
+                channel_smoothing,
                 ..Default::default()
             };
             let (best, median) = learned_fps(&ict, &req, &trained, (shot, neutral), refinement);
