@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-use super::sequence::{Sequence, ShotEntry, SolveMethod};
+use super::sequence::{Sequence, ShotEntry, SolveMethod, SolveSettings};
 use crate::base::frames::same_frame;
 use crate::base::names::NamePatterns;
 use crate::provenance::{file_hash, read_recorded, Method, Recorded, Role};
@@ -88,49 +88,17 @@ pub fn shot_change(
     }
     // A layer solved on the anchor frame alone (by an fdls from before
     // anchors averaged their hold) records no hold, and is stale too.
+    let solve = seq.solve_for(shot);
     let anchored = shot.neutral_frame.is_some() || shot.anchors.is_some();
-    if anchored && !same(settings.anchor_hold_ms, seq.anchor_hold_ms(shot)) {
+    if anchored && !same(settings.anchor_hold_ms, solve.anchor_hold_ms()) {
         reasons.push("anchor averaging".into());
     }
-    if shot.anchors.is_some() && !same(settings.anchor_width_mm, seq.anchor_width_mm()) {
+    if shot.anchors.is_some() && !same(settings.anchor_width_mm, solve.anchor_width_mm()) {
         reasons.push("anchor width".into());
     }
     if seq.method == SolveMethod::Learned {
-        for (what, recorded, now) in [
-            ("smoothing", settings.smooth_ms, seq.smooth_ms()),
-            ("prior weight", settings.prior_alpha, seq.prior_weight()),
-            (
-                "marker error",
-                settings.marker_error_mm,
-                seq.marker_error_mm(),
-            ),
-        ] {
-            if !same(recorded, now) {
-                reasons.push(what.into());
-            }
-        }
-        let l1 = settings.other.get("priorL1").and_then(|t| t.parse().ok());
-        if !same(Some(l1.unwrap_or(0.0)), seq.solve.sparsity.unwrap_or(0.0)) {
-            reasons.push("sparsity".into());
-        }
-        // Compared as fdls writes it, so `eyeBlink* = 5` is `eyeBlink*=5`.
-        let channel_prior = seq.solve.channel_prior.as_ref().map(|c| c.to_string());
-        if settings.other.get("channelPrior") != channel_prior.as_ref() {
-            reasons.push("channel prior".into());
-        }
-        // A layer from before `--channel-smooth` smoothed every channel alike.
-        let channel_smooth = seq.solve.channel_smooth.clone().unwrap_or_default();
-        let recorded = settings
-            .other
-            .get("channelSmooth")
-            .map_or("none", String::as_str);
-        if seq.smooth_ms() > 0.0 && recorded != channel_smooth.to_string() {
-            reasons.push("channel smoothing".into());
-        }
-        if settings.restabilise != Some(seq.solve.restabilise.unwrap_or(true)) {
-            reasons.push("re-stabilisation".into());
-        }
-    } else if settings.other.get("priors") != seq.solve.priors_described().as_ref() {
+        reasons.extend(refinement_changes(settings, &solve));
+    } else if settings.other.get("priors") != solve.priors_described().as_ref() {
         reasons.push("priors".into());
     }
     let stabilise = shot
@@ -150,6 +118,50 @@ pub fn shot_change(
         reasons.push("frames".into());
     }
     Ok((!reasons.is_empty()).then(|| format!("changed: {}", reasons.join(", "))))
+}
+
+/// The learned solve's refinement settings a layer recorded that differ
+/// from the shot's `solve` settings now.
+fn refinement_changes(
+    settings: &crate::provenance::Settings,
+    solve: &SolveSettings,
+) -> Vec<String> {
+    let mut reasons = Vec::new();
+    for (what, recorded, now) in [
+        ("smoothing", settings.smooth_ms, solve.smooth_ms()),
+        ("prior weight", settings.prior_alpha, solve.prior_weight()),
+        (
+            "marker error",
+            settings.marker_error_mm,
+            solve.marker_error_mm(),
+        ),
+    ] {
+        if !same(recorded, now) {
+            reasons.push(what.into());
+        }
+    }
+    let l1 = settings.other.get("priorL1").and_then(|t| t.parse().ok());
+    if !same(Some(l1.unwrap_or(0.0)), solve.sparsity.unwrap_or(0.0)) {
+        reasons.push("sparsity".into());
+    }
+    // Compared as fdls writes it, so `eyeBlink* = 5` is `eyeBlink*=5`.
+    let channel_prior = solve.channel_prior.as_ref().map(|c| c.to_string());
+    if settings.other.get("channelPrior") != channel_prior.as_ref() {
+        reasons.push("channel prior".into());
+    }
+    // A layer from before `--channel-smooth` smoothed every channel alike.
+    let channel_smooth = solve.channel_smooth.clone().unwrap_or_default();
+    let recorded = settings
+        .other
+        .get("channelSmooth")
+        .map_or("none", String::as_str);
+    if solve.smooth_ms() > 0.0 && recorded != channel_smooth.to_string() {
+        reasons.push("channel smoothing".into());
+    }
+    if settings.restabilise != Some(solve.restabilise.unwrap_or(true)) {
+        reasons.push("re-stabilisation".into());
+    }
+    reasons
 }
 
 /// Whether a recorded setting is `now` (to the precision a layer keeps it).

@@ -133,11 +133,12 @@ fn shot_inputs(seq: &Sequence, shot: &ShotEntry) -> Vec<Arg> {
         v.extend([t("--shot-up-axis"), t(a.clone())]);
     }
     // Only what the manifest sets: a default command line stays as it was.
-    if let Some(h) = seq.anchor_hold_ms_set(shot) {
+    let settings = seq.solve_for(shot);
+    if let Some(h) = settings.anchor_hold_ms {
         v.extend([t("--anchor-hold-ms"), t(h.to_string())]);
     }
-    if seq.solve.anchor_width_mm.is_some() {
-        v.extend([t("--anchor-width-mm"), t(seq.anchor_width_mm().to_string())]);
+    if let Some(w) = settings.anchor_width_mm {
+        v.extend([t("--anchor-width-mm"), t(w.to_string())]);
     }
     v
 }
@@ -175,27 +176,28 @@ fn solve_args(seq: &Sequence, shot: &ShotEntry, chunk_dir: &Path) -> Vec<Arg> {
         _ => solve.extend([t("--method"), t("qp")]),
     }
     solve.extend(shot_inputs(seq, shot));
+    let settings = seq.solve_for(shot);
     let learned = [
-        ("--smooth-ms", seq.solve.smooth_ms),
-        ("--prior-weight", seq.solve.prior_weight),
-        ("--marker-error-mm", seq.solve.marker_error_mm),
-        ("--sparsity", seq.solve.sparsity),
+        ("--smooth-ms", settings.smooth_ms),
+        ("--prior-weight", settings.prior_weight),
+        ("--marker-error-mm", settings.marker_error_mm),
+        ("--sparsity", settings.sparsity),
     ];
     for (flag, value) in learned {
         if let Some(v) = value {
             solve.extend([t(flag), t(v.to_string())]);
         }
     }
-    if let Some(c) = &seq.solve.channel_prior {
+    if let Some(c) = &settings.channel_prior {
         solve.extend([t("--channel-prior"), t(c.to_string())]);
     }
-    if let Some(c) = &seq.solve.channel_smooth {
+    if let Some(c) = &settings.channel_smooth {
         solve.extend([t("--channel-smooth"), t(c.to_string())]);
     }
-    if seq.solve.restabilise == Some(false) {
+    if settings.restabilise == Some(false) {
         solve.push(t("--no-restabilise"));
     }
-    if let Some(priors) = &seq.solve.priors {
+    if let Some(priors) = &settings.priors {
         solve.extend([t("--priors"), p(priors)]);
     }
     if let Some(j) = &shot.jaw {

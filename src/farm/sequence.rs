@@ -64,14 +64,21 @@ pub struct ShotEntry {
     pub shot_up_axis: Option<String>,
     /// How far either side of an anchor frame its held pose is averaged, ms
     /// (over `[solve]`'s): 0 for a shot whose performance starts at once.
+    /// The same as `[shot.solve]`'s `anchor_hold_ms`, into which
+    /// [`Sequence::read`] moves it.
     pub anchor_hold_ms: Option<f64>,
+    /// This shot's own solve settings (`[shot.solve]`, the keys of
+    /// `[solve]`), over `[solve]`'s: [`Sequence::solve_for`].
+    #[serde(default)]
+    pub solve: SolveSettings,
 }
 
 #[derive(Debug, Clone, Default, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 /// `[solve]`: settings of every shot's solve, each the `fdls solve` flag of
 /// the same name (`smooth_ms` is `--smooth-ms`); a key left out is that
-/// flag's default. A nightly re-solves the shots whose layer was solved with
+/// flag's default. A shot's `[shot.solve]` takes the same keys, over these
+/// for that shot. A nightly re-solves the shots whose layer was solved with
 /// other settings.
 pub struct SolveSettings {
     /// The temporal term's time scale, ms (learned).
@@ -105,10 +112,56 @@ pub struct SolveSettings {
 }
 
 impl SolveSettings {
+    /// These settings over `base`'s: each key this table sets, else `base`'s.
+    pub fn over(&self, base: &SolveSettings) -> SolveSettings {
+        let (priors, priors_spec) = match &self.priors {
+            Some(_) => (self.priors.clone(), self.priors_spec.clone()),
+            None => (base.priors.clone(), base.priors_spec.clone()),
+        };
+        SolveSettings {
+            smooth_ms: self.smooth_ms.or(base.smooth_ms),
+            prior_weight: self.prior_weight.or(base.prior_weight),
+            marker_error_mm: self.marker_error_mm.or(base.marker_error_mm),
+            sparsity: self.sparsity.or(base.sparsity),
+            channel_prior: self.channel_prior.clone().or(base.channel_prior.clone()),
+            channel_smooth: self.channel_smooth.clone().or(base.channel_smooth.clone()),
+            restabilise: self.restabilise.or(base.restabilise),
+            anchor_hold_ms: self.anchor_hold_ms.or(base.anchor_hold_ms),
+            anchor_width_mm: self.anchor_width_mm.or(base.anchor_width_mm),
+            priors,
+            priors_spec,
+        }
+    }
+
+    /// How far either side of an anchor frame its held pose is averaged, ms.
+    pub fn anchor_hold_ms(&self) -> f64 {
+        self.anchor_hold_ms.unwrap_or(DEFAULT_ANCHOR_HOLD_MS)
+    }
+
+    /// The kernel width of local anchors, mm.
+    pub fn anchor_width_mm(&self) -> f64 {
+        self.anchor_width_mm.unwrap_or(DEFAULT_ANCHOR_WIDTH_MM)
+    }
+
+    /// The learned solve's temporal time scale, ms.
+    pub fn smooth_ms(&self) -> f64 {
+        self.smooth_ms.unwrap_or(DEFAULT_SMOOTH_MS)
+    }
+
+    /// The learned solve's prior weight α.
+    pub fn prior_weight(&self) -> f64 {
+        self.prior_weight.unwrap_or(DEFAULT_PRIOR_ALPHA)
+    }
+
+    /// The learned solve's expected marker error beyond jitter, mm.
+    pub fn marker_error_mm(&self) -> f64 {
+        self.marker_error_mm.unwrap_or(DEFAULT_MARKER_ERROR_MM)
+    }
+
     /// Refuses values `fdls solve` would refuse, and the learned solve's
     /// settings on a matching solve (whose flags they are not); reads the
-    /// priors file.
-    fn check(&mut self, method: SolveMethod) -> Result<()> {
+    /// priors file. `table` names the table in messages.
+    fn check(&mut self, method: SolveMethod, table: &str) -> Result<()> {
         let learned = [
             ("smooth_ms", self.smooth_ms.is_some()),
             ("prior_weight", self.prior_weight.is_some()),
@@ -120,11 +173,11 @@ impl SolveSettings {
         ];
         if method == SolveMethod::Qp {
             if let Some((key, _)) = learned.iter().find(|(_, set)| *set) {
-                bail!("[solve] {key} is a setting of the learned solve; this sequence has method = \"qp\"");
+                bail!("{table} {key} is a setting of the learned solve; this sequence has method = \"qp\"");
             }
         }
         if method == SolveMethod::Learned && self.priors.is_some() {
-            bail!("[solve] priors is a setting of the matching solve; this sequence has method = \"learned\"");
+            bail!("{table} priors is a setting of the matching solve; this sequence has method = \"learned\"");
         }
         self.priors_spec = self.priors.as_deref().map(PriorsSpec::read).transpose()?;
         for (key, setting, value) in [
@@ -144,7 +197,7 @@ impl SolveSettings {
             ),
         ] {
             if let Some(v) = value {
-                setting.check(&format!("[solve] {key}"), v)?;
+                setting.check(&format!("{table} {key}"), v)?;
             }
         }
         Ok(())
@@ -374,7 +427,7 @@ impl Sequence {
             bail!("{f}: method = \"learned\" needs model = \"DIR\" (where the Train step writes)");
         }
         s.solve
-            .check(s.method)
+            .check(s.method, "[solve]")
             .with_context(|| format!("{f}: the solve settings"))?;
         if s.method == SolveMethod::Learned && s.roms.is_empty() {
             log::info!("{f}: no roms: the model trains on the FACS one-hot animation alone");
@@ -401,10 +454,21 @@ impl Sequence {
             }
             take_day(shot, &s.day).with_context(|| format!("{f}: shot {}", shot.name))?;
             if let Some(h) = shot.anchor_hold_ms {
+                if shot.solve.anchor_hold_ms.is_some() {
+                    bail!(
+                        "{f}: shot {}: anchor_hold_ms is given twice, in the shot and in its [shot.solve]",
+                        shot.name
+                    );
+                }
                 Setting::AnchorHoldMs
                     .check("anchor_hold_ms", h)
                     .with_context(|| format!("{f}: shot {}", shot.name))?;
+                shot.solve.anchor_hold_ms = Some(h);
             }
+            shot.solve.priors = shot.solve.priors.as_deref().map(abs);
+            shot.solve
+                .check(s.method, "[shot.solve]")
+                .with_context(|| format!("{f}: shot {}: its solve settings", shot.name))?;
             shot.markers = abs(&shot.markers);
             shot.anchors = shot.anchors.as_deref().map(abs);
             shot.jaw = shot.jaw.as_deref().map(abs);
@@ -445,40 +509,10 @@ impl Sequence {
         format!("{a}-{b}").parse()
     }
 
-    /// How far either side of its anchor frames a shot's anchors average
-    /// their held pose, ms, where the manifest says: the shot's, else `[solve]`'s.
-    pub fn anchor_hold_ms_set(&self, shot: &ShotEntry) -> Option<f64> {
-        shot.anchor_hold_ms.or(self.solve.anchor_hold_ms)
-    }
-
-    /// [`Self::anchor_hold_ms_set`], else `fdls solve`'s default.
-    pub fn anchor_hold_ms(&self, shot: &ShotEntry) -> f64 {
-        self.anchor_hold_ms_set(shot)
-            .unwrap_or(DEFAULT_ANCHOR_HOLD_MS)
-    }
-
-    /// The kernel width of local anchors, mm.
-    pub fn anchor_width_mm(&self) -> f64 {
-        self.solve
-            .anchor_width_mm
-            .unwrap_or(DEFAULT_ANCHOR_WIDTH_MM)
-    }
-
-    /// The learned solve's temporal time scale, ms.
-    pub fn smooth_ms(&self) -> f64 {
-        self.solve.smooth_ms.unwrap_or(DEFAULT_SMOOTH_MS)
-    }
-
-    /// The learned solve's prior weight α.
-    pub fn prior_weight(&self) -> f64 {
-        self.solve.prior_weight.unwrap_or(DEFAULT_PRIOR_ALPHA)
-    }
-
-    /// The learned solve's expected marker error beyond jitter, mm.
-    pub fn marker_error_mm(&self) -> f64 {
-        self.solve
-            .marker_error_mm
-            .unwrap_or(DEFAULT_MARKER_ERROR_MM)
+    /// A shot's solve settings: its own (`[shot.solve]`, and its
+    /// `anchor_hold_ms`) over `[solve]`'s.
+    pub fn solve_for(&self, shot: &ShotEntry) -> SolveSettings {
+        shot.solve.over(&self.solve)
     }
 
     /// Where a shot's outputs go.

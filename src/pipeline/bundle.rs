@@ -133,38 +133,53 @@ fn changed_shots<'a>(seq: &'a Sequence, prev_dir: &Path) -> Result<(Vec<&'a Shot
     Ok((keep, why))
 }
 
-/// `[solve]`'s channel names checked on the puppet: a `channel_prior`,
-/// `channel_smooth` or priors file naming no channel of it fails the bundle,
-/// not every solve task on the farm.
+/// The channel names of `[solve]` and of each shot's `[shot.solve]` checked
+/// on the puppet: a `channel_prior`, `channel_smooth` or priors file naming
+/// no channel of it fails the bundle, not every solve task on the farm.
 fn check_solve_channels(seq: &Sequence) -> Result<()> {
-    let (prior, priors) = (&seq.solve.channel_prior, &seq.solve.priors_spec);
-    let smooth = &seq.solve.channel_smooth;
-    if prior.is_none() && priors.is_none() && smooth.is_none() {
+    let names = |t: &crate::farm::sequence::SolveSettings| {
+        t.channel_prior.is_some() || t.channel_smooth.is_some() || t.priors_spec.is_some()
+    };
+    let mut tables = vec![("[solve]".to_string(), seq.solve.clone())];
+    for shot in seq.shots.iter().filter(|s| names(&s.solve)) {
+        tables.push((
+            format!("shot {}: [shot.solve]", shot.name),
+            seq.solve_for(shot),
+        ));
+    }
+    tables.retain(|(_, t)| names(t));
+    if tables.is_empty() {
         return Ok(());
     }
     let puppet = crate::rig::read::read_puppet(&seq.puppet)?;
-    let on_puppet = || {
-        format!(
-            "{}: [solve], on the channels of {}",
-            seq.file.display(),
-            seq.puppet.display()
-        )
-    };
-    if let Some(prior) = prior {
-        prior
-            .factors(&puppet.channel_names(), "--channel-prior")
-            .with_context(on_puppet)?;
-    }
-    if let Some(smooth) = smooth {
-        smooth
-            .lambda_factors(&puppet.channel_names())
-            .with_context(on_puppet)?;
-    }
-    if let (Some(spec), Some(file)) = (priors, &seq.solve.priors) {
-        let neutral = crate::rig::markers::read_neutral_markers(&seq.markers)?;
-        let markers = crate::rig::markers::MarkerSet::attach(&puppet, &neutral)?;
-        spec.resolve(&markers.restrict(&puppet), &file.display().to_string())
-            .with_context(on_puppet)?;
+    let channels = puppet.channel_names();
+    let mut marker_puppet = None;
+    for (table, t) in &tables {
+        let on_puppet = || {
+            format!(
+                "{}: {table}, on the channels of {}",
+                seq.file.display(),
+                seq.puppet.display()
+            )
+        };
+        if let Some(prior) = &t.channel_prior {
+            prior
+                .factors(&channels, "--channel-prior")
+                .with_context(on_puppet)?;
+        }
+        if let Some(smooth) = &t.channel_smooth {
+            smooth.lambda_factors(&channels).with_context(on_puppet)?;
+        }
+        if let (Some(spec), Some(file)) = (&t.priors_spec, &t.priors) {
+            if marker_puppet.is_none() {
+                let neutral = crate::rig::markers::read_neutral_markers(&seq.markers)?;
+                let markers = crate::rig::markers::MarkerSet::attach(&puppet, &neutral)?;
+                marker_puppet = Some(markers.restrict(&puppet));
+            }
+            let restricted = marker_puppet.as_ref().expect("set above");
+            spec.resolve(restricted, &file.display().to_string())
+                .with_context(on_puppet)?;
+        }
     }
     Ok(())
 }

@@ -321,14 +321,19 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     );
     // Solve settings in the manifest reach the tasks, and a changed one
     // re-solves the shots it changes: [solve] every shot, a shot's own hold
-    // that shot.
+    // and its own [shot.solve] that shot.
     let manifest = std::fs::read_to_string(d.join("sequence.toml")).unwrap();
     let tuned = format!(
         "{}\n[solve]\nsmooth_ms = 120\nchannel_prior = \"eyeBlink*=5\"\nchannel_smooth = \"eyeBlink*=0.5\"\n",
-        manifest.replace(
-            "anchors = \"shot/anchors_sh020.usda\"",
-            "anchors = \"shot/anchors_sh020.usda\"\nanchor_hold_ms = 0"
-        )
+        manifest
+            .replace(
+                "anchors = \"shot/anchors_sh020.usda\"",
+                "anchors = \"shot/anchors_sh020.usda\"\nanchor_hold_ms = 0"
+            )
+            .replace(
+                "anchors = \"shot/anchors_sh010.usda\"",
+                "anchors = \"shot/anchors_sh010.usda\"\n[shot.solve]\nsmooth_ms = 300\nchannel_smooth = \"none\""
+            )
     );
     std::fs::write(d.join("sequence.toml"), &tuned).unwrap();
     let tuned_job = dir.path().join("tuned");
@@ -371,6 +376,14 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     assert!(
         has(&solve20, ["--channel-smooth", "eyeBlink*=0.5"]),
         "{solve20:?}"
+    );
+    // sh010's own table is over [solve]'s, key by key.
+    let solve10 = args_of("Solve-sh010");
+    assert!(has(&solve10, ["--smooth-ms", "300"]), "{solve10:?}");
+    assert!(has(&solve10, ["--channel-smooth", "none"]), "{solve10:?}");
+    assert!(
+        has(&solve10, ["--channel-prior", "eyeBlink*=5"]),
+        "{solve10:?}"
     );
     // The report aligns the shot as its solve did.
     assert!(has(&args_of("Report-sh020"), ["--anchor-hold-ms", "0"]));
@@ -655,6 +668,34 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
                 good.replace("method = \"learned\"", "method = \"qp\"")
             ),
             "channel_smooth is a setting of the learned solve",
+        ),
+        (
+            good.replace(
+                "anchors = \"shot/anchors_sh020.usda\"",
+                "anchors = \"shot/anchors_sh020.usda\"\n[shot.solve]\nsmoth_ms = 300",
+            ),
+            "unknown field",
+        ),
+        (
+            good.replace(
+                "anchors = \"shot/anchors_sh020.usda\"",
+                "anchors = \"shot/anchors_sh020.usda\"\nanchor_hold_ms = 0\n[shot.solve]\nanchor_hold_ms = 100",
+            ),
+            "shot sh020: anchor_hold_ms is given twice",
+        ),
+        (
+            good.replace(
+                "anchors = \"shot/anchors_sh020.usda\"",
+                "anchors = \"shot/anchors_sh020.usda\"\n[shot.solve]\nsmooth_ms = -1",
+            ),
+            "[shot.solve] smooth_ms must be",
+        ),
+        (
+            good.replace(
+                "anchors = \"shot/anchors_sh020.usda\"",
+                "anchors = \"shot/anchors_sh020.usda\"\n[shot.solve]\nchannel_prior = \"eyeBlnk*=5\"",
+            ),
+            "shot sh020: [shot.solve], on the channels of",
         ),
         (
             format!("{good}\n[solve]\npriors = \"p.toml\"\n"),
