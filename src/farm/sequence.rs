@@ -158,6 +158,16 @@ impl SolveSettings {
         self.marker_error_mm.unwrap_or(DEFAULT_MARKER_ERROR_MM)
     }
 
+    /// Refuses a combination of settings `fdls solve` would refuse: a
+    /// shot's own table and `[solve]` merged ([`Self::over`]).
+    fn check_combined(&self) -> Result<()> {
+        let channels = matches!(self.channel_smooth, Some(ChannelSmoothing::Channels(_)));
+        if self.smooth_ms == Some(0.0) && channels {
+            bail!("channel_smooth sets the temporal term, which smooth_ms = 0 turns off");
+        }
+        Ok(())
+    }
+
     /// Refuses values `fdls solve` would refuse, and the learned solve's
     /// settings on a matching solve (whose flags they are not); reads the
     /// priors file. `table` names the table in messages.
@@ -209,6 +219,26 @@ impl SolveSettings {
         let spec = self.priors_spec.as_ref()?;
         (!spec.is_empty()).then(|| spec.describe())
     }
+}
+
+/// Checks a shot's own solve settings (`[shot.solve]`, into which its
+/// `anchor_hold_ms` moves) and the settings they make over `base`'s.
+fn shot_solve_settings(
+    shot: &mut ShotEntry,
+    method: SolveMethod,
+    base: &SolveSettings,
+) -> Result<()> {
+    if let Some(h) = shot.anchor_hold_ms {
+        if shot.solve.anchor_hold_ms.is_some() {
+            bail!("anchor_hold_ms is given twice, in the shot and in its [shot.solve]");
+        }
+        Setting::AnchorHoldMs.check("anchor_hold_ms", h)?;
+        shot.solve.anchor_hold_ms = Some(h);
+    }
+    shot.solve
+        .check(method, "[shot.solve]")
+        .and_then(|()| shot.solve.over(base).check_combined())
+        .context("its solve settings")
 }
 
 /// A `[solve]` key's text, parsed as its `fdls solve` flag parses it (so a
@@ -453,22 +483,9 @@ impl Sequence {
                 bail!("{f}: shot {}: jaw needs method = \"learned\"", shot.name);
             }
             take_day(shot, &s.day).with_context(|| format!("{f}: shot {}", shot.name))?;
-            if let Some(h) = shot.anchor_hold_ms {
-                if shot.solve.anchor_hold_ms.is_some() {
-                    bail!(
-                        "{f}: shot {}: anchor_hold_ms is given twice, in the shot and in its [shot.solve]",
-                        shot.name
-                    );
-                }
-                Setting::AnchorHoldMs
-                    .check("anchor_hold_ms", h)
-                    .with_context(|| format!("{f}: shot {}", shot.name))?;
-                shot.solve.anchor_hold_ms = Some(h);
-            }
             shot.solve.priors = shot.solve.priors.as_deref().map(abs);
-            shot.solve
-                .check(s.method, "[shot.solve]")
-                .with_context(|| format!("{f}: shot {}: its solve settings", shot.name))?;
+            shot_solve_settings(shot, s.method, &s.solve)
+                .with_context(|| format!("{f}: shot {}", shot.name))?;
             shot.markers = abs(&shot.markers);
             shot.anchors = shot.anchors.as_deref().map(abs);
             shot.jaw = shot.jaw.as_deref().map(abs);

@@ -122,7 +122,44 @@ impl Refinement {
         r.channel_prior = channel_prior;
         r.channel_smoothing = channel_smoothing;
         r.smoothing.time_s = smooth_ms / 1000.0;
+        if raw {
+            if let Some(flag) = r.settings_changed().first() {
+                anyhow::bail!(
+                    "{flag} sets the refinement, which --raw leaves out (it writes the networks' output alone)"
+                );
+            }
+        }
+        if r.smoothing.time_s == 0.0 && matches!(r.channel_smoothing, ChannelSmoothing::Channels(_))
+        {
+            anyhow::bail!("--channel-smooth sets the temporal term, which --smooth-ms 0 turns off");
+        }
         Ok(r)
+    }
+
+    /// The flags whose settings differ from the default refinement's
+    /// (`--raw` aside), in the order `fdls solve --help` lists them.
+    pub fn settings_changed(&self) -> Vec<&'static str> {
+        let d = Refinement::default();
+        // Exactly the default's value, as the flag's default gives it.
+        let differs = |a: f64, b: f64| a.to_bits() != b.to_bits();
+        [
+            ("--smooth-ms", self.smoothing != d.smoothing),
+            ("--prior-weight", differs(self.prior.alpha, d.prior.alpha)),
+            (
+                "--marker-error-mm",
+                differs(self.marker_error_mm, d.marker_error_mm),
+            ),
+            ("--sparsity", differs(self.prior.l1, d.prior.l1)),
+            ("--no-restabilise", self.restabilise != d.restabilise),
+            ("--channel-prior", self.channel_prior != d.channel_prior),
+            (
+                "--channel-smooth",
+                self.channel_smoothing != d.channel_smoothing,
+            ),
+        ]
+        .into_iter()
+        .filter_map(|(flag, changed)| changed.then_some(flag))
+        .collect()
     }
 }
 
@@ -181,6 +218,18 @@ impl SolveMethod {
             }
             (true, _) if jaw.is_some() || jaw_only => {
                 anyhow::bail!("--jaw and --jaw-only need the learned solve (--model)")
+            }
+            (true, _) if !refinement.settings_changed().is_empty() || !refinement.enabled => {
+                let mut flags = refinement.settings_changed();
+                if !refinement.enabled {
+                    flags.insert(0, "--raw");
+                }
+                anyhow::bail!(
+                    "{} {} the learned solve's (--model); the matching solve (--method qp) does not use {}",
+                    flags.join(", "),
+                    if flags.len() == 1 { "is" } else { "are" },
+                    if flags.len() == 1 { "it" } else { "them" }
+                )
             }
             (true, _) => Ok(SolveMethod::Qp { priors, source }),
         }

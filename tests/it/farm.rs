@@ -659,6 +659,10 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
             "channel_smooth \"eyeBlink*=20\": the factor on the time scale must be at most 10",
         ),
         (
+            format!("{good}\n[solve]\nsmooth_ms = 0\nchannel_smooth = \"eyeBlink*=0.5\"\n"),
+            "channel_smooth sets the temporal term, which smooth_ms = 0 turns off",
+        ),
+        (
             format!("{good}\n[solve]\nchannel_smooth = \"eyeBlnk*=0.5\"\n"),
             "eyeBlnk*",
         ),

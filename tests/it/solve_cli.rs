@@ -71,6 +71,63 @@ fn demo_solves_the_sample_and_reports_accuracy() {
     assert!(text.contains("trained 6 region networks"), "{text}");
     assert!(dir.path().join("d/shot/shot.usda").exists());
     assert!(dir.path().join("d/model/manifest.json").exists());
+    settings_without_effect_are_refused(&dir.path().join("d"));
+}
+
+/// A setting the chosen solve would ignore is refused, naming the flag, and
+/// nothing is written: a user who asked for smoothing must not get a layer
+/// without it and no word.
+fn settings_without_effect_are_refused(d: &Path) {
+    let (shot, out) = (d.join("shot/markers.usda"), d.join("ignored.usda"));
+    let learned = |extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = ["solve", "--model", s(&d.join("model")), "--shot", s(&shot)]
+            .map(str::to_string)
+            .into();
+        a.extend(["--neutral-frame", "1001", "--out", s(&out)].map(str::to_string));
+        a.extend(extra.iter().map(|e| e.to_string()));
+        a
+    };
+    let cases: [(Vec<String>, &[&str]); 5] = [
+        (
+            qp_args(
+                d,
+                &shot,
+                &out,
+                &["--smooth-ms", "100", "--channel-prior", "eyeBlink*=5"],
+            ),
+            &[
+                "--smooth-ms, --channel-prior are the learned solve's",
+                "--method qp",
+            ],
+        ),
+        (
+            qp_args(d, &shot, &out, &["--raw"]),
+            &["--raw is the learned solve's"],
+        ),
+        (
+            qp_args(d, &shot, &out, &["--channel-smooth", "none"]),
+            &["--channel-smooth is the learned solve's"],
+        ),
+        (
+            learned(&["--raw", "--prior-weight", "20"]),
+            &["--prior-weight sets the refinement, which --raw leaves out"],
+        ),
+        (
+            learned(&["--smooth-ms", "0", "--channel-smooth", "eyeBlink*=0.5"]),
+            &["--channel-smooth sets the temporal term, which --smooth-ms 0 turns off"],
+        ),
+    ];
+    for (args, why) in cases {
+        fdls_fails(&args.iter().map(String::as_str).collect::<Vec<_>>(), why);
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+    // Every channel alike with no temporal term at all is consistent, and solves.
+    fdls_ok(
+        &learned(&["--smooth-ms", "0", "--channel-smooth", "none"])
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
 }
 
 #[test]
