@@ -161,11 +161,10 @@ impl SolveSettings {
     /// Refuses a combination of settings `fdls solve` would refuse: a
     /// shot's own table and `[solve]` merged ([`Self::over`]).
     fn check_combined(&self) -> Result<()> {
-        let channels = matches!(self.channel_smooth, Some(ChannelSmoothing::Channels(_)));
-        if self.smooth_ms == Some(0.0) && channels {
-            bail!("channel_smooth sets the temporal term, which smooth_ms = 0 turns off");
+        match &self.channel_smooth {
+            Some(c) => c.check_applies(self.smooth_ms(), ("channel_smooth", "smooth_ms = 0")),
+            None => Ok(()),
         }
-        Ok(())
     }
 
     /// Refuses values `fdls solve` would refuse, and the learned solve's

@@ -137,17 +137,17 @@ fn changed_shots<'a>(seq: &'a Sequence, prev_dir: &Path) -> Result<(Vec<&'a Shot
 /// on the puppet: a `channel_prior`, `channel_smooth` or priors file naming
 /// no channel of it fails the bundle, not every solve task on the farm.
 fn check_solve_channels(seq: &Sequence) -> Result<()> {
-    let names = |t: &crate::farm::sequence::SolveSettings| {
+    let names_channels = |t: &crate::farm::sequence::SolveSettings| {
         t.channel_prior.is_some() || t.channel_smooth.is_some() || t.priors_spec.is_some()
     };
     let mut tables = vec![("[solve]".to_string(), seq.solve.clone())];
-    for shot in seq.shots.iter().filter(|s| names(&s.solve)) {
+    for shot in seq.shots.iter().filter(|s| names_channels(&s.solve)) {
         tables.push((
             format!("shot {}: [shot.solve]", shot.name),
             seq.solve_for(shot),
         ));
     }
-    tables.retain(|(_, t)| names(t));
+    tables.retain(|(_, t)| names_channels(t));
     if tables.is_empty() {
         return Ok(());
     }

@@ -129,10 +129,8 @@ impl Refinement {
                 );
             }
         }
-        if r.smoothing.time_s == 0.0 && matches!(r.channel_smoothing, ChannelSmoothing::Channels(_))
-        {
-            anyhow::bail!("--channel-smooth sets the temporal term, which --smooth-ms 0 turns off");
-        }
+        r.channel_smoothing
+            .check_applies(smooth_ms, ("--channel-smooth", "--smooth-ms 0"))?;
         Ok(r)
     }
 
@@ -219,19 +217,22 @@ impl SolveMethod {
             (true, _) if jaw.is_some() || jaw_only => {
                 anyhow::bail!("--jaw and --jaw-only need the learned solve (--model)")
             }
-            (true, _) if !refinement.settings_changed().is_empty() || !refinement.enabled => {
+            (true, _) => {
                 let mut flags = refinement.settings_changed();
                 if !refinement.enabled {
                     flags.insert(0, "--raw");
                 }
-                anyhow::bail!(
-                    "{} {} the learned solve's (--model); the matching solve (--method qp) does not use {}",
-                    flags.join(", "),
-                    if flags.len() == 1 { "is" } else { "are" },
-                    if flags.len() == 1 { "it" } else { "them" }
-                )
+                if !flags.is_empty() {
+                    let one = flags.len() == 1;
+                    anyhow::bail!(
+                        "{} {} the learned solve's (--model); the matching solve (--method qp) does not use {}",
+                        flags.join(", "),
+                        if one { "is" } else { "are" },
+                        if one { "it" } else { "them" }
+                    )
+                }
+                Ok(SolveMethod::Qp { priors, source })
             }
-            (true, _) => Ok(SolveMethod::Qp { priors, source }),
         }
     }
 }

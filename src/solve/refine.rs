@@ -18,6 +18,12 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use anyhow::Result;
+
+use super::boxqp;
+use crate::base::names::NamePatterns;
+use crate::rig::Puppet;
+
 /// The default prior weight α of the refinement.
 pub const DEFAULT_PRIOR_ALPHA: f64 = 50.0;
 /// The default marker error expected beyond tracking jitter, mm.
@@ -27,12 +33,6 @@ pub const DEFAULT_SMOOTH_MS: f64 = 230.0;
 /// The default curvature (weight/s²) above which the temporal penalty turns
 /// linear: below a blink's (a 5-frame blink at 24 fps curves at ~170/s²).
 pub const DEFAULT_HUBER_PER_S2: f64 = 40.0;
-
-use anyhow::Result;
-
-use super::boxqp;
-use crate::base::names::NamePatterns;
-use crate::rig::Puppet;
 
 /// The prior and sparsity of the refinement.
 #[derive(Debug, Clone, PartialEq)]

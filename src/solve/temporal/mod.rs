@@ -65,7 +65,7 @@ impl Smoothing {
 /// the face's fastest motion, two to five frames at 24 fps. On the shot's
 /// time scale the temporal term still took 0.02 off sh010's blink peaks
 /// beside the per-frame solve (0.146 → 0.164); at 2/3 of it (λ × 0.3) they
-/// read 0.149, and the 13 validation variants' blink-peak error fell
+/// read 0.149, and the seven validation variants' blink-peak error fell
 /// 0.152 → 0.145, the held-out six's 0.225 → 0.215, with MAE unchanged.
 pub const BLINK_TIME_FACTOR: f64 = 0.67;
 
@@ -134,6 +134,17 @@ impl ChannelSmoothing {
         };
         Ok(time.into_iter().map(|t: f64| t.powi(3)).collect())
     }
+
+    /// Refuses channels given their own time scale where the temporal term
+    /// is off (`smooth_ms` 0), which would ignore them; `(name, off)` are
+    /// this setting's name and the term's off as written (`--channel-smooth`,
+    /// `--smooth-ms 0`). `blinks` and `none` are consistent with no term.
+    pub fn check_applies(&self, smooth_ms: f64, (name, off): (&str, &str)) -> anyhow::Result<()> {
+        if smooth_ms == 0.0 && matches!(self, ChannelSmoothing::Channels(_)) {
+            anyhow::bail!("{name} sets the temporal term, which {off} turns off");
+        }
+        Ok(())
+    }
 }
 
 /// How far above a channel's own frame-to-frame wobble (in robust standard
@@ -196,8 +207,8 @@ pub struct TemporalProblem<'a> {
     /// `link[f]`: frames f−1, f, f+1 are consecutive, so the second
     /// difference centred on f is penalised.
     link: Vec<bool>,
-    /// λ, the same for every channel but as [`ChannelSmoothing`] sets it: scaling each channel's λ by its
-    /// curvature (data and prior) would give every curve the same bandwidth,
+    /// λ, the same for every channel but as [`ChannelSmoothing`] sets it:
+    /// scaling each channel's λ by its curvature (data and prior) would give every curve the same bandwidth,
     /// but it smooths the weakly observed channels least and validated worse
     /// (jitter 4–5× the truth's at 24 fps against 1.2–1.5×).
     lambda: f64,
