@@ -76,30 +76,6 @@ fn training_is_deterministic_for_a_seed() {
     );
 }
 
-/// `fdls solve` of `shot` with the model `m`, aligned on `frame`, writing
-/// `out`, with `flags`.
-fn learned_solve_args<'a>(
-    m: &'a Path,
-    shot: &'a Path,
-    frame: &'a str,
-    out: &'a Path,
-    flags: &[&'a str],
-) -> Vec<&'a str> {
-    let mut args = vec![
-        "solve",
-        "--model",
-        s(m),
-        "--shot",
-        s(shot),
-        "--neutral-frame",
-        frame,
-        "--out",
-        s(out),
-    ];
-    args.extend_from_slice(flags);
-    args
-}
-
 /// The learned solve of the sample's shot aligned on 1001, with `flags`.
 fn sample_learned_solve(m: &Path, shot: &Path, flags: &[&str], out: &Path) {
     fdls_ok(&learned_solve_args(m, shot, "1001", out, flags));

@@ -79,13 +79,12 @@ fn demo_solves_the_sample_and_reports_accuracy() {
 /// without it and no word.
 fn settings_without_effect_are_refused(d: &Path) {
     let (shot, out) = (d.join("shot/markers.usda"), d.join("ignored.usda"));
+    let model = d.join("model");
     let learned = |extra: &[&str]| -> Vec<String> {
-        let mut a: Vec<String> = ["solve", "--model", s(&d.join("model")), "--shot", s(&shot)]
+        learned_solve_args(&model, &shot, "1001", &out, extra)
+            .into_iter()
             .map(str::to_string)
-            .into();
-        a.extend(["--neutral-frame", "1001", "--out", s(&out)].map(str::to_string));
-        a.extend(extra.iter().map(|e| e.to_string()));
-        a
+            .collect()
     };
     let cases: [(Vec<String>, &[&str]); 5] = [
         (

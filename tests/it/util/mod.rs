@@ -305,3 +305,27 @@ pub fn fdls_json(args: &[&str]) -> serde_json::Value {
     all.extend_from_slice(args);
     json(&fdls_ok(&all))
 }
+
+/// `fdls solve` of `shot` with the model `m`, aligned on `frame`, writing
+/// `out`, with `flags`.
+pub fn learned_solve_args<'a>(
+    m: &'a Path,
+    shot: &'a Path,
+    frame: &'a str,
+    out: &'a Path,
+    flags: &[&'a str],
+) -> Vec<&'a str> {
+    let mut args = vec![
+        "solve",
+        "--model",
+        s(m),
+        "--shot",
+        s(shot),
+        "--neutral-frame",
+        frame,
+        "--out",
+        s(out),
+    ];
+    args.extend_from_slice(flags);
+    args
+}
