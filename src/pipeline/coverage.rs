@@ -9,12 +9,16 @@ use serde::Serialize;
 use crate::base::names::NamePatterns;
 use crate::rig::coverage::coverage;
 use crate::rig::markers::{read_neutral_markers, MarkerSet};
+use crate::rig::pieces::{markers_near_other_pieces, NearOtherPiece};
 use crate::rig::read::read_puppet;
 
 /// A channel whose posterior sd is above this is poorly determined...
 pub const POORLY_DETERMINED_SD: f64 = 0.25;
 /// ...and at or below this, well determined.
 pub const WELL_DETERMINED_SD: f64 = 0.1;
+/// Markers this close to another piece of the mesh than their own are
+/// listed, mm: a paint mask lands up to about this far off from day to day.
+pub const NEAR_OTHER_PIECE_MM: f64 = 1.0;
 
 /// What to cover (also the command's flags).
 #[derive(Debug, Clone, clap::Args)]
@@ -86,6 +90,10 @@ pub struct CoverageOutcome {
     /// The pairs that move them most in opposite ways (positive: the markers
     /// see their difference; the 0-1 bounds settle most), first first.
     pub opposed: Vec<ConfusedPair>,
+    /// The markers within [`NEAR_OTHER_PIECE_MM`] of another piece of the
+    /// mesh than their own (an eyeball, an eye's occlusion shell, the
+    /// teeth), nearest first: a mask slip that far makes them follow it.
+    pub near_other_pieces: Vec<NearOtherPiece>,
 }
 
 impl CoverageOutcome {
@@ -157,6 +165,20 @@ impl std::fmt::Display for CoverageOutcome {
             for p in pairs {
                 write!(f, "\n  {:+.2}  {} / {}", p.correlation, p.a, p.b)?;
             }
+        }
+        write!(
+            f,
+            "\nmarkers within {NEAR_OTHER_PIECE_MM} mm of another piece of the mesh (a mask slip that far makes them follow it):"
+        )?;
+        if self.near_other_pieces.is_empty() {
+            write!(f, " none")?;
+        }
+        for m in &self.near_other_pieces {
+            write!(
+                f,
+                "\n  {:<12} {:.2} mm from a {}-point piece, whose motion under {} differs by {:.1} mm ({:.1} mm at the marker)",
+                m.marker, m.distance_mm, m.piece_points, m.channel, m.difference_mm, m.marker_motion_mm
+            )?;
         }
         Ok(())
     }
@@ -244,5 +266,6 @@ pub fn run(req: &CoverageRequest) -> Result<CoverageOutcome> {
         channels,
         alike,
         opposed,
+        near_other_pieces: markers_near_other_pieces(&puppet, &markers, NEAR_OTHER_PIECE_MM),
     })
 }

@@ -8,7 +8,8 @@
 //!   plus correctives.
 //! - [`markers`] attaches neutral markers to the surface, giving a puppet whose
 //!   points *are* the puppet-snapped markers.
-//! - [`coverage`] says how well those markers determine each channel.
+//! - [`coverage`] says how well those markers determine each channel, and
+//!   [`pieces`] which markers lie close to another piece of the mesh.
 //!
 //! Reading the rig is kept apart from evaluating it, as UsdSkel separates
 //! schema prims from its queries.
@@ -17,6 +18,7 @@ pub mod animation;
 pub mod coverage;
 pub mod eval;
 pub mod markers;
+pub mod pieces;
 pub mod read;
 
 use std::path::PathBuf;

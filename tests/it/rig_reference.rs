@@ -211,3 +211,72 @@ fn coverage_matches_usdskel_chords_and_losing_a_marker_costs_its_channels() {
         );
     }
 }
+
+/// `fdls rig coverage` lists the ICT markers that lie within 1 mm of
+/// another piece of the head mesh, as numpy and scipy find them on
+/// UsdGeom's faces and UsdSkel's deformed points: the right upper-lid
+/// marker 0.15 mm from an eye shell that its blink does not move, among
+/// them. The sample's one-piece face has none.
+#[test]
+#[cfg_attr(not(ict_data), ignore = "needs ../shared/ict-face")]
+fn coverage_lists_markers_near_another_mesh_piece_as_numpy_finds_them() {
+    let ict = ict();
+    let (puppet, markers) = (ict.join("puppet.usdc"), ict.join("markers_neutral.usda"));
+    let dir = tmp();
+    let theirs_path = dir.path().join("near.json");
+    usdref(&[
+        "near-pieces",
+        s(&puppet),
+        s(&markers),
+        "1.0",
+        s(&theirs_path),
+    ]);
+    let theirs = json(&std::fs::read_to_string(&theirs_path).unwrap());
+    let ours = fdls_json(&[
+        "rig",
+        "coverage",
+        "--puppet",
+        s(&puppet),
+        "--markers",
+        s(&markers),
+    ]);
+    let (ours, theirs) = (
+        ours["near_other_pieces"].as_array().unwrap(),
+        theirs.as_array().unwrap(),
+    );
+    assert_eq!(ours.len(), theirs.len(), "{ours:?}\nnumpy: {theirs:?}");
+    for (o, t) in ours.iter().zip(theirs) {
+        for key in ["marker", "channel", "piece_points"] {
+            assert_eq!(o[key], t[key], "{key}: {o} vs numpy {t}");
+        }
+        for key in ["distance_mm", "difference_mm"] {
+            let (a, b) = (o[key].as_f64().unwrap(), t[key].as_f64().unwrap());
+            assert!((a - b).abs() < 1e-5 * b.max(1.0), "{key}: {o} vs numpy {t}");
+        }
+    }
+    assert_eq!(ours[0]["marker"], "eyeR_03");
+    assert_eq!(ours[0]["channel"], "eyeBlink_R");
+    let text = fdls_ok(&[
+        "rig",
+        "coverage",
+        "--puppet",
+        s(&puppet),
+        "--markers",
+        s(&markers),
+    ]);
+    assert!(
+        text.contains("eyeR_03      0.15 mm from a 770-point piece"),
+        "{text}"
+    );
+
+    sample(dir.path());
+    let sample = fdls_json(&[
+        "rig",
+        "coverage",
+        "--puppet",
+        s(&dir.path().join("puppet.usda")),
+        "--markers",
+        s(&dir.path().join("markers_neutral.usda")),
+    ]);
+    assert_eq!(sample["near_other_pieces"], serde_json::json!([]));
+}

@@ -432,6 +432,102 @@ def coverage(puppet, markers, marker_error_mm, out_json, exclude=""):
               open(out_json, "w"))
 
 
+def closest_on_triangles(p, a, b, c):
+    """Barycentric coordinates (n × 3) of the points of triangles abc (n × 3
+    each) closest to p: Ericson's Voronoi-region walk, vectorised."""
+    import numpy as np
+
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        out = np.stack([va / denom, vb / denom, vc / denom], 1)  # inside
+        cases = [
+            (d1 <= 0) & (d2 <= 0), (d3 >= 0) & (d4 <= d3), (d6 >= 0) & (d5 <= d6),
+            (vc <= 0) & (d1 >= 0) & (d3 <= 0), (vb <= 0) & (d2 >= 0) & (d6 <= 0),
+            (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),
+        ]
+        v_ab, w_ac = d1 / (d1 - d3), d2 / (d2 - d6)
+        w_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        one, zero = np.ones_like(d1), np.zeros_like(d1)
+        values = [
+            np.stack([one, zero, zero], 1), np.stack([zero, one, zero], 1), np.stack([zero, zero, one], 1),
+            np.stack([1 - v_ab, v_ab, zero], 1), np.stack([1 - w_ac, zero, w_ac], 1),
+            np.stack([zero, 1 - w_bc, w_bc], 1),
+        ]
+    # Ericson's order: the first region that holds wins.
+    for case, value in reversed(list(zip(cases, values))):
+        out[case] = value[case]
+    return out
+
+
+def near_pieces(puppet, markers, within_mm, out_json):
+    """The neutral markers within `within_mm` of another connected piece of
+    the mesh (vertices at one position joined) than their own, with numpy
+    and scipy on UsdGeom's points and faces and UsdSkel's deformed points:
+    the distance, that piece's size, and the channel whose full-weight motion
+    differs most between the marker and that piece's nearest point."""
+    import numpy as np
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    stage = Usd.Stage.Open(puppet)
+    mm = UsdGeom.GetStageMetersPerUnit(stage) * 1000.0
+    prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    mesh = UsdGeom.Mesh(prim)
+    rest = np.array(mesh.GetPointsAttr().Get(), dtype=float)
+    counts, indices = mesh.GetFaceVertexCountsAttr().Get(), np.array(mesh.GetFaceVertexIndicesAttr().Get())
+    tris, o = [], 0
+    for n in counts:
+        tris += [(indices[o], indices[o + k], indices[o + k + 1]) for k in range(1, n - 1)]
+        o += n
+    tris = np.array(tris)
+    _, weld = np.unique(rest, axis=0, return_inverse=True)
+    weld = weld.ravel()
+    edges = np.concatenate([tris[:, [0, 1]], tris[:, [0, 2]]])
+    g = coo_matrix((np.ones(len(edges)), (weld[edges[:, 0]], weld[edges[:, 1]])), shape=(weld.max() + 1,) * 2)
+    piece = connected_components(g, directed=False)[1][weld]
+    names = list(UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get())
+    query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
+    motion = []
+    for c in names:
+        pts = Vt.Vec3fArray(mesh.GetPointsAttr().Get())
+        ssw, bsi, ssi = query.ComputeSubShapeWeights(Vt.FloatArray([1.0 if n == c else 0.0 for n in names]))
+        assert query.ComputeDeformedPoints(
+            ssw, bsi, ssi, query.ComputeBlendShapePointIndices(), query.ComputeSubShapePointOffsets(), pts)
+        motion.append(np.array(pts, dtype=float) - rest)
+    mstage = Usd.Stage.Open(markers)
+    points = next(p for p in mstage.Traverse() if p.IsA(UsdGeom.Points))
+    pos = np.array(UsdGeom.Points(points).GetPointsAttr().Get(), dtype=float)
+    pos *= UsdGeom.GetStageMetersPerUnit(mstage) * 1000.0 / mm
+    found = []
+    for name, p in zip(points.GetAttribute("markerNames").Get(), pos):
+        v = int(np.argmin(((rest - p) ** 2).sum(1)))
+        assert np.sqrt(((rest[v] - p) ** 2).sum()) < 1e-5, "markers must sit on mesh points"
+        other = np.flatnonzero(piece[tris[:, 0]] != piece[v])
+        a, b, c = (rest[tris[other, k]] for k in range(3))
+        bary = closest_on_triangles(p, a, b, c)
+        q = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
+        d = np.sqrt(((q - p) ** 2).sum(1))
+        i = int(np.argmin(d))
+        if d[i] * mm > float(within_mm):
+            continue
+        t = tris[other[i]]
+        diff = [np.linalg.norm(m[v] - bary[i] @ m[t]) * mm for m in motion]
+        k = int(np.argmax(diff))
+        if diff[k] < 0.1:
+            continue
+        found.append({"marker": name, "distance_mm": float(d[i] * mm), "piece_points": int((piece == piece[t[0]]).sum()),
+                      "channel": names[k], "difference_mm": float(diff[k])})
+    found.sort(key=lambda f: f["distance_mm"])
+    json.dump(found, open(out_json, "w"))
+
+
 if __name__ == "__main__":
     cmd, args = sys.argv[1], sys.argv[2:]
     {
@@ -453,4 +549,5 @@ if __name__ == "__main__":
         "to-usdc": to_usdc,
         "scipy-lbfgsb-bench": scipy_lbfgsb_bench,
         "coverage": coverage,
+        "near-pieces": near_pieces,
     }[cmd](*args)
