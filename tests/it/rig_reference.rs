@@ -111,18 +111,8 @@ fn coverage_matches_usdskel_chords_and_losing_a_marker_costs_its_channels() {
         dir.path().join("markers_neutral.usda"),
     );
     let check = |exclude: &str| -> serde_json::Value {
-        let mut args = vec![
-            "rig",
-            "coverage",
-            "--puppet",
-            s(&puppet),
-            "--markers",
-            s(&markers),
-            "--marker-error-mm",
-            "0.8",
-            "--pairs",
-            "1000",
-        ];
+        let mut args = coverage_args(&puppet, &markers);
+        args.extend(["--marker-error-mm", "0.8", "--pairs", "1000"]);
         if !exclude.is_empty() {
             args.extend(["--exclude-markers", exclude]);
         }
@@ -232,14 +222,7 @@ fn coverage_lists_markers_near_another_mesh_piece_as_numpy_finds_them() {
         s(&theirs_path),
     ]);
     let theirs = json(&std::fs::read_to_string(&theirs_path).unwrap());
-    let ours = fdls_json(&[
-        "rig",
-        "coverage",
-        "--puppet",
-        s(&puppet),
-        "--markers",
-        s(&markers),
-    ]);
+    let ours = fdls_json(&coverage_args(&puppet, &markers));
     let (ours, theirs) = (
         ours["near_other_pieces"].as_array().unwrap(),
         theirs.as_array().unwrap(),
@@ -256,27 +239,29 @@ fn coverage_lists_markers_near_another_mesh_piece_as_numpy_finds_them() {
     }
     assert_eq!(ours[0]["marker"], "eyeR_03");
     assert_eq!(ours[0]["channel"], "eyeBlink_R");
-    let text = fdls_ok(&[
-        "rig",
-        "coverage",
-        "--puppet",
-        s(&puppet),
-        "--markers",
-        s(&markers),
-    ]);
+    let text = fdls_ok(&coverage_args(&puppet, &markers));
     assert!(
         text.contains("eyeR_03      0.15 mm from a 770-point piece"),
         "{text}"
     );
 
     sample(dir.path());
-    let sample = fdls_json(&[
+    let (puppet, markers) = (
+        dir.path().join("puppet.usda"),
+        dir.path().join("markers_neutral.usda"),
+    );
+    let sample = fdls_json(&coverage_args(&puppet, &markers));
+    assert_eq!(sample["near_other_pieces"], serde_json::json!([]));
+}
+
+/// `fdls rig coverage --puppet P --markers M`.
+fn coverage_args<'a>(puppet: &'a Path, markers: &'a Path) -> Vec<&'a str> {
+    vec![
         "rig",
         "coverage",
         "--puppet",
-        s(&dir.path().join("puppet.usda")),
+        s(puppet),
         "--markers",
-        s(&dir.path().join("markers_neutral.usda")),
-    ]);
-    assert_eq!(sample["near_other_pieces"], serde_json::json!([]));
+        s(markers),
+    ]
 }
