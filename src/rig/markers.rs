@@ -293,7 +293,8 @@ fn restrict_to(puppet: &Puppet, attachments: &[Attachment]) -> Puppet {
     }
 }
 
-fn interp(points: &[[f64; 3]], a: &Attachment) -> [f64; 3] {
+/// The attachment's point on the surface of `points`.
+pub(super) fn interp(points: &[[f64; 3]], a: &Attachment) -> [f64; 3] {
     let mut p = [0.0; 3];
     for k in 0..3 {
         let v = points[a.triangle[k] as usize];
@@ -503,7 +504,7 @@ impl<'a> Surface<'a> {
 
 /// The closest point to `p` on the triangles `candidates` (ascending
 /// indices): the first of equally close ones.
-fn closest_on_mesh(
+pub(super) fn closest_on_mesh(
     points: &[[f64; 3]],
     tris: &[[u32; 3]],
     p: [f64; 3],

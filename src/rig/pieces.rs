@@ -12,7 +12,7 @@
 
 use std::collections::HashMap;
 
-use super::markers::{closest_on_triangle, Attachment, MarkerSet};
+use super::markers::{closest_on_mesh, interp, Attachment, MarkerSet};
 use super::Puppet;
 use crate::base::vec3::{norm, sub};
 
@@ -93,7 +93,7 @@ pub fn markers_near_other_pieces(
         .zip(&markers.names)
         .filter_map(|(a, name)| {
             let own = piece[a.triangle[0] as usize];
-            let point = at(&puppet.rest, a);
+            let point = interp(&puppet.rest, a);
             let other = nearest_on_other_pieces(puppet, &piece, own, point, reach)?;
             let (channel, marker_motion, difference) = largest_difference(puppet, a, &other);
             if difference * mm < SAME_MOTION_MM {
@@ -122,32 +122,18 @@ fn nearest_on_other_pieces(
     point: [f64; 3],
     reach: f64,
 ) -> Option<Attachment> {
-    let mut best: Option<Attachment> = None;
-    for t in &puppet.triangles {
-        if piece[t[0] as usize] == own {
-            continue;
-        }
+    // A triangle whose box is beyond reach holds no point within it.
+    let candidates = (0..puppet.triangles.len()).filter(|&i| {
+        let t = puppet.triangles[i];
         let [a, b, c] = t.map(|v| puppet.rest[v as usize]);
-        // A triangle whose box is beyond reach holds no point within it.
-        let far = (0..3).any(|d| {
-            a[d].min(b[d]).min(c[d]) > point[d] + reach
-                || a[d].max(b[d]).max(c[d]) < point[d] - reach
-        });
-        if far {
-            continue;
-        }
-        let bary = closest_on_triangle(point, a, b, c);
-        let q = [0, 1, 2].map(|d| bary[0] * a[d] + bary[1] * b[d] + bary[2] * c[d]);
-        let distance = norm(sub(q, point));
-        if distance <= reach && best.as_ref().is_none_or(|x| distance < x.distance) {
-            best = Some(Attachment {
-                triangle: *t,
-                barycentric: bary,
-                distance,
-            });
-        }
-    }
-    best
+        piece[t[0] as usize] != own
+            && (0..3).all(|d| {
+                a[d].min(b[d]).min(c[d]) <= point[d] + reach
+                    && a[d].max(b[d]).max(c[d]) >= point[d] - reach
+            })
+    });
+    let best = closest_on_mesh(&puppet.rest, &puppet.triangles, point, candidates);
+    (best.distance <= reach).then_some(best)
 }
 
 /// The channel whose full-weight motion differs most between the two
@@ -184,16 +170,6 @@ fn largest_difference(puppet: &Puppet, own: &Attachment, other: &Attachment) -> 
         }
     }
     best
-}
-
-fn at(points: &[[f64; 3]], a: &Attachment) -> [f64; 3] {
-    let mut p = [0.0; 3];
-    for k in 0..3 {
-        for d in 0..3 {
-            p[d] += a.barycentric[k] * points[a.triangle[k] as usize][d];
-        }
-    }
-    p
 }
 
 #[cfg(test)]
