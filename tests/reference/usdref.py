@@ -383,6 +383,22 @@ def scipy_lbfgsb_bench(problem_json, repeats="3"):
                       "mean_gap": float(np.mean(gaps)), "worst_gap": float(np.max(gaps))}))
 
 
+def deformed_points(prim, names, channel):
+    """The mesh prim's points with `channel` at weight 1 and its other blend
+    shapes `names` at 0, as UsdSkel's BlendShapeQuery deforms them (the rest
+    points where the mesh does not bind the channel)."""
+    import numpy as np
+
+    pts = Vt.Vec3fArray(UsdGeom.Mesh(prim).GetPointsAttr().Get())
+    if channel in names:
+        query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
+        w = Vt.FloatArray([1.0 if n == channel else 0.0 for n in names])
+        ssw, bsi, ssi = query.ComputeSubShapeWeights(w)
+        assert query.ComputeDeformedPoints(
+            ssw, bsi, ssi, query.ComputeBlendShapePointIndices(), query.ComputeSubShapePointOffsets(), pts)
+    return np.array(pts, dtype=float)
+
+
 def coverage(puppet, markers, marker_error_mm, out_json, exclude=""):
     """How well neutral markers sitting on mesh points determine each
     channel: the posterior (BᵀB/s² + I)⁻¹ of the chords g(e_c) − rest that
@@ -400,17 +416,7 @@ def coverage(puppet, markers, marker_error_mm, out_json, exclude=""):
     rest = np.concatenate([np.array(UsdGeom.Mesh(p).GetPointsAttr().Get(), dtype=float) for p, _ in meshes])
 
     def deformed(channel):
-        out = []
-        for prim, names in meshes:
-            pts = Vt.Vec3fArray(UsdGeom.Mesh(prim).GetPointsAttr().Get())
-            if channel in names:
-                query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
-                w = Vt.FloatArray([1.0 if n == channel else 0.0 for n in names])
-                ssw, bsi, ssi = query.ComputeSubShapeWeights(w)
-                assert query.ComputeDeformedPoints(
-                    ssw, bsi, ssi, query.ComputeBlendShapePointIndices(), query.ComputeSubShapePointOffsets(), pts)
-            out.append(np.array(pts, dtype=float))
-        return np.concatenate(out)
+        return np.concatenate([deformed_points(prim, names, channel) for prim, names in meshes])
 
     mstage = Usd.Stage.Open(markers)
     points = next(p for p in mstage.Traverse() if p.IsA(UsdGeom.Points))
@@ -493,14 +499,7 @@ def near_pieces(puppet, markers, within_mm, out_json):
     g = coo_matrix((np.ones(len(edges)), (weld[edges[:, 0]], weld[edges[:, 1]])), shape=(weld.max() + 1,) * 2)
     piece = connected_components(g, directed=False)[1][weld]
     names = list(UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get())
-    query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
-    motion = []
-    for c in names:
-        pts = Vt.Vec3fArray(mesh.GetPointsAttr().Get())
-        ssw, bsi, ssi = query.ComputeSubShapeWeights(Vt.FloatArray([1.0 if n == c else 0.0 for n in names]))
-        assert query.ComputeDeformedPoints(
-            ssw, bsi, ssi, query.ComputeBlendShapePointIndices(), query.ComputeSubShapePointOffsets(), pts)
-        motion.append(np.array(pts, dtype=float) - rest)
+    motion = [deformed_points(prim, names, c) - rest for c in names]
     mstage = Usd.Stage.Open(markers)
     points = next(p for p in mstage.Traverse() if p.IsA(UsdGeom.Points))
     pos = np.array(UsdGeom.Points(points).GetPointsAttr().Get(), dtype=float)
