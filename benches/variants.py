@@ -91,6 +91,8 @@ STRESS = [
     ("bad day (jitter 2x, wander 3x, shift 1.5 mm, shapes 10 deg / 10 %, +-25 %, 4 out)", 1.0,
      {"jitter": 2.0, "wander": 3.0, "shift_mm": 1.5, "strength": 0.25, "occlusions": 4, "occlusion_frames": 40,
       "shape_deg": 10.0, "shape_gain": 0.10}),
+    # A tracker that jumps to the neighbouring dot (10-15 mm away on a face).
+    ("3 mistracks, 15 mm off for 0.5 s", 1.0, {"mistracks": 3, "mistrack_mm": 15.0, "mistrack_frames": 30}),
 ]
 START = 1001
 # The shared shots: track file and neutral frame (None: sh070 aligns on its
@@ -376,7 +378,7 @@ def main():
     st.add_argument("--shared", default="../shared/ict-face")
     st.add_argument("--model", required=True)
     st.add_argument("--fdls", default="target/release/fdls")
-    st.set_defaults(solve_flags=[])
+    st.add_argument("solve_flags", nargs="*", help="flags both solves take, e.g. --glitch-mm 0")
     args = ap.parse_args()
     if args.cmd == "stress":
         return stress(args)
@@ -411,7 +413,7 @@ def stress(args):
     by the learned default and by the matching solve; a line each."""
     puppet = None
     matching_solve = ["--method", "qp", "--puppet", os.path.join(args.shared, "puppet.usdc"),
-                      "--markers", os.path.join(args.shared, "markers_neutral.usda")]
+                      "--markers", os.path.join(args.shared, "markers_neutral.usda"), *args.solve_flags]
     print(f"{'':40s} {'learned MAE':>11s} {'blink-peak':>10s} {'markers':>8s} {'jitter':>7s} | {'matching MAE':>12s}")
     for source, seed in STRESS_SOURCES:
         truth = os.path.join(args.shared, "shots", source, "truth_weights.usda")

@@ -291,6 +291,8 @@ pub struct Settings {
     /// Whether the learned solve re-stabilised the track rigidly against its
     /// solved poses (`--no-restabilise`: false).
     pub restabilise: Option<bool>,
+    /// The tracking-glitch threshold of a solve, mm (`--glitch-mm`; 0: off).
+    pub glitch_mm: Option<f64>,
     /// Where the networks ran (`cpu`, `cuda:N`). Recorded, not compared:
     /// chunks of one shot may run on different farm nodes, and the devices
     /// agree to 1e-4 in weights.
@@ -330,6 +332,7 @@ impl Settings {
             self.restabilise
                 .map(|on| if on { "on" } else { "off" }.to_string()),
         );
+        put("glitchMm", self.glitch_mm.map(|f| f.to_string()));
         put("device", self.device.clone());
         v.extend(self.other.iter().map(|(k, s)| (k.clone(), s.clone())));
         v
@@ -360,6 +363,7 @@ impl Settings {
                 "markerErrorMm" if num.is_some() => s.marker_error_mm = num,
                 "smoothMs" if num.is_some() => s.smooth_ms = num,
                 "restabilise" if t == "on" || t == "off" => s.restabilise = Some(t == "on"),
+                "glitchMm" if num.is_some() => s.glitch_mm = num,
                 "device" => s.device = Some(t),
                 _ => {
                     s.other.insert(k, t);
@@ -392,6 +396,7 @@ impl Settings {
             && close(self.marker_error_mm, other.marker_error_mm)
             && close(self.smooth_ms, other.smooth_ms)
             && self.restabilise == other.restabilise
+            && close(self.glitch_mm, other.glitch_mm)
             && self.other == other.other
     }
 }
@@ -737,6 +742,7 @@ mod tests {
             channels: Some(vec!["jawOpen".into(), "mouthClose".into()]),
             chunks: Some(3),
             restabilise: Some(false),
+            glitch_mm: Some(8.0),
             device: Some("cuda:1".into()),
             ..Default::default()
         };
@@ -751,6 +757,10 @@ mod tests {
         other.restabilise = Some(true);
         assert!(!s.same_except_frames(&other));
         other.restabilise = Some(false);
+        // ...nor with another glitch threshold.
+        other.glitch_mm = Some(0.0);
+        assert!(!s.same_except_frames(&other));
+        other.glitch_mm = Some(8.0);
         other.neutral_frame = Some(1002.0);
         assert!(!s.same_except_frames(&other));
     }

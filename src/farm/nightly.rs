@@ -96,6 +96,10 @@ pub fn shot_change(
     if shot.anchors.is_some() && !same(settings.anchor_width_mm, solve.anchor_width_mm()) {
         reasons.push("anchor width".into());
     }
+    // A layer from before tracking glitches were left out records no threshold.
+    if !same(settings.glitch_mm, solve.glitch_mm()) {
+        reasons.push("glitch threshold".into());
+    }
     if seq.method == SolveMethod::Learned {
         reasons.extend(refinement_changes(settings, &solve));
     } else if settings.other.get("priors") != solve.priors_described().as_ref() {

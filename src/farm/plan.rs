@@ -197,6 +197,9 @@ fn solve_args(seq: &Sequence, shot: &ShotEntry, chunk_dir: &Path) -> Vec<Arg> {
     if settings.restabilise == Some(false) {
         solve.push(t("--no-restabilise"));
     }
+    if let Some(g) = settings.glitch_mm {
+        solve.extend([t("--glitch-mm"), t(g.to_string())]);
+    }
     if let Some(priors) = &settings.priors {
         solve.extend([t("--priors"), p(priors)]);
     }

@@ -9,6 +9,7 @@ use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
 use crate::base::frames::FrameRange;
+use crate::solve::glitches::DEFAULT_GLITCH_MM;
 use crate::solve::priors::PriorsSpec;
 use crate::solve::refine::{
     ChannelFactor, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
@@ -104,6 +105,8 @@ pub struct SolveSettings {
     pub anchor_hold_ms: Option<f64>,
     /// Kernel width of local anchors, mm.
     pub anchor_width_mm: Option<f64>,
+    /// The tracking-glitch threshold, mm (`--glitch-mm`; 0: off; both methods).
+    pub glitch_mm: Option<f64>,
     /// The matching solve's priors file (`--priors`; `solve::priors`).
     pub priors: Option<PathBuf>,
     /// Its priors, read once by [`Sequence::read`].
@@ -128,6 +131,7 @@ impl SolveSettings {
             restabilise: self.restabilise.or(base.restabilise),
             anchor_hold_ms: self.anchor_hold_ms.or(base.anchor_hold_ms),
             anchor_width_mm: self.anchor_width_mm.or(base.anchor_width_mm),
+            glitch_mm: self.glitch_mm.or(base.glitch_mm),
             priors,
             priors_spec,
         }
@@ -141,6 +145,11 @@ impl SolveSettings {
     /// The kernel width of local anchors, mm.
     pub fn anchor_width_mm(&self) -> f64 {
         self.anchor_width_mm.unwrap_or(DEFAULT_ANCHOR_WIDTH_MM)
+    }
+
+    /// The tracking-glitch threshold, mm (0: off).
+    pub fn glitch_mm(&self) -> f64 {
+        self.glitch_mm.unwrap_or(DEFAULT_GLITCH_MM)
     }
 
     /// The learned solve's temporal time scale, ms.
@@ -204,6 +213,7 @@ impl SolveSettings {
                 Setting::AnchorWidthMm,
                 self.anchor_width_mm,
             ),
+            ("glitch_mm", Setting::GlitchMm, self.glitch_mm),
         ] {
             if let Some(v) = value {
                 setting.check(&format!("{table} {key}"), v)?;

@@ -10,10 +10,13 @@ use serde::Serialize;
 use super::{mean, same_file};
 use crate::base::frames::FrameRange;
 use crate::base::names::NamePatterns;
+use crate::capture::AlignedTrack;
 use crate::layers;
 use crate::provenance::{self, Role, Stage};
 use crate::rig::animation::{self, WeightAnimation};
 use crate::solve::finetune::{finetune, FinetuneSpec};
+use crate::solve::glitches;
+use crate::solve::matching::MatchingSolver;
 use crate::solve::shot::{read_shot, PreparedShot, ShotInputs, ShotOptions};
 use crate::solve::stabilise;
 
@@ -124,6 +127,9 @@ fn chosen_frames(
 
 /// Fine-tunes a solve layer on a shot and writes the result (`fdls finetune`).
 pub fn run(req: &FinetuneRequest) -> Result<FinetuneOutcome> {
+    if !(req.smoothness.is_finite() && req.smoothness >= 0.0) {
+        bail!("--smoothness must be a number >= 0");
+    }
     if same_file(&req.out, &req.solve) {
         bail!(
             "{}: --out is the --solve layer; fine-tuning writes a new layer over it",
@@ -178,6 +184,7 @@ pub fn run(req: &FinetuneRequest) -> Result<FinetuneOutcome> {
             s.channels = Some(chosen(&channels, &names));
             s.markers = Some(chosen(&markers, &prep.markers.names));
             s.smoothness = Some(req.smoothness);
+            s.glitch_mm = Some(req.opts.glitch_mm());
             s.frames = range.as_ref().map(|r| r.text.clone());
         });
     layers::write_weight_layer(&req.out, &animation, prep.meta, &provenance)?;
@@ -198,6 +205,39 @@ pub fn run(req: &FinetuneRequest) -> Result<FinetuneOutcome> {
         rmse_after_mm: mean(pairs.iter().map(|p| p.1)),
         raised_frames: pairs.iter().filter(|(b, a)| a > b).count(),
     })
+}
+
+/// `track` with its tracking glitches left out, judged as the matching
+/// solve judges them: against the solve being fine-tuned, and frames
+/// solved again without a suspect by a matching solve. Named in warnings.
+fn without_glitches(
+    prep: &PreparedShot,
+    mut track: AlignedTrack,
+    start: &[Vec<f64>],
+    threshold_mm: f64,
+) -> AlignedTrack {
+    let solver = MatchingSolver::new(&prep.marker_puppet);
+    let mut w = start.to_vec();
+    let found = glitches::reject(
+        &prep.marker_puppet,
+        (&mut track.x, &mut w),
+        (prep.mm_per_unit(), threshold_mm),
+        |x, idx| {
+            Ok::<_, std::convert::Infallible>(
+                idx.iter()
+                    .map(|&i| solver.solve_frame(0.0, &x[i], &start[i]).weights)
+                    .collect(),
+            )
+        },
+        |w: &Vec<f64>| w.as_slice(),
+    );
+    let found = match found {
+        Ok(found) => found.glitches,
+        Err(never) => match never {},
+    };
+    let named = glitches::by_marker(&found, &prep.markers.names, &track.frames);
+    glitches::log(&named, threshold_mm);
+    track
 }
 
 type FitStats = (Vec<Option<f64>>, Vec<Option<f64>>, f64, u64);
@@ -236,6 +276,7 @@ fn fit(
         }
         None => track,
     };
+    let track = without_glitches(prep, track, &start, req.opts.glitch_mm());
     let t = Instant::now();
     let out = finetune(
         &prep.marker_puppet,

@@ -91,8 +91,9 @@ pub fn check_alignment(opts: &ShotOptions) -> Result<()> {
 
 /// The alignment for a later stage on `solve_layer` (fine-tuning, reports):
 /// what `opts` gives, and for what it leaves out (the alignment: anchors,
-/// calibration take or neutral frame; stabilisation; the track's up axis),
-/// what the layer recorded, so the later stage sees the markers the solve saw.
+/// calibration take or neutral frame; stabilisation; the track's up axis;
+/// the tracking-glitch threshold), what the layer recorded, so the later
+/// stage sees the markers the solve saw.
 pub fn alignment_like(opts: ShotOptions, solve_layer: &Path) -> Result<ShotOptions> {
     check_alignment(&opts)?;
     let Some(rec) = recorded_alignment(solve_layer)? else {
@@ -106,6 +107,7 @@ pub fn alignment_like(opts: ShotOptions, solve_layer: &Path) -> Result<ShotOptio
         stabilise: opts.stabilise.or(rec.stabilise.clone()),
         exclude_markers: opts.exclude_markers.or(rec.exclude_markers.clone()),
         shot_up_axis: opts.shot_up_axis.or(rec.shot_up_axis),
+        glitch_mm: opts.glitch_mm.or(rec.glitch_mm),
         ..if given {
             ShotOptions {
                 anchors: opts.anchors,

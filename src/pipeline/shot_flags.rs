@@ -98,8 +98,19 @@ impl AlignFlags {
                 rigid_markers: self.rigid_markers.clone(),
             }),
             shot_up_axis: self.shot_up_axis.map(Axis::up),
+            glitch_mm: None,
         }
     }
+}
+
+/// The options `align` gives on `frames`, with a tracking-glitch threshold
+/// (`--glitch-mm`; None: the default), refused where it is no such threshold.
+pub fn shot_options(
+    align: &AlignFlags,
+    frames: Option<FrameRange>,
+    glitch_mm: Option<f64>,
+) -> anyhow::Result<ShotOptions> {
+    align.options(frames).with_glitch_mm(glitch_mm)
 }
 
 /// The flags of `fdls track stabilise` (the rig aside).

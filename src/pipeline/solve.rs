@@ -19,6 +19,7 @@ use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
 use crate::report;
 use crate::rig::animation::WeightAnimation;
+use crate::solve::glitches::{self, Glitch, GlitchedMarker};
 use crate::solve::learned::{jaw_override, predict_track, predict_weights, Fill};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
@@ -267,6 +268,8 @@ pub struct ShotSolve {
     pub provenance: Provenance,
     /// Time spent solving (not reading or writing).
     pub solve_time: Duration,
+    /// The tracking glitches left out, per marker.
+    pub glitches: Vec<GlitchedMarker>,
 }
 
 /// What `fdls solve` did.
@@ -286,6 +289,8 @@ pub struct SolveOutcome {
     pub frames_per_second: f64,
     /// RMS marker residual over all frames, after alignment, mm.
     pub marker_rmse_mm: f64,
+    /// The tracking glitches left out (`--glitch-mm`), per marker.
+    pub glitches: Vec<GlitchedMarker>,
 }
 
 impl std::fmt::Display for SolveOutcome {
@@ -366,6 +371,7 @@ pub fn run(req: &SolveRequest) -> Result<SolveOutcome> {
         seconds: secs,
         frames_per_second: n as f64 / secs.max(1e-9),
         marker_rmse_mm: report::marker_rmse(&solved.frames) * solved.prep.mm_per_unit(),
+        glitches: solved.glitches,
     })
 }
 
@@ -407,6 +413,13 @@ fn solve_matching(req: &SolveRequest, priors: &PriorsSpec, source: &str) -> Resu
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    let mm = prep.mm_per_unit();
+    let glitches = matching_without_glitches(
+        &mut prep.track,
+        &solver,
+        &mut frames,
+        (mm, req.opts.glitch_mm()),
+    );
     if let Some(stab) = &req.opts.stabilise {
         let (refitted, track, correction) =
             head_refits(&prep, stab, frames, |track| solver.solve_track(track, None))?;
@@ -422,11 +435,49 @@ fn solve_matching(req: &SolveRequest, priors: &PriorsSpec, source: &str) -> Resu
     }
     let provenance = prep.provenance.clone().with(|s| {
         s.method = Some(Method::Qp);
+        s.glitch_mm = Some(req.opts.glitch_mm());
         if !priors.is_empty() {
             s.other.insert("priors".into(), priors.describe());
         }
     });
-    finish(prep, frames, solve_time, provenance)
+    let glitches = glitches::by_marker(&glitches, &prep.markers.names, &prep.track.frames);
+    glitches::log(&glitches, req.opts.glitch_mm());
+    finish(prep, (frames, glitches), solve_time, provenance)
+}
+
+/// Leaves the matching solve's tracking glitches out of the track and
+/// solves their frames again.
+fn matching_without_glitches(
+    track: &mut AlignedTrack,
+    solver: &MatchingSolver,
+    frames: &mut [FrameSolve],
+    (mm, threshold_mm): (f64, f64),
+) -> Vec<Glitch> {
+    let mut w: Vec<Vec<f64>> = frames.iter().map(|f| f.weights.clone()).collect();
+    let times = &track.frames;
+    let warm = &w.clone();
+    let found = glitches::reject(
+        solver.markers(),
+        (&mut track.x, &mut w),
+        (mm, threshold_mm),
+        |x, idx| {
+            use rayon::prelude::*;
+            Ok::<_, std::convert::Infallible>(
+                idx.par_iter()
+                    .map(|&i| solver.solve_frame(times[i], &x[i], &warm[i]))
+                    .collect(),
+            )
+        },
+        |f: &FrameSolve| f.weights.as_slice(),
+    );
+    let found = match found {
+        Ok(found) => found,
+        Err(never) => match never {},
+    };
+    for (i, f) in found.solves {
+        frames[i] = f;
+    }
+    found.glitches
 }
 
 /// Rounds of head re-stabilisation for a stabilised world-space track: the
@@ -480,6 +531,19 @@ fn prepare_learned(req: &SolveRequest) -> Result<(PreparedShot, Option<FrameRang
     Ok((prepare(&req.inputs, &opts, Stage::Solve)?, range))
 }
 
+/// Says how many marker positions of the frames `want` are occluded.
+fn log_occluded(track: &AlignedTrack, want: &[usize]) {
+    let occluded: usize = want
+        .iter()
+        .map(|&i| track.x[i].iter().filter(|p| p.is_none()).count())
+        .sum();
+    if occluded > 0 {
+        log::info!(
+            "{occluded} occluded marker position(s) imputed from the puppet before the forward pass"
+        );
+    }
+}
+
 /// [`solve_learned`] of a prepared shot.
 fn solve_prepared(
     req: &SolveRequest,
@@ -514,36 +578,34 @@ fn solve_prepared(
         None => (0..prep.track.frames.len()).collect(),
     };
     let refine = refinement.enabled && !*jaw_only;
-    let occluded: usize = want
-        .iter()
-        .map(|&i| prep.track.x[i].iter().filter(|p| p.is_none()).count())
-        .sum();
-    if occluded > 0 {
-        log::info!(
-            "{occluded} occluded marker position(s) imputed from the puppet before the forward pass"
-        );
-    }
+    log_occluded(&prep.track, &want);
     let t = Instant::now();
-    let frames = if refine {
+    let glitch_mm = req.opts.glitch_mm();
+    let (frames, glitched) = if refine {
         refined_frames(
             &prep,
             (model, noise_scale),
             (jaw.as_deref(), req.export_problem.as_deref()),
-            refinement,
+            (refinement, glitch_mm),
             &want,
         )?
     } else {
         let track = prep.track.select_indices(&want);
         let rows = jaw_rows(jaw.as_deref(), model, &track.frames, &prep)?;
-        predict_track(
+        let frames = predict_track(
             &prep.marker_puppet,
             &track,
             model,
             (rows.as_deref(), *jaw_only),
             noise_scale,
-        )?
+        )?;
+        // The networks alone read the track as given: glitches are found
+        // against the refinement.
+        (frames, Vec::new())
     };
     let solve_time = t.elapsed();
+    let glitched = glitches::by_marker(&glitched, &prep.markers.names, &prep.track.frames);
+    glitches::log(&glitched, glitch_mm);
     prep.keep_frames(&want);
     let method = if *jaw_only {
         Method::LearnedJawOnly
@@ -568,13 +630,16 @@ fn solve_prepared(
             if !*jaw_only {
                 record_refinement(s, refine, refinement);
             }
+            if refine {
+                s.glitch_mm = Some(glitch_mm);
+            }
         })
         .input(Role::Model, &manifest, &provenance::file_hash(&manifest)?)
         .input(Role::ModelWeights, &weights, &weights_hash);
     if let Some(j) = jaw {
         provenance = provenance.input(Role::Jaw, j, &provenance::file_hash(j)?);
     }
-    finish(prep, frames, solve_time, provenance)
+    finish(prep, (frames, glitched), solve_time, provenance)
 }
 
 fn record_refinement(s: &mut crate::provenance::Settings, refine: bool, r: &Refinement) {
@@ -694,6 +759,15 @@ fn timed<T>(total: &mut f64, f: impl FnOnce() -> T) -> T {
     out
 }
 
+/// A block's solve: weights and the markers they were fitted to on every
+/// frame of its window, and the tracking glitches left out (frames as
+/// indices of the window).
+struct BlockSolve {
+    weights: Vec<Vec<f64>>,
+    track: AlignedTrack,
+    glitches: Vec<Glitch>,
+}
+
 /// What every block of a refined solve shares.
 struct Refiner<'a> {
     prep: &'a PreparedShot,
@@ -712,6 +786,8 @@ struct Refiner<'a> {
     export: Option<std::sync::Mutex<Vec<serde_json::Value>>>,
     /// The shot's jitter over the model's noise model, for a noise-conditioned model.
     noise_scale: f64,
+    /// The tracking-glitch threshold, mm (0: off).
+    glitch_mm: f64,
 }
 
 impl Refiner<'_> {
@@ -746,6 +822,7 @@ impl Refiner<'_> {
             restabiliser: Restabiliser::new(&prep.marker_puppet, prep.mm_per_unit()),
             export: None,
             noise_scale,
+            glitch_mm: glitches::DEFAULT_GLITCH_MM,
         })
     }
 
@@ -848,10 +925,7 @@ impl Refiner<'_> {
     /// poses, then the networks again on the corrected markers; the
     /// per-frame refinement; then the temporal solve. Returns the weights
     /// and the markers they were fitted to, on every frame of the window.
-    fn block(
-        &self,
-        window: std::ops::Range<usize>,
-    ) -> Result<(Vec<Vec<f64>>, crate::capture::AlignedTrack)> {
+    fn block(&self, window: std::ops::Range<usize>) -> Result<BlockSolve> {
         // A farm's cancel is honoured between blocks and between their stages.
         use crate::base::cancel::check_interrupted;
         check_interrupted()?;
@@ -861,7 +935,7 @@ impl Refiner<'_> {
         let (lo, hi) = bounds(self.data.channels(), &self.jaw_idx, &rows, idx.len());
         let mut stages = StageTimes::default();
         let fps = self.prep.meta.time_codes_per_second;
-        let (track, w_net) = if self.r.restabilise {
+        let (mut track, mut w_net) = if self.r.restabilise {
             self.restabilised(&original, &rows, fps, &mut stages)?
         } else {
             let w_net = timed(&mut stages.networks, || {
@@ -872,6 +946,8 @@ impl Refiner<'_> {
         let mut w = timed(&mut stages.refinement, || {
             refine_track(&self.data, &track.x, &w_net, &self.prior, (&lo, &hi))
         });
+        let glitched =
+            self.without_glitches(&mut track, (&mut w_net, &mut w), &rows, (&lo, &hi))?;
         log::debug!(
             "block of {} frames: networks {:.3} s, per-frame refinement {:.3} s, re-stabilisation {:.3} s",
             idx.len(),
@@ -926,7 +1002,56 @@ impl Refiner<'_> {
             (&per_frame, &w),
             (lambda, delta, &event_weights),
         );
-        Ok((w, track))
+        Ok(BlockSolve {
+            weights: w,
+            track,
+            glitches: glitched,
+        })
+    }
+
+    /// Leaves a block's tracking glitches (found against the per-frame
+    /// refinement) out of its track, and reads their frames again: the
+    /// networks, with the markers left out filled by a matching solve, then
+    /// the refinement.
+    fn without_glitches(
+        &self,
+        track: &mut AlignedTrack,
+        (w_net, w): (&mut [Vec<f64>], &mut [Vec<f64>]),
+        rows: &JawRows,
+        (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
+    ) -> Result<Vec<Glitch>> {
+        let times = &track.frames;
+        let found = glitches::reject(
+            &self.prep.marker_puppet,
+            (&mut track.x, w),
+            (self.prep.mm_per_unit(), self.glitch_mm),
+            |x, idx| -> Result<Vec<(Vec<f64>, Vec<f64>)>> {
+                let pick = |rows: &[Vec<f64>]| -> Vec<Vec<f64>> {
+                    idx.iter().map(|&i| rows[i].clone()).collect()
+                };
+                let sub = AlignedTrack {
+                    frames: idx.iter().map(|&i| times[i]).collect(),
+                    x: idx.iter().map(|&i| x[i].clone()).collect(),
+                };
+                let sub_rows = rows
+                    .as_ref()
+                    .map(|r| idx.iter().map(|&i| r[i].clone()).collect());
+                let net = self.networks(&sub, &sub_rows, Fill::MatchingSolve)?;
+                let refined = refine_track(
+                    &self.data,
+                    &sub.x,
+                    &net,
+                    &self.prior,
+                    (&pick(lo), &pick(hi)),
+                );
+                Ok(net.into_iter().zip(refined).collect())
+            },
+            |(_, refined): &(Vec<f64>, Vec<f64>)| refined.as_slice(),
+        )?;
+        for (i, (net, _)) in found.solves {
+            w_net[i] = net;
+        }
+        Ok(found.glitches)
     }
 }
 
@@ -969,10 +1094,11 @@ fn refined_frames(
     prep: &PreparedShot,
     (model, noise_scale): (&Model, f64),
     (jaw, export): (Option<&std::path::Path>, Option<&std::path::Path>),
-    r: &Refinement,
+    (r, glitch_mm): (&Refinement, f64),
     want: &[usize],
-) -> Result<Vec<FrameSolve>> {
+) -> Result<(Vec<FrameSolve>, Vec<Glitch>)> {
     let mut refiner = Refiner::new(prep, (model, noise_scale), jaw, r)?;
+    refiner.glitch_mm = glitch_mm;
     if export.is_some() {
         refiner.export = Some(Default::default());
     }
@@ -984,12 +1110,24 @@ fn refined_frames(
         .par_iter()
         .map(|b| refiner.block(b.window.clone()))
         .collect::<Result<_>>()?;
-    for (b, (w, track)) in blocks.iter().zip(results) {
-        for ((i, w), x) in b.window.clone().zip(w).zip(track.x) {
+    // A glitch is reported by the block that keeps its frame, on a frame asked for.
+    let mut glitched = Vec::new();
+    for (b, solve) in blocks.iter().zip(results) {
+        for ((i, w), x) in b.window.clone().zip(solve.weights).zip(solve.track.x) {
             if b.own.contains(&i) {
                 solved.insert(i, (w, x));
             }
         }
+        glitched.extend(
+            solve
+                .glitches
+                .into_iter()
+                .map(|g| Glitch {
+                    frame: b.window.start + g.frame,
+                    ..g
+                })
+                .filter(|g| b.own.contains(&g.frame) && want.contains(&g.frame)),
+        );
     }
     if let (Some(path), Some(blocks)) = (export, refiner.export) {
         // Blocks were solved in parallel: written in frame order.
@@ -1020,7 +1158,7 @@ fn refined_frames(
         })
         .collect();
     // Each frame's residual evaluates the puppet: in parallel (2 ms serial on sh060).
-    Ok(frames
+    let frames = frames
         .into_par_iter()
         .map(|(i, (w, x))| FrameSolve {
             frame: prep.track.frames[i],
@@ -1028,12 +1166,13 @@ fn refined_frames(
             markers_used: x.iter().filter(|p| p.is_some()).count(),
             weights: w,
         })
-        .collect())
+        .collect();
+    Ok((frames, glitched))
 }
 
 fn finish(
     prep: PreparedShot,
-    frames: Vec<FrameSolve>,
+    (frames, glitches): (Vec<FrameSolve>, Vec<GlitchedMarker>),
     solve_time: Duration,
     provenance: Provenance,
 ) -> Result<ShotSolve> {
@@ -1049,6 +1188,7 @@ fn finish(
         prep,
         provenance,
         solve_time,
+        glitches,
     })
 }
 

@@ -41,6 +41,11 @@ impl<'a> MatchingSolver<'a> {
         }
     }
 
+    /// The puppet at the markers it solves for.
+    pub fn markers(&self) -> &Puppet {
+        self.markers
+    }
+
     /// The linear basis B of Eq. 2 at the markers, rows x0 y0 z0 x1 ...
     pub fn basis(&self) -> &DMatrix<f64> {
         self.data.basis()

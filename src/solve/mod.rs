@@ -5,11 +5,14 @@
 //! - [`matching`]: the classic per-frame matching solve (Eq. 2), exact box QP
 //!   on the linear model, refined on the true g(w) for nonlinear puppets.
 //! - [`boxqp`]: the bounded least-squares kernel both use.
+//! - [`glitches`]: tracking glitches found from a frame's own solve, left
+//!   out of that frame, and the frame solved again.
 //! - [`settings`]: the numeric settings and the values each takes.
 
 pub mod align;
 pub mod boxqp;
 pub mod finetune;
+pub mod glitches;
 pub mod learned;
 pub mod matching;
 pub mod priors;

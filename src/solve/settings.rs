@@ -17,6 +17,8 @@ pub enum Setting {
     AnchorHoldMs,
     /// Kernel width of local anchors, mm.
     AnchorWidthMm,
+    /// The tracking-glitch threshold, mm (0: off).
+    GlitchMm,
 }
 
 impl Setting {
@@ -41,6 +43,10 @@ impl Setting {
             Setting::AnchorWidthMm => (
                 within(f64::MAX) && v > 0.0,
                 "must be a positive number of millimetres",
+            ),
+            Setting::GlitchMm => (
+                within(1000.0),
+                "must be 0 (off) or a number of millimetres up to 1000",
             ),
         };
         (!ok).then_some(must)
@@ -70,6 +76,9 @@ mod tests {
         assert!(Setting::AnchorHoldMs.refuses(-1.0).is_some());
         assert!(Setting::AnchorWidthMm.refuses(0.0).is_some());
         assert!(Setting::AnchorWidthMm.refuses(f64::INFINITY).is_some());
+        assert_eq!(Setting::GlitchMm.refuses(0.0), None);
+        assert!(Setting::GlitchMm.refuses(-1.0).is_some());
+        assert!(Setting::GlitchMm.refuses(f64::NAN).is_some());
         let e = Setting::SmoothMs.check("--smooth-ms", -5.0).unwrap_err();
         assert_eq!(
             e.to_string(),

@@ -80,6 +80,10 @@ pub struct ShotOptions {
     pub calibration: Option<Calibration>,
     /// The up axis of a C3D, TRC or Alembic track (`--shot-up-axis`).
     pub shot_up_axis: Option<UpAxis>,
+    /// Residual, mm, beyond which a marker is a tracking glitch on its frame
+    /// and left out of it (`--glitch-mm`; 0: off). None:
+    /// [`glitches::DEFAULT_GLITCH_MM`](super::glitches::DEFAULT_GLITCH_MM).
+    pub glitch_mm: Option<f64>,
 }
 
 /// Rigid head stabilisation of a world-space track.
@@ -124,6 +128,21 @@ impl ShotOptions {
     /// How far either side of an anchor frame its pose is averaged, ms.
     pub fn anchor_hold_ms(&self) -> f64 {
         self.anchor_hold_ms.unwrap_or(DEFAULT_ANCHOR_HOLD_MS)
+    }
+
+    /// These options with the tracking-glitch threshold `--glitch-mm` gave
+    /// (None: as they are), refused where it is no such threshold.
+    pub fn with_glitch_mm(mut self, mm: Option<f64>) -> Result<ShotOptions> {
+        if let Some(mm) = mm {
+            super::settings::Setting::GlitchMm.check("--glitch-mm", mm)?;
+            self.glitch_mm = Some(mm);
+        }
+        Ok(self)
+    }
+
+    /// The tracking-glitch threshold, mm (0: off).
+    pub fn glitch_mm(&self) -> f64 {
+        self.glitch_mm.unwrap_or(super::glitches::DEFAULT_GLITCH_MM)
     }
 
     /// The files the options read: the anchor layer and the calibration take.
@@ -623,6 +642,7 @@ pub fn recorded_alignment(layer: &Path) -> Result<Option<ShotOptions>> {
             Some("Z") => Some(UpAxis::Z),
             _ => None,
         },
+        glitch_mm: settings.glitch_mm,
         ..Default::default()
     };
     let any = opts.anchors.is_some()
@@ -630,7 +650,8 @@ pub fn recorded_alignment(layer: &Path) -> Result<Option<ShotOptions>> {
         || opts.calibration.is_some()
         || opts.stabilise.is_some()
         || opts.exclude_markers.is_some()
-        || opts.shot_up_axis.is_some();
+        || opts.shot_up_axis.is_some()
+        || opts.glitch_mm.is_some();
     Ok(any.then_some(opts))
 }
 

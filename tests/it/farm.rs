@@ -303,12 +303,11 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         s(&out.join("sh010/sh010.usda")),
         "anchorHoldMs",
     ]);
-    // And one that smoothed every channel alike (from before `--channel-smooth`).
-    usdref(&[
-        "drop-setting",
-        s(&out.join("sh020/sh020.usda")),
-        "channelSmooth",
-    ]);
+    // And one that smoothed every channel alike (from before
+    // `--channel-smooth`) and left no tracking glitch out (from before `--glitch-mm`).
+    for key in ["channelSmooth", "glitchMm"] {
+        usdref(&["drop-setting", s(&out.join("sh020/sh020.usda")), key]);
+    }
     let older = dir.path().join("older");
     let err = bundle_ok(&d.join("sequence.toml"), &older, Some(&job));
     assert!(
@@ -316,7 +315,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         "{err}"
     );
     assert!(
-        err.contains("sh020: re-solve (changed: channel smoothing)"),
+        err.contains("sh020: re-solve (changed: glitch threshold, channel smoothing)"),
         "{err}"
     );
     // Solve settings in the manifest reach the tasks, and a changed one
@@ -324,7 +323,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     // and its own [shot.solve] that shot.
     let manifest = std::fs::read_to_string(d.join("sequence.toml")).unwrap();
     let tuned = format!(
-        "{}\n[solve]\nsmooth_ms = 120\nchannel_prior = \"eyeBlink*=5\"\nchannel_smooth = \"eyeBlink*=0.5\"\n",
+        "{}\n[solve]\nsmooth_ms = 120\nchannel_prior = \"eyeBlink*=5\"\nchannel_smooth = \"eyeBlink*=0.5\"\nglitch_mm = 5\n",
         manifest
             .replace(
                 "anchors = \"shot/anchors_sh020.usda\"",
@@ -341,13 +340,13 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     // (sh010's layer lost its hold above, so it is stale on that count too.)
     assert!(
         err.contains(
-            "sh010: re-solve (changed: anchor averaging, smoothing, channel prior, channel smoothing)"
+            "sh010: re-solve (changed: anchor averaging, glitch threshold, smoothing, channel prior, channel smoothing)"
         ),
         "{err}"
     );
     assert!(
         err.contains(
-            "sh020: re-solve (changed: anchor averaging, smoothing, channel prior, channel smoothing)"
+            "sh020: re-solve (changed: anchor averaging, glitch threshold, smoothing, channel prior, channel smoothing)"
         ),
         "{err}"
     );
@@ -377,6 +376,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         has(&solve20, ["--channel-smooth", "eyeBlink*=0.5"]),
         "{solve20:?}"
     );
+    assert!(has(&solve20, ["--glitch-mm", "5"]), "{solve20:?}");
     // sh010's own table is over [solve]'s, key by key.
     let solve10 = args_of("Solve-sh010");
     assert!(has(&solve10, ["--smooth-ms", "300"]), "{solve10:?}");
@@ -414,6 +414,8 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
             "eyeBlink*=5",
             "--channel-smooth",
             "eyeBlink*=0.5",
+            "--glitch-mm",
+            "5",
         ],
         &direct,
     );
@@ -649,6 +651,10 @@ fn bad_sequence_manifests_are_refused_with_the_file_named() {
         (
             format!("{good}\n[solve]\nchannel_prior = \"eyeBlink*\"\n"),
             "expected CHANNELS=FACTOR",
+        ),
+        (
+            format!("{good}\n[solve]\nglitch_mm = -1\n"),
+            "[solve] glitch_mm must be 0 (off) or a number of millimetres up to 1000",
         ),
         (
             format!("{good}\n[solve]\nchannel_prior = \"eyeBlnk*=5\"\n"),

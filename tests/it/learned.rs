@@ -974,3 +974,39 @@ fn a_noise_conditioned_model_reads_a_noisier_shot_without_retraining() {
     let clean = solve(&cond, &shot);
     assert!(clean.contains("read it as 1.0x"), "{clean}");
 }
+
+#[test]
+fn the_learned_solve_leaves_a_tracking_glitch_out_and_a_chunk_finds_it_too() {
+    use crate::solve_cli::{glitches_of, outcome_and_log, popped_sample_shot};
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let m = train_sample(d, "m");
+    let popped = popped_sample_shot(d);
+    let clean = d.join("clean.usda");
+    sample_learned_solve(&m, &d.join("shot/markers.usda"), &[], &clean);
+    let run = |out: &str, flags: &[&str]| {
+        let out = d.join(out);
+        outcome_and_log(&learned_solve_args(&m, &popped, "1001", &out, flags))
+    };
+    let (on, _) = run("on.usda", &[]);
+    let want = vec![("lipL_01".to_string(), vec![1041.0, 1042.0, 1043.0])];
+    assert_eq!(glitches_of(&on), want);
+    let (off, _) = run("off.usda", &["--glitch-mm", "0"]);
+    assert!(glitches_of(&off).is_empty());
+    let off_by = |layer: &str| compare(&d.join(layer), &clean)["max_abs"].as_f64().unwrap();
+    let (with, without) = (off_by("on.usda"), off_by("off.usda"));
+    assert!(
+        with < 0.05 && without > 0.2,
+        "max |w - clean| {with} against {without}"
+    );
+    // A farm chunk around the glitch finds it and solves its frames as the
+    // whole shot does.
+    let (chunk, _) = run("chunk.usda", &["--frames", "1040-1044"]);
+    assert_eq!(glitches_of(&chunk), want);
+    let frames = "1040,1041,1042,1043,1044";
+    assert_eq!(
+        weights(&d.join("chunk.usda"), frames).1,
+        weights(&d.join("on.usda"), frames).1
+    );
+}

@@ -759,3 +759,137 @@ fn compare_names_the_worst_channels_and_which_way_they_err() {
         "{text}"
     );
 }
+
+/// The sample's shot with lipL_01 jumped 13 mm to the neighbouring dot on
+/// 1041-1043 (usd-core), in `d`.
+pub(crate) fn popped_sample_shot(d: &Path) -> std::path::PathBuf {
+    let popped = d.join("popped.usda");
+    usdref(&[
+        "transform-shot",
+        s(&d.join("shot/markers.usda")),
+        s(&popped),
+        "pop:lipL_01",
+    ]);
+    popped
+}
+
+/// `fdls --json` of `args`: its outcome and stderr, asserting success.
+pub(crate) fn outcome_and_log(args: &[&str]) -> (serde_json::Value, String) {
+    let mut all = vec!["--json"];
+    all.extend_from_slice(args);
+    let o = fdls(&all);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "failed:\n{err}");
+    (json(&String::from_utf8_lossy(&o.stdout)), err)
+}
+
+/// The glitches an outcome lists: (marker, frames).
+pub(crate) fn glitches_of(outcome: &serde_json::Value) -> Vec<(String, Vec<f64>)> {
+    outcome["glitches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| {
+            assert!(g["worst_mm"].as_f64().unwrap() > 10.0, "{g}");
+            (
+                g["marker"].as_str().unwrap().to_string(),
+                g["frames"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|f| f.as_f64().unwrap())
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_tracking_glitch_is_left_out_of_its_frames_and_named() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let popped = popped_sample_shot(d);
+    let (clean, _) = solve(
+        d,
+        &d.join("shot/markers.usda"),
+        "clean.usda",
+        &["--neutral-frame", "1001"],
+    );
+    let run = |out: &str, extra: &[&str]| {
+        let mut flags = vec!["--neutral-frame", "1001"];
+        flags.extend_from_slice(extra);
+        let args = qp_args(d, &popped, &d.join(out), &flags);
+        outcome_and_log(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let (on, log) = run("on.usda", &[]);
+    assert_eq!(
+        glitches_of(&on),
+        vec![("lipL_01".to_string(), vec![1041.0, 1042.0, 1043.0])]
+    );
+    assert!(
+        log.contains("tracking glitch: lipL_01 on 3 frame(s) (1041-1043), up to 1"),
+        "{log}"
+    );
+    let (off, _) = run("off.usda", &["--glitch-mm", "0"]);
+    assert!(glitches_of(&off).is_empty());
+    // The frames it touched solve as the clean shot's do; left in, the
+    // jump had bent the mouth channels.
+    let off_by = |layer: &str| compare(&d.join(layer), &clean)["max_abs"].as_f64().unwrap();
+    let (with, without) = (off_by("on.usda"), off_by("off.usda"));
+    assert!(
+        with < 0.1 && without > 0.3,
+        "max |w - clean| {with} against {without}"
+    );
+    // usd-core reads the threshold each layer recorded.
+    for (layer, mm) in [("on.usda", "8"), ("off.usda", "0")] {
+        let settings = json(&usdref(&["settings", s(&d.join(layer))]));
+        assert_eq!(settings["glitchMm"], mm, "{layer}: {settings}");
+    }
+    // Fine-tuning the mouth on the lips leaves the glitch out too (the
+    // threshold the solve recorded), and fits the clean shot's frames.
+    let finetune = |solve: &Path, shot: &Path, out: &str, extra: &[&str]| {
+        let out = d.join(out);
+        let (puppet, markers) = (d.join("puppet.usda"), d.join("markers_neutral.usda"));
+        let mut args = vec!["finetune", "--puppet", s(&puppet), "--markers", s(&markers)];
+        args.extend([
+            "--shot",
+            s(shot),
+            "--solve",
+            s(solve),
+            "--channels",
+            "mouth*",
+        ]);
+        args.extend(["--marker-set", "lip*", "--out", s(&out)]);
+        args.extend_from_slice(extra);
+        let o = fdls(&args);
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(o.status.success(), "finetune failed:\n{err}");
+        (out, err)
+    };
+    let (tuned_clean, _) = finetune(&clean, &d.join("shot/markers.usda"), "ft_clean.usda", &[]);
+    let (tuned, log) = finetune(&d.join("on.usda"), &popped, "ft_on.usda", &[]);
+    assert!(
+        log.contains("tracking glitch: lipL_01 on 3 frame(s) (1041-1043)"),
+        "{log}"
+    );
+    let (tuned_in, _) = finetune(
+        &d.join("on.usda"),
+        &popped,
+        "ft_off.usda",
+        &["--glitch-mm", "0"],
+    );
+    let off_tuned = |layer: &Path| compare(layer, &tuned_clean)["max_abs"].as_f64().unwrap();
+    let (with, without) = (off_tuned(&tuned), off_tuned(&tuned_in));
+    assert!(
+        with < 0.1 && without > 0.3,
+        "fine-tuned: {with} against {without}"
+    );
+    fdls_fails(
+        &qp_args(d, &popped, &d.join("bad.usda"), &["--glitch-mm=-1"])
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+        &["--glitch-mm must be 0 (off) or a number of millimetres up to 1000"],
+    );
+}

@@ -136,7 +136,9 @@ def transform_shot(src, dst, mode):
     down from the tenth sample on: a marker that came loose), `jitter:S`
     (Gaussian jitter of S units per coordinate added, seeded), `lost:NAMES`
     (the markers NAMES, comma-separated, or `*` for all, named but placed at
-    no sample: lost for the whole take)."""
+    no sample: lost for the whole take), `pop:NAME` (marker NAME 1.2 units
+    out in x and 0.5 up on the 41st to 43rd samples: a tracker that jumped
+    to the neighbouring dot for three frames)."""
     layer = Sdf.Layer.FindOrOpen(src)
     stage = Usd.Stage.Open(layer)
     pts_prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Points))
@@ -159,6 +161,7 @@ def transform_shot(src, dst, mode):
     na = p.GetPrim().CreateAttribute("markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform)
     na.Set(nm)
     slipped = nm.index(mode[5:]) if mode.startswith("slip:") else None
+    popped = nm.index(mode[4:]) if mode.startswith("pop:") else None
     lost = set()
     if mode.startswith("lost:"):
         lost = set(range(len(nm))) if mode[5:] == "*" else {nm.index(n) for n in mode[5:].split(",")}
@@ -180,6 +183,9 @@ def transform_shot(src, dst, mode):
             if mode.startswith("slip:") and i >= 10 and slipped in list(ids.Get(t)):
                 k = list(ids.Get(t)).index(slipped)
                 v[k] = Gf.Vec3f(v[k][0] + 0.3, v[k][1] - 0.3, v[k][2])
+            if popped is not None and 40 <= i < 43 and popped in list(ids.Get(t)):
+                k = list(ids.Get(t)).index(popped)
+                v[k] = Gf.Vec3f(v[k][0] + 1.2, v[k][1] + 0.5, v[k][2])
             if jitter:
                 v = [Gf.Vec3f(*(np.array(q) + rng.normal(0, jitter, 3)).tolist()) for q in v]
             i_t = list(ids.Get(t))

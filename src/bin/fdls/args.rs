@@ -4,13 +4,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use fdls::base::frames::FrameRange;
 use fdls::base::names::NamePatterns;
 use fdls::net::{device::ComputeDevice, Manifest};
-use fdls::pipeline::shot_flags::{AlignFlags, Axis, StabiliseFlags};
+use fdls::pipeline::shot_flags::{shot_options, AlignFlags, Axis, StabiliseFlags};
 use fdls::pipeline::{
     self, anchor, bundle, compare, finetune, merge, noise, qc, retarget, solve, stage, train,
 };
@@ -183,13 +183,15 @@ pub struct SolveArgs {
     /// --prior-weight, CHANNELS=FACTOR, e.g. 'eyeBlink*=5' [default: none].
     #[arg(long, value_name = "CHANNELS=FACTOR")]
     channel_prior: Option<solve::ChannelFactor>,
-    /// With --model: channels the temporal term smooths on another time
-    /// scale, as a factor on --smooth-ms: CHANNELS=FACTOR (in place of the
-    /// default), `none` (every channel alike), or `blinks` (the default: the
-    /// channels named *blink*, any case, at 0.67, as a blink is the face's
-    /// fastest motion).
+    /// With --model: channels the temporal term smooths on another time scale,
+    /// as a factor on --smooth-ms: CHANNELS=FACTOR (in place of the default),
+    /// `none` (every channel alike), or `blinks` (the default: the channels
+    /// named *blink*, any case, at 0.67, as a blink is the face's fastest motion).
     #[arg(long, value_name = "CHANNELS=FACTOR", default_value = "blinks")]
     channel_smooth: solve::ChannelSmoothing,
+    /// Distance (mm) past which a marker is a tracking glitch on a frame, left out of it; 0: off.
+    #[arg(long, default_value_t = fdls::solve::glitches::DEFAULT_GLITCH_MM)]
+    glitch_mm: f64,
     /// With --method qp: a priors file (TOML: l2, l1, symmetry, exclusive, multipliers, offsets).
     #[arg(long)]
     priors: Option<PathBuf>,
@@ -213,7 +215,7 @@ pub struct SolveArgs {
 impl SolveArgs {
     pub fn request(self) -> Result<solve::SolveRequest> {
         let (inputs, _) = self.rig.inputs(self.shot.clone())?;
-        let opts = self.align.options(self.frames.clone());
+        let opts = shot_options(&self.align, self.frames.clone(), Some(self.glitch_mm))?;
         pipeline::check_alignment(&opts)?;
         Ok(solve::SolveRequest {
             inputs,
@@ -263,6 +265,9 @@ pub struct FinetuneArgs {
     /// λ of the temporal smoothness term (mm² per squared weight step); 0 = off.
     #[arg(long, default_value_t = 0.0)]
     smoothness: f64,
+    /// As `fdls solve --glitch-mm` (default: what the solve recorded, else 8).
+    #[arg(long)]
+    glitch_mm: Option<f64>,
     /// The fine-tuned layer: complete arrays on every frame of --solve.
     #[arg(long)]
     out: PathBuf,
@@ -270,13 +275,11 @@ pub struct FinetuneArgs {
 
 impl FinetuneArgs {
     pub fn request(self) -> Result<finetune::FinetuneRequest> {
-        if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
-            bail!("--smoothness must be a number >= 0");
-        }
         let (inputs, manifest) = self.rig.inputs(self.shot.clone())?;
+        let opts = shot_options(&self.align, self.frames.clone(), self.glitch_mm)?;
         Ok(finetune::FinetuneRequest {
             inputs,
-            opts: pipeline::alignment_like(self.align.options(self.frames.clone()), &self.solve)?,
+            opts: pipeline::alignment_like(opts, &self.solve)?,
             solve: self.solve,
             channels: self.channels,
             markers: self.marker_set,
