@@ -225,15 +225,14 @@ pub fn log(glitched: &[GlitchedMarker], threshold_mm: f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::base::units::{StageUnits, UpAxis};
-    use crate::rig::{Channel, PuppetPaths, Shape};
+    use crate::rig::{Channel, Shape};
     use crate::solve::matching::MatchingSolver;
 
-    type Frame = Vec<Option<[f64; 3]>>;
+    type Frame = MarkerFrame;
 
-    /// A two-channel linear puppet on a 4 × 4 grid of markers 10 mm apart,
-    /// 1 unit = 1 mm: "lift" raises the top row 6 mm, "open" lowers the
-    /// bottom row 4 mm.
+    /// A two-channel linear puppet on a 4 × 4 grid of markers 10 units
+    /// apart, a unit read as 1 mm (the tests give `reject` 1 mm per unit):
+    /// "lift" raises the top row 6 mm, "open" lowers the bottom row 4 mm.
     fn puppet() -> Puppet {
         let rest: Vec<[f64; 3]> = (0..16)
             .map(|i| [(i % 4) as f64 * 10.0, (i / 4) as f64 * 10.0, 0.0])
@@ -251,24 +250,11 @@ mod tests {
                 inbetweens: Vec::new(),
             }],
         };
-        Puppet {
-            paths: PuppetPaths {
-                file: "test".into(),
-                skel_root: "/R".into(),
-                skeleton: None,
-                animation: None,
-                meshes: Vec::new(),
-            },
-            units: StageUnits {
-                meters_per_unit: 0.001,
-                up_axis: UpAxis::Y,
-            },
+        Puppet::for_tests(
             rest,
-            triangles: Vec::new(),
-            channels: vec![channel("lift", row(3, 6.0)), channel("open", row(0, -4.0))],
-            correctives: Vec::new(),
-            content_hash: String::new(),
-        }
+            Vec::new(),
+            vec![channel("lift", row(3, 6.0)), channel("open", row(0, -4.0))],
+        )
     }
 
     const TRUTH: [f64; 2] = [0.6, 0.3];

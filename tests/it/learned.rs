@@ -977,7 +977,9 @@ fn a_noise_conditioned_model_reads_a_noisier_shot_without_retraining() {
 
 #[test]
 fn the_learned_solve_leaves_a_tracking_glitch_out_and_a_chunk_finds_it_too() {
-    use crate::solve_cli::{glitches_of, outcome_and_log, popped_sample_shot};
+    use crate::solve_cli::{
+        closer_with_glitches_out, glitches_of, outcome_and_log, popped_sample_shot,
+    };
     let dir = tmp();
     let d = dir.path();
     sample(d);
@@ -994,12 +996,7 @@ fn the_learned_solve_leaves_a_tracking_glitch_out_and_a_chunk_finds_it_too() {
     assert_eq!(glitches_of(&on), want);
     let (off, _) = run("off.usda", &["--glitch-mm", "0"]);
     assert!(glitches_of(&off).is_empty());
-    let off_by = |layer: &str| compare(&d.join(layer), &clean)["max_abs"].as_f64().unwrap();
-    let (with, without) = (off_by("on.usda"), off_by("off.usda"));
-    assert!(
-        with < 0.05 && without > 0.2,
-        "max |w - clean| {with} against {without}"
-    );
+    closer_with_glitches_out(d, &clean, (0.05, 0.2));
     // A farm chunk around the glitch finds it and solves its frames as the
     // whole shot does.
     let (chunk, _) = run("chunk.usda", &["--frames", "1040-1044"]);

@@ -773,6 +773,17 @@ pub(crate) fn popped_sample_shot(d: &Path) -> std::path::PathBuf {
     popped
 }
 
+/// How far the layers `on` and `off` in `d` are from `clean` (the largest
+/// weight difference), asserting `on` within `within` and `off` beyond `beyond`.
+pub(crate) fn closer_with_glitches_out(d: &Path, clean: &Path, (within, beyond): (f64, f64)) {
+    let off_by = |layer: &str| compare(&d.join(layer), clean)["max_abs"].as_f64().unwrap();
+    let (with, without) = (off_by("on.usda"), off_by("off.usda"));
+    assert!(
+        with < within && without > beyond,
+        "max |w - clean| {with} against {without}"
+    );
+}
+
 /// `fdls --json` of `args`: its outcome and stderr, asserting success.
 pub(crate) fn outcome_and_log(args: &[&str]) -> (serde_json::Value, String) {
     let mut all = vec!["--json"];
@@ -835,12 +846,7 @@ fn a_tracking_glitch_is_left_out_of_its_frames_and_named() {
     assert!(glitches_of(&off).is_empty());
     // The frames it touched solve as the clean shot's do; left in, the
     // jump had bent the mouth channels.
-    let off_by = |layer: &str| compare(&d.join(layer), &clean)["max_abs"].as_f64().unwrap();
-    let (with, without) = (off_by("on.usda"), off_by("off.usda"));
-    assert!(
-        with < 0.1 && without > 0.3,
-        "max |w - clean| {with} against {without}"
-    );
+    closer_with_glitches_out(d, &clean, (0.1, 0.3));
     // usd-core reads the threshold each layer recorded.
     for (layer, mm) in [("on.usda", "8"), ("off.usda", "0")] {
         let settings = json(&usdref(&["settings", s(&d.join(layer))]));
