@@ -375,9 +375,31 @@ pub fn run(req: &SolveRequest) -> Result<SolveOutcome> {
     })
 }
 
+/// Refuses a tracking-glitch threshold other than the default on a learned
+/// solve that writes the networks alone, which would ignore it.
+fn check_glitch_threshold_applies(req: &SolveRequest) -> Result<()> {
+    let SolveMethod::Learned {
+        refinement,
+        jaw_only,
+        ..
+    } = &req.method
+    else {
+        return Ok(());
+    };
+    let changed = req.opts.glitch_mm().to_bits() != glitches::DEFAULT_GLITCH_MM.to_bits();
+    if changed && (*jaw_only || !refinement.enabled) {
+        let flag = if *jaw_only { "--jaw-only" } else { "--raw" };
+        anyhow::bail!(
+            "--glitch-mm judges glitches against the refinement, which {flag} leaves out (the networks alone read the track as given)"
+        );
+    }
+    Ok(())
+}
+
 /// Solves a shot in memory (no output written): what `run`, the demo and
 /// the benchmarks share.
 pub fn solve_shot(req: &SolveRequest) -> Result<ShotSolve> {
+    check_glitch_threshold_applies(req)?;
     match &req.method {
         SolveMethod::Qp { priors, source } => solve_matching(req, priors, source),
         SolveMethod::Learned { model, device, .. } => {

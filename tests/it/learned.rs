@@ -999,6 +999,16 @@ fn the_learned_solve_leaves_a_tracking_glitch_out_and_a_chunk_finds_it_too() {
     closer_with_glitches_out(d, &clean, (0.05, 0.2));
     // A farm chunk around the glitch finds it and solves its frames as the
     // whole shot does.
+    fdls_fails(
+        &learned_solve_args(
+            &m,
+            &popped,
+            "1001",
+            &d.join("raw.usda"),
+            &["--raw", "--glitch-mm", "5"],
+        ),
+        &["--glitch-mm judges glitches against the refinement, which --raw leaves out"],
+    );
     let (chunk, _) = run("chunk.usda", &["--frames", "1040-1044"]);
     assert_eq!(glitches_of(&chunk), want);
     let frames = "1040,1041,1042,1043,1044";
