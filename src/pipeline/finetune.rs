@@ -218,25 +218,9 @@ fn without_glitches(
 ) -> AlignedTrack {
     let solver = MatchingSolver::new(&prep.marker_puppet);
     let mut w = start.to_vec();
-    let found = glitches::reject(
-        &prep.marker_puppet,
-        (&mut track.x, &mut w),
-        (prep.mm_per_unit(), threshold_mm),
-        |x, idx| {
-            Ok::<_, std::convert::Infallible>(
-                idx.iter()
-                    .map(|&i| solver.solve_frame(0.0, &x[i], &start[i]).weights)
-                    .collect(),
-            )
-        },
-        |w: &Vec<f64>| w.as_slice(),
-    );
-    let found = match found {
-        Ok(found) => found.glitches,
-        Err(never) => match never {},
-    };
-    let named = glitches::by_marker(&found, &prep.markers.names, &track.frames);
-    glitches::log(&named, threshold_mm);
+    let units = (prep.mm_per_unit(), threshold_mm);
+    let found = glitches::reject_by_matching(&solver, (&mut track, &mut w), units).glitches;
+    glitches::warn(&found, (&prep.markers.names, &track.frames), threshold_mm);
     track
 }
 

@@ -435,13 +435,12 @@ fn solve_matching(req: &SolveRequest, priors: &PriorsSpec, source: &str) -> Resu
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    let mm = prep.mm_per_unit();
-    let glitches = matching_without_glitches(
-        &mut prep.track,
-        &solver,
-        &mut frames,
-        (mm, req.opts.glitch_mm()),
-    );
+    let mut w: Vec<Vec<f64>> = frames.iter().map(|f| f.weights.clone()).collect();
+    let units = (prep.mm_per_unit(), req.opts.glitch_mm());
+    let rejected = glitches::reject_by_matching(&solver, (&mut prep.track, &mut w), units);
+    for (i, f) in rejected.solves {
+        frames[i] = f;
+    }
     if let Some(stab) = &req.opts.stabilise {
         let (refitted, track, correction) =
             head_refits(&prep, stab, frames, |track| solver.solve_track(track, None))?;
@@ -462,44 +461,9 @@ fn solve_matching(req: &SolveRequest, priors: &PriorsSpec, source: &str) -> Resu
             s.other.insert("priors".into(), priors.describe());
         }
     });
-    let glitches = glitches::by_marker(&glitches, &prep.markers.names, &prep.track.frames);
-    glitches::log(&glitches, req.opts.glitch_mm());
+    let names = (&prep.markers.names[..], &prep.track.frames[..]);
+    let glitches = glitches::warn(&rejected.glitches, names, req.opts.glitch_mm());
     finish(prep, (frames, glitches), solve_time, provenance)
-}
-
-/// Leaves the matching solve's tracking glitches out of the track and
-/// solves their frames again.
-fn matching_without_glitches(
-    track: &mut AlignedTrack,
-    solver: &MatchingSolver,
-    frames: &mut [FrameSolve],
-    (mm, threshold_mm): (f64, f64),
-) -> Vec<Glitch> {
-    let mut w: Vec<Vec<f64>> = frames.iter().map(|f| f.weights.clone()).collect();
-    let times = &track.frames;
-    let warm = &w.clone();
-    let found = glitches::reject(
-        solver.markers(),
-        (&mut track.x, &mut w),
-        (mm, threshold_mm),
-        |x, idx| {
-            use rayon::prelude::*;
-            Ok::<_, std::convert::Infallible>(
-                idx.par_iter()
-                    .map(|&i| solver.solve_frame(times[i], &x[i], &warm[i]))
-                    .collect(),
-            )
-        },
-        |f: &FrameSolve| f.weights.as_slice(),
-    );
-    let found = match found {
-        Ok(found) => found,
-        Err(never) => match never {},
-    };
-    for (i, f) in found.solves {
-        frames[i] = f;
-    }
-    found.glitches
 }
 
 /// Rounds of head re-stabilisation for a stabilised world-space track: the
@@ -626,8 +590,8 @@ fn solve_prepared(
         (frames, Vec::new())
     };
     let solve_time = t.elapsed();
-    let glitched = glitches::by_marker(&glitched, &prep.markers.names, &prep.track.frames);
-    glitches::log(&glitched, glitch_mm);
+    let names = (&prep.markers.names[..], &prep.track.frames[..]);
+    let glitched = glitches::warn(&glitched, names, glitch_mm);
     prep.keep_frames(&want);
     let method = if *jaw_only {
         Method::LearnedJawOnly
@@ -765,6 +729,11 @@ fn blocks_for(prep: &PreparedShot, want: &[usize]) -> Vec<Block> {
         .collect()
 }
 
+/// The items of `v` at the indices `idx`, in their order.
+fn at<T: Clone>(v: &[T], idx: &[usize]) -> Vec<T> {
+    idx.iter().map(|&i| v[i].clone()).collect()
+}
+
 /// Seconds spent in a block's stages, for `-v`.
 #[derive(Default)]
 struct StageTimes {
@@ -815,7 +784,7 @@ struct Refiner<'a> {
 impl Refiner<'_> {
     fn new<'a>(
         prep: &'a PreparedShot,
-        (model, noise_scale): (&'a Model, f64),
+        (model, noise_scale, glitch_mm): (&'a Model, f64, f64),
         jaw: Option<&'a std::path::Path>,
         r: &'a Refinement,
     ) -> Result<Refiner<'a>> {
@@ -844,7 +813,7 @@ impl Refiner<'_> {
             restabiliser: Restabiliser::new(&prep.marker_puppet, prep.mm_per_unit()),
             export: None,
             noise_scale,
-            glitch_mm: glitches::DEFAULT_GLITCH_MM,
+            glitch_mm,
         })
     }
 
@@ -909,9 +878,7 @@ impl Refiner<'_> {
         // fills those from the first).
         let sampled = head_fit_frames(original, fps);
         let first = original.select_indices(&sampled);
-        let first_rows = rows
-            .as_ref()
-            .map(|r| sampled.iter().map(|&i| r[i].clone()).collect());
+        let first_rows = rows.as_ref().map(|r| at(r, &sampled));
         let w_first = timed(&mut stages.networks, || {
             self.networks(&first, &first_rows, Fill::MatchingSolve)
         })?;
@@ -1048,24 +1015,14 @@ impl Refiner<'_> {
             (&mut track.x, w),
             (self.prep.mm_per_unit(), self.glitch_mm),
             |x, idx| -> Result<Vec<(Vec<f64>, Vec<f64>)>> {
-                let pick = |rows: &[Vec<f64>]| -> Vec<Vec<f64>> {
-                    idx.iter().map(|&i| rows[i].clone()).collect()
-                };
                 let sub = AlignedTrack {
-                    frames: idx.iter().map(|&i| times[i]).collect(),
-                    x: idx.iter().map(|&i| x[i].clone()).collect(),
+                    frames: at(times, idx),
+                    x: at(x, idx),
                 };
-                let sub_rows = rows
-                    .as_ref()
-                    .map(|r| idx.iter().map(|&i| r[i].clone()).collect());
+                let sub_rows = rows.as_ref().map(|r| at(r, idx));
                 let net = self.networks(&sub, &sub_rows, Fill::MatchingSolve)?;
-                let refined = refine_track(
-                    &self.data,
-                    &sub.x,
-                    &net,
-                    &self.prior,
-                    (&pick(lo), &pick(hi)),
-                );
+                let bounds = (&at(lo, idx)[..], &at(hi, idx)[..]);
+                let refined = refine_track(&self.data, &sub.x, &net, &self.prior, bounds);
                 Ok(net.into_iter().zip(refined).collect())
             },
             |(_, refined): &(Vec<f64>, Vec<f64>)| refined.as_slice(),
@@ -1119,8 +1076,7 @@ fn refined_frames(
     (r, glitch_mm): (&Refinement, f64),
     want: &[usize],
 ) -> Result<(Vec<FrameSolve>, Vec<Glitch>)> {
-    let mut refiner = Refiner::new(prep, (model, noise_scale), jaw, r)?;
-    refiner.glitch_mm = glitch_mm;
+    let mut refiner = Refiner::new(prep, (model, noise_scale, glitch_mm), jaw, r)?;
     if export.is_some() {
         refiner.export = Some(Default::default());
     }

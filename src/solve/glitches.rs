@@ -15,8 +15,10 @@
 use rayon::prelude::*;
 use serde::Serialize;
 
+use super::matching::MatchingSolver;
+use super::FrameSolve;
 use crate::base::frames::{ranges_text, Frame};
-use crate::capture::MarkerFrame;
+use crate::capture::{AlignedTrack, MarkerFrame};
 use crate::rig::Puppet;
 
 /// Distance, mm, beyond which a marker is a glitch on its frame
@@ -160,6 +162,32 @@ pub fn reject<T, E>(
     Ok(Rejected { glitches, solves })
 }
 
+/// [`reject`] with each frame solved again by `solver`'s matching solve
+/// (the matching solve's own rejection, and fine-tuning's): `w` is each
+/// frame's solve so far, and the new solves come back whole.
+pub fn reject_by_matching(
+    solver: &MatchingSolver,
+    (track, w): (&mut AlignedTrack, &mut [Vec<f64>]),
+    (mm_per_unit, threshold_mm): (f64, f64),
+) -> Rejected<FrameSolve> {
+    let warm = w.to_vec();
+    let times = &track.frames;
+    let found = reject(
+        solver.markers(),
+        (&mut track.x, w),
+        (mm_per_unit, threshold_mm),
+        |x, idx| {
+            Ok::<_, std::convert::Infallible>(
+                idx.par_iter()
+                    .map(|&i| solver.solve_frame(times[i], &x[i], &warm[i]))
+                    .collect(),
+            )
+        },
+        |f: &FrameSolve| f.weights.as_slice(),
+    );
+    found.unwrap_or_else(|never| match never {})
+}
+
 /// What [`reject`] found.
 pub struct Rejected<T> {
     /// The glitches left out, by frame and marker.
@@ -215,11 +243,17 @@ pub fn by_marker(glitches: &[Glitch], names: &[String], frames: &[Frame]) -> Vec
     out
 }
 
-/// Logs each marker's glitches, once per shot.
-pub fn log(glitched: &[GlitchedMarker], threshold_mm: f64) {
-    for m in glitched {
+/// The glitches per marker ([`by_marker`]), each marker's logged once.
+pub fn warn(
+    glitches: &[Glitch],
+    (names, frames): (&[String], &[Frame]),
+    threshold_mm: f64,
+) -> Vec<GlitchedMarker> {
+    let glitched = by_marker(glitches, names, frames);
+    for m in &glitched {
         log::warn!("tracking glitch: {m}; left out there (--glitch-mm {threshold_mm})");
     }
+    glitched
 }
 
 #[cfg(test)]
