@@ -148,18 +148,16 @@ fn refinement_changes(
     if !same(Some(l1.unwrap_or(0.0)), solve.sparsity.unwrap_or(0.0)) {
         reasons.push("sparsity".into());
     }
-    // Compared as fdls writes it, so `eyeBlink* = 5` is `eyeBlink*=5`.
-    let channel_prior = solve.channel_prior.as_ref().map(|c| c.to_string());
-    if settings.other.get("channelPrior") != channel_prior.as_ref() {
+    // Compared as fdls writes them, so `eyeBlink* = 5` is `eyeBlink*=5`. A
+    // layer from before `--channel-prior`'s and `--channel-smooth`'s blink
+    // defaults weighed and smoothed every channel alike.
+    let recorded = |key: &str| settings.other.get(key).map_or("none", String::as_str);
+    let channel_prior = solve.channel_prior.clone().unwrap_or_default();
+    if recorded("channelPrior") != channel_prior.to_string() {
         reasons.push("channel prior".into());
     }
-    // A layer from before `--channel-smooth` smoothed every channel alike.
     let channel_smooth = solve.channel_smooth.clone().unwrap_or_default();
-    let recorded = settings
-        .other
-        .get("channelSmooth")
-        .map_or("none", String::as_str);
-    if solve.smooth_ms() > 0.0 && recorded != channel_smooth.to_string() {
+    if solve.smooth_ms() > 0.0 && recorded("channelSmooth") != channel_smooth.to_string() {
         reasons.push("channel smoothing".into());
     }
     if settings.restabilise != Some(solve.restabilise.unwrap_or(true)) {

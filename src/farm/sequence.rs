@@ -12,7 +12,7 @@ use crate::base::frames::FrameRange;
 use crate::solve::glitches::DEFAULT_GLITCH_MM;
 use crate::solve::priors::PriorsSpec;
 use crate::solve::refine::{
-    ChannelFactor, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
+    ChannelPrior, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
 };
 use crate::solve::settings::Setting;
 use crate::solve::shot::{DEFAULT_ANCHOR_HOLD_MS, DEFAULT_ANCHOR_WIDTH_MM};
@@ -90,10 +90,10 @@ pub struct SolveSettings {
     pub marker_error_mm: Option<f64>,
     /// The refinement's sparsity (L1) weight (learned).
     pub sparsity: Option<f64>,
-    /// Channels whose prior weight is a multiple of α, `CHANNELS=FACTOR`
-    /// (learned), read as `--channel-prior` reads it.
+    /// Channels whose prior weight is a multiple of α, read as
+    /// `--channel-prior` reads it (learned; left out: the blinks, stronger).
     #[serde(default, deserialize_with = "channel_prior")]
-    pub channel_prior: Option<ChannelFactor>,
+    pub channel_prior: Option<ChannelPrior>,
     /// Channels smoothed on another time scale, read as `--channel-smooth`
     /// reads it (learned; left out: the blinks, on a shorter one).
     #[serde(default, deserialize_with = "channel_smooth")]
@@ -265,9 +265,7 @@ where
     .transpose()
 }
 
-fn channel_prior<'de, D: serde::Deserializer<'de>>(
-    d: D,
-) -> Result<Option<ChannelFactor>, D::Error> {
+fn channel_prior<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<ChannelPrior>, D::Error> {
     parsed(d, "channel_prior")
 }
 

@@ -163,9 +163,7 @@ fn check_solve_channels(seq: &Sequence) -> Result<()> {
             )
         };
         if let Some(prior) = &t.channel_prior {
-            prior
-                .factors(&channels, "--channel-prior")
-                .with_context(on_puppet)?;
+            prior.factors(&channels).with_context(on_puppet)?;
         }
         if let Some(smooth) = &t.channel_smooth {
             smooth.lambda_factors(&channels).with_context(on_puppet)?;

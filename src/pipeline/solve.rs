@@ -65,9 +65,9 @@ pub struct Refinement {
     /// The prior around the networks' output, and sparsity (the same α on
     /// every channel; `channel_prior` scales it on some).
     pub prior: Prior,
-    /// Channels whose prior is stronger or weaker (`--channel-prior`; None:
-    /// the same α on every channel).
-    pub channel_prior: Option<ChannelFactor>,
+    /// Channels whose prior is stronger or weaker (`--channel-prior`; by
+    /// default the blinks, stronger).
+    pub channel_prior: ChannelPrior,
     /// The marker error expected beyond tracking jitter (the actor is not
     /// the puppet), mm: each marker's residual is weighed by
     /// 1 / (jitter² + this²).
@@ -86,7 +86,7 @@ impl Default for Refinement {
         Refinement {
             enabled: true,
             prior: Prior::uniform(DEFAULT_PRIOR_ALPHA, 0.0),
-            channel_prior: None,
+            channel_prior: ChannelPrior::default(),
             marker_error_mm: DEFAULT_MARKER_ERROR_MM,
             smoothing: Smoothing {
                 time_s: DEFAULT_SMOOTH_MS / 1000.0,
@@ -105,7 +105,7 @@ impl Refinement {
         smooth_ms: f64,
         (prior_weight, sparsity): (f64, f64),
         marker_error_mm: f64,
-        (channel_prior, channel_smoothing): (Option<ChannelFactor>, ChannelSmoothing),
+        (channel_prior, channel_smoothing): (ChannelPrior, ChannelSmoothing),
     ) -> Result<Refinement> {
         use crate::solve::settings::Setting;
         Setting::SmoothMs.check("--smooth-ms", smooth_ms)?;
@@ -163,8 +163,8 @@ impl Refinement {
 }
 
 pub use crate::solve::refine::{
-    ChannelFactor, DEFAULT_HUBER_PER_S2, DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA,
-    DEFAULT_SMOOTH_MS,
+    ChannelFactor, ChannelPrior, DEFAULT_HUBER_PER_S2, DEFAULT_MARKER_ERROR_MM,
+    DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
 };
 pub use crate::solve::temporal::ChannelSmoothing;
 
@@ -641,9 +641,8 @@ fn record_refinement(s: &mut crate::provenance::Settings, refine: bool, r: &Refi
     if r.prior.l1 > 0.0 {
         s.other.insert("priorL1".into(), r.prior.l1.to_string());
     }
-    if let Some(c) = &r.channel_prior {
-        s.other.insert("channelPrior".into(), c.to_string());
-    }
+    s.other
+        .insert("channelPrior".into(), r.channel_prior.to_string());
     if r.smoothing.time_s > 0.0 {
         s.other
             .insert("channelSmooth".into(), r.channel_smoothing.to_string());
@@ -789,10 +788,7 @@ impl Refiner<'_> {
         r: &'a Refinement,
     ) -> Result<Refiner<'a>> {
         let names = prep.puppet.channel_names();
-        let factors = match &r.channel_prior {
-            Some(c) => c.factors(&names, "--channel-prior")?,
-            None => Vec::new(),
-        };
+        let factors = r.channel_prior.factors(&names)?;
         Ok(Refiner {
             prep,
             model,

@@ -24,8 +24,22 @@ use super::boxqp;
 use crate::base::names::NamePatterns;
 use crate::rig::Puppet;
 
-/// The default prior weight α of the refinement.
-pub const DEFAULT_PRIOR_ALPHA: f64 = 50.0;
+/// The default prior weight α of the refinement (the blinks' is
+/// [`BLINK_PRIOR_FACTOR`] times this, [`ChannelPrior::Blinks`]). Over three
+/// training seeds, lowering it from 50 (the blinks kept at 50) took sh060's
+/// MAE from 0.0242-0.0258 to 0.0213-0.0221, sh070's from 0.0339-0.0343 to
+/// 0.0317-0.0323, the seven validation variants' mean from 0.0253-0.0264 to
+/// 0.0238-0.0246 and the held-out six's from 0.0247-0.0258 to 0.0235-0.0243;
+/// sh050 rose by 0.0001-0.0004, the rest stayed within 0.0004. 10-15 read
+/// the real takes better still, but sh050 and sh010's stressed captures worse.
+pub const DEFAULT_PRIOR_ALPHA: f64 = 20.0;
+/// The blink channels' factor on α by default ([`ChannelPrior::Blinks`]):
+/// the lid markers read a blink short (the eye-look and squint channels move
+/// them too), so the networks' reading of it keeps the weight it had before
+/// α was lowered (50). With α lowered on the blinks too, sh010's blink-peak
+/// error rose 0.149 -> 0.154 and the variants' 0.145 -> 0.148; at 1.5x or 5x
+/// they read as at 2.5x or worse (sh040 0.193 -> 0.200 at 5x).
+pub const BLINK_PRIOR_FACTOR: f64 = 2.5;
 /// The default marker error expected beyond tracking jitter, mm.
 pub const DEFAULT_MARKER_ERROR_MM: f64 = 1.0;
 /// The default time scale of the temporal term, ms.
@@ -62,20 +76,80 @@ impl Prior {
     }
 }
 
+/// Whether a channel is a blink, for the blink defaults of the prior and
+/// the temporal term: its name contains `blink`, in any case.
+pub fn is_blink(name: &str) -> bool {
+    name.to_lowercase().contains("blink")
+}
+
+/// Which channels the refinement's prior weighs otherwise than α
+/// (`--channel-prior`): a factor on α per channel.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum ChannelPrior {
+    /// The puppet's blink channels ([`is_blink`]) at [`BLINK_PRIOR_FACTOR`];
+    /// none on a puppet without them.
+    #[default]
+    Blinks,
+    /// Every channel at α.
+    Uniform,
+    /// These channels at this factor (in place of the blink default), the
+    /// others at 1.
+    Channels(ChannelFactor),
+}
+
+impl std::str::FromStr for ChannelPrior {
+    type Err = anyhow::Error;
+    fn from_str(text: &str) -> Result<ChannelPrior> {
+        Ok(match text.trim() {
+            "blinks" => ChannelPrior::Blinks,
+            "none" => ChannelPrior::Uniform,
+            spec => ChannelPrior::Channels(spec.parse().map_err(channel_choice_error)?),
+        })
+    }
+}
+
+/// A `CHANNELS=FACTOR` that did not read, said with what else the flag takes
+/// (in one line: clap prints an error's outermost message alone).
+pub fn channel_choice_error(e: anyhow::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e:#}; it takes blinks, none or CHANNELS=FACTOR")
+}
+
+impl std::fmt::Display for ChannelPrior {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ChannelPrior::Blinks => f.write_str("blinks"),
+            ChannelPrior::Uniform => f.write_str("none"),
+            ChannelPrior::Channels(c) => c.fmt(f),
+        }
+    }
+}
+
+impl ChannelPrior {
+    /// Per channel of `names`, the factor on α; a pattern of
+    /// [`Self::Channels`] that matches no channel is an error.
+    pub fn factors(&self, names: &[String]) -> Result<Vec<f64>> {
+        match self {
+            ChannelPrior::Blinks => Ok(names
+                .iter()
+                .map(|n| if is_blink(n) { BLINK_PRIOR_FACTOR } else { 1.0 })
+                .collect()),
+            ChannelPrior::Uniform => Ok(vec![1.0; names.len()]),
+            ChannelPrior::Channels(c) => c.factors(names, "--channel-prior"),
+        }
+    }
+}
+
 /// A factor on a setting for some channels, as typed: `PATTERNS=FACTOR`
 /// (comma-separated names and globs). `--channel-prior 'eyeBlink*=5'`
 /// scales the prior weight α of those channels, `--channel-smooth
 /// 'eyeBlink*=0.5'` the temporal term's time scale.
 ///
 /// For the prior, which channels the networks read better than a fit to the
-/// markers does depends on the puppet and the marker layout, so none is the
-/// default. On the ICT puppet's painted markers a blink moves the lid
-/// markers only about 3 mm and the eye-look and squint channels move them
-/// too: there `eyeBlink*=5` took the validation variants' mean MAE 0.0305 ->
-/// 0.0303 and the held-out six's 0.0307 -> 0.0305 over three seeds
-/// (blink-peak error 0.229 -> 0.221). On the procedural sample puppet
-/// (`fdls sample`), whose lid markers see the blink clearly, the same
-/// setting cost 0.0373 -> 0.0382 and blink-peak error 0.055 -> 0.070.
+/// markers does depends on the puppet and the marker layout; the default
+/// ([`ChannelPrior::Blinks`]) keeps the blinks' α at what it was before α was
+/// lowered. On the procedural sample puppet (`fdls sample`), whose lid
+/// markers see the blink clearly, that left its blink-peak error at 0.074
+/// while its MAE went 0.0398 -> 0.0375.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChannelFactor {
     /// The channels (comma-separated names and globs).
@@ -452,4 +526,42 @@ pub fn refine_track(
 /// `w` clamped into [lo, hi].
 fn clamped(w: &[f64], lo: &[f64], hi: &[f64]) -> Vec<f64> {
     (0..w.len()).map(|c| w[c].clamp(lo[c], hi[c])).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn channel_prior_reads_as_typed_and_refuses_a_pattern_naming_no_channel() {
+        let names: Vec<String> = ["eyeBlinkLeft", "eyeBlink_R", "jawOpen"]
+            .map(String::from)
+            .into();
+        let b = BLINK_PRIOR_FACTOR;
+        for (text, want) in [
+            ("blinks", vec![b, b, 1.0]),
+            ("none", vec![1.0; 3]),
+            ("jaw*=2", vec![1.0, 1.0, 2.0]),
+            ("eyeBlink_R, jawOpen=0.5", vec![1.0, 0.5, 0.5]),
+        ] {
+            let c: ChannelPrior = text.parse().unwrap();
+            assert_eq!(c.factors(&names).unwrap(), want, "{text}");
+            // It is recorded as it reads back.
+            assert_eq!(c.to_string().parse::<ChannelPrior>().unwrap(), c);
+        }
+        assert_eq!(ChannelPrior::default(), ChannelPrior::Blinks);
+        // The default finds no blink on a puppet without one, and is no error.
+        let plain: Vec<String> = vec!["jawOpen".into()];
+        assert_eq!(ChannelPrior::default().factors(&plain).unwrap(), [1.0]);
+        let typo: ChannelPrior = "eyeBlnk*=5".parse().unwrap();
+        let e = format!("{:#}", typo.factors(&names).unwrap_err());
+        assert!(
+            e.contains("--channel-prior") && e.contains("\"eyeBlnk*\" matches none"),
+            "{e}"
+        );
+        for (bad, why) in [("eyeBlink*", "CHANNELS=FACTOR"), ("x=0", "positive")] {
+            let e = format!("{:#}", bad.parse::<ChannelPrior>().unwrap_err());
+            assert!(e.contains(why), "{bad}: {e}");
+        }
+    }
 }

@@ -303,9 +303,10 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         s(&out.join("sh010/sh010.usda")),
         "anchorHoldMs",
     ]);
-    // And one that smoothed every channel alike (from before
-    // `--channel-smooth`) and left no tracking glitch out (from before `--glitch-mm`).
-    for key in ["channelSmooth", "glitchMm"] {
+    // And one that weighed and smoothed every channel alike (from before
+    // `--channel-prior`'s and `--channel-smooth`'s blink defaults) and left
+    // no tracking glitch out (from before `--glitch-mm`).
+    for key in ["channelPrior", "channelSmooth", "glitchMm"] {
         usdref(&["drop-setting", s(&out.join("sh020/sh020.usda")), key]);
     }
     let older = dir.path().join("older");
@@ -315,7 +316,9 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         "{err}"
     );
     assert!(
-        err.contains("sh020: re-solve (changed: glitch threshold, channel smoothing)"),
+        err.contains(
+            "sh020: re-solve (changed: glitch threshold, channel prior, channel smoothing)"
+        ),
         "{err}"
     );
     // Solve settings in the manifest reach the tasks, and a changed one

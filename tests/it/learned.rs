@@ -365,6 +365,8 @@ fn ict_learned_solve_beats_the_matching_solve() {
             for (layer, want) in [(&out, "blinks"), (&alike, "none")] {
                 let settings = json(&usdref(&["settings", s(layer)]));
                 assert_eq!(settings["channelSmooth"], want, "{settings}");
+                // The prior's blink default, whatever the temporal term's.
+                assert_eq!(settings["channelPrior"], "blinks", "{settings}");
             }
             let sh010 = ict.join("shots/sh010/markers.usda");
             // A solve of sh010's `frames` into `out`, as the command line has it.
@@ -457,12 +459,36 @@ fn ict_refinement_is_exact(ict: &Path, m: &Path, d: &Path) {
         .collect();
     let alpha = &doc["blocks"][0]["alpha"];
     for (c, name) in names.iter().enumerate() {
+        // In place of the blink default (2.5×): 5× the default α of 20.
         let want = if name.starts_with("eyeBlink") {
-            250.0
+            100.0
         } else {
-            50.0
+            20.0
         };
         assert_eq!(alpha[c].as_f64(), Some(want), "α of {name}: {alpha}");
+    }
+    // By default the blinks keep α 50 (2.5× the default 20) and the others 20.
+    let by_default = d.join("refine_default.json");
+    fdls_ok(&learned_solve_args(
+        m,
+        &shot,
+        "1023",
+        &d.join("refined_default.usda"),
+        &["--export-problem", s(&by_default)],
+    ));
+    let doc_default = json(&std::fs::read_to_string(&by_default).unwrap());
+    for (c, name) in names.iter().enumerate() {
+        let want = if name.starts_with("eyeBlink") {
+            50.0
+        } else {
+            20.0
+        };
+        let alpha = &doc_default["blocks"][0]["alpha"];
+        assert_eq!(
+            alpha[c].as_f64(),
+            Some(want),
+            "default α of {name}: {alpha}"
+        );
     }
     let r = qpref(&["check-refinement", s(&problem)]);
     eprintln!("sh040 refinement vs Clarabel: {r}");

@@ -86,7 +86,7 @@ fn settings_without_effect_are_refused(d: &Path) {
             .map(str::to_string)
             .collect()
     };
-    let cases: [(Vec<String>, &[&str]); 5] = [
+    let cases: [(Vec<String>, &[&str]); 6] = [
         (
             qp_args(
                 d,
@@ -108,8 +108,12 @@ fn settings_without_effect_are_refused(d: &Path) {
             &["--channel-smooth is the learned solve's"],
         ),
         (
-            learned(&["--raw", "--prior-weight", "20"]),
+            learned(&["--raw", "--prior-weight", "30"]),
             &["--prior-weight sets the refinement, which --raw leaves out"],
+        ),
+        (
+            learned(&["--raw", "--channel-prior", "none"]),
+            &["--channel-prior sets the refinement, which --raw leaves out"],
         ),
         (
             learned(&["--smooth-ms", "0", "--channel-smooth", "eyeBlink*=0.5"]),

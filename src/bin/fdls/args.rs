@@ -179,10 +179,10 @@ pub struct SolveArgs {
     /// With --model: keep the track's stabilisation as it is (no rigid re-stabilisation).
     #[arg(long)]
     no_restabilise: bool,
-    /// With --model: the prior weight of some channels as a multiple of
-    /// --prior-weight, CHANNELS=FACTOR, e.g. 'eyeBlink*=5' [default: none].
-    #[arg(long, value_name = "CHANNELS=FACTOR")]
-    channel_prior: Option<solve::ChannelFactor>,
+    /// With --model: channels whose prior weight is a multiple of --prior-weight: CHANNELS=FACTOR
+    /// (in place of the default), `none`, or `blinks` (the default: the channels named *blink* at 2.5).
+    #[arg(long, value_name = "CHANNELS=FACTOR", default_value = "blinks")]
+    channel_prior: solve::ChannelPrior,
     /// With --model: channels the temporal term smooths on another time scale,
     /// as a factor on --smooth-ms: CHANNELS=FACTOR (in place of the default),
     /// `none` (every channel alike), or `blinks` (the default: the channels

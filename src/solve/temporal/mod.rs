@@ -30,7 +30,7 @@
 
 use rayon::prelude::*;
 
-use super::refine::{ChannelFactor, DataTerm, Prior, Quadratic};
+use super::refine::{channel_choice_error, is_blink, ChannelFactor, DataTerm, Prior, Quadratic};
 use crate::base::frames::Frame;
 use crate::capture::MarkerFrame;
 use nalgebra::{DMatrix, DVector};
@@ -92,9 +92,7 @@ impl std::str::FromStr for ChannelSmoothing {
             "blinks" => Ok(ChannelSmoothing::Blinks),
             "none" => Ok(ChannelSmoothing::Uniform),
             spec => {
-                let c: ChannelFactor = spec.parse().map_err(|e: anyhow::Error| {
-                    e.context("expected blinks, none or CHANNELS=FACTOR, e.g. 'eyeBlink*=0.5'")
-                })?;
+                let c: ChannelFactor = spec.parse().map_err(channel_choice_error)?;
                 if c.factor > 10.0 {
                     anyhow::bail!("the factor on the time scale must be at most 10");
                 }
@@ -121,13 +119,7 @@ impl ChannelSmoothing {
         let time = match self {
             ChannelSmoothing::Blinks => names
                 .iter()
-                .map(|n| {
-                    if n.to_lowercase().contains("blink") {
-                        BLINK_TIME_FACTOR
-                    } else {
-                        1.0
-                    }
-                })
+                .map(|n| if is_blink(n) { BLINK_TIME_FACTOR } else { 1.0 })
                 .collect(),
             ChannelSmoothing::Uniform => vec![1.0; names.len()],
             ChannelSmoothing::Channels(c) => c.factors(names, "--channel-smooth")?,
