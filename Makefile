@@ -57,7 +57,7 @@ SHARED ?= ../shared/ict-face
 VARIANTS := target/variants
 validate: venv build
 	@test -n "$(MODEL)" || { echo "usage: make validate MODEL=<model dir> [SOLVE_FLAGS=...]"; exit 2; }
-	@test -f $(VARIANTS)/.generated-2 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-2; }
+	@test -f $(VARIANTS)/.generated-3 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-3; }
 	$(VENV)/bin/python benches/variants.py evaluate --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) -- $(SOLVE_FLAGS)
 
 # The artist loop with the truth as the artist's eye: the report's suggested
@@ -66,7 +66,7 @@ validate: venv build
 COUNT ?= 1
 validate-anchors: venv build
 	@test -n "$(MODEL)" || { echo "usage: make validate-anchors MODEL=<model dir> [COUNT=1]"; exit 2; }
-	@test -f $(VARIANTS)/.generated-2 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-2; }
+	@test -f $(VARIANTS)/.generated-3 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-3; }
 	$(VENV)/bin/python benches/variants.py anchors --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) --count $(COUNT)
 
 # How the default solve degrades as the capture gets worse, one way at a

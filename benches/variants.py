@@ -19,7 +19,8 @@ validation only: never for tests (they need ../shared) or training.
 `evaluate` solves every variant with `fdls solve --model M` and prints each
 one's `fdls compare` figures and their means: first the seven settings were
 chosen on, then six held out (other seeds and identities) to check a choice
-on. With `--shared`, the shared shots sh010-sh070 come first (their README's
+on, then three of sh070's take, which keeps the actor's resting values
+(each aligned on a calibration take of its actor's neutral face). With `--shared`, the shared shots sh010-sh070 come first (their README's
 neutral frames; sh070 aligned on its calibration take and stabilised).
 
 `stress` makes one performance of sh060 and one of sh010 per capture
@@ -70,6 +71,17 @@ HELD_OUT = [
     ("h5-sh040-mirrored", "sh040", 35, 1.1, 0.0, True, 0),
     ("h6-sh060-warped-24fps", "sh060", 36, 1.05, 0.2, False, 24),
 ]
+# Made later again, from sh070's curves: that take keeps the real actor's
+# resting values (browDown 0.28, noseSneer 0.16, mouthPress 0.05 when still),
+# so no frame of it is neutral and each is aligned on a calibration take of
+# its own actor's neutral face, as sh070 is (`calib_neutral.usda`, 60 frames).
+# The other sources hold 0 at rest; real captures seldom do.
+RESTING = [
+    ("r1-sh070-identity", "sh070", 41, 1.0, 0.0, False, 0),
+    ("r2-sh070-mirrored", "sh070", 42, 1.2, 0.0, True, 0),
+    ("r3-sh070-warped-24fps", "sh070", 43, 1.15, 0.1, False, 24),
+]
+CALIBRATION_FRAMES = 60
 # `stress`: one performance per source shot, captured worse one way at a
 # time (label, identity scale, capture), all from one seed, so a row differs
 # from the first only in its stress.
@@ -145,6 +157,25 @@ class Puppet:
         self.identity = ident["identity"].astype(float)
 
 
+def track_layer(path, frames, fps, names):
+    """A new USD Points marker track at `path` (frames from START at
+    `fps`, `markerNames` = names): its layer, stage (kept open while the
+    prim is written) and Points prim."""
+    layer = Sdf.Layer.CreateNew(path)
+    stage = Usd.Stage.Open(layer)
+    stage.SetMetadata("metersPerUnit", 0.01)
+    UsdGeom.SetStageUpAxis(stage, "Y")
+    stage.SetStartTimeCode(START)
+    stage.SetEndTimeCode(START + frames - 1)
+    stage.SetTimeCodesPerSecond(fps)
+    stage.SetDefaultPrim(stage.DefinePrim("/Shot"))
+    points = UsdGeom.Points.Define(stage, "/Shot/Markers")
+    points.GetPrim().CreateAttribute(
+        "markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform
+    ).Set(names)
+    return layer, stage, points
+
+
 def mirrored(name):
     for a, b in (("_L", "_R"), ("_R", "_L"), ("Left", "Right"), ("Right", "Left")):
         if name.endswith(a):
@@ -166,7 +197,7 @@ CAPTURE = {"jitter": 1.0, "wander": 1.0, "shift_mm": 0.5, "strength": 0.12,
            "mistracks": 0, "mistrack_mm": 0.0, "mistrack_frames": 0}
 
 
-def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=None):
+def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=None, calibration=False):
     cap = {**CAPTURE, **(capture or {})}
     rng = np.random.default_rng(seed)
     names, ts, w, fps = weight_curves(truth)
@@ -225,32 +256,25 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=
     centre = rest.mean(0)
 
     os.makedirs(out, exist_ok=True)
-    layer = Sdf.Layer.CreateNew(os.path.join(out, "markers.usda"))
-    stage = Usd.Stage.Open(layer)
-    stage.SetMetadata("metersPerUnit", 0.01)
-    UsdGeom.SetStageUpAxis(stage, "Y")
-    stage.SetStartTimeCode(START)
-    stage.SetEndTimeCode(START + n_out - 1)
-    stage.SetTimeCodesPerSecond(fps_out)
-    stage.SetDefaultPrim(stage.DefinePrim("/Shot"))
-    points = UsdGeom.Points.Define(stage, "/Shot/Markers")
-    points.GetPrim().CreateAttribute(
-        "markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform
-    ).Set(mnames)
+    layer, _stage, points = track_layer(os.path.join(out, "markers.usda"), n_out, fps_out, mnames)
     faults = np.random.default_rng(seed + 15485863)
     mistracks = []
     for _ in range(cap["mistracks"]):
         off = faults.normal(size=3)
         start = int(faults.integers(0, max(1, n_out - cap["mistrack_frames"])))
         mistracks.append((int(faults.integers(0, len(mnames))), start, off * cap["mistrack_mm"] / 10 / np.linalg.norm(off)))
-    for f in range(n_out):
-        x = rest + np.tensordot(strength * w_out[f], basis, 1)
-        x += rng.normal(size=x.shape) * sigma[:, None] * cap["jitter"]
-        a = cap["wander"] * np.degrees(np.radians(0.3) * np.sin(2 * np.pi * freq[:3] * t_out[f] + phase[:3]))
-        move = cap["wander"] * 0.05 * np.sin(2 * np.pi * freq[3:] * t_out[f] + phase[3:])
+    def captured(x, noise, t):
+        # The capture of one frame's true marker positions x: jitter, and
+        # the stabilisation's slow rigid wander at time t.
+        x = x + noise.normal(size=x.shape) * sigma[:, None] * cap["jitter"]
+        a = cap["wander"] * np.degrees(np.radians(0.3) * np.sin(2 * np.pi * freq[:3] * t + phase[:3]))
+        move = cap["wander"] * 0.05 * np.sin(2 * np.pi * freq[3:] * t + phase[3:])
         r = np.array(Gf.Matrix3d(
             Gf.Rotation(Gf.Vec3d(1, 0, 0), a[0]) * Gf.Rotation(Gf.Vec3d(0, 1, 0), a[1]) * Gf.Rotation(Gf.Vec3d(0, 0, 1), a[2])))
-        x = (x - centre) @ r.T + centre + move
+        return (x - centre) @ r.T + centre + move
+
+    for f in range(n_out):
+        x = captured(rest + np.tensordot(strength * w_out[f], basis, 1), rng, t_out[f])
         for m, start, off in mistracks:
             if start <= f < start + cap["mistrack_frames"]:
                 x[m] += off
@@ -258,6 +282,17 @@ def generate(puppet, truth, out, seed, identity, warp, mirror, fps_out, capture=
         points.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, x[i])) for i in ids]), START + f)
         points.GetIdsAttr().Set(Vt.Int64Array(ids), START + f)
     layer.Save()
+    if calibration:
+        # The same actor and paint holding their neutral face, captured the
+        # same way (from its own noise stream, so the shot is as it was).
+        clayer, _cstage, cpoints = track_layer(os.path.join(out, "calib_neutral.usda"), CALIBRATION_FRAMES, fps_out, mnames)
+        calm = np.random.default_rng(seed + 104723)
+        ids = list(range(len(mnames)))
+        for f in range(CALIBRATION_FRAMES):
+            x = captured(rest, calm, f / fps_out)
+            cpoints.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, p)) for p in x]), START + f)
+            cpoints.GetIdsAttr().Set(Vt.Int64Array(ids), START + f)
+        clayer.Save()
 
     tlayer = Sdf.Layer.CreateNew(os.path.join(out, "truth_weights.usda"))
     tstage = Usd.Stage.Open(tlayer)
@@ -388,9 +423,10 @@ def main():
         if not os.path.exists(os.path.join(args.shared, "puppet.usdc")):
             sys.exit(f"{args.shared}: not the ICT sample (no puppet.usdc)")
         puppet = Puppet(args.shared)
-        for name, shot, seed, identity, warp, mirror, fps in VARIANTS + HELD_OUT:
+        for name, shot, seed, identity, warp, mirror, fps in VARIANTS + HELD_OUT + RESTING:
             truth = os.path.join(args.shared, "shots", shot, "truth_weights.usda")
-            generate(puppet, truth, os.path.join(args.out, name), seed, identity, warp, mirror, fps)
+            generate(puppet, truth, os.path.join(args.out, name), seed, identity, warp, mirror, fps,
+                     calibration=(name, shot, seed, identity, warp, mirror, fps) in RESTING)
             print("wrote", os.path.join(args.out, name))
         return
     if args.shared:
@@ -406,6 +442,8 @@ def main():
     evaluate_group(args, VARIANTS, "mean")
     print("held out:")
     evaluate_group(args, HELD_OUT, "held-out mean")
+    print("resting values (sh070's take; each aligned on its calibration take):")
+    evaluate_group(args, RESTING, "resting mean")
 
 
 def stress(args):
@@ -444,7 +482,9 @@ def evaluate_group(args, group, label):
         if not os.path.exists(os.path.join(d, "meta.json")):
             sys.exit(f"{d}: not generated; run `variants.py generate` again (or remove {args.dir})")
         meta = json.load(open(os.path.join(d, "meta.json")))
-        align = ["--neutral-frame", str(meta["neutral_frame"])]
+        calibration = os.path.join(d, "calib_neutral.usda")
+        align = (["--calibration", calibration] if os.path.exists(calibration) else
+                 ["--neutral-frame", str(meta["neutral_frame"])])
         c = solve_and_compare(args, os.path.join(d, "markers.usda"), align, os.path.join(d, "solve.usdc"), d)
         rows.append((name, c["mae"], c.get("blink_peak_error")))
         print(line(name, c))
