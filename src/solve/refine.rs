@@ -30,8 +30,9 @@ use crate::rig::Puppet;
 /// MAE from 0.0242-0.0258 to 0.0213-0.0221, sh070's from 0.0339-0.0343 to
 /// 0.0317-0.0323, the seven validation variants' mean from 0.0253-0.0264 to
 /// 0.0238-0.0246 and the held-out six's from 0.0247-0.0258 to 0.0235-0.0243;
-/// sh050 rose by 0.0001-0.0004, the rest stayed within 0.0004. 10-15 read
-/// the real takes better still, but sh050 and sh010's stressed captures worse.
+/// sh050 rose by 0.0002-0.0004 and the other shared shots moved by under
+/// 0.0004. 10-15 read the real takes better still, but sh050 and sh010's
+/// stressed captures worse.
 pub const DEFAULT_PRIOR_ALPHA: f64 = 20.0;
 /// The blink channels' factor on α by default ([`ChannelPrior::Blinks`]):
 /// the lid markers read a blink short (the eye-look and squint channels move
