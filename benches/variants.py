@@ -423,11 +423,12 @@ def main():
         if not os.path.exists(os.path.join(args.shared, "puppet.usdc")):
             sys.exit(f"{args.shared}: not the ICT sample (no puppet.usdc)")
         puppet = Puppet(args.shared)
-        for name, shot, seed, identity, warp, mirror, fps in VARIANTS + HELD_OUT + RESTING:
-            truth = os.path.join(args.shared, "shots", shot, "truth_weights.usda")
-            generate(puppet, truth, os.path.join(args.out, name), seed, identity, warp, mirror, fps,
-                     calibration=(name, shot, seed, identity, warp, mirror, fps) in RESTING)
-            print("wrote", os.path.join(args.out, name))
+        for group, calibration in ((VARIANTS + HELD_OUT, False), (RESTING, True)):
+            for name, shot, seed, identity, warp, mirror, fps in group:
+                truth = os.path.join(args.shared, "shots", shot, "truth_weights.usda")
+                generate(puppet, truth, os.path.join(args.out, name), seed, identity, warp, mirror, fps,
+                         calibration=calibration)
+                print("wrote", os.path.join(args.out, name))
         return
     if args.shared:
         print("shared shots:")
