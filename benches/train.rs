@@ -173,15 +173,15 @@ fn main() {
     let model = req.out.clone();
     forward_against_torch(&trained, &model, &torch_py, threads);
     for (shot, neutral) in [("sh060", 1001.0), ("sh010", 1001.0)] {
-        use fdls::pipeline::solve::ChannelSmoothing::{Blinks, Uniform};
+        use fdls::pipeline::solve::{ChannelScales, ChannelSmoothing};
         for (what, enabled, channel_smoothing) in [
-            ("default (refined)", true, Blinks),
+            ("default (refined)", true, ChannelSmoothing::default()),
             (
                 "refined, every channel alike (--channel-smooth none)",
                 true,
-                Uniform,
+                ChannelSmoothing(ChannelScales::none()),
             ),
-            ("--raw", false, Blinks),
+            ("--raw", false, ChannelSmoothing::default()),
         ] {
             let refinement = fdls::pipeline::solve::Refinement {
                 enabled,

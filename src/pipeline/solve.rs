@@ -163,8 +163,8 @@ impl Refinement {
 }
 
 pub use crate::solve::refine::{
-    ChannelFactor, ChannelPrior, DEFAULT_HUBER_PER_S2, DEFAULT_MARKER_ERROR_MM,
-    DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
+    ChannelFactor, ChannelPrior, ChannelScale, ChannelScales, DEFAULT_HUBER_PER_S2,
+    DEFAULT_MARKER_ERROR_MM, DEFAULT_PRIOR_ALPHA, DEFAULT_SMOOTH_MS,
 };
 pub use crate::solve::temporal::ChannelSmoothing;
 

@@ -25,7 +25,7 @@ use crate::base::names::NamePatterns;
 use crate::rig::Puppet;
 
 /// The default prior weight α of the refinement (the blinks' is
-/// [`BLINK_PRIOR_FACTOR`] times this, [`ChannelPrior::Blinks`]). Over three
+/// [`BLINK_PRIOR_FACTOR`] times this, `blinks` in [`ChannelPrior`]). Over three
 /// training seeds, lowering it from 50 (the blinks kept at 50) took sh060's
 /// MAE from 0.0242-0.0258 to 0.0213-0.0221, sh070's from 0.0339-0.0343 to
 /// 0.0317-0.0323, the seven validation variants' mean from 0.0253-0.0264 to
@@ -34,7 +34,7 @@ use crate::rig::Puppet;
 /// 0.0004. 10-15 read the real takes better still, but sh050 and sh010's
 /// stressed captures worse.
 pub const DEFAULT_PRIOR_ALPHA: f64 = 20.0;
-/// The blink channels' factor on α by default ([`ChannelPrior::Blinks`]):
+/// The blink channels' factor on α by default (`blinks` in [`ChannelPrior`]):
 /// the lid markers read a blink short (the eye-look and squint channels move
 /// them too), so the networks' reading of it keeps the weight it had before
 /// α was lowered (50). With α lowered on the blinks too, sh010's blink-peak
@@ -83,60 +83,149 @@ pub fn is_blink(name: &str) -> bool {
     name.to_lowercase().contains("blink")
 }
 
-/// Which channels the refinement's prior weighs otherwise than α
-/// (`--channel-prior`): a factor on α per channel.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub enum ChannelPrior {
-    /// The puppet's blink channels ([`is_blink`]) at [`BLINK_PRIOR_FACTOR`];
-    /// none on a puppet without them.
-    #[default]
+/// One item of a [`ChannelScales`] list.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ChannelScale {
+    /// The setting's blink default: the channels [`is_blink`] names, at the
+    /// setting's blink factor (none on a puppet without them).
     Blinks,
-    /// Every channel at α.
-    Uniform,
-    /// These channels at this factor (in place of the blink default), the
-    /// others at 1.
+    /// These channels at this factor.
     Channels(ChannelFactor),
 }
+
+/// A factor per channel on one refinement setting, as `--channel-prior` and
+/// `--channel-smooth` take it: `blinks` (the setting's blink default),
+/// `none` (every channel at 1), `CHANNELS=FACTOR`, or several of `blinks`
+/// and `CHANNELS=FACTOR` joined by `;`, applied in order (a later item wins
+/// on the channels it names). What is given replaces the default, so
+/// `blinks;mouthPress*=0.5` keeps the blinks' factor beside a new one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelScales(Vec<ChannelScale>);
+
+impl Default for ChannelScales {
+    fn default() -> Self {
+        ChannelScales::blinks()
+    }
+}
+
+impl ChannelScales {
+    /// The blink default alone.
+    pub fn blinks() -> ChannelScales {
+        ChannelScales(vec![ChannelScale::Blinks])
+    }
+
+    /// Every channel at 1.
+    pub fn none() -> ChannelScales {
+        ChannelScales(Vec::new())
+    }
+
+    /// Reads a list as typed, every factor at most `max` (`what` says of
+    /// what, for the error).
+    pub fn parse(text: &str, (max, what): (f64, &str)) -> Result<ChannelScales> {
+        let text = text.trim();
+        if text == "none" {
+            return Ok(ChannelScales::none());
+        }
+        let items = text
+            .split(';')
+            .map(|item| match item.trim() {
+                "blinks" => Ok(ChannelScale::Blinks),
+                "none" => anyhow::bail!("'none' stands alone"),
+                spec => {
+                    let c: ChannelFactor = spec.parse()?;
+                    if c.factor > max {
+                        anyhow::bail!("{what} must be at most {max}");
+                    }
+                    Ok(ChannelScale::Channels(c))
+                }
+            })
+            .collect::<Result<Vec<_>>>()
+            .map_err(channel_choice_error)?;
+        Ok(ChannelScales(items))
+    }
+
+    /// Per channel of `names`, the factor: 1, then each item in order on
+    /// the channels it names (`blinks` at `blink_factor`); a pattern that
+    /// matches no channel is an error naming `flag`.
+    pub fn factors(&self, names: &[String], blink_factor: f64, flag: &str) -> Result<Vec<f64>> {
+        let mut out = vec![1.0; names.len()];
+        for item in &self.0 {
+            match item {
+                ChannelScale::Blinks => {
+                    for (o, n) in out.iter_mut().zip(names) {
+                        if is_blink(n) {
+                            *o = blink_factor;
+                        }
+                    }
+                }
+                ChannelScale::Channels(c) => {
+                    for (o, chosen) in out.iter_mut().zip(c.chosen_channels(names, flag)?) {
+                        if chosen {
+                            *o = c.factor;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Whether it names channels of its own (more than the blink default).
+    pub fn names_channels(&self) -> bool {
+        self.0
+            .iter()
+            .any(|i| matches!(i, ChannelScale::Channels(_)))
+    }
+}
+
+impl std::fmt::Display for ChannelScales {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.0.is_empty() {
+            return f.write_str("none");
+        }
+        for (k, item) in self.0.iter().enumerate() {
+            if k > 0 {
+                f.write_str(";")?;
+            }
+            match item {
+                ChannelScale::Blinks => f.write_str("blinks")?,
+                ChannelScale::Channels(c) => c.fmt(f)?,
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Which channels the refinement's prior weighs otherwise than α
+/// (`--channel-prior`): a factor on α per channel, the blinks' default
+/// [`BLINK_PRIOR_FACTOR`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ChannelPrior(pub ChannelScales);
 
 impl std::str::FromStr for ChannelPrior {
     type Err = anyhow::Error;
     fn from_str(text: &str) -> Result<ChannelPrior> {
-        Ok(match text.trim() {
-            "blinks" => ChannelPrior::Blinks,
-            "none" => ChannelPrior::Uniform,
-            spec => ChannelPrior::Channels(spec.parse().map_err(channel_choice_error)?),
-        })
+        ChannelScales::parse(text, (f64::INFINITY, "the factor")).map(ChannelPrior)
     }
 }
 
-/// A `CHANNELS=FACTOR` that did not read, said with what else the flag takes
-/// (in one line: clap prints an error's outermost message alone).
+/// A list that did not read, said with what else the flag takes (in one
+/// line: clap prints an error's outermost message alone).
 pub fn channel_choice_error(e: anyhow::Error) -> anyhow::Error {
-    anyhow::anyhow!("{e:#}; it takes blinks, none or CHANNELS=FACTOR")
+    anyhow::anyhow!("{e:#}; it takes blinks, none or CHANNELS=FACTOR, several joined by ';'")
 }
 
 impl std::fmt::Display for ChannelPrior {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ChannelPrior::Blinks => f.write_str("blinks"),
-            ChannelPrior::Uniform => f.write_str("none"),
-            ChannelPrior::Channels(c) => c.fmt(f),
-        }
+        self.0.fmt(f)
     }
 }
 
 impl ChannelPrior {
-    /// Per channel of `names`, the factor on α; a pattern of
-    /// [`Self::Channels`] that matches no channel is an error.
+    /// Per channel of `names`, the factor on α; a pattern that matches no
+    /// channel is an error.
     pub fn factors(&self, names: &[String]) -> Result<Vec<f64>> {
-        match self {
-            ChannelPrior::Blinks => Ok(names
-                .iter()
-                .map(|n| if is_blink(n) { BLINK_PRIOR_FACTOR } else { 1.0 })
-                .collect()),
-            ChannelPrior::Uniform => Ok(vec![1.0; names.len()]),
-            ChannelPrior::Channels(c) => c.factors(names, "--channel-prior"),
-        }
+        self.0.factors(names, BLINK_PRIOR_FACTOR, "--channel-prior")
     }
 }
 
@@ -147,7 +236,7 @@ impl ChannelPrior {
 ///
 /// For the prior, which channels the networks read better than a fit to the
 /// markers does depends on the puppet and the marker layout; the default
-/// ([`ChannelPrior::Blinks`]) keeps the blinks' α at what it was before α was
+/// (`blinks` in [`ChannelPrior`]) keeps the blinks' α at what it was before α was
 /// lowered. On the procedural sample puppet (`fdls sample`), whose lid
 /// markers see the blink clearly, that left its blink-peak error at 0.074
 /// while its MAE went 0.0398 -> 0.0375.
@@ -189,14 +278,16 @@ impl ChannelFactor {
     /// Per channel of `names`, the factor (1 on the channels not chosen); a
     /// pattern that matches no channel is an error naming `flag` (a typo
     /// must not leave the setting as it was).
-    pub fn factors(&self, names: &[String], flag: &str) -> Result<Vec<f64>> {
+    /// Per channel of `names`, whether the patterns choose it; a pattern
+    /// that matches no channel is an error naming `flag`.
+    pub fn chosen_channels(&self, names: &[String], flag: &str) -> Result<Vec<bool>> {
         let chosen = self
             .channels
             .select(names, "channel")
             .map_err(|e| e.context(flag.to_string()))?;
-        let mut out = vec![1.0; names.len()];
+        let mut out = vec![false; names.len()];
         for c in chosen {
-            out[c] = self.factor;
+            out[c] = true;
         }
         Ok(out)
     }
@@ -544,23 +635,34 @@ mod tests {
             ("none", vec![1.0; 3]),
             ("jaw*=2", vec![1.0, 1.0, 2.0]),
             ("eyeBlink_R, jawOpen=0.5", vec![1.0, 0.5, 0.5]),
+            // Several, in order: a later item wins on the channels it names.
+            ("blinks;jaw*=2", vec![b, b, 2.0]),
+            ("jaw*=2 ; blinks", vec![b, b, 2.0]),
+            ("blinks;eyeBlink_R=4", vec![b, 4.0, 1.0]),
+            ("eyeBlink*=5;eyeBlink_R=1", vec![5.0, 1.0, 1.0]),
         ] {
             let c: ChannelPrior = text.parse().unwrap();
             assert_eq!(c.factors(&names).unwrap(), want, "{text}");
             // It is recorded as it reads back.
             assert_eq!(c.to_string().parse::<ChannelPrior>().unwrap(), c);
         }
-        assert_eq!(ChannelPrior::default(), ChannelPrior::Blinks);
+        assert_eq!(ChannelPrior::default(), "blinks".parse().unwrap());
         // The default finds no blink on a puppet without one, and is no error.
         let plain: Vec<String> = vec!["jawOpen".into()];
         assert_eq!(ChannelPrior::default().factors(&plain).unwrap(), [1.0]);
-        let typo: ChannelPrior = "eyeBlnk*=5".parse().unwrap();
+        let typo: ChannelPrior = "blinks;eyeBlnk*=5".parse().unwrap();
         let e = format!("{:#}", typo.factors(&names).unwrap_err());
         assert!(
             e.contains("--channel-prior") && e.contains("\"eyeBlnk*\" matches none"),
             "{e}"
         );
-        for (bad, why) in [("eyeBlink*", "CHANNELS=FACTOR"), ("x=0", "positive")] {
+        for (bad, why) in [
+            ("eyeBlink*", "CHANNELS=FACTOR"),
+            ("x=0", "positive"),
+            ("blinks;none", "'none' stands alone"),
+            ("blinks;", "CHANNELS=FACTOR"),
+            ("blinks;jaw*=-2", "positive"),
+        ] {
             let e = format!("{:#}", bad.parse::<ChannelPrior>().unwrap_err());
             assert!(e.contains(why), "{bad}: {e}");
         }

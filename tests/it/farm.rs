@@ -326,7 +326,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     // and its own [shot.solve] that shot.
     let manifest = std::fs::read_to_string(d.join("sequence.toml")).unwrap();
     let tuned = format!(
-        "{}\n[solve]\nsmooth_ms = 120\nchannel_prior = \"eyeBlink*=5\"\nchannel_smooth = \"eyeBlink*=0.5\"\nglitch_mm = 5\n",
+        "{}\n[solve]\nsmooth_ms = 120\nchannel_prior = \"blinks;eyeBlink_L=5\"\nchannel_smooth = \"eyeBlink*=0.5\"\nglitch_mm = 5\n",
         manifest
             .replace(
                 "anchors = \"shot/anchors_sh020.usda\"",
@@ -372,7 +372,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     assert!(has(&solve20, ["--smooth-ms", "120"]), "{solve20:?}");
     assert!(has(&solve20, ["--anchor-hold-ms", "0"]), "{solve20:?}");
     assert!(
-        has(&solve20, ["--channel-prior", "eyeBlink*=5"]),
+        has(&solve20, ["--channel-prior", "blinks;eyeBlink_L=5"]),
         "{solve20:?}"
     );
     assert!(
@@ -385,7 +385,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     assert!(has(&solve10, ["--smooth-ms", "300"]), "{solve10:?}");
     assert!(has(&solve10, ["--channel-smooth", "none"]), "{solve10:?}");
     assert!(
-        has(&solve10, ["--channel-prior", "eyeBlink*=5"]),
+        has(&solve10, ["--channel-prior", "blinks;eyeBlink_L=5"]),
         "{solve10:?}"
     );
     // The report aligns the shot as its solve did.
@@ -414,7 +414,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
             "--smooth-ms",
             "120",
             "--channel-prior",
-            "eyeBlink*=5",
+            "blinks;eyeBlink_L=5",
             "--channel-smooth",
             "eyeBlink*=0.5",
             "--glitch-mm",

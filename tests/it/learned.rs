@@ -432,8 +432,8 @@ fn ict_optical_capture(ict: &Path, m: &Path, d: &Path) {
 }
 
 /// The learned solve's per-frame MAP fit and its temporal solve on sh040,
-/// with the blinks' prior 5× the others', against cvxpy/Clarabel, rebuilt
-/// from the puppet's basis.
+/// with the left blink's prior 5× the others' and the right's at its
+/// default, against cvxpy/Clarabel, rebuilt from the puppet's basis.
 fn ict_refinement_is_exact(ict: &Path, m: &Path, d: &Path) {
     let (problem, shot) = (d.join("refine.json"), ict.join("shots/sh040/markers.usda"));
     let refined = d.join("refined.usda");
@@ -444,7 +444,7 @@ fn ict_refinement_is_exact(ict: &Path, m: &Path, d: &Path) {
         &refined,
         &[
             "--channel-prior",
-            "eyeBlink*=5",
+            "blinks;eyeBlink_L=5",
             "--export-problem",
             s(&problem),
         ],
@@ -459,11 +459,11 @@ fn ict_refinement_is_exact(ict: &Path, m: &Path, d: &Path) {
         .collect();
     let alpha = &doc["blocks"][0]["alpha"];
     for (c, name) in names.iter().enumerate() {
-        // In place of the blink default (2.5×): 5× the default α of 20.
-        let want = if name.starts_with("eyeBlink") {
-            100.0
-        } else {
-            20.0
+        // The blink default (2.5× the default α of 20), then 5× on the left.
+        let want = match *name {
+            "eyeBlink_L" => 100.0,
+            "eyeBlink_R" => 50.0,
+            _ => 20.0,
         };
         assert_eq!(alpha[c].as_f64(), Some(want), "α of {name}: {alpha}");
     }

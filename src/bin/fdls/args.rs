@@ -179,14 +179,14 @@ pub struct SolveArgs {
     /// With --model: keep the track's stabilisation as it is (no rigid re-stabilisation).
     #[arg(long)]
     no_restabilise: bool,
-    /// With --model: channels whose prior weight is a multiple of --prior-weight: CHANNELS=FACTOR
-    /// (in place of the default), `none`, or `blinks` (the default: the channels named *blink* at 2.5).
+    /// With --model: channels whose prior weight is a multiple of --prior-weight: `blinks` (the default:
+    /// the channels named *blink* at 2.5), `none`, CHANNELS=FACTOR, or several joined by `;` (blinks;jaw*=2).
     #[arg(long, value_name = "CHANNELS=FACTOR", default_value = "blinks")]
     channel_prior: solve::ChannelPrior,
     /// With --model: channels the temporal term smooths on another time scale,
-    /// as a factor on --smooth-ms: CHANNELS=FACTOR (in place of the default),
-    /// `none` (every channel alike), or `blinks` (the default: the channels
-    /// named *blink*, any case, at 0.67, as a blink is the face's fastest motion).
+    /// as a factor on --smooth-ms: `blinks` (the default: the channels named
+    /// *blink*, any case, at 0.67, as a blink is the face's fastest motion), `none`
+    /// (every channel alike), CHANNELS=FACTOR, or several joined by `;`.
     #[arg(long, value_name = "CHANNELS=FACTOR", default_value = "blinks")]
     channel_smooth: solve::ChannelSmoothing,
     /// Distance (mm) past which a marker is a tracking glitch on a frame, left out of it; 0: off.

@@ -30,7 +30,7 @@
 
 use rayon::prelude::*;
 
-use super::refine::{channel_choice_error, is_blink, ChannelFactor, DataTerm, Prior, Quadratic};
+use super::refine::{ChannelScales, DataTerm, Prior, Quadratic};
 use crate::base::frames::Frame;
 use crate::capture::MarkerFrame;
 use nalgebra::{DMatrix, DVector};
@@ -61,7 +61,7 @@ impl Smoothing {
 }
 
 /// The blink channels' share of the shot's time scale by default
-/// ([`ChannelSmoothing::Blinks`]): a blink closes and opens in 100–300 ms,
+/// (`blinks` in [`ChannelSmoothing`]): a blink closes and opens in 100–300 ms,
 /// the face's fastest motion, two to five frames at 24 fps. On the shot's
 /// time scale the temporal term still took 0.02 off sh010's blink peaks
 /// beside the per-frame solve (0.146 → 0.164); at 2/3 of it (λ × 0.3) they
@@ -71,59 +71,30 @@ pub const BLINK_TIME_FACTOR: f64 = 0.67;
 
 /// Which channels the temporal term smooths on another time scale than the
 /// shot's (`--channel-smooth`): a factor on the time scale τ per channel, so
-/// on λ its cube.
+/// on λ its cube; the blinks' default [`BLINK_TIME_FACTOR`].
 #[derive(Debug, Clone, PartialEq, Default)]
-pub enum ChannelSmoothing {
-    /// The puppet's blink channels (a name containing `blink`, any case) at
-    /// [`BLINK_TIME_FACTOR`] of the time scale; none on a puppet without them.
-    #[default]
-    Blinks,
-    /// Every channel on the shot's time scale.
-    Uniform,
-    /// These channels at this factor of the time scale (in place of the
-    /// blink default), the others at 1.
-    Channels(ChannelFactor),
-}
+pub struct ChannelSmoothing(pub ChannelScales);
 
 impl std::str::FromStr for ChannelSmoothing {
     type Err = anyhow::Error;
     fn from_str(text: &str) -> anyhow::Result<ChannelSmoothing> {
-        match text.trim() {
-            "blinks" => Ok(ChannelSmoothing::Blinks),
-            "none" => Ok(ChannelSmoothing::Uniform),
-            spec => {
-                let c: ChannelFactor = spec.parse().map_err(channel_choice_error)?;
-                if c.factor > 10.0 {
-                    anyhow::bail!("the factor on the time scale must be at most 10");
-                }
-                Ok(ChannelSmoothing::Channels(c))
-            }
-        }
+        ChannelScales::parse(text, (10.0, "the factor on the time scale")).map(ChannelSmoothing)
     }
 }
 
 impl std::fmt::Display for ChannelSmoothing {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ChannelSmoothing::Blinks => f.write_str("blinks"),
-            ChannelSmoothing::Uniform => f.write_str("none"),
-            ChannelSmoothing::Channels(c) => c.fmt(f),
-        }
+        self.0.fmt(f)
     }
 }
 
 impl ChannelSmoothing {
     /// Per channel of `names`, the factor on λ (the time scale's cube); a
-    /// pattern of [`Self::Channels`] that matches no channel is an error.
+    /// pattern that matches no channel is an error.
     pub fn lambda_factors(&self, names: &[String]) -> anyhow::Result<Vec<f64>> {
-        let time = match self {
-            ChannelSmoothing::Blinks => names
-                .iter()
-                .map(|n| if is_blink(n) { BLINK_TIME_FACTOR } else { 1.0 })
-                .collect(),
-            ChannelSmoothing::Uniform => vec![1.0; names.len()],
-            ChannelSmoothing::Channels(c) => c.factors(names, "--channel-smooth")?,
-        };
+        let time = self
+            .0
+            .factors(names, BLINK_TIME_FACTOR, "--channel-smooth")?;
         Ok(time.into_iter().map(|t: f64| t.powi(3)).collect())
     }
 
@@ -132,7 +103,7 @@ impl ChannelSmoothing {
     /// this setting's name and the term's off as written (`--channel-smooth`,
     /// `--smooth-ms 0`). `blinks` and `none` are consistent with no term.
     pub fn check_applies(&self, smooth_ms: f64, (name, off): (&str, &str)) -> anyhow::Result<()> {
-        if smooth_ms == 0.0 && matches!(self, ChannelSmoothing::Channels(_)) {
+        if smooth_ms == 0.0 && self.0.names_channels() {
             anyhow::bail!("{name} sets the temporal term, which {off} turns off");
         }
         Ok(())
@@ -1536,7 +1507,7 @@ mod tests {
         let names: Vec<String> = ["eyeBlink_L", "jawOpen", "mouthSmile"]
             .map(String::from)
             .into();
-        let factors = ChannelSmoothing::Blinks.lambda_factors(&names).unwrap();
+        let factors = ChannelSmoothing::default().lambda_factors(&names).unwrap();
         let blinks = plain.with_channel_factors(&factors);
         for (f, row) in blinks.weights().iter().enumerate() {
             assert!((row[0] - before[f][0] * BLINK_TIME_FACTOR.powi(3)).abs() < 1e-12);
@@ -1564,6 +1535,7 @@ mod tests {
             ("none", vec![1.0; 3]),
             ("jaw*=2", vec![1.0, 1.0, 8.0]),
             ("eyeBlink_R, jawOpen=0.5", vec![1.0, 0.125, 0.125]),
+            ("blinks;jaw*=2", vec![cube(b), cube(b), 8.0]),
         ] {
             let c: ChannelSmoothing = text.parse().unwrap();
             assert_eq!(c.lambda_factors(&names).unwrap(), want, "{text}");
@@ -1585,10 +1557,18 @@ mod tests {
         for (bad, why) in [
             ("eyeBlink*", "CHANNELS=FACTOR"),
             ("eyeBlink*=20", "at most 10"),
+            ("blinks;jaw*=20", "at most 10"),
             ("x=0", "positive"),
         ] {
             let e = format!("{:#}", bad.parse::<ChannelSmoothing>().unwrap_err());
             assert!(e.contains(why), "{bad}: {e}");
+        }
+        // Channels of its own need the temporal term; the defaults do not.
+        let off = ("--channel-smooth", "--smooth-ms 0");
+        for (text, applies) in [("blinks", true), ("none", true), ("blinks;jaw*=2", false)] {
+            let c: ChannelSmoothing = text.parse().unwrap();
+            assert_eq!(c.check_applies(0.0, off).is_ok(), applies, "{text}");
+            assert!(c.check_applies(100.0, off).is_ok(), "{text}");
         }
     }
 
