@@ -55,6 +55,9 @@ pub enum AnchorSource {
         path: String,
         /// Its frame the weights were taken from.
         frame: Frame,
+        /// The channels then set by hand (`--set` beside `--weights`), as
+        /// typed; empty when none.
+        edits: String,
     },
     /// Typed in by the artist.
     Typed,
@@ -73,7 +76,12 @@ impl AnchorSource {
     pub fn describe(&self) -> String {
         match self {
             AnchorSource::Neutral => "neutral".into(),
-            AnchorSource::Layer { path, frame } => format!("from {path} at frame {frame}"),
+            AnchorSource::Layer { path, frame, edits } if edits.is_empty() => {
+                format!("from {path} at frame {frame}")
+            }
+            AnchorSource::Layer { path, frame, edits } => {
+                format!("from {path} at frame {frame}, with {edits}")
+            }
             AnchorSource::Typed => "typed in".into(),
         }
     }
@@ -176,6 +184,9 @@ impl AnchorSet {
                     frame: get("fdls:anchor:sourceFrame")?
                         .and_then(|v| usdio::scalar_f64(&v))
                         .unwrap_or(frame),
+                    edits: get("fdls:anchor:sourceEdits")?
+                        .and_then(|v| usdio::token(&v))
+                        .unwrap_or_default(),
                 },
                 _ => AnchorSource::Typed,
             };
@@ -224,7 +235,7 @@ impl AnchorSet {
                     .custom(),
                 Value::Token(a.source.token().into()),
             )?;
-            if let AnchorSource::Layer { path, frame } = &a.source {
+            if let AnchorSource::Layer { path, frame, edits } = &a.source {
                 b.attr(
                     &p,
                     AttrSpec::new("fdls:anchor:sourceLayer", "string")
@@ -239,6 +250,15 @@ impl AnchorSet {
                         .custom(),
                     Value::Double(*frame),
                 )?;
+                if !edits.is_empty() {
+                    b.attr(
+                        &p,
+                        AttrSpec::new("fdls:anchor:sourceEdits", "string")
+                            .uniform()
+                            .custom(),
+                        Value::String(edits.clone()),
+                    )?;
+                }
             }
             let names: Vec<String> = a.weights.keys().cloned().collect();
             let w: Vec<f64> = a.weights.values().copied().collect();

@@ -15,29 +15,34 @@ use crate::rig::animation::read_weight_layer;
 pub enum AnchorWeights {
     /// The neutral face (w_a = 0).
     Neutral,
-    /// Copied from a weight layer at a frame (default: the anchor's own).
+    /// Copied from a weight layer at a frame (default: the anchor's own),
+    /// then some channels set by hand.
     Layer {
         /// The layer (a solve, an edit, a truth layer).
         path: PathBuf,
         /// Its frame to copy.
         at: Option<Frame>,
+        /// `name=value,...` set over the copied pose (channels of the layer).
+        edits: Option<String>,
     },
     /// Typed in: `jawOpen=0.4,mouthSmile_L=0.2` (others 0).
     Typed(String),
 }
 
 impl AnchorWeights {
-    /// The pose `anchor add`'s flags name: `--neutral`, `--weights LAYER [--at F]` or `--set`.
+    /// The pose `anchor add`'s flags name: `--neutral`, `--weights LAYER
+    /// [--at F] [--set ...]` (the layer's pose, those channels set) or `--set`.
     pub fn from_flags(
         neutral: bool,
         (weights, at): (Option<PathBuf>, Option<Frame>),
         set: Option<String>,
     ) -> anyhow::Result<AnchorWeights> {
         Ok(match (neutral, weights, set) {
-            (true, _, _) => AnchorWeights::Neutral,
-            (_, Some(path), _) => AnchorWeights::Layer { path, at },
+            (true, None, None) => AnchorWeights::Neutral,
+            (true, ..) => anyhow::bail!("--neutral is every channel at 0: it takes no --weights or --set"),
+            (_, Some(path), edits) => AnchorWeights::Layer { path, at, edits },
             (_, _, Some(set)) => AnchorWeights::Typed(set),
-            _ => anyhow::bail!("say what the anchor frame shows: --neutral, --weights LAYER [--at F] or --set name=value,..."),
+            _ => anyhow::bail!("say what the anchor frame shows: --neutral, --weights LAYER [--at F] [--set name=value,...] or --set name=value,..."),
         })
     }
 }
@@ -175,7 +180,7 @@ fn pose(frame: Frame, weights: &AnchorWeights) -> Result<AnchorPose> {
             weights: Default::default(),
             source: AnchorSource::Neutral,
         },
-        AnchorWeights::Layer { path, at } => {
+        AnchorWeights::Layer { path, at, edits } => {
             let a = read_weight_layer(path)?;
             let f2 = at.unwrap_or(frame);
             let i = a.frame_index(f2).with_context(|| {
@@ -186,17 +191,34 @@ fn pose(frame: Frame, weights: &AnchorWeights) -> Result<AnchorPose> {
                     a.frames.last().unwrap_or(&0.0)
                 )
             })?;
+            let mut weights: std::collections::BTreeMap<String, f64> = a
+                .channels
+                .iter()
+                .cloned()
+                .zip(a.weights[i].clone())
+                .collect();
+            let edits = match edits {
+                Some(text) => {
+                    let set = parse_weight_list(text)?;
+                    for (c, w) in &set {
+                        // A name the layer lacks is a typo, not a new channel.
+                        let Some(v) = weights.get_mut(c) else {
+                            bail!("--set {c}: not a channel of {}", path.display());
+                        };
+                        *v = *w;
+                    }
+                    let typed: Vec<String> = set.iter().map(|(c, w)| format!("{c}={w}")).collect();
+                    typed.join(",")
+                }
+                None => String::new(),
+            };
             AnchorPose {
                 frame,
-                weights: a
-                    .channels
-                    .iter()
-                    .cloned()
-                    .zip(a.weights[i].clone())
-                    .collect(),
+                weights,
                 source: AnchorSource::Layer {
                     path: path.display().to_string(),
                     frame: f2,
+                    edits,
                 },
             }
         }

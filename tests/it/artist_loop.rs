@@ -136,10 +136,39 @@ fn anchor_layers_edit_and_drive_both_solves() {
         s(&d.join("shot/truth_weights.usda")),
         "--at",
         "1091",
+        "--set",
+        "jawOpen=0.9",
     ]);
     let list = fdls_ok(&["anchor", "list", "--anchors", s(&a)]);
     let lines: Vec<&str> = list.lines().collect();
     assert_eq!(lines.len(), 3, "{list}");
+    // A copied pose with a channel set over it: that channel as set, the
+    // others as the layer has them, and the edit recorded beside the source.
+    let f = json(&usdref(&["anchor-dump", s(&a)]));
+    let copied = &f["anchors"][2];
+    assert_eq!(copied["source"], "layer");
+    assert_eq!(copied["source_frame"], 1091.0);
+    assert_eq!(copied["source_edits"], "jawOpen=0.9");
+    let of = |name: &str| {
+        let names = copied["channels"].as_array().unwrap();
+        let k = names.iter().position(|n| n == name).unwrap();
+        copied["weights"][k].as_f64().unwrap()
+    };
+    assert!((of("jawOpen") - 0.9).abs() < 1e-6, "{copied}");
+    let truth = json(&usdref(&[
+        "read-composed",
+        s(&d.join("shot/truth_weights.usda")),
+        "/Face/Skel/Anim",
+        "1091",
+    ]));
+    let k = truth["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|n| n == "mouthSmile_L")
+        .unwrap();
+    let want = truth["weights"]["1091"][k].as_f64().unwrap();
+    assert!((of("mouthSmile_L") - want).abs() < 1e-6, "{copied} {want}");
     assert!(
         lines[0].contains("1001") && lines[0].contains("global"),
         "{list}"
@@ -149,7 +178,7 @@ fn anchor_layers_edit_and_drive_both_solves() {
         "{list}"
     );
     assert!(
-        lines[2].contains("1090") && lines[2].contains("at frame 1091"),
+        lines[2].contains("1090") && lines[2].contains("at frame 1091, with jawOpen=0.9"),
         "{list}"
     );
     fdls_ok(&[
@@ -198,6 +227,21 @@ fn anchor_layers_edit_and_drive_both_solves() {
             s(&puppet),
         ],
         &["jawOpn", "not a channel"],
+    );
+    fdls_fails(
+        &[
+            "anchor",
+            "add",
+            "--anchors",
+            s(&a),
+            "--frame",
+            "1010",
+            "--weights",
+            s(&d.join("shot/truth_weights.usda")),
+            "--set",
+            "jawOpn=0.5",
+        ],
+        &["--set jawOpn", "not a channel of", "truth_weights.usda"],
     );
     fdls_fails(
         &["anchor", "remove", "--anchors", s(&a), "--frame", "1234"],

@@ -300,6 +300,8 @@ def anchor_dump(path):
         out["anchors"].append({
             "frame": g("fdls:anchor:frame"),
             "source": str(g("fdls:anchor:source")),
+            "source_frame": g("fdls:anchor:sourceFrame"),
+            "source_edits": g("fdls:anchor:sourceEdits"),
             "channels": list(g("fdls:anchor:channels") or []),
             "weights": [float(x) for x in (g("fdls:anchor:weights") or [])],
         })

@@ -352,8 +352,8 @@ pub enum AnchorCommand {
         /// With --weights: the layer's frame to copy (default: --frame).
         #[arg(long, requires = "weights")]
         at: Option<f64>,
-        /// Type w_a in: `jawOpen=0.4,mouthSmileLeft=0.2` (others 0).
-        #[arg(long, group = "pose")]
+        /// Type w_a in: `jawOpen=0.4,mouthSmileLeft=0.2` (others 0); with --weights, set these over its pose.
+        #[arg(long, conflicts_with = "neutral")]
         set: Option<String>,
         /// Check the channel names against this puppet.
         #[arg(long)]
