@@ -212,37 +212,21 @@ fn anchor_layers_edit_and_drive_both_solves() {
         composed(&back, &all),
         composed(&d.join("qp_flag.usda"), &all)
     );
-    // Bad anchors are refused with the file named.
-    fdls_fails(
-        &[
-            "anchor",
-            "add",
-            "--anchors",
-            s(&a),
-            "--frame",
-            "1010",
-            "--set",
-            "jawOpn=0.5",
-            "--puppet",
-            s(&puppet),
-        ],
-        &["jawOpn", "not a channel"],
-    );
-    fdls_fails(
-        &[
-            "anchor",
-            "add",
-            "--anchors",
-            s(&a),
-            "--frame",
-            "1010",
-            "--weights",
-            s(&d.join("shot/truth_weights.usda")),
-            "--set",
-            "jawOpn=0.5",
-        ],
-        &["--set jawOpn", "not a channel of", "truth_weights.usda"],
-    );
+    // Bad anchors are refused with the file named: a typed channel the
+    // puppet lacks, or one set over a copied pose that the layer lacks.
+    let truth = d.join("shot/truth_weights.usda");
+    for (pose, why) in [
+        (["--puppet", s(&puppet)], ["jawOpn", "not a channel"]),
+        (
+            ["--weights", s(&truth)],
+            ["not a channel of", "truth_weights.usda"],
+        ),
+    ] {
+        let mut args = vec!["anchor", "add", "--anchors", s(&a), "--frame", "1010"];
+        args.extend(["--set", "jawOpn=0.5"]);
+        args.extend(pose);
+        fdls_fails(&args, &why);
+    }
     fdls_fails(
         &["anchor", "remove", "--anchors", s(&a), "--frame", "1234"],
         &["anchors.usda", "no anchor at frame 1234"],
