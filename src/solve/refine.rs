@@ -159,10 +159,8 @@ impl ChannelScales {
                     }
                 }
                 ChannelScale::Channels(c) => {
-                    for (o, chosen) in out.iter_mut().zip(c.chosen_channels(names, flag)?) {
-                        if chosen {
-                            *o = c.factor;
-                        }
+                    for i in c.chosen(names, flag)? {
+                        out[i] = c.factor;
                     }
                 }
             }
@@ -275,21 +273,13 @@ impl std::fmt::Display for ChannelFactor {
 }
 
 impl ChannelFactor {
-    /// Per channel of `names`, the factor (1 on the channels not chosen); a
+    /// The indices in `names` of the channels the patterns choose; a
     /// pattern that matches no channel is an error naming `flag` (a typo
     /// must not leave the setting as it was).
-    /// Per channel of `names`, whether the patterns choose it; a pattern
-    /// that matches no channel is an error naming `flag`.
-    pub fn chosen_channels(&self, names: &[String], flag: &str) -> Result<Vec<bool>> {
-        let chosen = self
-            .channels
+    pub fn chosen(&self, names: &[String], flag: &str) -> Result<Vec<usize>> {
+        self.channels
             .select(names, "channel")
-            .map_err(|e| e.context(flag.to_string()))?;
-        let mut out = vec![false; names.len()];
-        for c in chosen {
-            out[c] = true;
-        }
-        Ok(out)
+            .map_err(|e| e.context(flag.to_string()))
     }
 }
 
