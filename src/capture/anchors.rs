@@ -211,71 +211,35 @@ impl AnchorSet {
         let mut b = LayerBuilder::new();
         b.layer_meta(tokens::CUSTOM_LAYER_DATA, prov.to_custom_layer_data(path));
         b.prim(ROOT, Specifier::Def, Some(tokens::SCOPE))?;
-        b.attr(
-            ROOT,
-            AttrSpec::new("fdls:schemaVersion", "int")
-                .uniform()
-                .custom(),
-            Value::Int(SCHEMA_VERSION as i32),
-        )?;
+        // Every attribute of the schema is custom and uniform.
+        let put = |b: &mut LayerBuilder, prim: &str, name: &str, ty: &str, v: Value| {
+            b.attr(prim, AttrSpec::new(name, ty).uniform().custom(), v)
+                .map(|_| ())
+        };
+        let version = Value::Int(SCHEMA_VERSION as i32);
+        put(&mut b, ROOT, "fdls:schemaVersion", "int", version)?;
         for a in &self.anchors {
             let p = format!("{ROOT}/{}", a.prim_name());
             b.prim(&p, Specifier::Def, Some(tokens::SCOPE))?;
-            b.attr(
-                &p,
-                AttrSpec::new("fdls:anchor:frame", "double")
-                    .uniform()
-                    .custom(),
-                Value::Double(a.frame),
-            )?;
-            b.attr(
-                &p,
-                AttrSpec::new("fdls:anchor:source", "token")
-                    .uniform()
-                    .custom(),
-                Value::Token(a.source.token().into()),
-            )?;
+            let frame = Value::Double(a.frame);
+            put(&mut b, &p, "fdls:anchor:frame", "double", frame)?;
+            let source = Value::Token(a.source.token().into());
+            put(&mut b, &p, "fdls:anchor:source", "token", source)?;
             if let AnchorSource::Layer { path, frame, edits } = &a.source {
-                b.attr(
-                    &p,
-                    AttrSpec::new("fdls:anchor:sourceLayer", "string")
-                        .uniform()
-                        .custom(),
-                    Value::String(path.clone()),
-                )?;
-                b.attr(
-                    &p,
-                    AttrSpec::new("fdls:anchor:sourceFrame", "double")
-                        .uniform()
-                        .custom(),
-                    Value::Double(*frame),
-                )?;
+                let layer = Value::String(path.clone());
+                put(&mut b, &p, "fdls:anchor:sourceLayer", "string", layer)?;
+                let at = Value::Double(*frame);
+                put(&mut b, &p, "fdls:anchor:sourceFrame", "double", at)?;
                 if !edits.is_empty() {
-                    b.attr(
-                        &p,
-                        AttrSpec::new("fdls:anchor:sourceEdits", "string")
-                            .uniform()
-                            .custom(),
-                        Value::String(edits.clone()),
-                    )?;
+                    let edits = Value::String(edits.clone());
+                    put(&mut b, &p, "fdls:anchor:sourceEdits", "string", edits)?;
                 }
             }
             let names: Vec<String> = a.weights.keys().cloned().collect();
             let w: Vec<f64> = a.weights.values().copied().collect();
-            b.attr(
-                &p,
-                AttrSpec::new("fdls:anchor:channels", "token[]")
-                    .uniform()
-                    .custom(),
-                usdio::tokens(&names),
-            )?;
-            b.attr(
-                &p,
-                AttrSpec::new("fdls:anchor:weights", "float[]")
-                    .uniform()
-                    .custom(),
-                usdio::float_vec(&w),
-            )?;
+            let (channels, weights) = (usdio::tokens(&names), usdio::float_vec(&w));
+            put(&mut b, &p, "fdls:anchor:channels", "token[]", channels)?;
+            put(&mut b, &p, "fdls:anchor:weights", "float[]", weights)?;
         }
         b.write(path)
     }
