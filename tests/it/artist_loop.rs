@@ -155,19 +155,8 @@ fn anchor_layers_edit_and_drive_both_solves() {
         copied["weights"][k].as_f64().unwrap()
     };
     assert!((of("jawOpen") - 0.9).abs() < 1e-6, "{copied}");
-    let truth = json(&usdref(&[
-        "read-composed",
-        s(&d.join("shot/truth_weights.usda")),
-        "/Face/Skel/Anim",
-        "1091",
-    ]));
-    let k = truth["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .position(|n| n == "mouthSmile_L")
-        .unwrap();
-    let want = truth["weights"]["1091"][k].as_f64().unwrap();
+    let (tn, tw) = composed(&d.join("shot/truth_weights.usda"), "1091");
+    let want = row(&tw, 1091)[tn.iter().position(|n| n == "mouthSmile_L").unwrap()];
     assert!((of("mouthSmile_L") - want).abs() < 1e-6, "{copied} {want}");
     assert!(
         lines[0].contains("1001") && lines[0].contains("global"),
