@@ -252,6 +252,14 @@ impl std::str::FromStr for ChannelFactor {
         let Some((names, factor)) = text.rsplit_once('=') else {
             anyhow::bail!("expected CHANNELS=FACTOR, e.g. 'eyeBlink*=5'");
         };
+        // `a=4,b=4` would otherwise read as the channel "a=4" and fail later
+        // as a channel that matches nothing, which hides the fix.
+        if names.contains('=') {
+            anyhow::bail!(
+                "one factor per item: channels share it before one '=' ('eyeWide*,eyeSquint*=4'), \
+                 and items with their own factors are joined by ';' ('eyeWide*=4;eyeSquint*=2')"
+            );
+        }
         let factor: f64 = factor
             .trim()
             .parse()
@@ -652,6 +660,7 @@ mod tests {
             ("blinks;none", "'none' stands alone"),
             ("blinks;", "CHANNELS=FACTOR"),
             ("blinks;jaw*=-2", "positive"),
+            ("eyeWide*=4,eyeLook*=4", "joined by ';'"),
         ] {
             let e = format!("{:#}", bad.parse::<ChannelPrior>().unwrap_err());
             assert!(e.contains(why), "{bad}: {e}");
