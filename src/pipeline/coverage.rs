@@ -1,16 +1,24 @@
 //! `fdls rig coverage`: how well a marker layout determines each channel of
-//! a puppet (`rig::coverage`), in words and as JSON, before any capture.
+//! a puppet (`rig::coverage`), in words and as JSON, before any capture;
+//! with `--model`, what a trained model reads of each channel alone
+//! (`solve::alone`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
+use super::solve::Refinement;
 use crate::base::names::NamePatterns;
+use crate::dataset::noise::median;
+use crate::net::Model;
 use crate::rig::coverage::coverage;
 use crate::rig::markers::{read_neutral_markers, MarkerSet};
 use crate::rig::pieces::{markers_near_other_pieces, NearOtherPiece};
 use crate::rig::read::read_puppet;
+use crate::rig::Puppet;
+use crate::solve::alone;
+use crate::solve::refine::{marker_scales, DataTerm, Prior};
 
 /// A channel whose posterior sd is above this is poorly determined...
 pub const POORLY_DETERMINED_SD: f64 = 0.25;
@@ -39,6 +47,10 @@ pub struct CoverageRequest {
     /// Pairs of channels to list of each kind.
     #[arg(long, default_value_t = 10)]
     pub pairs: usize,
+    /// Also say what this trained model reads of each channel alone, on
+    /// the puppet's own markers (networks, and the default refinement).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }
 
 /// One channel's line.
@@ -69,6 +81,90 @@ pub struct ConfusedPair {
     pub correlation: f64,
 }
 
+/// What a trained model reads of one channel alone (`solve::alone`).
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelRead {
+    /// The channel.
+    pub name: String,
+    /// What the networks read of it at each level.
+    pub networks: Vec<f64>,
+    /// What the default refinement reads of it at each level.
+    pub refined: Vec<f64>,
+    /// At the middle level, the other channel the refinement reads most of.
+    pub read_as: Option<String>,
+    /// And its weight.
+    pub read_as_weight: Option<f64>,
+}
+
+/// A model's reads of every channel alone.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelReads {
+    /// The model folder.
+    pub model: PathBuf,
+    /// The levels each channel was set to.
+    pub levels: Vec<f64>,
+    /// The model's training jitter, mm (median over markers).
+    pub training_noise_mm: f64,
+    /// Every channel, the shortest read (refined, middle level) first.
+    pub channels: Vec<ChannelRead>,
+}
+
+impl ModelReads {
+    /// The channels whose refined read at the middle level is under half of it.
+    pub fn read_short(&self) -> Vec<&str> {
+        let mid = self.levels.len() / 2;
+        self.channels
+            .iter()
+            .filter(|c| c.refined[mid] < 0.5 * self.levels[mid])
+            .map(|c| c.name.as_str())
+            .collect()
+    }
+}
+
+impl std::fmt::Display for ModelReads {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mid = self.levels.len() / 2;
+        write!(
+            f,
+            "what {} reads of each channel alone on the puppet's own markers (networks -> refined, default settings):\n  {:<22}",
+            self.model.display(),
+            "channel"
+        )?;
+        for l in &self.levels {
+            write!(f, " {:>12}", format!("at {l}"))?;
+        }
+        write!(f, "  most read besides, at {}", self.levels[mid])?;
+        for c in &self.channels {
+            write!(f, "\n  {:<22}", c.name)?;
+            for (n, r) in c.networks.iter().zip(&c.refined) {
+                write!(f, " {:>12}", format!("{n:.2} -> {r:.2}"))?;
+            }
+            match (&c.read_as, c.read_as_weight) {
+                (Some(o), Some(w)) => write!(f, "  {o} {w:.2}")?,
+                _ => write!(f, "  -")?,
+            }
+        }
+        let short = self.read_short();
+        write!(
+            f,
+            "\nread short (refined under half at {}): {}",
+            self.levels[mid],
+            if short.is_empty() {
+                "none".to_string()
+            } else {
+                format!(
+                    "{}\n  the solve reads them short wherever they move this little: the networks learned them \
+                     under {:.2} mm of jitter, beside which their motion at these markers is small. A model \
+                     trained on a clean capture's own jitter (`fdls noise`, then `noise_file`) reads them \
+                     further, and noisier captures worse",
+                    short.join(", "),
+                    self.training_noise_mm
+                )
+            }
+        )
+    }
+}
+
 /// `fdls rig coverage`'s outcome.
 #[derive(Debug, Clone, Serialize)]
 pub struct CoverageOutcome {
@@ -94,6 +190,8 @@ pub struct CoverageOutcome {
     /// mesh than their own (an eyeball, an eye's occlusion shell, the
     /// teeth), nearest first: a mask slip that far makes them follow it.
     pub near_other_pieces: Vec<NearOtherPiece>,
+    /// What `--model` reads of each channel alone.
+    pub model_reads: Option<ModelReads>,
 }
 
 impl CoverageOutcome {
@@ -179,6 +277,9 @@ impl std::fmt::Display for CoverageOutcome {
                 "\n  {:<12} {:.2} mm from a {}-point piece, whose motion under {} differs by {:.1} mm ({:.1} mm at the marker)",
                 m.marker, m.distance_mm, m.piece_points, m.channel, m.difference_mm, m.marker_motion_mm
             )?;
+        }
+        if let Some(reads) = &self.model_reads {
+            write!(f, "\n{reads}")?;
         }
         Ok(())
     }
@@ -267,5 +368,61 @@ pub fn run(req: &CoverageRequest) -> Result<CoverageOutcome> {
         alike,
         opposed,
         near_other_pieces: markers_near_other_pieces(&puppet, &markers, NEAR_OTHER_PIECE_MM),
+        model_reads: match &req.model {
+            Some(dir) => Some(model_reads(dir, &mp, (&markers.names, &excluded), mm)?),
+            None => None,
+        },
+    })
+}
+
+/// What the model in `dir` reads of each channel of `mp` alone, with the
+/// default refinement's marker scales and prior, the `excluded` markers lost.
+fn model_reads(
+    dir: &Path,
+    mp: &Puppet,
+    (marker_names, excluded): (&[String], &[usize]),
+    mm: f64,
+) -> Result<ModelReads> {
+    let model = Model::load(dir)?;
+    model.check_rig(mp, marker_names, dir)?;
+    let r = Refinement::default();
+    let names = mp.channel_names();
+    let data = DataTerm::new(
+        mp,
+        &marker_scales(
+            &model.manifest.training_noise_mm(marker_names),
+            r.marker_error_mm,
+            mm,
+        ),
+    );
+    let prior = Prior {
+        channel_factor: r.channel_prior.factors(&names)?.into(),
+        ..r.prior.clone()
+    };
+    let training_noise_mm = median(model.manifest.training_noise_mm(marker_names)).unwrap_or(0.0);
+    let levels = alone::LEVELS.to_vec();
+    let mid = levels.len() / 2;
+    let reads = alone::read_alone(mp, &model, (&data, &prior), &levels, excluded)?;
+    let mut channels: Vec<ChannelRead> = reads
+        .iter()
+        .enumerate()
+        .map(|(c, at)| ChannelRead {
+            name: names[c].clone(),
+            networks: at.iter().map(|a| a.networks).collect(),
+            refined: at.iter().map(|a| a.refined).collect(),
+            read_as: at[mid].strongest_other.map(|(o, _)| names[o].clone()),
+            read_as_weight: at[mid].strongest_other.map(|(_, w)| w),
+        })
+        .collect();
+    channels.sort_by(|a, b| {
+        a.refined[mid]
+            .total_cmp(&b.refined[mid])
+            .then(a.name.cmp(&b.name))
+    });
+    Ok(ModelReads {
+        model: dir.to_path_buf(),
+        levels,
+        training_noise_mm,
+        channels,
     })
 }

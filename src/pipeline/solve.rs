@@ -23,7 +23,7 @@ use crate::solve::glitches::{self, Glitch, GlitchedMarker};
 use crate::solve::learned::{jaw_override, predict_track, predict_weights, Fill};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
-use crate::solve::refine::{refine_track, DataTerm, Prior};
+use crate::solve::refine::{marker_scales, refine_track, DataTerm, Prior};
 use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions, Stabilise};
 use crate::solve::stabilise::{self, Restabiliser};
 use crate::solve::temporal::{self, Block, Smoothing, TemporalProblem};
@@ -665,18 +665,11 @@ fn jaw_rows(
 /// Each marker's expected error, puppet units: jitter (the model's
 /// augmentation noise) and the mismatch, in quadrature.
 fn marker_errors(prep: &PreparedShot, model: &Model, r: &Refinement) -> Vec<f64> {
-    let mm = prep.mm_per_unit();
-    model
-        .manifest
-        .training_noise_mm(&prep.markers.names)
-        .iter()
-        .map(|jitter| {
-            (jitter.powi(2) + r.marker_error_mm.powi(2))
-                .sqrt()
-                .max(1e-3)
-                / mm
-        })
-        .collect()
+    marker_scales(
+        &model.manifest.training_noise_mm(&prep.markers.names),
+        r.marker_error_mm,
+        prep.mm_per_unit(),
+    )
 }
 
 /// The whole track's jitter against the model's training noise (the whole

@@ -8,8 +8,11 @@
 //! - [`glitches`]: tracking glitches found from a frame's own solve, left
 //!   out of that frame, and the frame solved again.
 //! - [`settings`]: the numeric settings and the values each takes.
+//! - [`alone`]: what a trained model reads of each channel alone on the
+//!   puppet's own markers (`fdls rig coverage --model`).
 
 pub mod align;
+pub mod alone;
 pub mod boxqp;
 pub mod finetune;
 pub mod glitches;

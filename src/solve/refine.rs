@@ -291,6 +291,20 @@ impl ChannelFactor {
     }
 }
 
+/// Each marker's residual scale s_m for [`DataTerm::new`], puppet units: the
+/// jitter the model was trained with and the marker error expected beyond
+/// it (the actor is not the puppet), in quadrature.
+pub fn marker_scales(
+    training_noise_mm: &[f64],
+    marker_error_mm: f64,
+    mm_per_unit: f64,
+) -> Vec<f64> {
+    training_noise_mm
+        .iter()
+        .map(|jitter| (jitter.powi(2) + marker_error_mm.powi(2)).sqrt().max(1e-3) / mm_per_unit)
+        .collect()
+}
+
 /// The marker-fit term of a puppet: g(w) at the markers, each marker's
 /// weight 1/s_m², and the precomputed normal-equation blocks of a linear puppet.
 pub struct DataTerm<'a> {

@@ -171,6 +171,116 @@ fn jaw_layer_drives_lower_face_lips_and_cheek_only() {
     assert_eq!(settings(&fixed)["restabilise"], "off");
 }
 
+/// `fdls rig coverage --model` reads each channel alone as `fdls solve`
+/// does: on a track of the puppet's own markers holding each channel at each
+/// level (deformed by UsdSkel, through usd-core), the solve's weight in the
+/// middle of every hold is the coverage's, exactly without the rigid
+/// re-stabilisation and within 0.02 with it; with `--exclude-markers`, as
+/// the solve reads the track with those markers lost. A model for another
+/// puppet is refused.
+#[test]
+fn coverage_reads_each_channel_alone_as_the_solve_does() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let m = train_sample(d, "m");
+    let (puppet, markers) = (d.join("puppet.usda"), d.join("markers_neutral.usda"));
+    let coverage = [
+        "rig",
+        "coverage",
+        "--puppet",
+        s(&puppet),
+        "--markers",
+        s(&markers),
+    ];
+    let with_model = [&coverage[..], &["--model", s(&m)]].concat();
+    let text = fdls_ok(&with_model);
+    assert!(
+        text.contains("reads of each channel alone") && text.contains("read short"),
+        "{text}"
+    );
+    let hold = 24;
+    let lost = "eyeL_01,eyeL_02";
+    let mut read = Vec::new();
+    for (k, lost) in ["", lost].into_iter().enumerate() {
+        let mut args = with_model.clone();
+        if !lost.is_empty() {
+            args.extend(["--exclude-markers", lost]);
+        }
+        let reads = fdls_json(&args)["model_reads"].clone();
+        let levels: Vec<f64> = serde_json::from_value(reads["levels"].clone()).unwrap();
+        assert_eq!(levels, [0.25, 0.5, 1.0], "{reads}");
+        let held = d.join(format!("held{k}.usda"));
+        let hold_text = hold.to_string();
+        let written = json(&usdref(&[
+            "held-poses",
+            s(&puppet),
+            s(&markers),
+            "0.25,0.5,1",
+            &hold_text,
+            s(&held),
+            lost,
+        ]));
+        // Without a head to re-stabilise exactly; with it (the default) nearly.
+        let runs: &[(&[&str], f64)] = if lost.is_empty() {
+            &[(&["--no-restabilise"], 1e-3), (&[], 0.02)]
+        } else {
+            &[(&["--no-restabilise"], 1e-3)]
+        };
+        for &(flags, within) in runs {
+            let pairs = held_reads(d, (&m, &held), (&written, &reads), (hold, flags));
+            let worst = pairs.iter().map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            assert!(
+                worst < within,
+                "{lost} {flags:?}: the solve differs by {worst}"
+            );
+            if !flags.is_empty() {
+                read.push(pairs);
+            }
+        }
+    }
+    // Losing the left eye's markers changes what is read.
+    let moved = read[0].iter().zip(&read[1]).map(|(a, b)| (a.1 - b.1).abs());
+    let moved = moved.fold(0.0, f64::max);
+    assert!(moved > 0.02, "losing {lost} moved no read ({moved})");
+    let edited = d.join("puppet_edit.usda");
+    usdref(&["edit-puppet", s(&puppet), s(&edited), "mouthSmile_L", "1.2"]);
+    let mut other = with_model.clone();
+    other[3] = s(&edited);
+    fdls_fails(&other, &[s(&m), "fingerprint", "retrain"]);
+}
+
+/// The default learned solve of a `held-poses` track: for every channel and
+/// level (in the order `written` lists them), the solved weight in the
+/// middle of its hold, and the refined read that coverage's `reads` gave.
+fn held_reads(
+    d: &Path,
+    (m, held): (&Path, &Path),
+    (written, reads): (&serde_json::Value, &serde_json::Value),
+    (hold, flags): (usize, &[&str]),
+) -> Vec<(f64, f64)> {
+    let out = d.join("held_solve.usda");
+    fdls_ok(&learned_solve_args(m, held, "1001", &out, flags));
+    let channels = written["channels"].as_array().unwrap();
+    let levels = reads["levels"].as_array().unwrap().len();
+    let said = reads["channels"].as_array().unwrap();
+    assert_eq!(channels.len(), said.len());
+    let frames: Vec<String> = (0..channels.len() * levels)
+        .map(|k| (1001 + (1 + k) * hold + hold / 2).to_string())
+        .collect();
+    let (names, w) = weights(&out, &frames.join(","));
+    let mut pairs = Vec::new();
+    for (c, name) in channels.iter().enumerate() {
+        let read = said.iter().find(|r| &r["name"] == name).unwrap();
+        let at = names.iter().position(|n| n == name).unwrap();
+        for l in 0..levels {
+            let solved = w[&frames[c * levels + l]][at].as_f64().unwrap();
+            pairs.push((solved, read["refined"][l].as_f64().unwrap()));
+        }
+    }
+    pairs
+}
+
 #[test]
 fn a_model_is_refused_for_another_puppet() {
     let dir = tmp();
@@ -404,9 +514,38 @@ fn ict_learned_solve_beats_the_matching_solve() {
         }
     }
     ict_refinement_is_exact(&ict, &m, dir.path());
+    ict_reads_alone(&ict, &m);
     ict_real_performance(&ict, &m, dir.path());
     ict_optical_capture(&ict, &m, dir.path());
     ict_artist_loop(&ict, &m, dir.path());
+}
+
+/// What the default ICT model reads of each channel alone: the jaw as it
+/// is, and the gaze at half a weight well short (its motion at the lid
+/// markers is small beside the 0.6 mm the networks trained under).
+fn ict_reads_alone(ict: &Path, m: &Path) {
+    let reads = fdls_json(&[
+        "rig",
+        "coverage",
+        "--puppet",
+        s(&ict.join("puppet.usdc")),
+        "--markers",
+        s(&ict.join("markers_neutral.usda")),
+        "--model",
+        s(m),
+    ])["model_reads"]
+        .clone();
+    let refined = |name: &str| -> Vec<f64> {
+        let c = reads["channels"].as_array().unwrap().iter();
+        let r = c.clone().find(|r| r["name"] == name).unwrap();
+        serde_json::from_value(r["refined"].clone()).unwrap()
+    };
+    for (l, r) in [0.25, 0.5, 1.0].iter().zip(refined("jawOpen")) {
+        assert!((r - l).abs() < 0.03, "jawOpen at {l} reads {r}: {reads}");
+    }
+    let (up, blink) = (refined("eyeLookUp_L"), refined("eyeBlink_R"));
+    assert!(up[1] < 0.25 && up[2] > 0.6, "eyeLookUp_L: {up:?}");
+    assert!(blink[2] > 0.8, "eyeBlink_R: {blink:?}");
 }
 
 /// sh070, the real take by another actor as a world-space optical capture:

@@ -391,8 +391,8 @@ def scipy_lbfgsb_bench(problem_json, repeats="3"):
                       "mean_gap": float(np.mean(gaps)), "worst_gap": float(np.max(gaps))}))
 
 
-def deformed_points(prim, names, channel):
-    """The mesh prim's points with `channel` at weight 1 and its other blend
+def deformed_points(prim, names, channel, weight=1.0):
+    """The mesh prim's points with `channel` at `weight` and its other blend
     shapes `names` at 0, as UsdSkel's BlendShapeQuery deforms them (the rest
     points where the mesh does not bind the channel)."""
     import numpy as np
@@ -400,7 +400,7 @@ def deformed_points(prim, names, channel):
     pts = Vt.Vec3fArray(UsdGeom.Mesh(prim).GetPointsAttr().Get())
     if channel in names:
         query = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
-        w = Vt.FloatArray([1.0 if n == channel else 0.0 for n in names])
+        w = Vt.FloatArray([weight if n == channel else 0.0 for n in names])
         ssw, bsi, ssi = query.ComputeSubShapeWeights(w)
         assert query.ComputeDeformedPoints(
             ssw, bsi, ssi, query.ComputeBlendShapePointIndices(), query.ComputeSubShapePointOffsets(), pts)
@@ -444,6 +444,56 @@ def coverage(puppet, markers, marker_error_mm, out_json, exclude=""):
     most_moved = {c: names[keep[int(np.argmax(motion[:, k]))]] for k, c in enumerate(channels)}
     json.dump({"channels": channels, "sd": sd.tolist(), "correlation": corr.tolist(), "most_moved": most_moved},
               open(out_json, "w"))
+
+
+def held_poses(puppet, markers, levels_csv, hold, out, lost_csv=""):
+    """A marker track of the puppet's own markers (which must sit on mesh
+    points) holding each channel alone at each level for `hold` frames,
+    after `hold` frames of neutral, deformed by UsdSkel's BlendShapeQuery:
+    frame 1001 on, channels in the order of the meshes' blendShapes, levels
+    within each. Written in the puppet's units and up axis; the markers
+    named in `lost_csv` are occluded on every frame after the neutral ones."""
+    import numpy as np
+
+    stage = Usd.Stage.Open(puppet)
+    meshes, channels = [], []
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            names = UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get() or []
+            meshes.append((prim, list(names)))
+            channels += [n for n in names if n not in channels]
+    rest = np.concatenate([np.array(UsdGeom.Mesh(p).GetPointsAttr().Get(), dtype=float) for p, _ in meshes])
+    mstage = Usd.Stage.Open(markers)
+    points = next(p for p in mstage.Traverse() if p.IsA(UsdGeom.Points))
+    names = list(points.GetAttribute("markerNames").Get())
+    pos = np.array(UsdGeom.Points(points).GetPointsAttr().Get(), dtype=float)
+    pos *= UsdGeom.GetStageMetersPerUnit(mstage) / UsdGeom.GetStageMetersPerUnit(stage)
+    at = [int(np.argmin(((rest - p) ** 2).sum(1))) for p in pos]
+    assert max(np.sqrt(((rest[v] - p) ** 2).sum()) for v, p in zip(at, pos)) < 1e-5, "markers must sit on mesh points"
+    poses = [rest[at]]
+    for c in channels:
+        for level in (float(x) for x in levels_csv.split(",")):
+            poses.append(np.concatenate([deformed_points(prim, n, c, level) for prim, n in meshes])[at])
+    hold = int(hold)
+    out_stage = Usd.Stage.CreateNew(out)
+    out_stage.SetMetadata("metersPerUnit", UsdGeom.GetStageMetersPerUnit(stage))
+    UsdGeom.SetStageUpAxis(out_stage, UsdGeom.GetStageUpAxis(stage))
+    out_stage.SetStartTimeCode(1001)
+    out_stage.SetEndTimeCode(1000 + hold * len(poses))
+    out_stage.SetTimeCodesPerSecond(24)
+    out_stage.SetDefaultPrim(out_stage.DefinePrim("/Shot"))
+    track = UsdGeom.Points.Define(out_stage, "/Shot/Markers")
+    track.GetPrim().CreateAttribute(
+        "markerNames", Sdf.ValueTypeNames.TokenArray, custom=True, variability=Sdf.VariabilityUniform).Set(names)
+    lost = set(n for n in lost_csv.split(",") if n)
+    for k, pose in enumerate(poses):
+        seen = [i for i, n in enumerate(names) if k == 0 or n not in lost]
+        for f in range(hold):
+            t = 1001 + k * hold + f
+            track.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, pose[i])) for i in seen]), t)
+            track.GetIdsAttr().Set(Vt.Int64Array(seen), t)
+    out_stage.GetRootLayer().Save()
+    print(json.dumps({"channels": channels, "frames": hold * len(poses)}))
 
 
 def closest_on_triangles(p, a, b, c):
@@ -557,4 +607,5 @@ if __name__ == "__main__":
         "scipy-lbfgsb-bench": scipy_lbfgsb_bench,
         "coverage": coverage,
         "near-pieces": near_pieces,
+        "held-poses": held_poses,
     }[cmd](*args)
