@@ -407,6 +407,36 @@ def deformed_points(prim, names, channel, weight=1.0):
     return np.array(pts, dtype=float)
 
 
+def skel_meshes(stage):
+    """The stage's meshes with their blend shape names, every channel once
+    (in the meshes' order), and all their rest points, concatenated."""
+    import numpy as np
+
+    meshes, channels = [], []
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            names = UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get() or []
+            meshes.append((prim, list(names)))
+            channels += [n for n in names if n not in channels]
+    rest = np.concatenate([np.array(UsdGeom.Mesh(p).GetPointsAttr().Get(), dtype=float) for p, _ in meshes])
+    return meshes, channels, rest
+
+
+def markers_on_points(markers, rest, meters_per_unit):
+    """The neutral markers' names and the rest point each sits on (they
+    must sit on mesh points), in a puppet of `meters_per_unit`."""
+    import numpy as np
+
+    mstage = Usd.Stage.Open(markers)
+    points = next(p for p in mstage.Traverse() if p.IsA(UsdGeom.Points))
+    names = list(points.GetAttribute("markerNames").Get())
+    pos = np.array(UsdGeom.Points(points).GetPointsAttr().Get(), dtype=float)
+    pos *= UsdGeom.GetStageMetersPerUnit(mstage) / meters_per_unit
+    at = [int(np.argmin(((rest - p) ** 2).sum(1))) for p in pos]
+    assert max(np.sqrt(((rest[v] - p) ** 2).sum()) for v, p in zip(at, pos)) < 1e-5, "markers must sit on mesh points"
+    return names, at
+
+
 def coverage(puppet, markers, marker_error_mm, out_json, exclude=""):
     """How well neutral markers sitting on mesh points determine each
     channel: the posterior (BᵀB/s² + I)⁻¹ of the chords g(e_c) − rest that
@@ -415,24 +445,12 @@ def coverage(puppet, markers, marker_error_mm, out_json, exclude=""):
 
     stage = Usd.Stage.Open(puppet)
     mpu = UsdGeom.GetStageMetersPerUnit(stage)
-    meshes, channels = [], []
-    for prim in stage.Traverse():
-        if prim.IsA(UsdGeom.Mesh):
-            names = UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get() or []
-            meshes.append((prim, list(names)))
-            channels += [n for n in names if n not in channels]
-    rest = np.concatenate([np.array(UsdGeom.Mesh(p).GetPointsAttr().Get(), dtype=float) for p, _ in meshes])
+    meshes, channels, rest = skel_meshes(stage)
 
     def deformed(channel):
         return np.concatenate([deformed_points(prim, names, channel) for prim, names in meshes])
 
-    mstage = Usd.Stage.Open(markers)
-    points = next(p for p in mstage.Traverse() if p.IsA(UsdGeom.Points))
-    names = list(points.GetAttribute("markerNames").Get())
-    pos = np.array(UsdGeom.Points(points).GetPointsAttr().Get(), dtype=float)
-    pos *= UsdGeom.GetStageMetersPerUnit(mstage) / mpu
-    at = [int(np.argmin(((rest - p) ** 2).sum(1))) for p in pos]
-    assert max(np.sqrt(((rest[v] - p) ** 2).sum()) for v, p in zip(at, pos)) < 1e-5, "markers must sit on mesh points"
+    names, at = markers_on_points(markers, rest, mpu)
     left_out = set(n for n in exclude.split(",") if n)
     keep = [i for i, n in enumerate(names) if n not in left_out]
     chords = np.stack([(deformed(c) - rest)[[at[i] for i in keep]].reshape(-1) for c in channels], 1)
@@ -456,20 +474,8 @@ def held_poses(puppet, markers, levels_csv, hold, out, lost_csv=""):
     import numpy as np
 
     stage = Usd.Stage.Open(puppet)
-    meshes, channels = [], []
-    for prim in stage.Traverse():
-        if prim.IsA(UsdGeom.Mesh):
-            names = UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get() or []
-            meshes.append((prim, list(names)))
-            channels += [n for n in names if n not in channels]
-    rest = np.concatenate([np.array(UsdGeom.Mesh(p).GetPointsAttr().Get(), dtype=float) for p, _ in meshes])
-    mstage = Usd.Stage.Open(markers)
-    points = next(p for p in mstage.Traverse() if p.IsA(UsdGeom.Points))
-    names = list(points.GetAttribute("markerNames").Get())
-    pos = np.array(UsdGeom.Points(points).GetPointsAttr().Get(), dtype=float)
-    pos *= UsdGeom.GetStageMetersPerUnit(mstage) / UsdGeom.GetStageMetersPerUnit(stage)
-    at = [int(np.argmin(((rest - p) ** 2).sum(1))) for p in pos]
-    assert max(np.sqrt(((rest[v] - p) ** 2).sum()) for v, p in zip(at, pos)) < 1e-5, "markers must sit on mesh points"
+    meshes, channels, rest = skel_meshes(stage)
+    names, at = markers_on_points(markers, rest, UsdGeom.GetStageMetersPerUnit(stage))
     poses = [rest[at]]
     for c in channels:
         for level in (float(x) for x in levels_csv.split(",")):
