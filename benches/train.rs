@@ -158,16 +158,16 @@ fn main() {
             (fdls::net::Model::load(&req.out).unwrap(), req)
         }
         None => {
-            let (trained, total, salient, seconds) =
-                fdls::pipeline::train::train_model(&req).unwrap();
+            let t = fdls::pipeline::train::train_model(&req).unwrap();
             println!(
-                "ICT: all seven region networks (FACS one-hot + ROM, {total} samples, {salient} salient)  {seconds:.1} s"
+                "ICT: all seven region networks (FACS one-hot + ROM, {} samples, {} salient)  {:.1} s",
+                t.samples_total, t.samples_salient, t.seconds
             );
             println!(
                 "  peak memory of the bench so far (VmHWM)  {}",
                 peak_memory()
             );
-            (trained, req)
+            (t.model, req)
         }
     };
     let model = req.out.clone();

@@ -112,11 +112,16 @@ pub struct ModelReads {
 impl ModelReads {
     /// The channels whose refined read at the middle level is under half of it.
     pub fn read_short(&self) -> Vec<&str> {
+        self.short().into_iter().map(|(n, _)| n).collect()
+    }
+
+    /// [`Self::read_short`] with each one's refined read at the middle level.
+    pub fn short(&self) -> Vec<(&str, f64)> {
         let mid = self.levels.len() / 2;
         self.channels
             .iter()
             .filter(|c| c.refined[mid] < 0.5 * self.levels[mid])
-            .map(|c| c.name.as_str())
+            .map(|c| (c.name.as_str(), c.refined[mid]))
             .collect()
     }
 }
@@ -375,8 +380,8 @@ pub fn run(req: &CoverageRequest) -> Result<CoverageOutcome> {
     })
 }
 
-/// What the model in `dir` reads of each channel of `mp` alone, with the
-/// default refinement's marker scales and prior, the `excluded` markers lost.
+/// [`reads_of`] the model in `dir`, once it is checked against the puppet
+/// and markers.
 fn model_reads(
     dir: &Path,
     mp: &Puppet,
@@ -385,6 +390,19 @@ fn model_reads(
 ) -> Result<ModelReads> {
     let model = Model::load(dir)?;
     model.check_rig(mp, marker_names, dir)?;
+    reads_of(&model, dir, mp, (marker_names, excluded), mm)
+}
+
+/// What `model` (in memory, written to `dir`) reads of each channel of `mp`
+/// alone, with the default refinement's marker scales and prior, the
+/// `excluded` markers lost.
+pub fn reads_of(
+    model: &Model,
+    dir: &Path,
+    mp: &Puppet,
+    (marker_names, excluded): (&[String], &[usize]),
+    mm: f64,
+) -> Result<ModelReads> {
     let r = Refinement::default();
     let names = mp.channel_names();
     let data = DataTerm::new(
@@ -402,7 +420,7 @@ fn model_reads(
     let training_noise_mm = median(model.manifest.training_noise_mm(marker_names)).unwrap_or(0.0);
     let levels = alone::LEVELS.to_vec();
     let mid = levels.len() / 2;
-    let reads = alone::read_alone(mp, &model, (&data, &prior), &levels, excluded)?;
+    let reads = alone::read_alone(mp, model, (&data, &prior), &levels, excluded)?;
     let mut channels: Vec<ChannelRead> = reads
         .iter()
         .enumerate()

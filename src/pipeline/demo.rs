@@ -216,7 +216,8 @@ pub fn run(dir: &Path) -> Result<DemoOutcome> {
     // The learned solve as `fdls solve --model` runs it, with no flags.
     req.opts.stabilise = None;
     let model_dir = dir.join("model");
-    let (model, _, _, train_seconds) = train_model(&demo_training(&files, &model_dir))?;
+    let trained = train_model(&demo_training(&files, &model_dir))?;
+    let (model, train_seconds) = (trained.model, trained.seconds);
     // The networks' output alone, then the default: refined on the markers and over time.
     let raw = Refinement {
         enabled: false,

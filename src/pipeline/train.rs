@@ -77,6 +77,34 @@ pub struct TrainOutcome {
     pub samples_salient: usize,
     /// Wall-clock seconds of the whole training.
     pub seconds: f64,
+    /// The channels the new model reads under half alone at half a weight,
+    /// with what it reads (`fdls rig coverage --model`; none when not retrained).
+    pub read_short: Vec<ShortRead>,
+}
+
+/// A channel a model reads short alone.
+#[derive(Debug, Clone, Serialize)]
+pub struct ShortRead {
+    /// The channel.
+    pub name: String,
+    /// What the default refinement reads of it alone at `level`.
+    pub read: f64,
+    /// The level it was set to.
+    pub level: f64,
+}
+
+/// A trained and saved model, with what its training did.
+pub struct Trained {
+    /// The model.
+    pub model: Model,
+    /// Training samples before salient selection.
+    pub samples_total: usize,
+    /// Samples kept by salient selection.
+    pub samples_salient: usize,
+    /// Wall-clock seconds of the training.
+    pub seconds: f64,
+    /// The channels it reads short alone.
+    pub read_short: Vec<ShortRead>,
 }
 
 impl std::fmt::Display for TrainOutcome {
@@ -87,15 +115,31 @@ impl std::fmt::Display for TrainOutcome {
                 "fdls: {} is current (same inputs, config, seed and fdls version): not retrained",
                 self.model.display()
             ),
-            Some(_) => write!(
-                f,
-                "fdls: trained {} region networks on {} samples ({} salient) in {:.1} s -> {}",
-                self.regions,
-                self.samples_total,
-                self.samples_salient,
-                self.seconds,
-                self.model.display()
-            ),
+            Some(_) => {
+                write!(
+                    f,
+                    "fdls: trained {} region networks on {} samples ({} salient) in {:.1} s -> {}",
+                    self.regions,
+                    self.samples_total,
+                    self.samples_salient,
+                    self.seconds,
+                    self.model.display()
+                )?;
+                if let Some(first) = self.read_short.first() {
+                    let short: Vec<String> = self
+                        .read_short
+                        .iter()
+                        .map(|c| format!("{} {:.2}", c.name, c.read))
+                        .collect();
+                    write!(
+                        f,
+                        "\nfdls: alone at {}, it reads these under half: {} (`fdls rig coverage --model` has every channel)",
+                        first.level,
+                        short.join(", ")
+                    )?;
+                }
+                Ok(())
+            }
         }
     }
 }
@@ -192,6 +236,7 @@ pub fn run(req: &TrainRequest) -> Result<TrainOutcome> {
                     samples_total: 0,
                     samples_salient: 0,
                     seconds: 0.0,
+                    read_short: Vec::new(),
                 });
             }
             Some(why) => {
@@ -203,21 +248,21 @@ pub fn run(req: &TrainRequest) -> Result<TrainOutcome> {
         "asked to".to_string()
     };
     progress::status(&format!("training {}", req.out.display()));
-    let (model, total, salient, seconds) = train_model(req)?;
+    let t = train_model(req)?;
     progress::fraction(1.0);
     Ok(TrainOutcome {
         model: req.out.clone(),
         trained_because: Some(why),
-        regions: model.regions.len(),
-        samples_total: total,
-        samples_salient: salient,
-        seconds,
+        regions: t.model.regions.len(),
+        samples_total: t.samples_total,
+        samples_salient: t.samples_salient,
+        seconds: t.seconds,
+        read_short: t.read_short,
     })
 }
 
-/// Trains and saves a model: the model, samples before and after salient
-/// selection, and the seconds it took.
-pub fn train_model(req: &TrainRequest) -> Result<(Model, usize, usize, f64)> {
+/// Trains and saves a model, and reads each channel alone with it.
+pub fn train_model(req: &TrainRequest) -> Result<Trained> {
     let t0 = Instant::now();
     // Fail before minutes of training, not after.
     provenance::check_overwritable_json(&req.out.join("manifest.json"), "rig_fingerprint")?;
@@ -258,12 +303,32 @@ pub fn train_model(req: &TrainRequest) -> Result<(Model, usize, usize, f64)> {
         .model
         .save(&req.out)
         .with_context(|| format!("{}: writing the model", req.out.display()))?;
-    Ok((
-        developed.model,
-        developed.samples_total,
-        developed.samples_salient,
-        t0.elapsed().as_secs_f64(),
-    ))
+    let seconds = t0.elapsed().as_secs_f64();
+    // A fraction of a second beside the training: what a TD would ask next.
+    let reads = super::coverage::reads_of(
+        &developed.model,
+        &req.out,
+        &mp,
+        (&markers.names, &[]),
+        puppet.units.mm_per_unit(),
+    )?;
+    let level = reads.levels[reads.levels.len() / 2];
+    let read_short = reads
+        .short()
+        .into_iter()
+        .map(|(name, read)| ShortRead {
+            name: name.to_string(),
+            read,
+            level,
+        })
+        .collect();
+    Ok(Trained {
+        model: developed.model,
+        samples_total: developed.samples_total,
+        samples_salient: developed.samples_salient,
+        seconds,
+        read_short,
+    })
 }
 
 /// The training samples of a request: FACS one-hot, ROMs, dense mixtures and

@@ -415,7 +415,7 @@ fn ict_learned_solve_beats_the_matching_solve() {
     let dir = tmp();
     let m = dir.path().join("model");
     let t = std::time::Instant::now();
-    fdls_ok(&[
+    let trained = fdls_json(&[
         "train",
         "--puppet",
         s(&ict.join("puppet.usdc")),
@@ -514,7 +514,7 @@ fn ict_learned_solve_beats_the_matching_solve() {
         }
     }
     ict_refinement_is_exact(&ict, &m, dir.path());
-    ict_reads_alone(&ict, &m);
+    ict_reads_alone(&ict, &m, &trained);
     ict_real_performance(&ict, &m, dir.path());
     ict_optical_capture(&ict, &m, dir.path());
     ict_artist_loop(&ict, &m, dir.path());
@@ -522,8 +522,9 @@ fn ict_learned_solve_beats_the_matching_solve() {
 
 /// What the default ICT model reads of each channel alone: the jaw as it
 /// is, and the gaze at half a weight well short (its motion at the lid
-/// markers is small beside the 0.6 mm the networks trained under).
-fn ict_reads_alone(ict: &Path, m: &Path) {
+/// markers is small beside the 0.6 mm the networks trained under); the
+/// training's outcome (`trained`) named the short ones as coverage does.
+fn ict_reads_alone(ict: &Path, m: &Path, trained: &serde_json::Value) {
     let reads = fdls_json(&[
         "rig",
         "coverage",
@@ -546,6 +547,29 @@ fn ict_reads_alone(ict: &Path, m: &Path) {
     let (up, blink) = (refined("eyeLookUp_L"), refined("eyeBlink_R"));
     assert!(up[1] < 0.25 && up[2] > 0.6, "eyeLookUp_L: {up:?}");
     assert!(blink[2] > 0.8, "eyeBlink_R: {blink:?}");
+    let short: Vec<(&str, f64)> = reads["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            (
+                c["name"].as_str().unwrap(),
+                c["refined"][1].as_f64().unwrap(),
+            )
+        })
+        .filter(|&(_, r)| r < 0.25)
+        .collect();
+    let said: Vec<(&str, f64)> = trained["read_short"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c["name"].as_str().unwrap(), c["read"].as_f64().unwrap()))
+        .collect();
+    assert!(short.iter().any(|&(n, _)| n == "eyeLookUp_L"), "{short:?}");
+    assert_eq!(short.len(), said.len(), "training's outcome: {trained}");
+    for ((a, x), (b, y)) in short.iter().zip(&said) {
+        assert!(a == b && (x - y).abs() < 1e-6, "{a} {x} / {b} {y}");
+    }
 }
 
 /// sh070, the real take by another actor as a world-space optical capture:
