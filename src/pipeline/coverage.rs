@@ -405,19 +405,13 @@ pub fn reads_of(
 ) -> Result<ModelReads> {
     let r = Refinement::default();
     let names = mp.channel_names();
-    let data = DataTerm::new(
-        mp,
-        &marker_scales(
-            &model.manifest.training_noise_mm(marker_names),
-            r.marker_error_mm,
-            mm,
-        ),
-    );
+    let noise = model.manifest.training_noise_mm(marker_names);
+    let data = DataTerm::new(mp, &marker_scales(&noise, r.marker_error_mm, mm));
     let prior = Prior {
         channel_factor: r.channel_prior.factors(&names)?.into(),
         ..r.prior.clone()
     };
-    let training_noise_mm = median(model.manifest.training_noise_mm(marker_names)).unwrap_or(0.0);
+    let training_noise_mm = median(noise).unwrap_or(0.0);
     let levels = alone::LEVELS.to_vec();
     let mid = levels.len() / 2;
     let reads = alone::read_alone(mp, model, (&data, &prior), &levels, excluded)?;

@@ -8,9 +8,10 @@
 //!
 //! It is the learned counterpart of `rig::coverage`: coverage says how far
 //! the markers pin a channel, this says what the trained solve makes of it.
-//! A channel read short here is read short in every shot. The networks
-//! learned it under their training noise, where its motion at the markers
-//! is small beside the noise, and the markers do not pin it back. On the ICT
+//! A channel read short here is read short in every shot where it moves
+//! that little: the networks learned it under their training noise, beside
+//! which its motion at the markers is small, and the markers do not pin it
+//! back. On the ICT
 //! puppet that is the gaze (eyeLookIn_L alone at 0.5 reads about 0.2), and
 //! a blink with the gaze held up reads shorter than the blink alone.
 
