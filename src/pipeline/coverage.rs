@@ -18,7 +18,7 @@ use crate::rig::pieces::{markers_near_other_pieces, NearOtherPiece};
 use crate::rig::read::read_puppet;
 use crate::rig::Puppet;
 use crate::solve::alone;
-use crate::solve::refine::{marker_scales, DataTerm, Prior};
+use crate::solve::refine::{marker_scales, DataTerm};
 
 /// A channel whose posterior sd is above this is poorly determined...
 pub const POORLY_DETERMINED_SD: f64 = 0.25;
@@ -110,12 +110,8 @@ pub struct ModelReads {
 }
 
 impl ModelReads {
-    /// The channels whose refined read at the middle level is under half of it.
-    pub fn read_short(&self) -> Vec<&str> {
-        self.short().into_iter().map(|(n, _)| n).collect()
-    }
-
-    /// [`Self::read_short`] with each one's refined read at the middle level.
+    /// The channels whose refined read at the middle level is under half of
+    /// it, with that read.
     pub fn short(&self) -> Vec<(&str, f64)> {
         let mid = self.levels.len() / 2;
         self.channels
@@ -149,7 +145,7 @@ impl std::fmt::Display for ModelReads {
                 _ => write!(f, "  -")?,
             }
         }
-        let short = self.read_short();
+        let short: Vec<&str> = self.short().into_iter().map(|(n, _)| n).collect();
         write!(
             f,
             "\nread short (refined under half at {}): {}",
@@ -407,10 +403,7 @@ pub fn reads_of(
     let names = mp.channel_names();
     let noise = model.manifest.training_noise_mm(marker_names);
     let data = DataTerm::new(mp, &marker_scales(&noise, r.marker_error_mm, mm));
-    let prior = Prior {
-        channel_factor: r.channel_prior.factors(&names)?.into(),
-        ..r.prior.clone()
-    };
+    let prior = r.prior_on(&names)?;
     let training_noise_mm = median(noise).unwrap_or(0.0);
     let levels = alone::LEVELS.to_vec();
     let mid = levels.len() / 2;

@@ -99,6 +99,15 @@ impl Default for Refinement {
 }
 
 impl Refinement {
+    /// The prior on a puppet with these channels: α scaled per channel by
+    /// `channel_prior` (a pattern that matches no channel is an error).
+    pub fn prior_on(&self, names: &[String]) -> Result<Prior> {
+        Ok(Prior {
+            channel_factor: self.channel_prior.factors(names)?.into(),
+            ..self.prior.clone()
+        })
+    }
+
     /// The refinement the solve flags describe, checked.
     pub fn from_flags(
         (raw, restabilise): (bool, bool),
@@ -781,17 +790,13 @@ impl Refiner<'_> {
         r: &'a Refinement,
     ) -> Result<Refiner<'a>> {
         let names = prep.puppet.channel_names();
-        let factors = r.channel_prior.factors(&names)?;
         Ok(Refiner {
             prep,
             model,
             jaw,
             r,
             data: DataTerm::new(&prep.marker_puppet, &marker_errors(prep, model, r)),
-            prior: Prior {
-                channel_factor: factors.into(),
-                ..r.prior.clone()
-            },
+            prior: r.prior_on(&names)?,
             lambda_factors: r.channel_smoothing.lambda_factors(&names)?,
             jaw_idx: model
                 .manifest
