@@ -4,7 +4,7 @@ CARGO_FLAGS := --release --ignore-rust-version
 PYTHON ?= python3
 VENV := .venv
 
-.PHONY: demo test lint bench build venv browser clean fuzz validate validate-anchors validate-stress
+.PHONY: demo test lint bench build venv browser clean fuzz validate validate-anchors validate-blink-anchors validate-stress
 
 build:
 	cargo build $(CARGO_FLAGS)
@@ -68,6 +68,15 @@ validate-anchors: venv build
 	@test -n "$(MODEL)" || { echo "usage: make validate-anchors MODEL=<model dir> [COUNT=1]"; exit 2; }
 	@test -f $(VARIANTS)/.generated-3 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-3; }
 	$(VENV)/bin/python benches/variants.py anchors --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) --count $(COUNT)
+
+# The README's blink recipe: anchors at each shot's two weakest-read blinks,
+# whole-face and partial (the README's partial-anchor figures):
+#   make validate-blink-anchors MODEL=<model dir> [BLINKS=2]
+BLINKS ?= 2
+validate-blink-anchors: venv build
+	@test -n "$(MODEL)" || { echo "usage: make validate-blink-anchors MODEL=<model dir> [BLINKS=2]"; exit 2; }
+	@test -f $(VARIANTS)/.generated-3 || { $(VENV)/bin/python benches/variants.py generate --shared $(SHARED) --out $(VARIANTS) && touch $(VARIANTS)/.generated-3; }
+	$(VENV)/bin/python benches/variants.py blink-anchors --dir $(VARIANTS) --shared $(SHARED) --model $(MODEL) --count $(BLINKS)
 
 # How the default solve degrades as the capture gets worse, one way at a
 # time (jitter, head wander, mask shift, the actor's shapes, strength,

@@ -15,6 +15,8 @@ validation only: never for tests (they need ../shared) or training.
 
     variants.py anchors --dir target/variants --shared ../shared/ict-face --model M
                         [--count 1] [--anchor-width-mm 4] [--fdls target/release/fdls]
+    variants.py blink-anchors --dir target/variants --shared ../shared/ict-face --model M
+                        [--count 2] [--fdls target/release/fdls]
 
 `evaluate` solves every variant with `fdls solve --model M` and prints each
 one's `fdls compare` figures and their means: first the seven settings were
@@ -40,6 +42,14 @@ sh010-sh060 and every variant: the default solve, `fdls report`'s first
 on those anchors (and the neutral frame's). For comparison it does the same
 with the frames that rank first by the residual alone. It prints each shot's
 MAE / blink-peak error before and after, and their means.
+
+`blink-anchors` plays the README's blink recipe on the same shots: at the
+`--count` blinks the default solve reads weakest (the truth's eyeBlink peaks
+above 0.5), an anchor with the solve's own pose and the lids set as the
+truth has them (to 0.1, as an artist reads them off the camera), once as an
+anchor of the whole face and once `--partial` (it speaks for the lids
+alone). It prints each shot's MAE / blink-peak error for no anchor but the
+neutral, the whole-face anchors and the partial ones, and their means.
 """
 import argparse
 import json
@@ -330,8 +340,9 @@ def solve_and_compare(args, shot, align, out, shot_dir, method=None):
     return json.loads(res)
 
 
-def anchor_loop(args):
-    """The artist loop of `anchors`: one line per shot, then the means."""
+def anchor_shots(args):
+    """(name, track, neutral frame) of the shots the anchor loops play: the
+    shared shots with a neutral frame, then every variant."""
     shots = [(name, os.path.join(args.shared, "shots", name, track), neutral)
              for name, track, neutral in SHARED_SHOTS if neutral is not None]
     for name, *_ in VARIANTS + HELD_OUT:
@@ -339,14 +350,83 @@ def anchor_loop(args):
         if not os.path.exists(os.path.join(d, "meta.json")):
             sys.exit(f"{d}: not generated; run `variants.py generate` first")
         shots.append((name, os.path.join(d, "markers.usda"), json.load(open(os.path.join(d, "meta.json")))["neutral_frame"]))
+    return shots
 
+
+def fdls_runner(args):
+    """`fdls -q ...` returning stdout, and `compare` as (MAE, blink-peak error)."""
     def fdls(*a):
         return subprocess.run([args.fdls, "-q", *a], check=True, capture_output=True, text=True).stdout
 
     def compare(solve, truth):
         c = json.loads(fdls("--json", "compare", "--solve", solve, "--truth", truth))
         return c["mae"], c.get("blink_peak_error")
+    return fdls, compare
 
+
+def print_means(rows):
+    def mean(label, part):
+        return np.mean([x for x in (r[label][0][part] for r in rows) if x is not None])
+    print(f"{'mean':32s} " + "   ".join(f"{label} {mean(label, 0):.4f} / {mean(label, 1):.3f}" for label in rows[0]))
+
+
+def print_row(name, row):
+    fmt = lambda c: f"{c[0]:.4f} / {'—' if c[1] is None else f'{c[1]:.3f}'}"
+    print(f"{name:32s} " + "   ".join(f"{label} {fmt(c)}{f' {frames}' if frames else ''}"
+                                       for label, (c, frames) in row.items()), flush=True)
+
+
+def weakest_blinks(truth, solve, count):
+    """The `count` truth blink peaks (eyeBlink_L/R mean above 0.5) the solve
+    reads shortest, at least 4 frames apart: [(frame, left, right)], the
+    truth's lids at each."""
+    tn, tt, tw, _ = weight_curves(truth)
+    sn, st, sw, _ = weight_curves(solve)
+    lr = [tn.index(c) for c in ("eyeBlink_L", "eyeBlink_R")]
+    blink = tw[:, lr].mean(1)
+    peaks = [i for i in range(1, len(tt) - 1) if blink[i] > 0.5 and blink[i] >= blink[i - 1] and blink[i] > blink[i + 1]]
+    row = {t: i for i, t in enumerate(st)}
+    short = lambda i: max(tw[i, c] - sw[row[tt[i]], sn.index(tn[c])] for c in lr)
+    chosen = []
+    for i in sorted(peaks, key=short, reverse=True):
+        if all(abs(tt[i] - tt[j]) >= 4 for j in chosen):
+            chosen.append(i)
+    return [(tt[i], *tw[i, lr]) for i in chosen[:count]]
+
+
+def blink_anchor_loop(args):
+    """`blink-anchors`: one line per shot, then the means."""
+    fdls, compare = fdls_runner(args)
+    rows = []
+    for name, shot, neutral in anchor_shots(args):
+        d = os.path.join(args.dir, "blink-anchors", name)
+        os.makedirs(d, exist_ok=True)
+        truth = os.path.join(os.path.dirname(shot), "truth_weights.usda")
+        model = ["--model", args.model, "--shot", shot]
+        first = os.path.join(d, "solve.usdc")
+        fdls("solve", *model, "--neutral-frame", str(neutral), "--out", first)
+        blinks = weakest_blinks(truth, first, args.count)
+        row = {"none": (compare(first, truth), [])}
+        for label, partial in (("whole", []), ("partial", ["--partial"])):
+            layer = os.path.join(d, f"anchors_{label}.usda")
+            if os.path.exists(layer):
+                os.remove(layer)
+            fdls("anchor", "add", "--anchors", layer, "--frame", str(neutral), "--neutral")
+            for f, left, right in blinks:
+                fdls("anchor", "add", "--anchors", layer, "--frame", str(f), "--weights", first,
+                     "--set", f"eyeBlink_L={left:.1f},eyeBlink_R={right:.1f}", *partial)
+            out = os.path.join(d, f"solve_{label}.usdc")
+            fdls("solve", *model, "--anchors", layer, "--out", out)
+            row[label] = (compare(out, truth), [int(f) for f, *_ in blinks])
+        rows.append(row)
+        print_row(name, row)
+    print_means(rows)
+
+
+def anchor_loop(args):
+    """The artist loop of `anchors`: one line per shot, then the means."""
+    fdls, compare = fdls_runner(args)
+    shots = anchor_shots(args)
     rows = []
     for name, shot, neutral in shots:
         d = os.path.join(args.dir, "anchors", name)
@@ -380,13 +460,8 @@ def anchor_loop(args):
             fdls("solve", *model, "--anchors", layer, "--anchor-width-mm", str(args.anchor_width_mm), "--out", out)
             row[label] = (compare(out, truth), [int(f) for f in frames])
         rows.append(row)
-        fmt = lambda c: f"{c[0]:.4f} / {'—' if c[1] is None else f'{c[1]:.3f}'}"
-        print(f"{name:32s} " + "   ".join(f"{label} {fmt(c)}{f' {frames}' if frames else ''}"
-                                           for label, (c, frames) in row.items()), flush=True)
-
-    def mean(label, part):
-        return np.mean([x for x in (r[label][0][part] for r in rows) if x is not None])
-    print(f"{'mean':32s} " + "   ".join(f"{label} {mean(label, 0):.4f} / {mean(label, 1):.3f}" for label in rows[0]))
+        print_row(name, row)
+    print_means(rows)
 
 
 def main():
@@ -408,6 +483,12 @@ def main():
     a.add_argument("--count", type=int, default=1, help="anchors added besides the neutral frame's")
     a.add_argument("--anchor-width-mm", type=float, default=4.0)
     a.add_argument("--fdls", default="target/release/fdls")
+    b = sub.add_parser("blink-anchors")
+    b.add_argument("--dir", required=True)
+    b.add_argument("--shared", default="../shared/ict-face")
+    b.add_argument("--model", required=True)
+    b.add_argument("--count", type=int, default=2, help="blink anchors added besides the neutral frame's")
+    b.add_argument("--fdls", default="target/release/fdls")
     st = sub.add_parser("stress")
     st.add_argument("--dir", required=True)
     st.add_argument("--shared", default="../shared/ict-face")
@@ -419,6 +500,8 @@ def main():
         return stress(args)
     if args.cmd == "anchors":
         return anchor_loop(args)
+    if args.cmd == "blink-anchors":
+        return blink_anchor_loop(args)
     if args.cmd == "generate":
         if not os.path.exists(os.path.join(args.shared, "puppet.usdc")):
             sys.exit(f"{args.shared}: not the ICT sample (no puppet.usdc)")

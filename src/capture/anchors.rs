@@ -4,7 +4,10 @@
 //! An anchor is a shot frame plus the weights w_a the artist says it shows.
 //! The layer holds one `Scope` per anchor under `/FdlsAnchors`, in the order
 //! they apply: the first is the global anchor (q = 1 on every frame), later
-//! ones are local (weighted by pose similarity). This module reads and writes
+//! ones are local (weighted by pose similarity). A later anchor may be
+//! partial: it speaks only for the channels the artist set, and so corrects
+//! only the markers they move (version 2 of the schema; a layer without one
+//! stays version 1, which older fdls reads). This module reads and writes
 //! that layer and resolves it against a puppet's channels; the alignment
 //! itself is `solve::align`.
 
@@ -21,8 +24,12 @@ use crate::usdio::{self, tokens, AttrSpec, LayerBuilder};
 
 /// The prim that holds a layer's anchors.
 pub const ROOT: &str = "/FdlsAnchors";
-/// The `fdlsAnchors` schema version this fdls reads and writes.
-pub const SCHEMA_VERSION: i64 = 1;
+/// The newest `fdlsAnchors` schema version, which this fdls reads and
+/// writes where a layer has a partial anchor.
+pub const SCHEMA_VERSION: i64 = 2;
+/// The version a layer without partial anchors is written as: older fdls
+/// reads it, and would apply a partial anchor to the whole face unawares.
+const WHOLE_FACE_VERSION: i64 = 1;
 
 /// An anchor as the alignment uses it: a frame and one weight per channel
 /// of the puppet (paper Eq. 5's w_a).
@@ -32,6 +39,9 @@ pub struct Anchor {
     pub frame: Frame,
     /// One weight per channel of the puppet.
     pub weights: Vec<f64>,
+    /// The channels a partial anchor speaks for (indices); empty for an
+    /// anchor of the whole face.
+    pub partial: Vec<usize>,
 }
 
 impl Anchor {
@@ -40,6 +50,7 @@ impl Anchor {
         Anchor {
             frame,
             weights: vec![0.0; channels],
+            partial: Vec::new(),
         }
     }
 }
@@ -96,6 +107,9 @@ pub struct AnchorPose {
     pub weights: BTreeMap<String, f64>,
     /// Where the weights came from.
     pub source: AnchorSource,
+    /// A partial anchor's channels (those the artist set); empty when it is
+    /// an anchor of the whole face.
+    pub partial: Vec<String>,
 }
 
 impl AnchorPose {
@@ -133,9 +147,9 @@ impl AnchorSet {
             .get::<Value>()?
             .and_then(|v| usdio::scalar_f64(&v));
         match version {
-            Some(v) if v as i64 == SCHEMA_VERSION => {}
+            Some(v) if v.fract() == 0.0 && (1..=SCHEMA_VERSION).contains(&(v as i64)) => {}
             Some(v) => bail!(
-                "{f}: anchor schema version {v} is not supported (this fdls reads version {SCHEMA_VERSION})"
+                "{f}: anchor schema version {v} is not supported (this fdls reads versions 1-{SCHEMA_VERSION})"
             ),
             None => bail!("{f}: {ROOT} has no fdls:schemaVersion: not an fdls anchor layer"),
         }
@@ -190,19 +204,42 @@ impl AnchorSet {
                 },
                 _ => AnchorSource::Typed,
             };
+            let partial = get("fdls:anchor:partialChannels")?
+                .and_then(|v| usdio::token_array(&v))
+                .unwrap_or_default();
+            if let Some(c) = partial.iter().find(|c| !channels.contains(c)) {
+                bail!("{f}: {p}: partial channel {c} has no weight in fdls:anchor:channels");
+            }
             anchors.push(AnchorPose {
                 frame,
                 weights: channels.into_iter().zip(weights).collect(),
                 source,
+                partial,
             });
         }
+
         let mut seen = std::collections::HashSet::new();
         for a in &anchors {
             if !seen.insert(a.prim_name()) {
                 bail!("{f}: two anchors at frame {}", a.frame);
             }
         }
-        Ok(AnchorSet { anchors })
+        let set = AnchorSet { anchors };
+        set.check_first_whole(path)?;
+        Ok(set)
+    }
+
+    /// That the first anchor is of the whole face: it aligns every marker of
+    /// every frame, which a partial anchor's few markers cannot.
+    pub fn check_first_whole(&self, file: &Path) -> Result<()> {
+        match self.anchors.first().filter(|a| !a.partial.is_empty()) {
+            Some(first) => bail!(
+                "{}: the first anchor (frame {}) would be partial, but the first anchor aligns the whole face: put a whole-face anchor (e.g. `--neutral`) first",
+                file.display(),
+                first.frame
+            ),
+            None => Ok(()),
+        }
     }
 
     /// Writes the layer atomically; refuses to replace a file fdls did not write.
@@ -216,7 +253,12 @@ impl AnchorSet {
             b.attr(prim, AttrSpec::new(name, ty).uniform().custom(), v)
                 .map(|_| ())
         };
-        let version = Value::Int(SCHEMA_VERSION as i32);
+        let has_partial = self.anchors.iter().any(|a| !a.partial.is_empty());
+        let version = Value::Int(if has_partial {
+            SCHEMA_VERSION
+        } else {
+            WHOLE_FACE_VERSION
+        } as i32);
         put(&mut b, ROOT, "fdls:schemaVersion", "int", version)?;
         for a in &self.anchors {
             let p = format!("{ROOT}/{}", a.prim_name());
@@ -240,6 +282,16 @@ impl AnchorSet {
             let (channels, weights) = (usdio::tokens(&names), usdio::float_vec(&w));
             put(&mut b, &p, "fdls:anchor:channels", "token[]", channels)?;
             put(&mut b, &p, "fdls:anchor:weights", "float[]", weights)?;
+            if !a.partial.is_empty() {
+                let partial = usdio::tokens(&a.partial);
+                put(
+                    &mut b,
+                    &p,
+                    "fdls:anchor:partialChannels",
+                    "token[]",
+                    partial,
+                )?;
+            }
         }
         b.write(path)
     }
@@ -274,20 +326,23 @@ impl AnchorSet {
         self.anchors
             .iter()
             .map(|a| {
-                let mut w = vec![0.0; channels.len()];
-                for (name, &v) in &a.weights {
-                    let i = channels.iter().position(|c| c == name).with_context(|| {
+                let index = |name: &String| {
+                    channels.iter().position(|c| c == name).with_context(|| {
                         format!(
                             "{}: anchor at frame {} sets {name:?}, which is not a channel of the puppet",
                             file.display(),
                             a.frame
                         )
-                    })?;
-                    w[i] = v;
+                    })
+                };
+                let mut w = vec![0.0; channels.len()];
+                for (name, &v) in &a.weights {
+                    w[index(name)?] = v;
                 }
                 Ok(Anchor {
                     frame: a.frame,
                     weights: w,
+                    partial: a.partial.iter().map(index).collect::<Result<_>>()?,
                 })
             })
             .collect()

@@ -58,6 +58,8 @@ pub enum AnchorRequest {
         frame: Frame,
         /// What it shows.
         weights: AnchorWeights,
+        /// A partial anchor: it speaks only for the channels `--set` names.
+        partial: bool,
         /// Check the channel names against this puppet.
         puppet: Option<PathBuf>,
     },
@@ -82,6 +84,8 @@ pub struct AnchorEntry {
     pub frame: Frame,
     /// Whether it applies to every frame (the first) or to similar poses.
     pub global: bool,
+    /// A partial anchor's channels (empty: the whole face).
+    pub partial: Vec<String>,
     /// Where its weights came from, in words.
     pub source: String,
     /// Its non-zero weights.
@@ -136,10 +140,17 @@ impl super::Outcome for AnchorOutcome {
                         .iter()
                         .map(|(c, w)| format!("{c}={w:.3}"))
                         .collect();
+                    let reach = if a.global {
+                        "global".to_string()
+                    } else if a.partial.is_empty() {
+                        "local".to_string()
+                    } else {
+                        format!("partial ({})", a.partial.join(","))
+                    };
                     format!(
                         "{:>8}  {:<6}  {:<40}  {}",
                         a.frame,
-                        if a.global { "global" } else { "local" },
+                        reach,
                         a.source,
                         if w.is_empty() {
                             "(all channels 0)".to_string()
@@ -161,6 +172,7 @@ fn entries(set: &AnchorSet) -> Vec<AnchorEntry> {
         .map(|(i, a)| AnchorEntry {
             frame: a.frame,
             global: i == 0,
+            partial: a.partial.clone(),
             source: a.source.describe(),
             weights: a
                 .weights
@@ -172,13 +184,33 @@ fn entries(set: &AnchorSet) -> Vec<AnchorEntry> {
         .collect()
 }
 
-/// The anchor pose a request describes.
-fn pose(frame: Frame, weights: &AnchorWeights) -> Result<AnchorPose> {
+/// The anchor pose a request describes; a partial one speaks for the
+/// channels `--set` names.
+fn pose(frame: Frame, weights: &AnchorWeights, partial: bool) -> Result<AnchorPose> {
+    let mut pose = whole_pose(frame, weights)?;
+    if partial {
+        let set = match weights {
+            AnchorWeights::Layer {
+                edits: Some(text), ..
+            }
+            | AnchorWeights::Typed(text) => parse_weight_list(text)?,
+            _ => bail!(
+                "--partial: say which channels the anchor speaks for with --set name=value,..."
+            ),
+        };
+        pose.partial = set.into_keys().collect();
+    }
+    Ok(pose)
+}
+
+/// The anchor pose a request describes, as an anchor of the whole face.
+fn whole_pose(frame: Frame, weights: &AnchorWeights) -> Result<AnchorPose> {
     Ok(match weights {
         AnchorWeights::Neutral => AnchorPose {
             frame,
             weights: Default::default(),
             source: AnchorSource::Neutral,
+            partial: Vec::new(),
         },
         AnchorWeights::Layer { path, at, edits } => {
             let a = read_weight_layer(path)?;
@@ -220,12 +252,14 @@ fn pose(frame: Frame, weights: &AnchorWeights) -> Result<AnchorPose> {
                     frame: f2,
                     edits,
                 },
+                partial: Vec::new(),
             }
         }
         AnchorWeights::Typed(text) => AnchorPose {
             frame,
             weights: parse_weight_list(text)?,
             source: AnchorSource::Typed,
+            partial: Vec::new(),
         },
     })
 }
@@ -237,9 +271,10 @@ pub fn run(req: &AnchorRequest) -> Result<AnchorOutcome> {
             anchors,
             frame,
             weights,
+            partial,
             puppet,
         } => {
-            let p = pose(*frame, weights)?;
+            let p = pose(*frame, weights, *partial)?;
             if let Some(pp) = puppet {
                 let rig = crate::rig::read::read_puppet(pp)?;
                 AnchorSet {
@@ -257,6 +292,7 @@ pub fn run(req: &AnchorRequest) -> Result<AnchorOutcome> {
                 };
                 let replaced = layer.has_frame(*frame);
                 layer.upsert(p);
+                layer.check_first_whole(anchors)?;
                 layer.write(anchors, &Provenance::new(Stage::Anchors))?;
                 Ok((replaced, layer))
             })?;
@@ -279,6 +315,7 @@ pub fn run(req: &AnchorRequest) -> Result<AnchorOutcome> {
                 if !layer.remove(*frame) {
                     bail!("{}: no anchor at frame {frame}", anchors.display());
                 }
+                layer.check_first_whole(anchors)?;
                 layer.write(anchors, &Provenance::new(Stage::Anchors))?;
                 Ok(layer)
             })?;

@@ -280,7 +280,7 @@ fn goto(f: f64) -> String {
 fn anchor_suggestions(h: &mut String, qc: &Qc) {
     let _ = write!(
         *h,
-        r#"<h2 id="anchors">Suggested anchor frames for {}</h2><p>Ranked by where the markers fit worst and where the solve leans on channels the markers barely see (<code>fdls rig coverage</code>): the marker RMSE and the pose's uncertainty, each averaged over ±2 frames (where it <i>stays</i> high, not one frame's tracking noise) and over its median on the shot, summed; at least {} frames from each other and from the anchors in use{}. Add one with <code>fdls anchor add --anchors A.usda --frame F --set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
+        r#"<h2 id="anchors">Suggested anchor frames for {}</h2><p>Ranked by where the markers fit worst and where the solve leans on channels the markers barely see (<code>fdls rig coverage</code>): the marker RMSE and the pose's uncertainty, each averaged over ±2 frames (where it <i>stays</i> high, not one frame's tracking noise) and over its median on the shot, summed; at least {} frames from each other and from the anchors in use{}. Add one with <code>fdls anchor add --anchors A.usda --frame F --weights SOLVE --set channel=value,… --partial</code> (the solve's pose with those channels set, correcting only the markers they move), or for the whole face <code>--set …</code> or <code>--weights LAYER</code>.</p><ol id="suggested">"#,
         esc(first_label(qc)),
         qc.suggestion_gap,
         if qc.anchor_frames.is_empty() {

@@ -26,6 +26,7 @@ pub(super) fn write_sequence(dir: &Path, files: &SampleFiles) -> Result<()> {
                 frame: FIRST_FRAME,
                 weights: Default::default(),
                 source: AnchorSource::Neutral,
+                partial: Vec::new(),
             }],
         };
         set.write(&path, &Provenance::new(Stage::Anchors))?;

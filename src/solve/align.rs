@@ -197,6 +197,12 @@ pub fn held_pose(
 /// aligned markers, with `kernel_width` s in puppet units. `global`, the
 /// offsets of a neutral from outside the shot (a calibration take), comes
 /// first when given, and every anchor is then local.
+///
+/// A partial anchor speaks only for its channels, so it corrects only the
+/// markers they move ([`partial_markers`]), and measures q on those markers
+/// alone, with a width that scales with how far its pose moves them
+/// (`partial_width`): a blink anchor reaches the shot's other blinks
+/// whatever the mouth does, and neither the mouth nor the open eyes.
 pub fn align(
     track: &AlignedTrack,
     marker_puppet: &Puppet,
@@ -208,42 +214,123 @@ pub fn align(
     let mut out = track.clone();
     if let Some(d) = global {
         for row in out.x.iter_mut() {
-            for (p, dm) in row.iter_mut().zip(d) {
-                if let Some(p) = p {
-                    p[0] -= dm[0];
-                    p[1] -= dm[1];
-                    p[2] -= dm[2];
-                }
-            }
+            subtract(row, d, 1.0, |_| true);
         }
     }
     for (k, anchor) in anchors.iter().enumerate() {
+        let first = k == 0 && global.is_none();
+        if first && !anchor.partial.is_empty() {
+            bail!(
+                "the first anchor (frame {}) is partial, but the first anchor aligns the whole face: put a whole-face anchor (e.g. the neutral) first",
+                anchor.frame
+            );
+        }
         let d = anchor_offsets(&out, marker_puppet, anchor, names, hold_reach)?;
         let xa = out.x[out.frame_index(anchor.frame).unwrap()].clone();
+        let (mine, width) = if anchor.partial.is_empty() {
+            (vec![true; xa.len()], kernel_width)
+        } else {
+            let mine = partial_markers(marker_puppet, &anchor.partial);
+            if !mine.contains(&true) {
+                log::warn!(
+                    "anchor frame {}: partial, but its channels move no marker: it changes nothing",
+                    anchor.frame
+                );
+            }
+            let width = partial_width(marker_puppet, anchor, &mine, kernel_width);
+            log::info!(
+                "anchor frame {}: partial, on the {} markers its channels move (kernel width {:.2} mm)",
+                anchor.frame,
+                mine.iter().filter(|&&m| m).count(),
+                width * marker_puppet.units.mm_per_unit()
+            );
+            (mine, width)
+        };
         for row in out.x.iter_mut() {
-            let q = if k == 0 && global.is_none() {
+            let q = if first {
                 1.0
             } else {
-                let (mut s, mut n) = (0.0, 0usize);
-                for (p, a) in row.iter().zip(&xa) {
-                    if let (Some(p), Some(a)) = (p, a) {
-                        s += (0..3).map(|c| (p[c] - a[c]).powi(2)).sum::<f64>();
-                        n += 1;
-                    }
-                }
-                // Mean squared distance per marker keeps the width independent of marker count.
-                (-(s / n.max(1) as f64) / (2.0 * kernel_width * kernel_width)).exp()
+                similarity(row, &xa, &mine, width)
             };
-            for (p, dm) in row.iter_mut().zip(&d) {
-                if let Some(p) = p {
-                    p[0] -= q * dm[0];
-                    p[1] -= q * dm[1];
-                    p[2] -= q * dm[2];
-                }
-            }
+            subtract(row, &d, q, |m| mine[m]);
         }
     }
     Ok(out)
+}
+
+/// x_f −= q·d on the visible markers `on` picks.
+fn subtract(row: &mut [Option<[f64; 3]>], d: &[[f64; 3]], q: f64, on: impl Fn(usize) -> bool) {
+    for (m, (p, dm)) in row.iter_mut().zip(d).enumerate() {
+        if let (Some(p), true) = (p, on(m)) {
+            for c in 0..3 {
+                p[c] -= q * dm[c];
+            }
+        }
+    }
+}
+
+/// q_fa = exp(−r²/(2s²)), r² the mean squared distance per marker (over
+/// the visible markers of `mine`) between frame f and the anchor frame:
+/// per marker, so the width does not depend on how many there are.
+fn similarity(row: &[Option<[f64; 3]>], xa: &[Option<[f64; 3]>], mine: &[bool], width: f64) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for ((p, a), _) in row.iter().zip(xa).zip(mine).filter(|(_, &m)| m) {
+        if let (Some(p), Some(a)) = (p, a) {
+            s += (0..3).map(|c| (p[c] - a[c]).powi(2)).sum::<f64>();
+            n += 1;
+        }
+    }
+    (-(s / n.max(1) as f64) / (2.0 * width * width)).exp()
+}
+
+/// A marker is a partial anchor's when one of its channels moves it by at
+/// least this share of that channel's largest motion (the rule that gives a
+/// region its markers, `net::regions`).
+const PARTIAL_MARKER_SHARE: f64 = 0.1;
+
+/// The markers a partial anchor's `channels` move (by the puppet at full
+/// weight, `PARTIAL_MARKER_SHARE`).
+pub fn partial_markers(marker_puppet: &Puppet, channels: &[usize]) -> Vec<bool> {
+    let rest = &marker_puppet.rest;
+    let mut mine = vec![false; rest.len()];
+    for &c in channels {
+        let mut w = vec![0.0; marker_puppet.channels.len()];
+        w[c] = 1.0;
+        let g = marker_puppet.evaluate(&w);
+        let moved: Vec<f64> = g.iter().zip(rest).map(|(p, r)| dist(p, r)).collect();
+        let most = moved.iter().copied().fold(0.0, f64::max);
+        for (m, &v) in moved.iter().enumerate() {
+            mine[m] |= most > 0.0 && v >= PARTIAL_MARKER_SHARE * most;
+        }
+    }
+    mine
+}
+
+/// A partial anchor's kernel width is this share of the RMS distance its
+/// pose moves its markers from the neutral (on the puppet). Its markers are
+/// few and all move with the pose, so the whole face's fixed width would
+/// reach frames that do not show it. Over the ICT shots and variants, with
+/// anchors at each shot's two weakest blinks (`variants.py blink-anchors`),
+/// 0.2–0.7 all read the blinks about as well (blink-peak error 0.074–0.061),
+/// and the weight MAE stayed at no anchor's to 0.3, then rose (0.0259 at 0.5).
+const PARTIAL_WIDTH_SHARE: f64 = 0.3;
+
+/// The kernel width of a partial anchor whose markers are `mine`: a share
+/// of how far its pose moves them ([`PARTIAL_WIDTH_SHARE`]), and at least an
+/// eighth of the whole face's `kernel_width` (an anchor that says a channel
+/// is 0 moves its markers nowhere).
+fn partial_width(marker_puppet: &Puppet, anchor: &Anchor, mine: &[bool], kernel_width: f64) -> f64 {
+    let g = marker_puppet.evaluate(&anchor.weights);
+    let sq: Vec<f64> = (g.iter().zip(&marker_puppet.rest).zip(mine))
+        .filter(|(_, &m)| m)
+        .map(|((p, r), _)| dist(p, r).powi(2))
+        .collect();
+    let rms = (sq.iter().sum::<f64>() / sq.len().max(1) as f64).sqrt();
+    (PARTIAL_WIDTH_SHARE * rms).max(kernel_width / 8.0)
+}
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f64>().sqrt()
 }
 
 /// A neutral anchor this far (mm) farther from the puppet's neutral than the

@@ -64,6 +64,186 @@ fn train(d: &Path) -> PathBuf {
     train_sample_seeded(d, "model", "3")
 }
 
+/// The sample's matching solve on anchor layer `a`, exported: the aligned
+/// markers per frame (`[frame][marker]`, None where occluded) and the basis.
+fn aligned_markers(
+    d: &Path,
+    a: &Path,
+    name: &str,
+) -> (Vec<Vec<Option<[f64; 3]>>>, serde_json::Value) {
+    let (out, problem) = (
+        d.join(format!("{name}_solve.usda")),
+        d.join(format!("{name}_problem.json")),
+    );
+    sample_qp_solve(
+        d,
+        &["--anchors", s(a), "--export-problem", s(&problem)],
+        &out,
+    );
+    let doc = json(&std::fs::read_to_string(&problem).unwrap());
+    let x = doc["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            let m = f["x"].as_array().unwrap();
+            m.iter()
+                .map(|p| {
+                    p.as_array()
+                        .map(|p| std::array::from_fn(|c| p[c].as_f64().unwrap()))
+                })
+                .collect()
+        })
+        .collect();
+    (x, doc)
+}
+
+#[test]
+fn partial_anchors_correct_only_their_markers() {
+    let dir = tmp();
+    let d = dir.path();
+    sample(d);
+    let (neutral, whole, partial) = (d.join("n.usda"), d.join("w.usda"), d.join("p.usda"));
+    // The right eye shut at frame 1016 (truth 0.9), as a whole-face anchor
+    // and as a partial one, each after the neutral.
+    let blink = |layer: &Path, extra: &[&str]| {
+        let mut args = vec!["anchor", "add", "--anchors", s(layer), "--frame", "1016"];
+        args.extend(["--set", "eyeBlink_R=0.9"]);
+        args.extend_from_slice(extra);
+        fdls_ok(&args)
+    };
+    // The first anchor aligns the whole face: a partial one is refused there.
+    fdls_fails(
+        &[
+            "anchor",
+            "add",
+            "--anchors",
+            s(&partial),
+            "--frame",
+            "1016",
+            "--set",
+            "eyeBlink_R=0.9",
+            "--partial",
+        ],
+        &["p.usda", "first anchor", "partial", "--neutral"],
+    );
+    assert!(!partial.exists());
+    for (layer, extra) in [
+        (&neutral, None),
+        (&whole, Some(&[][..])),
+        (&partial, Some(&["--partial"][..])),
+    ] {
+        add_neutral_anchor(layer, "1001");
+        if let Some(extra) = extra {
+            blink(layer, extra);
+        }
+    }
+    // usd-core reads the partial channels; only a layer with a partial
+    // anchor is schema version 2 (older fdls refuses it, rather than
+    // applying the anchor to the whole face).
+    let f = json(&usdref(&["anchor-dump", s(&partial)]));
+    assert_eq!(f["version"], 2);
+    assert_eq!(
+        f["anchors"][1]["partial"],
+        serde_json::json!(["eyeBlink_R"])
+    );
+    assert_eq!(json(&usdref(&["anchor-dump", s(&whole)]))["version"], 1);
+    let list = fdls_ok(&["anchor", "list", "--anchors", s(&partial)]);
+    assert!(list.contains("partial (eyeBlink_R)"), "{list}");
+    // Removing the neutral would leave the partial anchor first: refused.
+    let before = std::fs::read_to_string(&partial).unwrap();
+    fdls_fails(
+        &[
+            "anchor",
+            "remove",
+            "--anchors",
+            s(&partial),
+            "--frame",
+            "1001",
+        ],
+        &["p.usda", "first anchor (frame 1016) would be partial"],
+    );
+    assert_eq!(std::fs::read_to_string(&partial).unwrap(), before);
+
+    let (xn, doc) = aligned_markers(d, &neutral, "n");
+    let (xw, _) = aligned_markers(d, &whole, "w");
+    let (xp, _) = aligned_markers(d, &partial, "p");
+    // The markers eyeBlink_R moves by a tenth of its most, from the basis.
+    let c = doc["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|n| n == "eyeBlink_R")
+        .unwrap();
+    let basis = doc["basis"].as_array().unwrap();
+    let moved: Vec<f64> = (0..xn[0].len())
+        .map(|m| {
+            (0..3)
+                .map(|k| basis[3 * m + k][c].as_f64().unwrap().powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    let most = moved.iter().copied().fold(0.0, f64::max);
+    let lid: Vec<bool> = moved.iter().map(|&v| v >= 0.1 * most).collect();
+    let shift = |x: &[Vec<Option<[f64; 3]>>], f: usize, m: usize| match (x[f][m], xn[f][m]) {
+        (Some(a), Some(b)) => (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt(),
+        _ => 0.0,
+    };
+    let frames = xn.len();
+    let changed =
+        |x: &[Vec<Option<[f64; 3]>>], m: usize| (0..frames).any(|f| shift(x, f, m) > 1e-9);
+    let (at, open) = (15, 40); // frames 1016 (the anchor's) and 1041 (both eyes open)
+    for (m, &mine) in lid.iter().enumerate() {
+        // The partial anchor moves its own markers and no other.
+        assert_eq!(changed(&xp, m), mine, "marker {m}");
+        if mine {
+            // At its frame both anchors remove the same offsets (q = 1)...
+            assert!(
+                (shift(&xp, at, m) - shift(&xw, at, m)).abs() < 1e-9,
+                "marker {m}"
+            );
+            // ...and with the lid open the partial one reaches little of it.
+            assert!(shift(&xp, open, m) < 0.05 * shift(&xp, at, m), "marker {m}");
+        }
+    }
+    assert!(lid.iter().any(|&l| l) && lid.iter().any(|&l| !l));
+    assert!(
+        (0..lid.len()).any(|m| !lid[m] && changed(&xw, m)),
+        "the whole-face anchor moves the other markers too"
+    );
+    // Layers written by hand: a partial first anchor, a partial channel with
+    // no weight and a newer schema are each refused, naming the file.
+    let layer = |version: u32, first_partial: &str| {
+        format!(
+            "#usda 1.0\ndef Scope \"FdlsAnchors\"\n{{\n    custom uniform int fdls:schemaVersion = {version}\n    def Scope \"frame_1001\"\n    {{\n        custom uniform double fdls:anchor:frame = 1001\n        custom uniform token[] fdls:anchor:channels = [\"eyeBlink_R\"]\n        custom uniform float[] fdls:anchor:weights = [0]\n        custom uniform token[] fdls:anchor:partialChannels = [{first_partial}]\n    }}\n}}\n"
+        )
+    };
+    let hand = d.join("hand.usda");
+    for (text, why) in [
+        (
+            layer(2, "\"eyeBlink_R\""),
+            "first anchor (frame 1001) would be partial",
+        ),
+        (
+            layer(2, "\"eyeBlink_L\""),
+            "partial channel eyeBlink_L has no weight",
+        ),
+        (
+            layer(3, ""),
+            "anchor schema version 3 is not supported (this fdls reads versions 1-2)",
+        ),
+    ] {
+        std::fs::write(&hand, text).unwrap();
+        fdls_fails(
+            &["anchor", "list", "--anchors", s(&hand)],
+            &["hand.usda", why],
+        );
+    }
+    std::fs::write(&hand, layer(2, "")).unwrap();
+    fdls_ok(&["anchor", "list", "--anchors", s(&hand)]);
+}
+
 #[test]
 fn anchor_layers_edit_and_drive_both_solves() {
     let dir = tmp();

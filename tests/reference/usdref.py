@@ -304,6 +304,7 @@ def anchor_dump(path):
             "source_edits": g("fdls:anchor:sourceEdits"),
             "channels": list(g("fdls:anchor:channels") or []),
             "weights": [float(x) for x in (g("fdls:anchor:weights") or [])],
+            "partial": list(g("fdls:anchor:partialChannels") or []),
         })
     print(json.dumps(out))
 

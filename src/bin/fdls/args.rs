@@ -355,6 +355,9 @@ pub enum AnchorCommand {
         /// Type w_a in: `jawOpen=0.4,mouthSmileLeft=0.2` (others 0); with --weights, set these over its pose.
         #[arg(long, conflicts_with = "neutral")]
         set: Option<String>,
+        /// Partial: the anchor speaks only for the --set channels (it corrects the markers they move).
+        #[arg(long, requires = "set")]
+        partial: bool,
         /// Check the channel names against this puppet.
         #[arg(long)]
         puppet: Option<PathBuf>,
@@ -383,16 +386,15 @@ impl AnchorCommand {
                 weights,
                 at,
                 set,
+                partial,
                 puppet,
-            } => {
-                let weights = anchor::AnchorWeights::from_flags(neutral, (weights, at), set)?;
-                anchor::AnchorRequest::Add {
-                    anchors,
-                    frame,
-                    weights,
-                    puppet,
-                }
-            }
+            } => anchor::AnchorRequest::Add {
+                anchors,
+                frame,
+                weights: anchor::AnchorWeights::from_flags(neutral, (weights, at), set)?,
+                partial,
+                puppet,
+            },
             AnchorCommand::List { anchors } => anchor::AnchorRequest::List { anchors },
             AnchorCommand::Remove { anchors, frame } => {
                 anchor::AnchorRequest::Remove { anchors, frame }
@@ -410,21 +412,9 @@ pub enum FarmCommand {
 #[derive(Subcommand)]
 pub enum TrackCommand {
     /// Frames, marker names and positions (null where occluded) as JSON.
-    Dump {
-        #[arg(long)]
-        shot: PathBuf,
-        /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
-        #[arg(long, value_enum)]
-        shot_up_axis: Option<Axis>,
-    },
+    Dump(TrackShot),
     /// Frame range, rate, units and occlusions, in words.
-    Info {
-        #[arg(long)]
-        shot: PathBuf,
-        /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
-        #[arg(long, value_enum)]
-        shot_up_axis: Option<Axis>,
-    },
+    Info(TrackShot),
     /// Rigidly stabilise a world-space track into head space and write it as a USD Points track.
     Stabilise {
         #[command(flatten)]
@@ -432,6 +422,16 @@ pub enum TrackCommand {
         #[command(flatten)]
         flags: StabiliseFlags,
     },
+}
+
+/// The track `fdls track dump|info` read.
+#[derive(Args)]
+pub struct TrackShot {
+    #[arg(long)]
+    pub shot: PathBuf,
+    /// Up axis of a C3D, TRC or Alembic track (default: Z for C3D, Y for TRC and Alembic).
+    #[arg(long, value_enum)]
+    pub shot_up_axis: Option<Axis>,
 }
 
 #[derive(Subcommand)]

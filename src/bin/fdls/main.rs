@@ -93,12 +93,12 @@ fn run(cmd: Command, json: bool) -> Result<()> {
         Command::Sample { out } => emit(pipeline::demo::write_sample(&out)?, json),
         Command::Demo { out } => emit(pipeline::demo::run(&out)?, json),
         Command::Track { command } => match command {
-            TrackCommand::Dump { shot, shot_up_axis } => emit(
-                pipeline::inspect::track_dump(&shot, shot_up_axis.map(Axis::up))?,
+            TrackCommand::Dump(t) => emit(
+                pipeline::inspect::track_dump(&t.shot, t.shot_up_axis.map(Axis::up))?,
                 json,
             ),
-            TrackCommand::Info { shot, shot_up_axis } => emit(
-                pipeline::inspect::track_info(&shot, shot_up_axis.map(Axis::up))?,
+            TrackCommand::Info(t) => emit(
+                pipeline::inspect::track_info(&t.shot, t.shot_up_axis.map(Axis::up))?,
                 json,
             ),
             TrackCommand::Stabilise { rig, flags } => {
