@@ -394,24 +394,36 @@ def weakest_blinks(truth, solve, count):
     return [(tt[i], *tw[i, lr]) for i in chosen[:count]]
 
 
+def first_solve(args, fdls, loop, name, shot, neutral):
+    """A shot's default solve on its neutral frame, in the loop's folder:
+    (folder, truth layer, the solve's model and shot arguments, solve layer)."""
+    d = os.path.join(args.dir, loop, name)
+    os.makedirs(d, exist_ok=True)
+    truth = os.path.join(os.path.dirname(shot), "truth_weights.usda")
+    model = ["--model", args.model, "--shot", shot]
+    first = os.path.join(d, "solve.usdc")
+    fdls("solve", *model, "--neutral-frame", str(neutral), "--out", first)
+    return d, truth, model, first
+
+
+def neutral_layer(fdls, layer, neutral):
+    """A new anchor layer holding the neutral frame's anchor."""
+    if os.path.exists(layer):
+        os.remove(layer)
+    fdls("anchor", "add", "--anchors", layer, "--frame", str(neutral), "--neutral")
+
+
 def blink_anchor_loop(args):
     """`blink-anchors`: one line per shot, then the means."""
     fdls, compare = fdls_runner(args)
     rows = []
     for name, shot, neutral in anchor_shots(args):
-        d = os.path.join(args.dir, "blink-anchors", name)
-        os.makedirs(d, exist_ok=True)
-        truth = os.path.join(os.path.dirname(shot), "truth_weights.usda")
-        model = ["--model", args.model, "--shot", shot]
-        first = os.path.join(d, "solve.usdc")
-        fdls("solve", *model, "--neutral-frame", str(neutral), "--out", first)
+        d, truth, model, first = first_solve(args, fdls, "blink-anchors", name, shot, neutral)
         blinks = weakest_blinks(truth, first, args.count)
         row = {"none": (compare(first, truth), [])}
         for label, partial in (("whole", []), ("partial", ["--partial"])):
             layer = os.path.join(d, f"anchors_{label}.usda")
-            if os.path.exists(layer):
-                os.remove(layer)
-            fdls("anchor", "add", "--anchors", layer, "--frame", str(neutral), "--neutral")
+            neutral_layer(fdls, layer, neutral)
             for f, left, right in blinks:
                 fdls("anchor", "add", "--anchors", layer, "--frame", str(f), "--weights", first,
                      "--set", f"eyeBlink_L={left:.1f},eyeBlink_R={right:.1f}", *partial)
@@ -429,12 +441,7 @@ def anchor_loop(args):
     shots = anchor_shots(args)
     rows = []
     for name, shot, neutral in shots:
-        d = os.path.join(args.dir, "anchors", name)
-        os.makedirs(d, exist_ok=True)
-        truth = os.path.join(os.path.dirname(shot), "truth_weights.usda")
-        model = ["--model", args.model, "--shot", shot]
-        first = os.path.join(d, "solve.usdc")
-        fdls("solve", *model, "--neutral-frame", str(neutral), "--out", first)
+        d, truth, model, first = first_solve(args, fdls, "anchors", name, shot, neutral)
         fdls("report", *model, "--neutral-frame", str(neutral), "--solve", first, "--out", os.path.join(d, "qc"))
         qc = json.load(open(os.path.join(d, "qc", "qc.json")))
         # The residual alone, ranked as the report ranks it (±2 frames, the same gap).
@@ -451,9 +458,7 @@ def anchor_loop(args):
         row = {"none": (compare(first, truth), [])}
         for label, frames in (("suggested", qc["suggested_anchors"][:args.count]), ("residual alone", by_residual)):
             layer = os.path.join(d, f"anchors_{label.split()[0]}.usda")
-            if os.path.exists(layer):
-                os.remove(layer)
-            fdls("anchor", "add", "--anchors", layer, "--frame", str(neutral), "--neutral")
+            neutral_layer(fdls, layer, neutral)
             for f in frames:
                 fdls("anchor", "add", "--anchors", layer, "--frame", str(f), "--weights", truth)
             out = os.path.join(d, f"solve_{label.split()[0]}.usdc")
