@@ -236,6 +236,17 @@ pub fn align(
                     "anchor frame {}: partial, but its channels move no marker: it changes nothing",
                     anchor.frame
                 );
+            } else if !xa.iter().zip(&mine).any(|(p, &m)| m && p.is_some()) {
+                // Nothing to measure similarity on: every frame would take it all.
+                let theirs: Vec<&str> = (names.iter().zip(&mine))
+                    .filter(|(_, &m)| m)
+                    .map(|(n, _)| n.as_str())
+                    .collect();
+                bail!(
+                    "anchor frame {}: partial, and none of the markers its channels move ({}) is seen there (occluded, or left out of the shot)",
+                    anchor.frame,
+                    theirs.join(", ")
+                );
             }
             let width = partial_width(marker_puppet, anchor, &mine, kernel_width);
             log::info!(

@@ -212,6 +212,34 @@ fn partial_anchors_correct_only_their_markers() {
         (0..lid.len()).any(|m| !lid[m] && changed(&xw, m)),
         "the whole-face anchor moves the other markers too"
     );
+    // With its markers left out of the shot, a partial anchor has nothing
+    // to correct or to measure a frame's likeness on: refused, naming them.
+    let eyes: Vec<&str> = (0..lid.len())
+        .filter(|&m| lid[m])
+        .map(|m| doc["markers"][m].as_str().unwrap())
+        .collect();
+    let excluded = eyes.join(",");
+    let why = format!("move ({}) is seen there", eyes.join(", "));
+    let (puppet, neutral_markers) = (d.join("puppet.usda"), d.join("markers_neutral.usda"));
+    let (shot, o) = (d.join("shot/markers.usda"), d.join("o.usda"));
+    fdls_fails(
+        &[
+            "solve",
+            "--puppet",
+            s(&puppet),
+            "--markers",
+            s(&neutral_markers),
+            "--shot",
+            s(&shot),
+            "--anchors",
+            s(&partial),
+            "--exclude-markers",
+            &excluded,
+            "--out",
+            s(&o),
+        ],
+        &["markers.usda", "anchor frame 1016: partial", &why],
+    );
     // Layers written by hand: a partial first anchor, a partial channel with
     // no weight and a newer schema are each refused, naming the file.
     let layer = |version: u32, first_partial: &str| {
