@@ -945,7 +945,8 @@ day = "d1"
     );
 }
 
-/// A fine-tune of a long take stops within a fraction of a second of a
+/// A fine-tune of a long take stops within a second (a fraction of one on
+/// an idle machine) of a
 /// farm's SIGTERM, inside its whole-shot (smoothed) L-BFGS block, which
 /// checks at every evaluation; exits 143 and writes nothing. (Per-frame
 /// solves check before each frame, a few microseconds apart.)
@@ -996,8 +997,11 @@ fn sigterm_stops_a_long_finetune_promptly() {
     std::thread::sleep(std::time::Duration::from_millis(1500));
     let (status, stopped, err) = terminate(child);
     assert_eq!(status.code(), Some(143), "smoothness {smooth}: {err}");
+    // Uncancelled it runs about 7 minutes; a busy 2-core machine once took
+    // 0.73 s to stop it, so the bound leaves room for load, not for a check
+    // gone missing.
     assert!(
-        stopped < 0.5,
+        stopped < 1.5,
         "smoothness {smooth}: took {stopped:.2} s to stop"
     );
     assert!(!out.exists(), "a stopped fine-tune wrote {}", out.display());
