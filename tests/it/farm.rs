@@ -945,11 +945,10 @@ day = "d1"
     );
 }
 
-/// A fine-tune of a long take stops within a second (a fraction of one on
-/// an idle machine) of a
-/// farm's SIGTERM, inside its whole-shot (smoothed) L-BFGS block, which
-/// checks at every evaluation; exits 143 and writes nothing. (Per-frame
-/// solves check before each frame, a few microseconds apart.)
+/// A fine-tune of a long take stops within a second of a farm's SIGTERM (a
+/// fraction of one on an idle machine), inside its whole-shot (smoothed)
+/// L-BFGS block, which checks at every evaluation; exits 143 and writes
+/// nothing. (Per-frame solves check before each frame, microseconds apart.)
 #[test]
 fn sigterm_stops_a_long_finetune_promptly() {
     let dir = tmp();
