@@ -137,21 +137,27 @@ pub struct RegionOverrides {
 
 /// Displacement of every marker under every channel at full weight: `[channel][marker]`.
 pub fn channel_displacements(marker_puppet: &Puppet) -> Vec<Vec<f64>> {
-    let d = marker_puppet.channels.len();
-    let m = marker_puppet.rest.len();
-    let mut disp = vec![vec![0.0f64; m]; d];
-    for (c, row) in disp.iter_mut().enumerate() {
-        let mut w = vec![0.0; d];
-        w[c] = 1.0;
-        let g = marker_puppet.evaluate(&w);
-        for k in 0..m {
-            row[k] = (0..3)
-                .map(|a| (g[k][a] - marker_puppet.rest[k][a]).powi(2))
-                .sum::<f64>()
-                .sqrt();
-        }
-    }
-    disp
+    (0..marker_puppet.channels.len())
+        .map(|c| channel_displacement(marker_puppet, c))
+        .collect()
+}
+
+/// Displacement of every marker under channel `c` at full weight.
+pub fn channel_displacement(marker_puppet: &Puppet, c: usize) -> Vec<f64> {
+    let mut w = vec![0.0; marker_puppet.channels.len()];
+    w[c] = 1.0;
+    let g = marker_puppet.evaluate(&w);
+    g.iter()
+        .zip(&marker_puppet.rest)
+        .map(|(p, r)| (0..3).map(|a| (p[a] - r[a]).powi(2)).sum::<f64>().sqrt())
+        .collect()
+}
+
+/// The markers a channel moves, from its displacement row: by at least a
+/// tenth of its largest motion (none, for a channel that moves none).
+pub fn moved_markers(row: &[f64]) -> Vec<bool> {
+    let max = row.iter().copied().fold(0.0, f64::max);
+    row.iter().map(|&v| max > 0.0 && v >= 0.1 * max).collect()
 }
 
 /// Each channel's region by name, with the config's overrides.
@@ -181,20 +187,18 @@ fn named_regions(
     Ok(channel_region)
 }
 
-/// The markers channels `chs` move by at least a tenth of their largest
-/// motion; past `max_markers`, the most-moved ones (pairwise features grow as n²).
+/// The markers channels `chs` move ([`moved_markers`]); past
+/// `max_markers`, the most-moved ones (pairwise features grow as n²).
 fn markers_of(disp: &[Vec<f64>], chs: &[usize], max_markers: usize) -> Vec<usize> {
     let m = disp.first().map(|r| r.len()).unwrap_or(0);
     let mut score = vec![0.0f64; m];
     let mut keep = vec![false; m];
     for &c in chs {
         let max = disp[c].iter().cloned().fold(0.0, f64::max);
-        for k in 0..m {
+        for (k, moved) in moved_markers(&disp[c]).into_iter().enumerate() {
+            keep[k] |= moved;
             if max > 0.0 {
                 score[k] += disp[c][k] / max;
-                if disp[c][k] >= 0.1 * max {
-                    keep[k] = true;
-                }
             }
         }
     }

@@ -9,8 +9,10 @@
 
 use anyhow::{bail, Result};
 
+use crate::base::vec3::{dot, sub};
 use crate::capture::anchors::Anchor;
 use crate::capture::AlignedTrack;
+use crate::net::regions::{channel_displacement, moved_markers};
 use crate::rig::Puppet;
 
 /// The offsets of a neutral pose `x` seen outside the shot (a calibration
@@ -294,24 +296,15 @@ fn similarity(row: &[Option<[f64; 3]>], xa: &[Option<[f64; 3]>], mine: &[bool], 
     (-(s / n.max(1) as f64) / (2.0 * width * width)).exp()
 }
 
-/// A marker is a partial anchor's when one of its channels moves it by at
-/// least this share of that channel's largest motion (the rule that gives a
-/// region its markers, `net::regions`).
-const PARTIAL_MARKER_SHARE: f64 = 0.1;
-
-/// The markers a partial anchor's `channels` move (by the puppet at full
-/// weight, `PARTIAL_MARKER_SHARE`).
+/// The markers a partial anchor's `channels` move: by the rule that gives a
+/// region its markers (`net::regions::moved_markers`, a tenth of a
+/// channel's largest motion at full weight).
 pub fn partial_markers(marker_puppet: &Puppet, channels: &[usize]) -> Vec<bool> {
-    let rest = &marker_puppet.rest;
-    let mut mine = vec![false; rest.len()];
+    let mut mine = vec![false; marker_puppet.rest.len()];
     for &c in channels {
-        let mut w = vec![0.0; marker_puppet.channels.len()];
-        w[c] = 1.0;
-        let g = marker_puppet.evaluate(&w);
-        let moved: Vec<f64> = g.iter().zip(rest).map(|(p, r)| dist(p, r)).collect();
-        let most = moved.iter().copied().fold(0.0, f64::max);
-        for (m, &v) in moved.iter().enumerate() {
-            mine[m] |= most > 0.0 && v >= PARTIAL_MARKER_SHARE * most;
+        let moved = moved_markers(&channel_displacement(marker_puppet, c));
+        for (m, moved) in mine.iter_mut().zip(moved) {
+            *m |= moved;
         }
     }
     mine
@@ -334,14 +327,13 @@ fn partial_width(marker_puppet: &Puppet, anchor: &Anchor, mine: &[bool], kernel_
     let g = marker_puppet.evaluate(&anchor.weights);
     let sq: Vec<f64> = (g.iter().zip(&marker_puppet.rest).zip(mine))
         .filter(|(_, &m)| m)
-        .map(|((p, r), _)| dist(p, r).powi(2))
+        .map(|((p, r), _)| {
+            let d = sub(*p, *r);
+            dot(d, d)
+        })
         .collect();
     let rms = (sq.iter().sum::<f64>() / sq.len().max(1) as f64).sqrt();
     (PARTIAL_WIDTH_SHARE * rms).max(kernel_width / 8.0)
-}
-
-fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f64>().sqrt()
 }
 
 /// A neutral anchor this far (mm) farther from the puppet's neutral than the
