@@ -131,24 +131,34 @@ impl std::fmt::Display for AnchorOutcome {
 impl super::Outcome for AnchorOutcome {
     fn data(&self) -> Option<String> {
         (self.action == "listed").then(|| {
-            let lines: Vec<String> = self
+            let reaches: Vec<String> = self
                 .anchors
                 .iter()
                 .map(|a| {
-                    let w: Vec<String> = a
-                        .weights
-                        .iter()
-                        .map(|(c, w)| format!("{c}={w:.3}"))
-                        .collect();
-                    let reach = if a.global {
+                    if a.global {
                         "global".to_string()
                     } else if a.partial.is_empty() {
                         "local".to_string()
                     } else {
                         format!("partial ({})", a.partial.join(","))
-                    };
+                    }
+                })
+                .collect();
+            // One width for the column, so a partial anchor's longer entry
+            // does not shift the columns after it.
+            let width = reaches.iter().map(String::len).max().unwrap_or(0).max(6);
+            let lines: Vec<String> = self
+                .anchors
+                .iter()
+                .zip(&reaches)
+                .map(|(a, reach)| {
+                    let w: Vec<String> = a
+                        .weights
+                        .iter()
+                        .map(|(c, w)| format!("{c}={w:.3}"))
+                        .collect();
                     format!(
-                        "{:>8}  {:<6}  {:<40}  {}",
+                        "{:>8}  {:<width$}  {:<40}  {}",
                         a.frame,
                         reach,
                         a.source,

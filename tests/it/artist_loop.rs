@@ -150,6 +150,16 @@ fn partial_anchors_correct_only_their_markers() {
     assert_eq!(json(&usdref(&["anchor-dump", s(&whole)]))["version"], 1);
     let list = fdls_ok(&["anchor", "list", "--anchors", s(&partial)]);
     assert!(list.contains("partial (eyeBlink_R)"), "{list}");
+    // The columns line up, the partial anchor's wider entry too.
+    let source_at: Vec<Option<usize>> = ["neutral", "typed in"]
+        .iter()
+        .zip(list.lines())
+        .map(|(source, line)| line.find(source))
+        .collect();
+    assert!(
+        source_at[0].is_some() && source_at[0] == source_at[1],
+        "{list}"
+    );
     // Removing the neutral would leave the partial anchor first: refused.
     let before = std::fs::read_to_string(&partial).unwrap();
     fdls_fails(
