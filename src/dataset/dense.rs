@@ -191,6 +191,11 @@ fn split_side(name: &str) -> Option<(&str, usize, [&'static str; 2])> {
     })
 }
 
+/// Which side a channel's name says it is on: 0 left, 1 right.
+pub fn side_of(name: &str) -> Option<usize> {
+    split_side(name).map(|(_, side, _)| side)
+}
+
 /// The name of a channel's mirror partner (`eyeBlink_L` → `eyeBlink_R`,
 /// `mouthSmileLeft` → `mouthSmileRight`), if the name says it has one.
 pub fn mirror_name(name: &str) -> Option<String> {

@@ -19,11 +19,12 @@ use crate::net::Model;
 use crate::provenance::{self, Method, Provenance, Role, Stage};
 use crate::report;
 use crate::rig::animation::WeightAnimation;
+use crate::solve::gaze;
 use crate::solve::glitches::{self, Glitch, GlitchedMarker};
 use crate::solve::learned::{jaw_override, predict_track, predict_weights, Fill};
 use crate::solve::matching::{residual_rmse, MatchingSolver};
 use crate::solve::priors::{Priors, PriorsSpec};
-use crate::solve::refine::{marker_scales, refine_track, DataTerm, Prior};
+use crate::solve::refine::{marker_scales, refine_frame, refine_track, DataTerm, Prior};
 use crate::solve::shot::{prepare, PreparedShot, ShotInputs, ShotOptions, Stabilise};
 use crate::solve::stabilise::{self, Restabiliser};
 use crate::solve::temporal::{self, Block, Smoothing, TemporalProblem};
@@ -771,6 +772,9 @@ struct Refiner<'a> {
     prior: Prior,
     /// Per channel, the factor on the temporal term's λ, resolved on the puppet.
     lambda_factors: Vec<f64>,
+    /// The eyes whose gaze the prior holds through blinks (none where the
+    /// channel prior leaves out its blink default, or the puppet has no gaze).
+    eyes: Vec<gaze::Eye>,
     jaw_idx: Vec<usize>,
     /// The rigid re-stabilisation against the solved pose.
     restabiliser: Restabiliser,
@@ -798,6 +802,11 @@ impl Refiner<'_> {
             data: DataTerm::new(&prep.marker_puppet, &marker_errors(prep, model, r)),
             prior: r.prior_on(&names)?,
             lambda_factors: r.channel_smoothing.lambda_factors(&names)?,
+            eyes: if r.channel_prior.holds_gaze() {
+                gaze::eyes(&names)
+            } else {
+                Vec::new()
+            },
             jaw_idx: model
                 .manifest
                 .jaw_channels
@@ -938,6 +947,19 @@ impl Refiner<'_> {
             stages.refinement,
             stages.restabilisation
         );
+        // While a lid closes, the gaze is held from the open frames around it,
+        // and those frames refined again on the held prior.
+        for f in gaze::hold_through_blinks(&mut w_net, &w, &track.frames, &self.eyes) {
+            let (start, prior) = (w[f].clone(), &self.prior);
+            w[f] = refine_frame(
+                &self.data,
+                &track.x[f],
+                &w_net[f],
+                &start,
+                prior,
+                (&lo[f], &hi[f]),
+            );
+        }
         let (lambda, delta) = self.r.smoothing.per_frame(fps);
         let per_frame = w.clone();
         check_interrupted()?;

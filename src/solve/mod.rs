@@ -8,6 +8,7 @@
 //! - [`glitches`]: tracking glitches found from a frame's own solve, left
 //!   out of that frame, and the frame solved again.
 //! - [`settings`]: the numeric settings and the values each takes.
+//! - [`gaze`]: the gaze held through blinks, on the refinement's prior.
 //! - [`alone`]: what a trained model reads of each channel alone on the
 //!   puppet's own markers (`fdls rig coverage --model`).
 
@@ -15,6 +16,7 @@ pub mod align;
 pub mod alone;
 pub mod boxqp;
 pub mod finetune;
+pub mod gaze;
 pub mod glitches;
 pub mod learned;
 pub mod matching;

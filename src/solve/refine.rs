@@ -168,6 +168,11 @@ impl ChannelScales {
         Ok(out)
     }
 
+    /// Whether it holds the setting's blink default (`blinks`).
+    pub fn has_blinks(&self) -> bool {
+        self.0.iter().any(|i| matches!(i, ChannelScale::Blinks))
+    }
+
     /// Whether it names channels of its own (more than the blink default).
     pub fn names_channels(&self) -> bool {
         self.0
@@ -224,6 +229,12 @@ impl ChannelPrior {
     /// channel is an error.
     pub fn factors(&self, names: &[String]) -> Result<Vec<f64>> {
         self.0.factors(names, BLINK_PRIOR_FACTOR, "--channel-prior")
+    }
+
+    /// Whether the prior holds the gaze through blinks
+    /// ([`crate::solve::gaze`]): part of the blink default, `blinks`.
+    pub fn holds_gaze(&self) -> bool {
+        self.0.has_blinks()
     }
 }
 

@@ -653,6 +653,51 @@ fn ict_refinement_is_exact(ict: &Path, m: &Path, d: &Path) {
             "default α of {name}: {alpha}"
         );
     }
+    // The blink default holds the gaze through blinks: against the same α
+    // typed without it, the prior differs on the eye-look channels of the
+    // frames whose eye closes, and nowhere else.
+    let unheld = d.join("refine_unheld.json");
+    fdls_ok(&learned_solve_args(
+        m,
+        &shot,
+        "1023",
+        &d.join("refined_unheld.usda"),
+        &[
+            "--channel-prior",
+            "eyeBlink*=2.5",
+            "--export-problem",
+            s(&unheld),
+        ],
+    ));
+    let doc_unheld = json(&std::fs::read_to_string(&unheld).unwrap());
+    let (held, free) = (
+        &doc_default["blocks"][0]["w_net"],
+        &doc_unheld["blocks"][0]["w_net"],
+    );
+    let per_frame = &doc_unheld["blocks"][0]["per_frame"];
+    let closed_frames = (0..held.as_array().unwrap().len())
+        .filter(|&f| {
+            let row = |v: &serde_json::Value, c: usize| v[f][c].as_f64().unwrap();
+            let closing = names
+                .iter()
+                .enumerate()
+                .any(|(c, n)| n.starts_with("eyeBlink") && row(per_frame, c) > 0.15);
+            let mut moved = false;
+            for (c, n) in names.iter().enumerate() {
+                let differs = (row(held, c) - row(free, c)).abs() > 1e-9;
+                assert!(
+                    !differs || (closing && n.starts_with("eyeLook")),
+                    "frame {f}: the prior of {n} moved"
+                );
+                moved |= differs;
+            }
+            moved
+        })
+        .count();
+    assert!(
+        closed_frames >= 6,
+        "the gaze held on {closed_frames} frames"
+    );
     let r = qpref(&["check-refinement", s(&problem)]);
     eprintln!("sh040 refinement vs Clarabel: {r}");
     assert!(r["blocks"].as_u64().unwrap() >= 1, "{r}");

@@ -180,7 +180,7 @@ pub struct SolveArgs {
     #[arg(long)]
     no_restabilise: bool,
     /// With --model: channels whose prior weight is a multiple of --prior-weight: `blinks` (the default:
-    /// the channels named *blink* at 2.5), `none`, CHANNELS=FACTOR, or several joined by `;` (blinks;jaw*=2).
+    /// the channels named *blink* at 2.5, and the gaze held through blinks), `none`, CHANNELS=FACTOR, or several joined by `;` (blinks;jaw*=2).
     #[arg(long, value_name = "CHANNELS=FACTOR", default_value = "blinks")]
     channel_prior: solve::ChannelPrior,
     /// With --model: channels the temporal term smooths on another time scale,
