@@ -820,6 +820,30 @@ impl Refiner<'_> {
         })
     }
 
+    /// While a lid closes, the gaze held from the open frames around it on
+    /// the prior (`solve::gaze`), and those frames refined again on it.
+    fn hold_gaze(
+        &self,
+        track: &AlignedTrack,
+        (w_net, w): (&mut [Vec<f64>], &mut [Vec<f64>]),
+        (lo, hi): (&[Vec<f64>], &[Vec<f64>]),
+        fps: f64,
+    ) {
+        let reach = gaze::open_frames(fps);
+        for f in gaze::hold_through_blinks(w_net, w, &track.frames, (&self.eyes, reach)) {
+            let start = w[f].clone();
+            let bounds = (&lo[f][..], &hi[f][..]);
+            w[f] = refine_frame(
+                &self.data,
+                &track.x[f],
+                &w_net[f],
+                &start,
+                &self.prior,
+                bounds,
+            );
+        }
+    }
+
     /// Records a block's problems and solutions for `--export-problem`.
     fn record(
         &self,
@@ -947,19 +971,7 @@ impl Refiner<'_> {
             stages.refinement,
             stages.restabilisation
         );
-        // While a lid closes, the gaze is held from the open frames around it,
-        // and those frames refined again on the held prior.
-        for f in gaze::hold_through_blinks(&mut w_net, &w, &track.frames, &self.eyes) {
-            let (start, prior) = (w[f].clone(), &self.prior);
-            w[f] = refine_frame(
-                &self.data,
-                &track.x[f],
-                &w_net[f],
-                &start,
-                prior,
-                (&lo[f], &hi[f]),
-            );
-        }
+        self.hold_gaze(&track, (&mut w_net, &mut w), (&lo, &hi), fps);
         let (lambda, delta) = self.r.smoothing.per_frame(fps);
         let per_frame = w.clone();
         check_interrupted()?;

@@ -13,14 +13,28 @@ use crate::dataset::dense::{side_of, GazeChannels};
 use crate::solve::refine::is_blink;
 
 /// The per-frame blink (refined) at which the hold starts; it is full at a
-/// blink of 1, linear between. Over the three training seeds, from 0.15 the
-/// seven validation variants' blink-peak error fell 0.145/0.148/0.145 →
-/// 0.137/0.137/0.134 and the held-out six's 0.215/0.216/0.223 →
-/// 0.206/0.206/0.212, sh060's 0.059/0.059/0.029 → 0.046/0.041/0.022, with
-/// the variants' MAE 0.0003 lower; sh010's blinks read 0.001 worse, sh070's
-/// 0.001 better to 0.008 worse. From 0.3 it held less (validation 0.141),
-/// from 0.5 nothing measurable.
+/// blink of 1, linear between. Over the three training seeds, from 0.15
+/// (with [`OPEN_S`]) the seven validation variants' blink-peak error fell
+/// 0.145/0.148/0.145 → 0.135/0.135/0.132 and the held-out six's
+/// 0.215/0.216/0.223 → 0.204/0.204/0.210, sh060's 0.059/0.059/0.029 →
+/// 0.042/0.042/0.022, with the variants' MAE 0.0004 lower; sh070's blinks
+/// read from 0.001 better to 0.009 worse. From 0.3 it held less (validation
+/// 0.141), from 0.5 nothing measurable.
 pub const HOLD_FROM: f64 = 0.15;
+
+/// How long either side of a closure the open eye's gaze is averaged over,
+/// seconds (the frames up to the next closure or gap): one frame's reading
+/// carries its jitter into the held gaze. Against the nearest open frame
+/// alone, over the three seeds, 0.2 s took the validation variants'
+/// blink-peak error 0.137/0.137/0.134 → 0.135/0.135/0.132, the held-out
+/// six's 0.206/0.206/0.212 → 0.204/0.204/0.210 and sh060's 0.046/0.041 →
+/// 0.042/0.042 (seed 3: 0.022); 0.1 s gained half that, 0.3 s no more.
+pub const OPEN_S: f64 = 0.2;
+
+/// [`OPEN_S`] in frames at `fps`, at least one.
+pub fn open_frames(fps: f64) -> usize {
+    ((OPEN_S * fps).round() as usize).max(1)
+}
 
 /// One eye: its eye-look channels and its blink channels.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -63,14 +77,15 @@ fn closure(per_frame: &[Vec<f64>], eye: &Eye) -> Vec<f64> {
 
 /// Moves `w_net`'s eye-look channels, on the frames (time codes `frames`)
 /// where `per_frame` (their refined solve) has an eye closing, towards that
-/// eye's gaze of `per_frame` on the open frames either side of the closure,
-/// interpolated (the one side's at a window's end), by how closed the eye
-/// is. Returns the frames it moved, ascending.
+/// eye's gaze of `per_frame` on the open frames either side of the closure
+/// (up to `reach` of them each side, averaged), interpolated (the one side's
+/// at a window's end), by how closed the eye is. Returns the frames it
+/// moved, ascending.
 pub fn hold_through_blinks(
     w_net: &mut [Vec<f64>],
     per_frame: &[Vec<f64>],
     frames: &[Frame],
-    eyes: &[Eye],
+    (eyes, reach): (&[Eye], usize),
 ) -> Vec<usize> {
     // A closure runs over consecutive frames only: across a gap in the
     // frames asked for, the other side is no neighbour.
@@ -96,15 +111,39 @@ pub fn hold_through_blinks(
             if before.is_none() && after.is_none() {
                 continue; // closed throughout: nothing open to hold from
             }
+            // The gaze of up to `reach` open consecutive frames from `from`
+            // outwards (`back`: before the closure), averaged against the jitter.
+            let open = |from: usize, back: bool, c: usize| {
+                let mut k = from;
+                let (mut sum, mut count) = (per_frame[k][c], 1.0);
+                while count < reach as f64 {
+                    let step = if back {
+                        k.checked_sub(1).filter(|&j| next(j))
+                    } else {
+                        (k + 1 < t && next(k)).then_some(k + 1)
+                    };
+                    match step.filter(|&j| depth[j] <= 0.0) {
+                        Some(j) => {
+                            k = j;
+                            sum += per_frame[k][c];
+                            count += 1.0;
+                        }
+                        None => break,
+                    }
+                }
+                sum / count
+            };
             for k in start..f {
                 // Where the open frames either side sit, k's share of the way.
                 let s = (k + 1 - start) as f64 / (f + 1 - start) as f64;
                 for &c in &eye.gaze {
                     let held = match (before, after) {
                         (Some(a), Some(b)) => {
-                            per_frame[a][c] + s * (per_frame[b][c] - per_frame[a][c])
+                            let (ga, gb) = (open(a, true, c), open(b, false, c));
+                            ga + s * (gb - ga)
                         }
-                        (Some(a), None) | (None, Some(a)) => per_frame[a][c],
+                        (Some(a), None) => open(a, true, c),
+                        (None, Some(b)) => open(b, false, c),
                         (None, None) => unreachable!("skipped above"),
                     };
                     w_net[k][c] += depth[k] * (held - w_net[k][c]);
@@ -183,7 +222,7 @@ mod tests {
         let net = vec![vec![0.05; names.len()]; 8];
         let mut held = net.clone();
         assert_eq!(
-            hold_through_blinks(&mut held, &per_frame, &frames(8), &e),
+            hold_through_blinks(&mut held, &per_frame, &frames(8), (&e, 1)),
             vec![3, 4, 5]
         );
         // Frame 3 a quarter of the way from 0.2 to 0.4, fully closed; frame 4
@@ -209,7 +248,7 @@ mod tests {
         end[4][blink_l] = 1.0;
         let mut held_end = net[..5].to_vec();
         assert_eq!(
-            hold_through_blinks(&mut held_end, &end, &frames(5), &e),
+            hold_through_blinks(&mut held_end, &end, &frames(5), (&e, 1)),
             vec![3, 4]
         );
         assert!((held_end[4][up_l] - 0.2).abs() < 1e-12);
@@ -220,14 +259,31 @@ mod tests {
         }
         let mut held_gap = net.clone();
         assert_eq!(
-            hold_through_blinks(&mut held_gap, &per_frame, &gap, &e),
+            hold_through_blinks(&mut held_gap, &per_frame, &gap, (&e, 1)),
             vec![3, 4, 5]
         );
         assert!((held_gap[4][up_l] - (0.05 + 0.5 * (0.2 - 0.05))).abs() < 1e-12);
+        // Up to `reach` open frames each side are averaged: frames 1-2 before
+        // (0.1 and 0.2), 6-7 after (0.4 both).
+        let mut jittered = per_frame.clone();
+        jittered[1][up_l] = 0.1;
+        let mut held_avg = net.clone();
+        assert_eq!(
+            hold_through_blinks(&mut held_avg, &jittered, &frames(8), (&e, 2)),
+            vec![3, 4, 5]
+        );
+        assert!(
+            (held_avg[3][up_l] - (0.15 + 0.25 * (0.4 - 0.15))).abs() < 1e-12,
+            "{}",
+            held_avg[3][up_l]
+        );
+        assert_eq!(open_frames(24.0), 5);
+        assert_eq!(open_frames(60.0), 12);
+        assert_eq!(open_frames(1.0), 1);
         // No closure, no change.
         let open = vec![vec![0.1; names.len()]; 4];
         let mut same = net[..4].to_vec();
-        assert!(hold_through_blinks(&mut same, &open, &frames(4), &e).is_empty());
+        assert!(hold_through_blinks(&mut same, &open, &frames(4), (&e, 1)).is_empty());
         assert_eq!(same, net[..4].to_vec());
     }
 }
