@@ -156,6 +156,13 @@ fn refinement_changes(
     if recorded("channelPrior") != channel_prior.to_string() {
         reasons.push("channel prior".into());
     }
+    // A layer from before the gaze hold (`solve::gaze`) recorded none.
+    let hold = channel_prior
+        .holds_gaze()
+        .then(crate::solve::gaze::described);
+    if recorded("gazeHold") != hold.as_deref().unwrap_or("none") {
+        reasons.push("gaze hold".into());
+    }
     let channel_smooth = solve.channel_smooth.clone().unwrap_or_default();
     if solve.smooth_ms() > 0.0 && recorded("channelSmooth") != channel_smooth.to_string() {
         reasons.push("channel smoothing".into());

@@ -653,6 +653,9 @@ fn record_refinement(s: &mut crate::provenance::Settings, refine: bool, r: &Refi
     }
     s.other
         .insert("channelPrior".into(), r.channel_prior.to_string());
+    if r.channel_prior.holds_gaze() {
+        s.other.insert("gazeHold".into(), gaze::described());
+    }
     if r.smoothing.time_s > 0.0 {
         s.other
             .insert("channelSmooth".into(), r.channel_smoothing.to_string());

@@ -31,6 +31,12 @@ pub const HOLD_FROM: f64 = 0.15;
 /// 0.042/0.042 (seed 3: 0.022); 0.1 s gained half that, 0.3 s no more.
 pub const OPEN_S: f64 = 0.2;
 
+/// The hold's settings as a layer records them (`gazeHold`), so that a
+/// nightly re-solve sees a layer solved without it, or with others.
+pub fn described() -> String {
+    format!("blink {HOLD_FROM}, open {OPEN_S} s")
+}
+
 /// [`OPEN_S`] in frames at `fps`, at least one.
 pub fn open_frames(fps: f64) -> usize {
     ((OPEN_S * fps).round() as usize).max(1)

@@ -304,9 +304,10 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
         "anchorHoldMs",
     ]);
     // And one that weighed and smoothed every channel alike (from before
-    // `--channel-prior`'s and `--channel-smooth`'s blink defaults) and left
-    // no tracking glitch out (from before `--glitch-mm`).
-    for key in ["channelPrior", "channelSmooth", "glitchMm"] {
+    // `--channel-prior`'s and `--channel-smooth`'s blink defaults), left
+    // no tracking glitch out (from before `--glitch-mm`) and held no gaze
+    // through blinks (from before `solve::gaze`).
+    for key in ["channelPrior", "channelSmooth", "glitchMm", "gazeHold"] {
         usdref(&["drop-setting", s(&out.join("sh020/sh020.usda")), key]);
     }
     let older = dir.path().join("older");
@@ -317,7 +318,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     );
     assert!(
         err.contains(
-            "sh020: re-solve (changed: glitch threshold, channel prior, channel smoothing)"
+            "sh020: re-solve (changed: glitch threshold, channel prior, gaze hold, channel smoothing)"
         ),
         "{err}"
     );
@@ -349,7 +350,7 @@ fn a_sequence_bundle_runs_under_openjd_and_merges_to_the_single_solves() {
     );
     assert!(
         err.contains(
-            "sh020: re-solve (changed: anchor averaging, glitch threshold, smoothing, channel prior, channel smoothing)"
+            "sh020: re-solve (changed: anchor averaging, glitch threshold, smoothing, channel prior, gaze hold, channel smoothing)"
         ),
         "{err}"
     );

@@ -477,6 +477,9 @@ fn ict_learned_solve_beats_the_matching_solve() {
                 assert_eq!(settings["channelSmooth"], want, "{settings}");
                 // The prior's blink default, whatever the temporal term's.
                 assert_eq!(settings["channelPrior"], "blinks", "{settings}");
+                // And the gaze hold that comes with it, so a nightly re-solve
+                // sees a layer from before it.
+                assert_eq!(settings["gazeHold"], "blink 0.15, open 0.2 s", "{settings}");
             }
             let sh010 = ict.join("shots/sh010/markers.usda");
             // A solve of sh010's `frames` into `out`, as the command line has it.
