@@ -18,6 +18,12 @@ pub fn same_frame(a: Frame, b: Frame) -> bool {
     (a - b).abs() < FRAME_TOLERANCE
 }
 
+/// Whether `b` is the frame after `a` (within [`FRAME_TOLERANCE`]): where a
+/// curve runs on, and across a gap in the frames asked for it does not.
+pub fn consecutive(a: Frame, b: Frame) -> bool {
+    same_frame(b - a, 1.0)
+}
+
 /// The index of `frame` in `frames`, the one frame lookup every reader uses.
 pub fn frame_index(frames: &[Frame], frame: Frame) -> Option<usize> {
     frames.iter().position(|&f| same_frame(f, frame))
@@ -179,6 +185,8 @@ mod tests {
         assert_eq!(frame_index(&frames, 1001.5 + 1e-9), Some(1));
         assert_eq!(frame_index(&frames, 1001.4), None);
         assert!(same_frame(1001.0, 1001.0 + 1e-7));
+        assert!(consecutive(1001.0, 1002.0 + 1e-7) && !consecutive(1001.0, 1001.5));
+        assert!(!consecutive(1002.0, 1001.0));
         let r = parse("1001-1003").unwrap();
         assert_eq!(r.missing_from(&frames), vec![1003]);
         assert_eq!(r.time_codes(), vec![1001.0, 1002.0, 1003.0]);

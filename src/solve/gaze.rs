@@ -8,7 +8,7 @@
 //! before and after the closure, interpolated, as far as the lid is closed.
 //! The frames whose prior moved are refined again on it.
 
-use crate::base::frames::Frame;
+use crate::base::frames::{consecutive, Frame};
 use crate::dataset::dense::{side_of, GazeChannels};
 use crate::solve::refine::is_blink;
 
@@ -95,7 +95,7 @@ pub fn hold_through_blinks(
 ) -> Vec<usize> {
     // A closure runs over consecutive frames only: across a gap in the
     // frames asked for, the other side is no neighbour.
-    let next = |k: usize| (frames[k + 1] - frames[k] - 1.0).abs() < 1e-6;
+    let next = |k: usize| consecutive(frames[k], frames[k + 1]);
     let t = per_frame.len();
     let mut moved = vec![false; t];
     for eye in eyes {

@@ -31,7 +31,7 @@
 use rayon::prelude::*;
 
 use super::refine::{ChannelScales, DataTerm, Prior, Quadratic};
-use crate::base::frames::Frame;
+use crate::base::frames::{consecutive, Frame};
 use crate::capture::MarkerFrame;
 use nalgebra::{DMatrix, DVector};
 
@@ -230,7 +230,7 @@ impl<'a> TemporalProblem<'a> {
         (lambda, delta): (f64, f64),
     ) -> TemporalProblem<'a> {
         let t = frames.len();
-        let step = |a: usize, b: usize| (frames[b] - frames[a] - 1.0).abs() < 1e-6;
+        let step = |a: usize, b: usize| consecutive(frames[a], frames[b]);
         let link = (0..t)
             .map(|f| f > 0 && f + 1 < t && step(f - 1, f) && step(f, f + 1))
             .collect();
